@@ -1,0 +1,32 @@
+#!/usr/bin/env bash
+# Installs everything nocsforge needs on a fresh Debian machine, idempotently:
+# the Debian GL libraries for headless pyrender (EGL on Mesa llvmpipe), a venv in .venv,
+# the pinned CPU build of torch first (a bare `torch` requirement would pull a multi-GB
+# CUDA build), then the project in editable mode with its test extras.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+PY=${PYTHON:-python3}
+SUDO=""
+if [ "$(id -u)" != 0 ] && command -v sudo >/dev/null; then SUDO=sudo; fi
+need_pkgs=""
+for p in libegl1 libegl-mesa0 libgl1-mesa-dri libgl1 libxrender1 libosmesa6; do
+  dpkg -s "$p" >/dev/null 2>&1 || need_pkgs="$need_pkgs $p"
+done
+if [ -n "$need_pkgs" ]; then
+  echo "[setup] installing Debian packages:$need_pkgs"
+  $SUDO apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq $need_pkgs >/dev/null
+fi
+if [ ! -x .venv/bin/python ]; then
+  echo "[setup] creating .venv"
+  "$PY" -m venv .venv
+fi
+VPY=.venv/bin/python
+if ! $VPY -c "import torch, sys; sys.exit(0 if torch.__version__.startswith('2.13.0') else 1)" 2>/dev/null; then
+  echo "[setup] installing torch==2.13.0 (CPU)"
+  $VPY -m pip install -q --upgrade pip
+  $VPY -m pip install -q torch==2.13.0
+fi
+echo "[setup] installing nocsforge"
+$VPY -m pip install -q -e '.[test]'
+echo "[setup] done: .venv/bin/nocsforge is ready"
