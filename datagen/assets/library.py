@@ -1,0 +1,157 @@
+"""One interface over every asset source, used by sampling and the worker.
+
+An :class:`AssetLibrary` answers: which model ids a category has in a split, the
+:class:`~datagen.assets.base.ObjectModel` of an id, which backgrounds a split has, a
+background, its intrinsics and its detected support plane. Everything is loaded lazily and
+cached per process (one library per worker), so assets are loaded once per worker.
+"""
+from __future__ import annotations
+
+import hashlib
+from collections import OrderedDict
+from functools import lru_cache
+
+import numpy as np
+
+from datagen.assets.base import Background, ObjectModel
+from datagen.categories import CAMERA_K, CATEGORY_NAMES, DISTRACTOR_NAME, REAL_K
+from datagen.config import SceneConfig
+from datagen.sample import FrameSkipped
+
+
+def scene_intrinsics(cfg: SceneConfig) -> np.ndarray:
+    """The 3x3 K the scene asks for (OpenCV convention)."""
+    k = cfg.camera.intrinsics
+    if k == "camera":
+        return CAMERA_K.copy()
+    if k == "real":
+        return REAL_K.copy()
+    return np.array([[k["fx"], 0.0, k["cx"]], [0.0, k["fy"], k["cy"]], [0.0, 0.0, 1.0]])
+
+
+def _stable_seed(text: str) -> int:
+    return int.from_bytes(hashlib.sha256(text.encode()).digest()[:8], "little")
+
+
+class _LRU:
+    def __init__(self, size: int):
+        self.size, self.data = size, OrderedDict()
+
+    def get(self, key, make):
+        if key in self.data:
+            self.data.move_to_end(key)
+            return self.data[key]
+        value = make()
+        self.data[key] = value
+        if len(self.data) > self.size:
+            self.data.popitem(last=False)
+        return value
+
+
+class AssetLibrary:
+    """Assets of one scene config. ``splits`` are 'train' and 'val'."""
+
+    def __init__(self, cfg: SceneConfig, cache_dir=None):
+        self.cfg = cfg
+        self.cache_dir = cache_dir
+        self.K = scene_intrinsics(cfg)
+        self._models = _LRU(512)
+        self._backgrounds = _LRU(32)
+        self._planes: dict[str, object] = {}
+        self._plane_errors: dict[str, str] = {}
+        if cfg.objects.source == "builtin":
+            from datagen.assets import procedural_meshes as pm
+            self._pm = pm
+            self._mesh_lib = None
+        else:
+            from datagen.assets.mesh_folders import MeshFolderConfig, MeshLibrary
+            folders = [MeshFolderConfig.model_validate(f) for f in cfg.objects.folders]
+            self._mesh_lib = MeshLibrary(folders, cache_dir=cache_dir)
+        if cfg.backgrounds.source == "builtin":
+            from datagen.assets import procedural_backgrounds as pb
+            self._pb = pb
+            self._bg_lib = None
+        else:
+            from datagen.assets.background_folders import BackgroundFolderConfig, BackgroundLibrary
+            folders = [BackgroundFolderConfig.model_validate(f) for f in cfg.backgrounds.folders]
+            self._bg_lib = BackgroundLibrary(folders)
+
+    # -- objects ---------------------------------------------------------------------------
+    @lru_cache(maxsize=None)
+    def model_ids(self, category: str, split: str) -> tuple[str, ...]:
+        if self._mesh_lib is None:
+            return tuple(self._pm.builtin_model_ids(category, split))
+        return tuple(self._mesh_lib.model_ids(category, split))
+
+    def model(self, model_id: str) -> ObjectModel:
+        def make():
+            if self._mesh_lib is None:
+                category, split, index = _parse_builtin_id(model_id)
+                return self._pm.builtin_model(category, split, index)
+            return self._mesh_lib.load(model_id)
+        return self._models.get(model_id, make)
+
+    # -- backgrounds -----------------------------------------------------------------------
+    @lru_cache(maxsize=None)
+    def background_ids(self, split: str) -> tuple[str, ...]:
+        if self._bg_lib is None:
+            return tuple(f"nf-bg-{split}-{i:04d}" for i in range(self._pb.POOL_SIZES[split]))
+        return tuple(self._bg_lib.ids(split))
+
+    def background(self, bg_id: str) -> Background:
+        def make():
+            if self._bg_lib is None:
+                split, index = _parse_builtin_bg(bg_id)
+                return self._pb.builtin_background(split, index, width=self.cfg.camera.width,
+                                                   height=self.cfg.camera.height, K=self.K)
+            return self._bg_lib.load(bg_id)
+        bg = self._backgrounds.get(bg_id, make)
+        w, h = bg.size
+        if (w, h) != (self.cfg.camera.width, self.cfg.camera.height):
+            raise FrameSkipped("background_size", f"{bg_id} is {w}x{h}, the scene renders "
+                               f"{self.cfg.camera.width}x{self.cfg.camera.height}")
+        return bg
+
+    def intrinsics(self, bg_id: str) -> np.ndarray:
+        return np.asarray(self.background(bg_id).K, dtype=np.float64)
+
+    def background_info(self, bg_id: str) -> dict:
+        bg = self.background(bg_id)
+        info = dict(bg.info)
+        # Mean brightness (0..1) of the image, for matching the lights to the scene.
+        info.setdefault("brightness", float(bg.rgb.mean() / 255.0))
+        return info
+
+    def plane(self, bg_id: str):
+        """The detected support plane of a background (cached); FrameSkipped('no_plane')."""
+        if bg_id in self._planes:
+            return self._planes[bg_id]
+        if bg_id in self._plane_errors:
+            raise FrameSkipped("no_plane", self._plane_errors[bg_id])
+        from datagen.plane import NoSupportPlaneError, detect_support_plane
+        bg = self.background(bg_id)
+        pc = self.cfg.placement
+        rng = np.random.default_rng(_stable_seed(bg_id))
+        try:
+            plane = detect_support_plane(bg.depth, bg.K, rng, inlier_threshold_m=pc.plane_inlier_threshold_m,
+                                         max_angle_deg=pc.max_plane_angle_deg)
+        except NoSupportPlaneError as err:
+            self._plane_errors[bg_id] = f"{bg_id}: {err}"
+            raise FrameSkipped("no_plane", self._plane_errors[bg_id]) from None
+        self._planes[bg_id] = plane
+        return plane
+
+
+def _parse_builtin_id(model_id: str) -> tuple[str, str, int]:
+    # "nf-<category>-<split>-<index>" as made by procedural_meshes.builtin_model_ids
+    parts = model_id.split("-")
+    if len(parts) != 4 or parts[0] != "nf" or parts[1] not in (*CATEGORY_NAMES, DISTRACTOR_NAME):
+        raise KeyError(f"not a built-in model id: {model_id!r}")
+    return parts[1], parts[2], int(parts[3])
+
+
+def _parse_builtin_bg(bg_id: str) -> tuple[str, int]:
+    parts = bg_id.split("-")
+    if len(parts) != 4 or parts[:2] != ["nf", "bg"]:
+        raise KeyError(f"not a built-in background id: {bg_id!r}")
+    return parts[2], int(parts[3])

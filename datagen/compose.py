@@ -1,0 +1,132 @@
+"""Composition: rendered objects over a real (or simulated) RGB-D background.
+
+- Occlusion: an object pixel is hidden where the background's measured depth is in front of
+  it by more than a tolerance (real geometry in front of a placed object hides it); where the
+  background has no depth, the object is taken as visible.
+- RGB: the anti-aliased (MSAA, premultiplied) object colour over the background, with the
+  hidden pixels' coverage removed.
+- Labels come only from the exact SEG pass: instance mask of visible pixels, composed depth,
+  NOCS from the written depth and the pose, boxes, mug handle visibility.
+
+Frames: depth in metres along the OpenCV camera z axis; NOCS as in :mod:`datagen.geometry`.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from datagen.assets.base import Background
+from datagen.categories import MUG_ID
+from datagen.config import SceneConfig
+from datagen.render import RenderOut
+from datagen.sample import FrameSpec
+
+
+@dataclass
+class InstanceLabel:
+    """Ground truth of one visible instance. ``bbox`` is (y1, x1, y2, x2), exclusive max."""
+
+    inst_id: int
+    cls_id: int
+    category: str
+    synset: str
+    model_id: str
+    R: np.ndarray  # (3, 3)
+    t: np.ndarray  # (3,) metres
+    s: float  # metric box diagonal, metres
+    nocs_extents: np.ndarray  # (3,)
+    bbox: np.ndarray  # (4,) int
+    visible_pixels: int
+    handle_visible: bool
+
+
+@dataclass
+class Frame:
+    """One finished frame, ready to write.
+
+    rgb: (H, W, 3) uint8. depth_mm: (H, W) uint16 composed depth, millimetres, 0 = none.
+    object_depth_mm: (H, W) uint16 depth of the rendered objects alone (CAMERA25's original
+    ``_depth.png``). mask: (H, W) uint8, 255 background. nocs: (H, W, 3) float32, NOCS
+    coordinates of visible object pixels with depth, 0 elsewhere. nocs_valid: (H, W) bool.
+    instances: labels of every instance with visible pixels, distractors included.
+    """
+
+    split: str
+    index: int
+    rgb: np.ndarray
+    depth_mm: np.ndarray
+    object_depth_mm: np.ndarray
+    mask: np.ndarray
+    nocs: np.ndarray
+    nocs_valid: np.ndarray
+    instances: list[InstanceLabel]
+    K: np.ndarray
+    spec: FrameSpec
+    timings_ms: dict = field(default_factory=dict)
+
+
+def to_mm(depth_m: np.ndarray) -> np.ndarray:
+    """Metres -> uint16 millimetres (rounded; 0 stays 0, beyond 65.535 m clipped)."""
+    return np.clip(np.round(np.asarray(depth_m, dtype=np.float64) * 1000.0), 0, 65535).astype(np.uint16)
+
+
+def mask_bbox(m: np.ndarray) -> np.ndarray:
+    """(y1, x1, y2, x2) of a boolean mask, exclusive max (the SPD convention)."""
+    rows = np.nonzero(m.any(axis=1))[0]
+    cols = np.nonzero(m.any(axis=0))[0]
+    return np.array([rows[0], cols[0], rows[-1] + 1, cols[-1] + 1], dtype=np.int64)
+
+
+def compose(background: Background, render: RenderOut, spec: FrameSpec, cfg: SceneConfig) -> Frame:
+    """Compose ``render`` over ``background`` and derive every label of the frame."""
+    rc = cfg.render
+    bg_depth = background.depth.astype(np.float32)
+    on_obj = render.inst > 0
+    hidden = on_obj & (bg_depth > 0) & (render.depth > bg_depth + rc.occlusion_tolerance_m)
+    visible = on_obj & ~hidden
+
+    # RGB: premultiplied MSAA colour over the background. Anti-aliased edge pixels just
+    # outside the SEG coverage inherit the occlusion of their hidden neighbours.
+    alpha = render.rgba[:, :, 3:4].astype(np.float32) / 255.0
+    obj_rgb = render.rgba[:, :, :3].astype(np.float32)  # premultiplied by coverage
+    if hidden.any():
+        hidden_near = cv2.dilate(hidden.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+        drop = (hidden | (hidden_near & ~visible))[:, :, None]
+        alpha = np.where(drop, 0.0, alpha)
+        obj_rgb = np.where(drop, 0.0, obj_rgb)
+    rgb = obj_rgb + (1.0 - alpha) * background.rgb.astype(np.float32)
+    rgb = np.clip(np.round(rgb), 0, 255).astype(np.uint8)
+
+    object_depth_mm = to_mm(render.depth)
+    depth_mm = np.where(visible, object_depth_mm, to_mm(bg_depth)).astype(np.uint16)
+
+    # NOCS from the depth as written (millimetres) and the pose, so the files agree exactly.
+    mask = np.full(render.inst.shape, 255, dtype=np.uint8)
+    nocs = np.zeros(render.inst.shape + (3,), dtype=np.float32)
+    nocs_valid = np.zeros(render.inst.shape, dtype=bool)
+    K = background.K
+    instances: list[InstanceLabel] = []
+    for obj in spec.objects:
+        m = visible & (render.inst == obj.inst_id)
+        n_vis = int(m.sum())
+        if n_vis < rc.min_visible_pixels:
+            continue
+        mask[m] = obj.inst_id
+        rows, cols = np.nonzero(m & (depth_mm > 0))
+        z = depth_mm[rows, cols].astype(np.float64) / 1000.0
+        X = np.stack([(cols - K[0, 2]) * z / K[0, 0], (rows - K[1, 2]) * z / K[1, 1], z], axis=1)
+        n = (X - obj.t) @ obj.R / obj.s
+        nocs[rows, cols] = np.clip(n, -0.5, 0.5)
+        nocs_valid[rows, cols] = True
+        handle_visible = True
+        if obj.cls_id == MUG_ID:
+            handle_visible = int((m & render.handle).sum()) >= rc.handle_min_pixels
+        instances.append(InstanceLabel(
+            inst_id=obj.inst_id, cls_id=obj.cls_id, category=obj.category, synset=obj.synset,
+            model_id=obj.model_id, R=obj.R, t=obj.t, s=obj.s, nocs_extents=obj.nocs_extents,
+            bbox=mask_bbox(m), visible_pixels=n_vis, handle_visible=handle_visible,
+        ))
+    return Frame(split=spec.split, index=spec.index, rgb=rgb, depth_mm=depth_mm, object_depth_mm=object_depth_mm,
+                 mask=mask, nocs=nocs, nocs_valid=nocs_valid, instances=instances, K=K, spec=spec)

@@ -1,0 +1,239 @@
+"""Scene configuration: the validated data a scene YAML file holds.
+
+A wrong key or value fails at load time with the key's dotted name and what is allowed
+(:func:`load_scene`), never deep inside a run. Units: metres, degrees, kelvin.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from datagen.categories import CATEGORY_NAMES
+
+SCENES_DIR = Path(__file__).resolve().parent.parent / "scenes"
+DEFAULT_SCENE = SCENES_DIR / "default.yaml"
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+def _range(v: Any, name: str = "range") -> tuple[float, float]:
+    lo, hi = v
+    if lo > hi:
+        raise ValueError(f"{name} must be [low, high] with low <= high, got {list(v)}")
+    return (lo, hi)
+
+
+class CameraConfig(_Strict):
+    """Output image size and intrinsics (OpenCV convention). ``intrinsics: camera`` is
+    CAMERA25's K; a background folder's own K is used for real backgrounds."""
+
+    width: int = Field(640, ge=32, le=4096)
+    height: int = Field(480, ge=32, le=4096)
+    intrinsics: Literal["camera", "real"] | dict[str, float] = "camera"
+
+    @field_validator("intrinsics")
+    @classmethod
+    def _check_k(cls, v):
+        if isinstance(v, dict):
+            missing = {"fx", "fy", "cx", "cy"} - set(v)
+            extra = set(v) - {"fx", "fy", "cx", "cy"}
+            if missing or extra:
+                raise ValueError(f"intrinsics needs exactly the keys fx, fy, cx, cy (missing {sorted(missing)}, unknown {sorted(extra)})")
+        return v
+
+
+class ObjectsConfig(_Strict):
+    """Which objects a frame holds. ``count`` and ``distractors`` are inclusive ranges of
+    category objects and class-0 distractors per frame; ``categories`` are mix weights;
+    ``diagonal_m`` overrides the metric box-diagonal range of a category."""
+
+    source: Literal["builtin", "folders"] = "builtin"
+    folders: list[dict[str, Any]] = Field(default_factory=list)
+    count: tuple[int, int] = (3, 6)
+    distractors: tuple[int, int] = (0, 2)
+    categories: dict[str, float] = Field(default_factory=lambda: {c: 1.0 for c in CATEGORY_NAMES})
+    diagonal_m: dict[str, tuple[float, float]] = Field(default_factory=dict)
+    distractor_diagonal_m: tuple[float, float] = (0.08, 0.25)
+    max_per_category: int = Field(3, ge=1)
+
+    @field_validator("count", "distractors")
+    @classmethod
+    def _check_count(cls, v):
+        lo, hi = _range(v, "count")
+        if lo < 0 or hi > 18:
+            raise ValueError("counts must lie in 0..18 (the NOCS loaders accept fewer than 20 mask values)")
+        return (int(lo), int(hi))
+
+    @field_validator("categories", "diagonal_m")
+    @classmethod
+    def _check_names(cls, v):
+        bad = sorted(set(v) - set(CATEGORY_NAMES))
+        if bad:
+            raise ValueError(f"unknown categories {bad}; allowed: {list(CATEGORY_NAMES)}")
+        return v
+
+    @field_validator("categories")
+    @classmethod
+    def _check_weights(cls, v):
+        if any(w < 0 for w in v.values()) or sum(v.values()) <= 0:
+            raise ValueError("category weights must be >= 0 with a positive sum")
+        return v
+
+    @field_validator("diagonal_m")
+    @classmethod
+    def _check_diag(cls, v):
+        for name, r in v.items():
+            lo, hi = _range(r, f"diagonal_m.{name}")
+            if lo <= 0:
+                raise ValueError(f"diagonal_m.{name} must be positive metres")
+        return v
+
+    @model_validator(mode="after")
+    def _check_source(self):
+        if self.source == "folders" and not self.folders:
+            raise ValueError("source 'folders' needs a non-empty 'folders' list")
+        if self.count[1] == 0:
+            raise ValueError("count: at least one category object per frame is needed")
+        return self
+
+
+class BackgroundsConfig(_Strict):
+    source: Literal["builtin", "folders"] = "builtin"
+    folders: list[dict[str, Any]] = Field(default_factory=list)
+
+    @model_validator(mode="after")
+    def _check_source(self):
+        if self.source == "folders" and not self.folders:
+            raise ValueError("source 'folders' needs a non-empty 'folders' list")
+        return self
+
+
+class LightsConfig(_Strict):
+    """Randomised lights. Intensities are pyrender units (W/m^2 for directional lights,
+    candela-like for point lights); ``match_background`` scales them by the background's
+    brightness so objects do not look pasted."""
+
+    ambient: tuple[float, float] = (0.25, 0.5)
+    directional: tuple[int, int] = (1, 2)
+    point: tuple[int, int] = (0, 2)
+    directional_intensity: tuple[float, float] = (1.5, 4.0)
+    point_intensity: tuple[float, float] = (0.5, 2.0)
+    color_temperature_k: tuple[float, float] = (3000.0, 7500.0)
+    match_background: bool = True
+
+    @field_validator("ambient", "directional_intensity", "point_intensity", "color_temperature_k")
+    @classmethod
+    def _check_r(cls, v):
+        lo, hi = _range(v)
+        if lo < 0:
+            raise ValueError("must be >= 0")
+        return v
+
+    @field_validator("directional", "point")
+    @classmethod
+    def _check_n(cls, v):
+        lo, hi = _range(v)
+        if lo < 0 or hi > 8:
+            raise ValueError("light counts must lie in 0..8")
+        return (int(lo), int(hi))
+
+
+class PlacementConfig(_Strict):
+    """Placement on the detected support plane. ``margin_m``: gap between footprints;
+    ``max_tries``: rejection-sampling budget per object."""
+
+    margin_m: float = Field(0.01, ge=0.0)
+    max_tries: int = Field(60, ge=1)
+    image_margin_px: int = Field(10, ge=0)
+    min_distance_m: float = Field(0.25, gt=0.0)
+    plane_inlier_threshold_m: float = Field(0.012, gt=0.0)
+    max_plane_angle_deg: float = Field(50.0, gt=0.0, le=90.0)
+
+
+class RenderConfig(_Strict):
+    occlusion_tolerance_m: float = Field(0.01, ge=0.0)
+    handle_min_pixels: int = Field(10, ge=1)
+    min_visible_pixels: int = Field(1, ge=1)
+    max_attempts: int = Field(5, ge=1)
+
+
+class OutputConfig(_Strict):
+    val_fraction: float = Field(0.2, ge=0.0, le=1.0)
+    png_compression: int = Field(3, ge=0, le=9)
+    depth_sensor: list[dict[str, Any]] = Field(default_factory=list)
+
+
+class SceneConfig(_Strict):
+    """A whole scene file. Every section is optional and defaults to the built-in demo."""
+
+    name: str = "scene"
+    description: str = ""
+    camera: CameraConfig = CameraConfig()
+    objects: ObjectsConfig = ObjectsConfig()
+    backgrounds: BackgroundsConfig = BackgroundsConfig()
+    lights: LightsConfig = LightsConfig()
+    placement: PlacementConfig = PlacementConfig()
+    render: RenderConfig = RenderConfig()
+    output: OutputConfig = OutputConfig()
+    shape_augment: list[dict[str, Any]] = Field(default_factory=list)
+
+
+class ConfigError(ValueError):
+    """A scene file that does not validate; the message names the file and each bad key."""
+
+
+def _allowed_keys(model: type[BaseModel], loc: tuple) -> list[str] | None:
+    """The field names of the sub-model at ``loc`` (for 'unknown key' errors)."""
+    cur: Any = model
+    for part in loc[:-1]:
+        if not (isinstance(cur, type) and issubclass(cur, BaseModel)) or part not in cur.model_fields:
+            return None
+        cur = cur.model_fields[part].annotation
+    if isinstance(cur, type) and issubclass(cur, BaseModel):
+        return list(cur.model_fields)
+    return None
+
+
+def format_validation_error(err: ValidationError, model: type[BaseModel], source: str) -> str:
+    lines = [f"{source}: invalid configuration"]
+    for e in err.errors():
+        key = ".".join(str(p) for p in e["loc"]) or "<top level>"
+        if e["type"] == "extra_forbidden":
+            allowed = _allowed_keys(model, e["loc"])
+            hint = f"; allowed keys: {allowed}" if allowed else ""
+            lines.append(f"  - unknown key '{key}'{hint}")
+        else:
+            msg = e["msg"].removeprefix("Value error, ")
+            lines.append(f"  - {key}: {msg} (got {e.get('input')!r})")
+    return "\n".join(lines)
+
+
+def scene_from_dict(data: dict, source: str = "<dict>") -> SceneConfig:
+    if not isinstance(data, dict):
+        raise ConfigError(f"{source}: a scene file must hold a mapping at the top level, got {type(data).__name__}")
+    try:
+        return SceneConfig.model_validate(data)
+    except ValidationError as err:
+        raise ConfigError(format_validation_error(err, SceneConfig, source)) from None
+
+
+def load_scene(path: str | Path | None = None) -> SceneConfig:
+    """Load and validate a scene YAML (default: ``scenes/default.yaml``)."""
+    p = Path(path) if path is not None else DEFAULT_SCENE
+    if not p.is_file():
+        raise ConfigError(f"scene file not found: {p}")
+    try:
+        data = yaml.safe_load(p.read_text()) or {}
+    except yaml.YAMLError as err:
+        raise ConfigError(f"{p}: not valid YAML: {err}") from None
+    return scene_from_dict(data, str(p))
+
+
+def scene_to_dict(cfg: SceneConfig) -> dict:
+    """JSON-ready form (tuples as lists), for the manifest."""
+    return cfg.model_dump(mode="json")

@@ -1,0 +1,207 @@
+"""A generation run: which frames to make, on which executor, and the run's bookkeeping.
+
+Frames of a run are (split, index) pairs; a frame's bytes depend only on (scene, seed,
+split, index), so the output does not depend on the worker count or the order. Finished
+frames (their ``_meta.txt`` exists) are skipped, so rerunning an interrupted command
+completes the dataset. ``manifest.json`` holds the scene, the seed, versions and the
+counts, and nothing that depends on the machine or the run (no timings), so it is
+byte-identical between runs too.
+"""
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import os
+import platform
+import sys
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from datagen.config import SceneConfig, scene_to_dict
+from datagen.write import atomic_write_text, frame_done
+
+MANIFEST_VERSION = 1
+
+
+@dataclass
+class RunPlan:
+    n_train: int
+    n_val: int
+
+    def frames(self) -> list[tuple[str, int]]:
+        return [("train", i) for i in range(self.n_train)] + [("val", i) for i in range(self.n_val)]
+
+
+def plan_frames(cfg: SceneConfig, frames: int, val_frames: int | None = None) -> RunPlan:
+    """Split ``frames`` into train and val by the scene's ``output.val_fraction`` (or an
+    explicit ``val_frames``)."""
+    if frames < 0:
+        raise ValueError(f"--frames must be >= 0, got {frames}")
+    n_val = int(round(frames * cfg.output.val_fraction)) if val_frames is None else int(val_frames)
+    if not 0 <= n_val <= frames:
+        raise ValueError(f"--val-frames must lie in 0..{frames}, got {n_val}")
+    return RunPlan(frames - n_val, n_val)
+
+
+@dataclass
+class RunSummary:
+    written: int = 0
+    already_done: int = 0
+    skipped: Counter = field(default_factory=Counter)
+    skip_examples: dict = field(default_factory=dict)
+    timings_ms: dict = field(default_factory=dict)
+    frames_timed: int = 0
+    wall_s: float = 0.0
+
+    def add(self, result) -> None:
+        if result.status == "written":
+            self.written += 1
+            self.frames_timed += 1
+            for k, v in result.timings_ms.items():
+                self.timings_ms[k] = self.timings_ms.get(k, 0.0) + v
+        else:
+            self.skipped[result.reason] += 1
+            self.skip_examples.setdefault(result.reason, result.detail)
+
+    def text(self) -> str:
+        rate = self.written / self.wall_s if self.wall_s > 0 else 0.0
+        lines = [f"frames written: {self.written} ({rate:.2f} frames/s), already present: {self.already_done}, "
+                 f"skipped: {sum(self.skipped.values())}"]
+        for reason, n in sorted(self.skipped.items()):
+            lines.append(f"  skipped {n} x {reason}: e.g. {self.skip_examples.get(reason, '')}")
+        if self.frames_timed:
+            per = {k: v / self.frames_timed for k, v in self.timings_ms.items()}
+            lines.append("  mean ms per frame: " + ", ".join(f"{k} {v:.1f}" for k, v in per.items()))
+        return "\n".join(lines)
+
+
+def versions() -> dict:
+    import cv2
+    import numpy
+    import pyrender
+    import trimesh
+
+    from importlib.metadata import PackageNotFoundError, version
+    try:
+        own = version("nocsforge")
+    except PackageNotFoundError:
+        own = "unknown"
+    return {"nocsforge": own, "python": platform.python_version(), "numpy": numpy.__version__,
+            "trimesh": trimesh.__version__, "pyrender": pyrender.__version__, "opencv": cv2.__version__}
+
+
+def write_manifest(out: Path, cfg: SceneConfig, seed: int, plan: RunPlan, status: str, summary: RunSummary | None,
+                   K) -> None:
+    counts = {}
+    for split, n in (("train", plan.n_train), ("val", plan.n_val)):
+        done = sum(frame_done(out, split, i) for i in range(n))
+        counts[split] = {"frames_requested": n, "frames": done}
+    manifest = {
+        "format": "nocsforge", "version": MANIFEST_VERSION, "status": status,
+        "layout": "nocsforge",
+        "seed": int(seed),
+        "width": cfg.camera.width, "height": cfg.camera.height,
+        "intrinsics": {"fx": float(K[0, 0]), "fy": float(K[1, 1]), "cx": float(K[0, 2]), "cy": float(K[1, 2])},
+        "splits": counts,
+        "skipped": dict(sorted(summary.skipped.items())) if summary else {},
+        "scene": scene_to_dict(cfg),
+        "versions": versions(),
+    }
+    atomic_write_text(out / "manifest.json", json.dumps(manifest, indent=2, sort_keys=True) + "\n")
+
+
+# -- executors ---------------------------------------------------------------------------
+_WORKER = None
+
+
+def _init_worker(cfg_json: str, seed: int, out: str, cache_dir, lp_threads: int) -> None:
+    os.environ["LP_NUM_THREADS"] = str(lp_threads)  # llvmpipe threads per process
+    global _WORKER
+    from datagen.config import SceneConfig
+    from datagen.worker import FrameWorker
+
+    _WORKER = FrameWorker(SceneConfig.model_validate_json(cfg_json), seed, Path(out), cache_dir=cache_dir)
+
+
+def _run_task(task: tuple[str, int]):
+    return _WORKER.run(*task)
+
+
+def run_local(cfg: SceneConfig, seed: int, out: Path, tasks: list[tuple[str, int]], workers: int, cache_dir=None):
+    """Yield FrameResults for ``tasks`` on ``workers`` local processes (spawned, never
+    forked: a forked GL context hangs), or in this process when ``workers`` is 1."""
+    if workers <= 1:
+        from datagen.worker import FrameWorker
+
+        w = FrameWorker(cfg, seed, out, cache_dir=cache_dir)
+        try:
+            for task in tasks:
+                yield w.run(*task)
+        finally:
+            w.close()
+        return
+    lp = max(1, (os.cpu_count() or 2) // workers)
+    ctx = mp.get_context("spawn")
+    with ctx.Pool(workers, initializer=_init_worker,
+                  initargs=(cfg.model_dump_json(), seed, str(out), cache_dir, lp)) as pool:
+        yield from pool.imap_unordered(_run_task, tasks, chunksize=1)
+
+
+def generate(cfg: SceneConfig, out: Path, frames: int = 100, seed: int = 0, workers: int = 1,
+             val_frames: int | None = None, progress: bool = True, preview: bool = True,
+             cache_dir=None, log=print) -> RunSummary:
+    """Make (or complete) the dataset ``out``. Returns the run's summary."""
+    from datagen.assets.library import scene_intrinsics
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    plan = plan_frames(cfg, frames, val_frames)
+    K = scene_intrinsics(cfg)
+    _check_assets(cfg, cache_dir)
+    all_frames = plan.frames()
+    tasks = [f for f in all_frames if not frame_done(out, *f)]
+    summary = RunSummary(already_done=len(all_frames) - len(tasks))
+    write_manifest(out, cfg, seed, plan, "running", None, K)
+    t0 = time.perf_counter()
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(tasks), unit="frame", desc="generate", file=sys.stderr, dynamic_ncols=True)
+    try:
+        for result in run_local(cfg, seed, out, tasks, workers, cache_dir):
+            summary.add(result)
+            if bar is not None:
+                bar.update(1)
+                if summary.skipped:
+                    bar.set_postfix(skipped=sum(summary.skipped.values()))
+    finally:
+        if bar is not None:
+            bar.close()
+    summary.wall_s = time.perf_counter() - t0
+    # Skips are deterministic, so the counts of the full plan are recomputed from files:
+    write_manifest(out, cfg, seed, plan, "complete", summary, K)
+    if preview:
+        from datagen.preview import write_preview
+
+        write_preview(out, out / "preview.png")
+    log(summary.text())
+    return summary
+
+
+def _check_assets(cfg: SceneConfig, cache_dir) -> None:
+    """Fail before any frame is rendered when a requested category has no usable model."""
+    from datagen.assets.library import AssetLibrary
+    from datagen.categories import CATEGORY_NAMES
+
+    lib = AssetLibrary(cfg, cache_dir=cache_dir)
+    wanted = [c for c in CATEGORY_NAMES if cfg.objects.categories.get(c, 0) > 0]
+    for split in ("train", "val"):
+        missing = [c for c in wanted if not lib.model_ids(c, split)]
+        if missing:
+            raise ValueError(f"no usable {split} models for categories {missing}: check objects.folders "
+                             f"or set their weight in objects.categories to 0")
+        if not lib.background_ids(split):
+            raise ValueError(f"no {split} backgrounds: check backgrounds.folders")

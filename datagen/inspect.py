@@ -1,0 +1,189 @@
+"""``nocsforge inspect DIR``: validate every frame of a dataset and print statistics.
+
+Checks per frame (each failure is reported with the frame and the numbers):
+- all files of the frame exist and decode (colour, coord, depth, mask, meta, label);
+- mask ids = meta instance ids; background 255; fewer than 20 distinct mask values;
+- label boxes = mask boxes; label instance ids are meta ids with a category class id;
+- NOCS: every labelled object pixel with depth, back-projected with the intrinsics and mapped
+  through the inverse label pose, gives the stored NOCS value within 8-bit quantisation;
+- model files exist; their extents match ``bbox.txt`` and the label's NOCS size.
+"""
+from __future__ import annotations
+
+import json
+import pickle
+from collections import Counter, defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+import trimesh
+
+from datagen.categories import BY_ID
+from datagen.compose import mask_bbox
+from datagen.write import decode_coord, frame_prefix
+
+# A NOCS value is stored with 8 bits: rounding error <= 0.5/255; allow float slack on top.
+NOCS_TOLERANCE = 0.5 / 255 + 1e-4
+
+
+@dataclass
+class InspectReport:
+    frames: int = 0
+    missing: int = 0
+    failures: list[str] = field(default_factory=list)
+    instances: Counter = field(default_factory=Counter)
+    distractors: int = 0
+    handle_visible: Counter = field(default_factory=Counter)
+    visible_pixels: dict = field(default_factory=lambda: defaultdict(list))
+    distance_m: dict = field(default_factory=lambda: defaultdict(list))
+    diagonal_m: dict = field(default_factory=lambda: defaultdict(list))
+    max_nocs_error: float = 0.0
+    models_checked: int = 0
+
+    @property
+    def ok(self) -> bool:
+        return not self.failures
+
+    def text(self, max_failures: int = 20) -> str:
+        lines = [f"frames: {self.frames} (missing in the plan: {self.missing}), category instances: "
+                 f"{sum(self.instances.values())}, distractors: {self.distractors}, models checked: {self.models_checked}",
+                 f"largest NOCS back-projection error: {self.max_nocs_error:.5f} (tolerance {NOCS_TOLERANCE:.5f})"]
+        lines.append(f"{'category':<8} {'inst':>6} {'px med':>7} {'dist m':>12} {'diag m':>12}")
+        for cls_id in sorted(self.instances):
+            name = BY_ID[cls_id].name
+            px, dist, diag = self.visible_pixels[cls_id], self.distance_m[cls_id], self.diagonal_m[cls_id]
+            lines.append(f"{name:<8} {self.instances[cls_id]:>6} {np.median(px):>7.0f} "
+                         f"{np.min(dist):>5.2f}-{np.max(dist):<5.2f} {np.min(diag):>5.3f}-{np.max(diag):<5.3f}")
+        if self.instances.get(6):
+            lines.append(f"mug handle visible: {self.handle_visible[1]} of {self.instances[6]}")
+        if self.failures:
+            lines.append(f"FAILED: {len(self.failures)} problems")
+            lines += [f"  - {f}" for f in self.failures[:max_failures]]
+            if len(self.failures) > max_failures:
+                lines.append(f"  ... and {len(self.failures) - max_failures} more")
+        else:
+            lines.append("all checks passed")
+        return "\n".join(lines)
+
+
+def check_frame(prefix: Path, K: np.ndarray, report: InspectReport) -> None:
+    name = str(prefix)
+    fail = report.failures.append
+    color = cv2.imread(f"{prefix}_color.png", cv2.IMREAD_COLOR)
+    coord = cv2.imread(f"{prefix}_coord.png", cv2.IMREAD_COLOR)
+    depth = cv2.imread(f"{prefix}_depth.png", cv2.IMREAD_UNCHANGED)
+    mask = cv2.imread(f"{prefix}_mask.png", cv2.IMREAD_UNCHANGED)
+    for what, img in (("color", color), ("coord", coord), ("depth", depth), ("mask", mask)):
+        if img is None:
+            fail(f"{name}_{what}.png: missing or unreadable")
+            return
+    if depth.dtype != np.uint16 or depth.ndim != 2:
+        fail(f"{name}_depth.png: expected uint16 single channel, got {depth.dtype} {depth.shape}")
+        return
+    if mask.ndim != 2:
+        mask = mask[:, :, 2]  # what the NOCS loaders read
+    try:
+        with open(f"{prefix}_label.pkl", "rb") as f:
+            labels = pickle.load(f)
+        meta = [line.split() for line in Path(f"{prefix}_meta.txt").read_text().splitlines() if line.strip()]
+    except (OSError, pickle.UnpicklingError, EOFError) as err:
+        fail(f"{name}: label or meta unreadable: {err}")
+        return
+    meta_ids = {int(m[0]): m for m in meta}
+    mask_ids = set(np.unique(mask).tolist()) - {255}
+    if mask_ids != set(meta_ids):
+        fail(f"{name}: mask ids {sorted(mask_ids)} != meta ids {sorted(meta_ids)}")
+    if len(mask_ids) + 1 >= 20:
+        fail(f"{name}: {len(mask_ids) + 1} distinct mask values (loaders need < 20)")
+    report.distractors += sum(1 for m in meta if int(m[1]) == 0)
+    nocs = decode_coord(coord[:, :, ::-1])
+    for k, inst_id in enumerate(np.asarray(labels["instance_ids"]).tolist()):
+        cls_id = int(labels["class_ids"][k])
+        if inst_id not in meta_ids or int(meta_ids[inst_id][1]) != cls_id or cls_id == 0:
+            fail(f"{name}: label instance {inst_id} (class {cls_id}) does not match meta")
+            continue
+        m = mask == inst_id
+        box = np.asarray(labels["bboxes"][k])
+        if not m.any() or not np.array_equal(mask_bbox(m), box):
+            fail(f"{name}: instance {inst_id} label box {box.tolist()} != mask box "
+                 f"{mask_bbox(m).tolist() if m.any() else None}")
+        R = np.asarray(labels["rotations"][k], dtype=np.float64)
+        t = np.asarray(labels["translations"][k], dtype=np.float64)
+        s = float(labels["scales"][k])
+        if abs(np.linalg.det(R) - 1) > 1e-6 or np.abs(R.T @ R - np.eye(3)).max() > 1e-6:
+            fail(f"{name}: instance {inst_id} rotation is not a rotation")
+            continue
+        rows, cols = np.nonzero(m & (depth > 0))
+        if len(rows):
+            z = depth[rows, cols].astype(np.float64) / 1000.0
+            X = np.stack([(cols - K[0, 2]) * z / K[0, 0], (rows - K[1, 2]) * z / K[1, 1], z], axis=1)
+            err = np.abs((X - t) @ R / s - nocs[rows, cols]).max()
+            report.max_nocs_error = max(report.max_nocs_error, float(err))
+            if err > NOCS_TOLERANCE:
+                fail(f"{name}: instance {inst_id} NOCS back-projection error {err:.4f} > {NOCS_TOLERANCE:.4f}")
+        report.instances[cls_id] += 1
+        report.visible_pixels[cls_id].append(int(m.sum()))
+        report.distance_m[cls_id].append(float(np.linalg.norm(t)))
+        report.diagonal_m[cls_id].append(s)
+        if cls_id == 6:
+            report.handle_visible[int(labels["handle_visibility"][k])] += 1
+
+
+def check_models(root: Path, used: dict[tuple[str, str, str], np.ndarray], report: InspectReport) -> None:
+    """Every used model exists; its extents match bbox.txt and the labels' NOCS size."""
+    for (split, synset, model_id), sizes in sorted(used.items()):
+        d = root / "obj_models" / split / synset / model_id
+        obj, bbox = d / "model.obj", d / "bbox.txt"
+        if not obj.is_file() or not bbox.is_file():
+            report.failures.append(f"{d}: model.obj or bbox.txt missing")
+            continue
+        mesh = trimesh.load(obj, force="mesh", process=False)
+        b = np.loadtxt(bbox)
+        ext_file = b[0] - b[1]
+        report.models_checked += 1
+        if np.abs(mesh.extents - ext_file).max() > 2e-5:
+            report.failures.append(f"{bbox}: extents {ext_file.round(5).tolist()} != model.obj extents "
+                                   f"{np.round(mesh.extents, 5).tolist()}")
+        for size in sizes:
+            if np.abs(np.asarray(size) - ext_file).max() > 2e-5:
+                report.failures.append(f"{d}: label size {np.round(size, 5).tolist()} != bbox.txt extents "
+                                       f"{ext_file.round(5).tolist()}")
+                break
+
+
+def inspect_dataset(root: Path) -> InspectReport:
+    root = Path(root)
+    report = InspectReport()
+    mpath = root / "manifest.json"
+    if not mpath.is_file():
+        report.failures.append(f"{mpath}: missing (not a nocsforge dataset?)")
+        return report
+    manifest = json.loads(mpath.read_text())
+    k = manifest["intrinsics"]
+    K = np.array([[k["fx"], 0, k["cx"]], [0, k["fy"], k["cy"]], [0, 0, 1.0]])
+    used: dict[tuple[str, str, str], list] = defaultdict(list)
+    for split, info in manifest["splits"].items():
+        for i in range(info["frames_requested"]):
+            prefix = frame_prefix(root, split, i)
+            if not Path(f"{prefix}_meta.txt").is_file():
+                report.missing += 1
+                continue
+            report.frames += 1
+            n_fail = len(report.failures)
+            check_frame(prefix, K, report)
+            if len(report.failures) == n_fail:
+                with open(f"{prefix}_label.pkl", "rb") as f:
+                    labels = pickle.load(f)
+                meta = {int(m.split()[0]): m.split() for m in Path(f"{prefix}_meta.txt").read_text().splitlines() if m}
+                for k_, inst_id in enumerate(np.asarray(labels["instance_ids"]).tolist()):
+                    used[(split, meta[inst_id][2], meta[inst_id][3])].append(labels["size"][k_])
+                for m in meta.values():
+                    used.setdefault((split, m[2], m[3]), [])
+    check_models(root, used, report)
+    skipped = manifest.get("skipped", {})
+    if report.missing and sum(skipped.values()) < report.missing:
+        report.failures.append(f"{report.missing} frames of the plan are missing but the manifest counts only "
+                               f"{sum(skipped.values())} skips (an unfinished run? rerun the same command)")
+    return report

@@ -1,0 +1,146 @@
+"""Rendering: a FrameSpec's objects with pyrender, headless (EGL on Mesa llvmpipe).
+
+This is the only module that touches OpenGL. Two passes per frame
+(see ../shared/reference/rendering.md for why):
+
+- a lit colour pass with 4x MSAA and an alpha channel: anti-aliased object colour and
+  coverage, used only for the RGB composite;
+- a SEG pass (no MSAA): exact per-pixel instance ids and a handle flag, and the depth of
+  the very same pixels. Label maps and depth come from this pass only, so mask, depth and
+  NOCS agree pixel for pixel.
+
+Frames: the scene's world frame is the OpenCV camera frame (metres); pyrender's camera
+looks down -z, so its node pose is ``diag(1, -1, -1, 1)``.
+"""
+from __future__ import annotations
+
+import os
+import time
+from collections import OrderedDict
+from dataclasses import dataclass, field
+
+os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
+
+import numpy as np  # noqa: E402
+import trimesh  # noqa: E402
+
+if not hasattr(np, "infty"):  # pyrender 0.1.45 still uses np.infty, removed in NumPy 2
+    np.infty = np.inf  # type: ignore[attr-defined]
+
+import pyrender  # noqa: E402
+
+from datagen.assets.base import ObjectModel  # noqa: E402
+from datagen.geometry import CV_TO_GL, make_RT  # noqa: E402
+from datagen.sample import FrameSpec  # noqa: E402
+
+# SEG colours: R = instance id (1..254), G = 255 on a mug's handle faces, else 0.
+_HANDLE_G = 255
+
+
+@dataclass
+class RenderOut:
+    """Per-frame arrays of the objects alone (no background).
+
+    rgba: (H, W, 4) uint8 lit colour, alpha = MSAA coverage (anti-aliased edges).
+    depth: (H, W) float32 metres along the optical axis, 0 where no object (SEG pass).
+    inst: (H, W) uint8 instance id of the nearest object, 0 where none (SEG pass).
+    handle: (H, W) bool, pixels of mug handles (SEG pass).
+    """
+
+    rgba: np.ndarray
+    depth: np.ndarray
+    inst: np.ndarray
+    handle: np.ndarray
+    timings_ms: dict = field(default_factory=dict)
+
+
+def _split_handle(model: ObjectModel) -> list[tuple[trimesh.Trimesh, bool]]:
+    """The model as (mesh, is_handle) parts; mugs render their handle as its own node."""
+    hf = model.handle_faces
+    if hf is None or not np.any(hf):
+        return [(model.mesh, False)]
+    hf = np.asarray(hf, dtype=bool)
+    body = model.mesh.submesh([np.nonzero(~hf)[0]], append=True)
+    handle = model.mesh.submesh([np.nonzero(hf)[0]], append=True)
+    return [(body, False), (handle, True)]
+
+
+def _to_pyrender(mesh: trimesh.Trimesh) -> pyrender.Mesh:
+    double = bool(mesh.metadata.get("double_sided", False))
+    material = None
+    if isinstance(mesh.visual, trimesh.visual.ColorVisuals):
+        material = pyrender.MetallicRoughnessMaterial(
+            alphaMode="OPAQUE", baseColorFactor=[1.0, 1.0, 1.0, 1.0],
+            metallicFactor=0.05, roughnessFactor=0.7, doubleSided=double,
+        )
+    pm = pyrender.Mesh.from_trimesh(mesh, material=material, smooth=True)
+    if double:
+        for p in pm.primitives:
+            p.material.doubleSided = True
+    return pm
+
+
+class Renderer:
+    """One OpenGL context and a cache of uploaded meshes; create one per worker process
+    (never fork a process that holds one: see rendering.md)."""
+
+    def __init__(self, width: int, height: int, mesh_cache_size: int = 256):
+        self.width, self.height = int(width), int(height)
+        self._gl = pyrender.OffscreenRenderer(self.width, self.height)
+        self._meshes: OrderedDict[str, list[tuple[pyrender.Mesh, bool]]] = OrderedDict()
+        self._cache_size = mesh_cache_size
+
+    def close(self) -> None:
+        self._gl.delete()
+
+    def _parts(self, model: ObjectModel) -> list[tuple[pyrender.Mesh, bool]]:
+        key = model.model_id
+        if key in self._meshes:
+            self._meshes.move_to_end(key)
+            return self._meshes[key]
+        parts = [(_to_pyrender(m), is_handle) for m, is_handle in _split_handle(model)]
+        self._meshes[key] = parts
+        if len(self._meshes) > self._cache_size:
+            self._meshes.popitem(last=False)
+        return parts
+
+    def render(self, spec: FrameSpec, models: dict[str, ObjectModel], K: np.ndarray) -> RenderOut:
+        """Render the objects of ``spec`` seen through intrinsics ``K`` (OpenCV)."""
+        t0 = time.perf_counter()
+        scene = pyrender.Scene(bg_color=[0.0, 0.0, 0.0, 0.0], ambient_light=[spec.ambient] * 3)
+        # pyrender puts pixel centres at index + 0.5: shift cx, cy to match OpenCV's K.
+        cam = pyrender.IntrinsicsCamera(fx=K[0, 0], fy=K[1, 1], cx=K[0, 2] + 0.5, cy=K[1, 2] + 0.5,
+                                        znear=0.02, zfar=50.0)
+        scene.add(cam, pose=CV_TO_GL.copy())
+        seg_map = {}
+        for obj in spec.objects:
+            pose = make_RT(obj.R, obj.t, obj.s)
+            for pm, is_handle in self._parts(models[obj.model_id]):
+                node = scene.add(pm, pose=pose)
+                seg_map[node] = np.array([obj.inst_id, _HANDLE_G if is_handle else 0, 0], dtype=np.uint8)
+        for light in spec.lights:
+            if light.kind == "directional":
+                lt = pyrender.DirectionalLight(color=light.color, intensity=light.intensity)
+                z = -np.asarray(light.direction, dtype=np.float64)  # pyrender lights shine along -z
+                helper = np.array([0.0, 1.0, 0.0]) if abs(z[1]) < 0.9 else np.array([1.0, 0.0, 0.0])
+                x = np.cross(helper, z)
+                x /= np.linalg.norm(x)
+                pose = np.eye(4)
+                pose[:3, :3] = np.stack([x, np.cross(z, x), z], axis=1)
+            else:
+                lt = pyrender.PointLight(color=light.color, intensity=light.intensity)
+                pose = np.eye(4)
+                pose[:3, 3] = light.position
+            scene.add(lt, pose=pose)
+        t1 = time.perf_counter()
+        rgba, _ = self._gl.render(scene, flags=pyrender.RenderFlags.RGBA)
+        t2 = time.perf_counter()
+        seg, depth = self._gl.render(scene, flags=pyrender.RenderFlags.SEG, seg_node_map=seg_map)
+        t3 = time.perf_counter()
+        inst = np.ascontiguousarray(seg[:, :, 0])
+        handle = seg[:, :, 1] == _HANDLE_G
+        depth = np.where(inst > 0, depth, 0.0).astype(np.float32)
+        return RenderOut(
+            rgba=np.ascontiguousarray(rgba), depth=depth, inst=inst, handle=handle,
+            timings_ms={"scene_setup": 1e3 * (t1 - t0), "render_color": 1e3 * (t2 - t1), "render_seg": 1e3 * (t3 - t2)},
+        )

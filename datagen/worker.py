@@ -1,0 +1,93 @@
+"""Making one frame end to end: sample -> render -> compose -> write.
+
+A :class:`FrameWorker` holds what a process needs (the asset library and one renderer) and
+turns a frame index into files. It knows nothing about parallelism: executors in
+:mod:`datagen.generate` map frame indices to workers.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from datagen.assets.library import AssetLibrary
+from datagen.compose import Frame, compose
+from datagen.config import SceneConfig
+from datagen.sample import FrameSkipped, FrameSpec, sample_frame
+from datagen.write import write_frame, write_model
+
+
+@dataclass
+class FrameResult:
+    split: str
+    index: int
+    status: str  # "written" | "skipped"
+    reason: str = ""
+    detail: str = ""
+    timings_ms: dict = field(default_factory=dict)
+    n_instances: int = 0
+
+
+class FrameWorker:
+    def __init__(self, cfg: SceneConfig, seed: int, out_dir: Path | None, cache_dir=None):
+        from datagen.render import Renderer  # GL context only in the process that renders
+
+        self.cfg, self.seed = cfg, int(seed)
+        self.out_dir = Path(out_dir) if out_dir is not None else None
+        self.assets = AssetLibrary(cfg, cache_dir=cache_dir)
+        self.renderer = Renderer(cfg.camera.width, cfg.camera.height)
+
+    def close(self) -> None:
+        self.renderer.close()
+
+    def make(self, split: str, index: int) -> tuple[Frame | None, FrameResult]:
+        """Sample, render and compose a frame (no writing). Retries with the next attempt
+        number when a sample cannot be made or shows no category object."""
+        timings: dict[str, float] = {}
+        last: FrameSkipped | None = None
+        for attempt in range(self.cfg.render.max_attempts):
+            t0 = time.perf_counter()
+            try:
+                spec: FrameSpec = sample_frame(self.cfg, self.seed, split, index, self.assets, attempt=attempt)
+            except FrameSkipped as err:
+                last = err
+                if err.reason in ("no_backgrounds", "no_models"):
+                    break
+                continue
+            models = {o.model_id: self.assets.model(o.model_id) for o in spec.objects}
+            background = self.assets.background(spec.background_id)
+            t1 = time.perf_counter()
+            out = self.renderer.render(spec, models, background.K)
+            t2 = time.perf_counter()
+            frame = compose(background, out, spec, self.cfg)
+            t3 = time.perf_counter()
+            _add(timings, {"sampling": 1e3 * (t1 - t0), **out.timings_ms, "composition": 1e3 * (t3 - t2)})
+            if any(i.cls_id > 0 for i in frame.instances):
+                frame.timings_ms = timings
+                return frame, FrameResult(split, index, "written", timings_ms=timings, n_instances=len(frame.instances))
+            last = FrameSkipped("nothing_visible", f"{split}/{index} attempt {attempt}: no category object visible")
+        assert last is not None
+        return None, FrameResult(split, index, "skipped", last.reason, last.detail, timings)
+
+    def run(self, split: str, index: int) -> FrameResult:
+        """Make and write one frame (and the models it uses)."""
+        try:
+            frame, result = self.make(split, index)
+        except FrameSkipped as err:  # e.g. a background of the wrong size
+            return FrameResult(split, index, "skipped", err.reason, err.detail)
+        if frame is None:
+            return result
+        t0 = time.perf_counter()
+        for o in frame.spec.objects:
+            if any(i.inst_id == o.inst_id for i in frame.instances):
+                write_model(self.out_dir, split, self.assets.model(o.model_id))
+        t1 = time.perf_counter()
+        w = write_frame(self.out_dir, frame, self.cfg.output.png_compression)
+        w["write"] += 1e3 * (t1 - t0)
+        _add(result.timings_ms, w)
+        return result
+
+
+def _add(acc: dict, new: dict) -> None:
+    for k, v in new.items():
+        acc[k] = acc.get(k, 0.0) + v
