@@ -16,7 +16,14 @@ def add_generate_arguments(p: argparse.ArgumentParser) -> None:
                    help="of which validation frames (default: the scene's output.val_fraction)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--workers", type=int, default=1, help="local worker processes (default 1)")
-    p.add_argument("--cache", default=None, help="asset cache folder (default: none)")
+    p.add_argument("--layout", choices=["nocsforge", "camera25"], default="nocsforge",
+                   help="nocsforge: composed depth in _depth.png; camera25: as the original release "
+                        "(object-only _depth.png, composed depth in camera_full_depths/)")
+    p.add_argument("--float-maps", action="store_true", help="also write float32 EXR depth (m) and NOCS maps")
+    p.add_argument("--shard", default=None, metavar="I/N", help="make only shard I of N (array jobs)")
+    p.add_argument("--executor", choices=["local", "ray"], default="local")
+    p.add_argument("--address", default=None, help="Ray cluster address (with --executor ray)")
+    p.add_argument("--cache", default=None, help="asset cache folder (default: OUT/.cache)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--no-preview", action="store_true", help="do not write preview.png")
 
@@ -32,7 +39,8 @@ def run_generate(args: argparse.Namespace) -> int:
     try:
         generate(cfg, Path(args.out), frames=args.frames, seed=args.seed, workers=args.workers,
                  val_frames=args.val_frames, progress=not args.no_progress, preview=not args.no_preview,
-                 cache_dir=args.cache)
+                 cache_dir=args.cache or str(Path(args.out) / ".cache"), layout=args.layout,
+                 float_maps=args.float_maps, shard=args.shard, executor=args.executor, address=args.address)
     except ValueError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

@@ -19,9 +19,9 @@ import numpy as np
 
 from datagen.assets.base import Background
 from datagen.categories import MUG_ID
-from datagen.config import SceneConfig
+from datagen.config import HarmonizeConfig, SceneConfig
 from datagen.render import RenderOut
-from datagen.sample import FrameSpec
+from datagen.sample import FrameSpec, frame_rng
 
 
 @dataclass
@@ -79,6 +79,39 @@ def mask_bbox(m: np.ndarray) -> np.ndarray:
     return np.array([rows[0], cols[0], rows[-1] + 1, cols[-1] + 1], dtype=np.int64)
 
 
+def image_noise_sigma(rgb: np.ndarray) -> float:
+    """Std of the per-channel image noise (grey levels, mean over channels) by Immerkaer's
+    fast estimator (CVIU 1996): the mean absolute response to a Laplacian-difference kernel
+    that cancels smooth image structure. Hand-written: OpenCV and SciPy have none."""
+    kernel = np.array([[1, -2, 1], [-2, 4, -2], [1, -2, 1]], np.float32)
+    resp = np.abs(cv2.filter2D(rgb.astype(np.float32), -1, kernel)[1:-1, 1:-1])
+    return float(np.sqrt(np.pi / 2.0) * resp.mean() / 6.0)
+
+
+def harmonize(obj_rgb: np.ndarray, alpha: np.ndarray, inst: np.ndarray, background: Background,
+              rng: np.random.Generator, hc: HarmonizeConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Colour jitter per instance, blur and background-matched noise of the object layer.
+
+    obj_rgb: (H, W, 3) float32 premultiplied colour; alpha: (H, W, 1) coverage; returns the
+    new colour and alpha, and the additive noise (H, W, 3) to apply after compositing.
+    """
+    if hc.color_jitter > 0:
+        gains = np.ones((256, 3), np.float32)
+        ids = np.unique(inst)
+        gains[ids] = 1.0 + rng.uniform(-hc.color_jitter, hc.color_jitter, (len(ids), 3))
+        obj_rgb = obj_rgb * gains[inst]
+    sigma = float(rng.uniform(*hc.blur_sigma_px))
+    if sigma > 0.05:
+        obj_rgb = cv2.GaussianBlur(obj_rgb, (0, 0), sigma)
+        alpha = cv2.GaussianBlur(alpha[:, :, 0], (0, 0), sigma)[:, :, None]
+    noise = np.zeros_like(obj_rgb)
+    if hc.match_noise:
+        s = image_noise_sigma(background.rgb)
+        if s > 0:
+            noise = rng.normal(0.0, s, obj_rgb.shape).astype(np.float32) * alpha
+    return obj_rgb, alpha, noise
+
+
 def compose(background: Background, render: RenderOut, spec: FrameSpec, cfg: SceneConfig) -> Frame:
     """Compose ``render`` over ``background`` and derive every label of the frame."""
     rc = cfg.render
@@ -96,7 +129,11 @@ def compose(background: Background, render: RenderOut, spec: FrameSpec, cfg: Sce
         drop = (hidden | (hidden_near & ~visible))[:, :, None]
         alpha = np.where(drop, 0.0, alpha)
         obj_rgb = np.where(drop, 0.0, obj_rgb)
-    rgb = obj_rgb + (1.0 - alpha) * background.rgb.astype(np.float32)
+    noise = 0.0
+    if cfg.harmonize.enabled:
+        rng = frame_rng(spec.seed, spec.split, spec.index, spec.attempt, stream="harmonize")
+        obj_rgb, alpha, noise = harmonize(obj_rgb, alpha, render.inst, background, rng, cfg.harmonize)
+    rgb = obj_rgb + (1.0 - alpha) * background.rgb.astype(np.float32) + noise
     rgb = np.clip(np.round(rgb), 0, 255).astype(np.uint8)
 
     object_depth_mm = to_mm(render.depth)

@@ -162,6 +162,25 @@ class RenderConfig(_Strict):
     max_attempts: int = Field(5, ge=1)
 
 
+class HarmonizeConfig(_Strict):
+    """Make rendered objects look taken by the background's camera: a per-object colour
+    gain jitter (relative), a blur drawn from ``blur_sigma_px`` (pixels), and image noise
+    of the strength measured in the background (``match_noise``)."""
+
+    enabled: bool = True
+    color_jitter: float = Field(0.06, ge=0.0, le=0.5)
+    blur_sigma_px: tuple[float, float] = (0.0, 0.8)
+    match_noise: bool = True
+
+    @field_validator("blur_sigma_px")
+    @classmethod
+    def _check_blur(cls, v):
+        lo, hi = _range(v, "blur_sigma_px")
+        if lo < 0 or hi > 5:
+            raise ValueError("blur_sigma_px must lie in 0..5 pixels")
+        return v
+
+
 class OutputConfig(_Strict):
     val_fraction: float = Field(0.2, ge=0.0, le=1.0)
     png_compression: int = Field(3, ge=0, le=9)
@@ -179,6 +198,7 @@ class SceneConfig(_Strict):
     lights: LightsConfig = LightsConfig()
     placement: PlacementConfig = PlacementConfig()
     render: RenderConfig = RenderConfig()
+    harmonize: HarmonizeConfig = HarmonizeConfig()
     output: OutputConfig = OutputConfig()
     shape_augment: list[dict[str, Any]] = Field(default_factory=list)
 

@@ -92,15 +92,22 @@ def versions() -> dict:
             "trimesh": trimesh.__version__, "pyrender": pyrender.__version__, "opencv": cv2.__version__}
 
 
-def write_manifest(out: Path, cfg: SceneConfig, seed: int, plan: RunPlan, status: str, summary: RunSummary | None,
-                   K) -> None:
+def write_manifest(out: Path, cfg: SceneConfig, seed: int, plan: RunPlan, summary: RunSummary | None,
+                   K, layout: str, float_maps: bool) -> str:
+    """Write ``manifest.json``; returns its status: ``complete`` when every planned frame is
+    written or was skipped by this run, ``partial`` otherwise (an interrupted run, or one
+    shard of several: rerun without ``--shard`` to finish)."""
     counts = {}
+    n_done = 0
     for split, n in (("train", plan.n_train), ("val", plan.n_val)):
         done = sum(frame_done(out, split, i) for i in range(n))
+        n_done += done
         counts[split] = {"frames_requested": n, "frames": done}
+    n_skipped = sum(summary.skipped.values()) if summary else 0
+    status = "complete" if summary is not None and n_done + n_skipped == plan.n_train + plan.n_val else "partial"
     manifest = {
         "format": "nocsforge", "version": MANIFEST_VERSION, "status": status,
-        "layout": "nocsforge",
+        "layout": layout, "float_maps": bool(float_maps),
         "seed": int(seed),
         "width": cfg.camera.width, "height": cfg.camera.height,
         "intrinsics": {"fx": float(K[0, 0]), "fy": float(K[1, 1]), "cx": float(K[0, 2]), "cy": float(K[1, 2])},
@@ -110,32 +117,35 @@ def write_manifest(out: Path, cfg: SceneConfig, seed: int, plan: RunPlan, status
         "versions": versions(),
     }
     atomic_write_text(out / "manifest.json", json.dumps(manifest, indent=2, sort_keys=True) + "\n")
+    return status
 
 
 # -- executors ---------------------------------------------------------------------------
 _WORKER = None
 
 
-def _init_worker(cfg_json: str, seed: int, out: str, cache_dir, lp_threads: int) -> None:
+def _init_worker(cfg_json: str, seed: int, out: str, cache_dir, lp_threads: int, layout: str, float_maps: bool) -> None:
     os.environ["LP_NUM_THREADS"] = str(lp_threads)  # llvmpipe threads per process
     global _WORKER
     from datagen.config import SceneConfig
     from datagen.worker import FrameWorker
 
-    _WORKER = FrameWorker(SceneConfig.model_validate_json(cfg_json), seed, Path(out), cache_dir=cache_dir)
+    _WORKER = FrameWorker(SceneConfig.model_validate_json(cfg_json), seed, Path(out), cache_dir=cache_dir,
+                          layout=layout, float_maps=float_maps)
 
 
 def _run_task(task: tuple[str, int]):
     return _WORKER.run(*task)
 
 
-def run_local(cfg: SceneConfig, seed: int, out: Path, tasks: list[tuple[str, int]], workers: int, cache_dir=None):
+def run_local(cfg: SceneConfig, seed: int, out: Path, tasks: list[tuple[str, int]], workers: int, cache_dir=None,
+              layout: str = "nocsforge", float_maps: bool = False):
     """Yield FrameResults for ``tasks`` on ``workers`` local processes (spawned, never
     forked: a forked GL context hangs), or in this process when ``workers`` is 1."""
     if workers <= 1:
         from datagen.worker import FrameWorker
 
-        w = FrameWorker(cfg, seed, out, cache_dir=cache_dir)
+        w = FrameWorker(cfg, seed, out, cache_dir=cache_dir, layout=layout, float_maps=float_maps)
         try:
             for task in tasks:
                 yield w.run(*task)
@@ -145,14 +155,34 @@ def run_local(cfg: SceneConfig, seed: int, out: Path, tasks: list[tuple[str, int
     lp = max(1, (os.cpu_count() or 2) // workers)
     ctx = mp.get_context("spawn")
     with ctx.Pool(workers, initializer=_init_worker,
-                  initargs=(cfg.model_dump_json(), seed, str(out), cache_dir, lp)) as pool:
+                  initargs=(cfg.model_dump_json(), seed, str(out), cache_dir, lp, layout, float_maps)) as pool:
         yield from pool.imap_unordered(_run_task, tasks, chunksize=1)
+
+
+def parse_shard(text: str | None) -> tuple[int, int]:
+    """``"i/n"`` -> (i, n) with 0 <= i < n; None -> (0, 1)."""
+    if text is None:
+        return 0, 1
+    try:
+        i, n = (int(x) for x in text.split("/"))
+    except ValueError:
+        raise ValueError(f"--shard must look like i/n (e.g. 3/100), got {text!r}") from None
+    if not (n >= 1 and 0 <= i < n):
+        raise ValueError(f"--shard i/n needs 0 <= i < n, got {text!r}")
+    return i, n
 
 
 def generate(cfg: SceneConfig, out: Path, frames: int = 100, seed: int = 0, workers: int = 1,
              val_frames: int | None = None, progress: bool = True, preview: bool = True,
-             cache_dir=None, log=print) -> RunSummary:
-    """Make (or complete) the dataset ``out``. Returns the run's summary."""
+             cache_dir=None, log=print, layout: str = "nocsforge", float_maps: bool = False,
+             shard: str | None = None, executor: str = "local", address: str | None = None) -> RunSummary:
+    """Make (or complete) the dataset ``out``. Returns the run's summary.
+
+    shard ``"i/n"``: make only the frames at positions ``i, i + n, i + 2n, ...`` of the plan
+    (for array jobs on a cluster scheduler; all shards write into the same ``out``).
+    executor ``local`` (processes on this machine) or ``ray`` (``address`` of a running
+    cluster, or a local Ray instance when None).
+    """
     from datagen.assets.library import scene_intrinsics
 
     out = Path(out)
@@ -160,10 +190,16 @@ def generate(cfg: SceneConfig, out: Path, frames: int = 100, seed: int = 0, work
     plan = plan_frames(cfg, frames, val_frames)
     K = scene_intrinsics(cfg)
     _check_assets(cfg, cache_dir)
-    all_frames = plan.frames()
+    if layout not in ("nocsforge", "camera25"):
+        raise ValueError(f"--layout must be nocsforge or camera25, got {layout!r}")
+    _check_compatible(out, cfg, seed, layout, float_maps)
+    shard_i, shard_n = parse_shard(shard)
+    if shard_n == 1:  # with shards, another job's temporary files may be in flight
+        _remove_stale_temporaries(out)
+    all_frames = plan.frames()[shard_i::shard_n]
     tasks = [f for f in all_frames if not frame_done(out, *f)]
     summary = RunSummary(already_done=len(all_frames) - len(tasks))
-    write_manifest(out, cfg, seed, plan, "running", None, K)
+    write_manifest(out, cfg, seed, plan, None, K, layout, float_maps)
     t0 = time.perf_counter()
     bar = None
     if progress:
@@ -171,7 +207,15 @@ def generate(cfg: SceneConfig, out: Path, frames: int = 100, seed: int = 0, work
 
         bar = tqdm(total=len(tasks), unit="frame", desc="generate", file=sys.stderr, dynamic_ncols=True)
     try:
-        for result in run_local(cfg, seed, out, tasks, workers, cache_dir):
+        if executor == "local":
+            results = run_local(cfg, seed, out, tasks, workers, cache_dir, layout, float_maps)
+        elif executor == "ray":
+            from datagen.executors import run_ray
+
+            results = run_ray(cfg, seed, out, tasks, workers, cache_dir, layout, float_maps, address)
+        else:
+            raise ValueError(f"--executor must be local or ray, got {executor!r}")
+        for result in results:
             summary.add(result)
             if bar is not None:
                 bar.update(1)
@@ -181,14 +225,42 @@ def generate(cfg: SceneConfig, out: Path, frames: int = 100, seed: int = 0, work
         if bar is not None:
             bar.close()
     summary.wall_s = time.perf_counter() - t0
-    # Skips are deterministic, so the counts of the full plan are recomputed from files:
-    write_manifest(out, cfg, seed, plan, "complete", summary, K)
+    if shard_n > 1:
+        summary.skipped.clear()  # another shard's frames may still be running: not "complete"
+    status = write_manifest(out, cfg, seed, plan, summary, K, layout, float_maps)
+    log(f"status: {status}")
     if preview:
         from datagen.preview import write_preview
 
         write_preview(out, out / "preview.png")
     log(summary.text())
     return summary
+
+
+def _remove_stale_temporaries(out: Path) -> int:
+    """Delete temporary files a killed run left behind (``.<name>.<random>.tmp``)."""
+    n = 0
+    for p in out.rglob(".*.tmp"):
+        if ".cache" not in p.relative_to(out).parts and p.is_file():
+            p.unlink()
+            n += 1
+    return n
+
+
+def _check_compatible(out: Path, cfg: SceneConfig, seed: int, layout: str, float_maps: bool) -> None:
+    """Resuming into a folder made with another scene, seed or layout would mix datasets."""
+    mpath = out / "manifest.json"
+    if not mpath.is_file():
+        return
+    try:
+        old = json.loads(mpath.read_text())
+    except json.JSONDecodeError as err:
+        raise ValueError(f"{mpath}: unreadable ({err}); remove it or choose another --out") from None
+    mine = {"scene": scene_to_dict(cfg), "seed": int(seed), "layout": layout, "float_maps": bool(float_maps)}
+    diff = [k for k, v in mine.items() if old.get(k) != v]
+    if diff:
+        raise ValueError(f"{out} holds a dataset made with another {', '.join(diff)}; "
+                         f"use a new --out or the same settings to resume it")
 
 
 def _check_assets(cfg: SceneConfig, cache_dir) -> None:

@@ -29,11 +29,13 @@ class FrameResult:
 
 
 class FrameWorker:
-    def __init__(self, cfg: SceneConfig, seed: int, out_dir: Path | None, cache_dir=None):
+    def __init__(self, cfg: SceneConfig, seed: int, out_dir: Path | None, cache_dir=None,
+                 layout: str = "nocsforge", float_maps: bool = False):
         from datagen.render import Renderer  # GL context only in the process that renders
 
         self.cfg, self.seed = cfg, int(seed)
         self.out_dir = Path(out_dir) if out_dir is not None else None
+        self.layout, self.float_maps = layout, float_maps
         self.assets = AssetLibrary(cfg, cache_dir=cache_dir)
         self.renderer = Renderer(cfg.camera.width, cfg.camera.height)
 
@@ -82,7 +84,7 @@ class FrameWorker:
             if any(i.inst_id == o.inst_id for i in frame.instances):
                 write_model(self.out_dir, split, self.assets.model(o.model_id))
         t1 = time.perf_counter()
-        w = write_frame(self.out_dir, frame, self.cfg.output.png_compression)
+        w = write_frame(self.out_dir, frame, self.cfg.output.png_compression, self.layout, self.float_maps)
         w["write"] += 1e3 * (t1 - t0)
         _add(result.timings_ms, w)
         return result

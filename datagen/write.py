@@ -24,6 +24,7 @@ from datagen.compose import Frame
 from datagen.geometry import make_RT
 
 FRAMES_PER_FOLDER = 10  # CAMERA25: 10 frames per %05d folder
+LAYOUTS = ("nocsforge", "camera25")
 
 
 def frame_prefix(root: Path, split: str, index: int) -> Path:
@@ -95,23 +96,63 @@ def _jsonable(d: dict) -> dict:
     return {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in d.items()}
 
 
-def write_frame(root: Path, frame: Frame, png_compression: int = 3) -> dict:
-    """Write one frame; returns timings in ms (``encode``, ``write``)."""
+def composed_depth_path(root: Path, split: str, index: int) -> Path:
+    """Where the ``camera25`` layout keeps composed depth, as the later CAMERA25 release."""
+    return Path(root) / "camera_full_depths" / split / f"{index // FRAMES_PER_FOLDER:05d}" / f"{index % FRAMES_PER_FOLDER:04d}_composed.png"
+
+
+def encode_exr(channels: dict[str, np.ndarray]) -> bytes:
+    """float32 EXR bytes of named (H, W) channels (OpenEXR 3.x API, ZIP compression)."""
+    import OpenEXR
+
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    fd, tmp = tempfile.mkstemp(suffix=".exr")
+    os.close(fd)
+    try:
+        with OpenEXR.File(header, {k: np.ascontiguousarray(v, dtype=np.float32) for k, v in channels.items()}) as f:
+            f.write(tmp)
+        return Path(tmp).read_bytes()
+    finally:
+        os.unlink(tmp)
+
+
+def write_frame(root: Path, frame: Frame, png_compression: int = 3, layout: str = "nocsforge",
+                float_maps: bool = False) -> dict:
+    """Write one frame; returns timings in ms (``encode``, ``write``).
+
+    layout ``nocsforge``: ``_depth.png`` holds the composed depth. ``camera25``: as the
+    original release, ``_depth.png`` holds the objects' depth alone and the composed depth
+    goes to ``camera_full_depths/{split}/%05d/%04d_composed.png``.
+    float_maps: also ``_depth.exr`` (composed depth, metres, channel Z) and ``_coord.exr``
+    (NOCS, channels R G B = x y z, 0 outside objects), float32.
+    """
+    if layout not in LAYOUTS:
+        raise ValueError(f"layout must be one of {LAYOUTS}, got {layout!r}")
     t0 = time.perf_counter()
     params = [cv2.IMWRITE_PNG_COMPRESSION, int(png_compression)]
     coord = encode_coord(frame.nocs, frame.nocs_valid)
+    depth_png = frame.depth_mm if layout == "nocsforge" else frame.object_depth_mm
     blobs = {
         "color.png": cv2.imencode(".png", frame.rgb[:, :, ::-1], params)[1].tobytes(),
         "coord.png": cv2.imencode(".png", coord[:, :, ::-1], params)[1].tobytes(),
-        "depth.png": cv2.imencode(".png", frame.depth_mm, params)[1].tobytes(),
+        "depth.png": cv2.imencode(".png", depth_png, params)[1].tobytes(),
         "mask.png": cv2.imencode(".png", frame.mask, params)[1].tobytes(),
     }
+    extra = {}
+    if layout == "camera25":
+        extra[composed_depth_path(root, frame.split, frame.index)] = cv2.imencode(".png", frame.depth_mm, params)[1].tobytes()
+    if float_maps:
+        blobs["depth.exr"] = encode_exr({"Z": frame.depth_mm.astype(np.float32) / 1000.0})
+        nocs = np.where(frame.nocs_valid[:, :, None], frame.nocs, 0.0)
+        blobs["coord.exr"] = encode_exr({"R": nocs[:, :, 0], "G": nocs[:, :, 1], "B": nocs[:, :, 2]})
     labels = label_dict(frame)
     blobs["label.pkl"] = pickle.dumps(labels, protocol=4)
     blobs["label.json"] = json.dumps(_jsonable(labels), indent=1).encode()
     meta = "".join(f"{i.inst_id} {i.cls_id} {i.synset} {i.model_id}\n" for i in frame.instances)
     t1 = time.perf_counter()
     prefix = frame_prefix(root, frame.split, frame.index)
+    for path, data in extra.items():
+        atomic_write_bytes(path, data)
     for name, data in blobs.items():
         atomic_write_bytes(Path(f"{prefix}_{name}"), data)
     atomic_write_text(Path(f"{prefix}_meta.txt"), meta)  # last: marks the frame finished
