@@ -37,7 +37,7 @@ def run_generate(args: argparse.Namespace) -> int:
         print(err, file=sys.stderr)
         return 2
     try:
-        generate(cfg, Path(args.out), frames=args.frames, seed=args.seed, workers=args.workers,
+        summary = generate(cfg, Path(args.out), frames=args.frames, seed=args.seed, workers=args.workers,
                  val_frames=args.val_frames, progress=not args.no_progress, preview=not args.no_preview,
                  cache_dir=args.cache or str(Path(args.out) / ".cache"), layout=args.layout,
                  float_maps=args.float_maps, shard=args.shard, executor=args.executor, address=args.address)
@@ -45,6 +45,9 @@ def run_generate(args: argparse.Namespace) -> int:
         print(f"error: {err}", file=sys.stderr)
         return 2
     print(f"dataset: {args.out} (check it with: nocsforge inspect {args.out})")
+    if summary.written == 0 and summary.skipped:
+        print("error: no frame could be made; see the skip reasons above", file=sys.stderr)
+        return 1
     return 0
 
 

@@ -12,7 +12,9 @@ Frames: depth in metres along the OpenCV camera z axis; NOCS as in :mod:`datagen
 """
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import cv2
 import numpy as np
@@ -112,6 +114,25 @@ def harmonize(obj_rgb: np.ndarray, alpha: np.ndarray, inst: np.ndarray, backgrou
     return obj_rgb, alpha, noise
 
 
+@lru_cache(maxsize=8)
+def _depth_pipeline(block_json: str):
+    from augment.pipeline import build_pipeline
+
+    return build_pipeline(json.loads(block_json), where="output.depth_sensor")
+
+
+def sensor_depth(depth_mm: np.ndarray, visible: np.ndarray, K: np.ndarray, spec: FrameSpec, cfg: SceneConfig) -> np.ndarray:
+    """Sensor-like depth on the rendered objects: the scene's ``output.depth_sensor`` depth
+    models run on the whole composed depth (they need the surroundings: shadows, edges), and
+    their output is kept on the objects and a 2-pixel band around them; the background is a
+    real sensor's depth already. The NOCS map stays the exact one (as in real data)."""
+    pipe = _depth_pipeline(json.dumps(cfg.output.depth_sensor, sort_keys=True))
+    rng = frame_rng(spec.seed, spec.split, spec.index, spec.attempt, stream="depth_sensor")
+    noisy = pipe.apply_depth(depth_mm.astype(np.float32) / 1000.0, K, rng)
+    near = cv2.dilate(visible.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+    return np.where(near, to_mm(noisy), depth_mm).astype(np.uint16)
+
+
 def compose(background: Background, render: RenderOut, spec: FrameSpec, cfg: SceneConfig) -> Frame:
     """Compose ``render`` over ``background`` and derive every label of the frame."""
     rc = cfg.render
@@ -165,5 +186,7 @@ def compose(background: Background, render: RenderOut, spec: FrameSpec, cfg: Sce
             model_id=obj.model_id, R=obj.R, t=obj.t, s=obj.s, nocs_extents=obj.nocs_extents,
             bbox=mask_bbox(m), visible_pixels=n_vis, handle_visible=handle_visible,
         ))
+    if cfg.output.depth_sensor:
+        depth_mm = sensor_depth(depth_mm, visible, K, spec, cfg)
     return Frame(split=spec.split, index=spec.index, rgb=rgb, depth_mm=depth_mm, object_depth_mm=object_depth_mm,
                  mask=mask, nocs=nocs, nocs_valid=nocs_valid, instances=instances, K=K, spec=spec)

@@ -200,7 +200,25 @@ class SceneConfig(_Strict):
     render: RenderConfig = RenderConfig()
     harmonize: HarmonizeConfig = HarmonizeConfig()
     output: OutputConfig = OutputConfig()
+    # Shape augmentation of train instances before rendering (an augment block of shape
+    # steps: box_scale, box_cage, nonlinear); each placed train object becomes a new
+    # deformed instance whose NOCS map, model file and labels come from the deformed mesh.
     shape_augment: list[dict[str, Any]] = Field(default_factory=list)
+
+    @model_validator(mode="after")
+    def _check_blocks(self):
+        if self.shape_augment or self.output.depth_sensor:
+            from augment.pipeline import build_pipeline
+
+            shape = build_pipeline(self.shape_augment, where="shape_augment")
+            bad = [s.name for s in shape.steps if s.kind != "shape"]
+            if bad:
+                raise ValueError(f"shape_augment takes shape steps only (box_scale, box_cage, nonlinear), got {bad}")
+            depth = build_pipeline(self.output.depth_sensor, where="output.depth_sensor")
+            bad = [s.name for s in depth.steps if s.kind != "depth"]
+            if bad:
+                raise ValueError(f"output.depth_sensor takes depth steps only, got {bad}")
+        return self
 
 
 class ConfigError(ValueError):

@@ -189,7 +189,7 @@ def generate(cfg: SceneConfig, out: Path, frames: int = 100, seed: int = 0, work
     out.mkdir(parents=True, exist_ok=True)
     plan = plan_frames(cfg, frames, val_frames)
     K = scene_intrinsics(cfg)
-    _check_assets(cfg, cache_dir)
+    _check_assets(cfg, cache_dir, log)
     if layout not in ("nocsforge", "camera25"):
         raise ValueError(f"--layout must be nocsforge or camera25, got {layout!r}")
     _check_compatible(out, cfg, seed, layout, float_maps)
@@ -263,13 +263,14 @@ def _check_compatible(out: Path, cfg: SceneConfig, seed: int, layout: str, float
                          f"use a new --out or the same settings to resume it")
 
 
-def _check_assets(cfg: SceneConfig, cache_dir) -> None:
+def _check_assets(cfg: SceneConfig, cache_dir, log=print) -> None:
     """Fail before any frame is rendered when a requested category has no usable model."""
     from datagen.assets.library import AssetLibrary
     from datagen.categories import CATEGORY_NAMES
 
     lib = AssetLibrary(cfg, cache_dir=cache_dir)
     wanted = [c for c in CATEGORY_NAMES if cfg.objects.categories.get(c, 0) > 0]
+    lib.validate(wanted, log)
     for split in ("train", "val"):
         missing = [c for c in wanted if not lib.model_ids(c, split)]
         if missing:

@@ -68,7 +68,12 @@ class InspectReport:
         return "\n".join(lines)
 
 
-def check_frame(prefix: Path, K: np.ndarray, report: InspectReport) -> None:
+# With a depth-sensor model on the written depth, NOCS stays exact but the depth is noisy:
+# the check becomes a robust one (median and 80th percentile of the error, NOCS units).
+SENSOR_MEDIAN_TOLERANCE, SENSOR_P80_TOLERANCE = 0.01, 0.03
+
+
+def check_frame(prefix: Path, K: np.ndarray, report: InspectReport, sensor_depth: bool = False) -> None:
     name = str(prefix)
     fail = report.failures.append
     color = cv2.imread(f"{prefix}_color.png", cv2.IMREAD_COLOR)
@@ -119,10 +124,18 @@ def check_frame(prefix: Path, K: np.ndarray, report: InspectReport) -> None:
         if len(rows):
             z = depth[rows, cols].astype(np.float64) / 1000.0
             X = np.stack([(cols - K[0, 2]) * z / K[0, 0], (rows - K[1, 2]) * z / K[1, 1], z], axis=1)
-            err = np.abs((X - t) @ R / s - nocs[rows, cols]).max()
-            report.max_nocs_error = max(report.max_nocs_error, float(err))
-            if err > NOCS_TOLERANCE:
-                fail(f"{name}: instance {inst_id} NOCS back-projection error {err:.4f} > {NOCS_TOLERANCE:.4f}")
+            errs = np.abs((X - t) @ R / s - nocs[rows, cols]).max(axis=1)
+            if sensor_depth:
+                med, p80 = np.median(errs), np.quantile(errs, 0.8)
+                report.max_nocs_error = max(report.max_nocs_error, float(med))
+                if med > SENSOR_MEDIAN_TOLERANCE or p80 > SENSOR_P80_TOLERANCE:
+                    fail(f"{name}: instance {inst_id} NOCS back-projection error median {med:.4f} / 80% {p80:.4f} "
+                         f"> {SENSOR_MEDIAN_TOLERANCE} / {SENSOR_P80_TOLERANCE} (sensor depth)")
+            else:
+                err = float(errs.max())
+                report.max_nocs_error = max(report.max_nocs_error, err)
+                if err > NOCS_TOLERANCE:
+                    fail(f"{name}: instance {inst_id} NOCS back-projection error {err:.4f} > {NOCS_TOLERANCE:.4f}")
         report.instances[cls_id] += 1
         report.visible_pixels[cls_id].append(int(m.sum()))
         report.distance_m[cls_id].append(float(np.linalg.norm(t)))
@@ -164,6 +177,7 @@ def inspect_dataset(root: Path) -> InspectReport:
     k = manifest["intrinsics"]
     K = np.array([[k["fx"], 0, k["cx"]], [0, k["fy"], k["cy"]], [0, 0, 1.0]])
     used: dict[tuple[str, str, str], list] = defaultdict(list)
+    sensor_depth = bool(manifest.get("scene", {}).get("output", {}).get("depth_sensor"))
     for split, info in manifest["splits"].items():
         for i in range(info["frames_requested"]):
             prefix = frame_prefix(root, split, i)
@@ -172,7 +186,7 @@ def inspect_dataset(root: Path) -> InspectReport:
                 continue
             report.frames += 1
             n_fail = len(report.failures)
-            check_frame(prefix, K, report)
+            check_frame(prefix, K, report, sensor_depth)
             if len(report.failures) == n_fail:
                 with open(f"{prefix}_label.pkl", "rb") as f:
                     labels = pickle.load(f)

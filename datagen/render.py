@@ -66,17 +66,19 @@ def _split_handle(model: ObjectModel) -> list[tuple[trimesh.Trimesh, bool]]:
 
 
 def _to_pyrender(mesh: trimesh.Trimesh) -> pyrender.Mesh:
+    """pyrender mesh keeping vertex colours or textures. pyrender reads vertex colours only
+    when it makes the material itself, so the material is adjusted afterwards: opaque
+    (pyrender's BLEND would make the colours' alpha matter), mostly dielectric, and
+    double-sided for open shells (``mesh.metadata['double_sided']``)."""
     double = bool(mesh.metadata.get("double_sided", False))
-    material = None
-    if isinstance(mesh.visual, trimesh.visual.ColorVisuals):
-        material = pyrender.MetallicRoughnessMaterial(
-            alphaMode="OPAQUE", baseColorFactor=[1.0, 1.0, 1.0, 1.0],
-            metallicFactor=0.05, roughnessFactor=0.7, doubleSided=double,
-        )
-    pm = pyrender.Mesh.from_trimesh(mesh, material=material, smooth=True)
-    if double:
-        for p in pm.primitives:
-            p.material.doubleSided = True
+    smooth = getattr(mesh.visual, "kind", None) != "face"  # pyrender: face colours need flat shading
+    pm = pyrender.Mesh.from_trimesh(mesh, smooth=smooth)
+    for p in pm.primitives:
+        m = p.material
+        m.alphaMode = "OPAQUE"
+        m.doubleSided = double or bool(m.doubleSided)
+        if isinstance(m, pyrender.MetallicRoughnessMaterial) and getattr(mesh.visual, "kind", None) in ("vertex", "face"):
+            m.metallicFactor, m.roughnessFactor = 0.05, 0.7
     return pm
 
 

@@ -133,13 +133,16 @@ def _choose_models(cfg: SceneConfig, assets, split: str, rng: np.random.Generato
         pool = [m for m in assets.model_ids(name, split) if (name, m) not in chosen]
         if not pool:
             continue
-        chosen.append((name, pool[int(rng.integers(len(pool)))]))
+        model_id = pool[int(rng.integers(len(pool)))]
+        chosen.append((name, model_id))
         per_cat[name] = per_cat.get(name, 0) + 1
     n_dis = int(rng.integers(oc.distractors[0], oc.distractors[1] + 1))
     dpool = list(assets.model_ids(DISTRACTOR_NAME, split))
     for _ in range(min(n_dis, len(dpool))):
         m = dpool.pop(int(rng.integers(len(dpool))))
         chosen.append((DISTRACTOR_NAME, m))
+    if split == "train":  # shape augmentation makes new train instances only
+        chosen = [(n, assets.augmented_id(m, rng) if n != DISTRACTOR_NAME else m) for n, m in chosen]
     return chosen
 
 

@@ -7,6 +7,7 @@ turns a frame index into files. It knows nothing about parallelism: executors in
 from __future__ import annotations
 
 import time
+import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -77,6 +78,10 @@ class FrameWorker:
             frame, result = self.make(split, index)
         except FrameSkipped as err:  # e.g. a background of the wrong size
             return FrameResult(split, index, "skipped", err.reason, err.detail)
+        except Exception as err:  # noqa: BLE001 - one bad asset must not end a long run
+            where = traceback.extract_tb(err.__traceback__)[-1]
+            return FrameResult(split, index, "skipped", f"error:{type(err).__name__}",
+                               f"{split}/{index}: {err} (at {Path(where.filename).name}:{where.lineno})")
         if frame is None:
             return result
         t0 = time.perf_counter()

@@ -72,6 +72,9 @@ def test_rendered_depth_lies_on_the_posed_box(renderer):
     R, t, s = rotation_y(0.4) @ trimesh.transformations.rotation_matrix(0.3, [1, 0, 0])[:3, :3], np.array([0.05, -0.02, 0.7]), 0.2
     out = renderer.render(spec_of(model, R, t, s), {"box": model}, CAMERA_K)
     assert np.array_equal(out.depth > 0, out.inst > 0)  # depth and mask from the same pass
+    inner = out.rgba[:, :, 3] == 255
+    r, g, b = (np.median(out.rgba[:, :, c][inner]) for c in range(3))
+    assert r > 2 * g and r > 2 * b and r > 60  # the vertex colours (200, 40, 40) are used
     X, _, _ = backproject(out.depth, out.inst > 0)
     n = (X - t) @ R / s
     half = model.extents / 2

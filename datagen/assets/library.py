@@ -58,6 +58,11 @@ class AssetLibrary:
         self._models = _LRU(512)
         self._backgrounds = _LRU(32)
         self._planes: dict[str, object] = {}
+        self.shape_pipeline = None
+        if cfg.shape_augment:
+            from augment.pipeline import build_pipeline
+
+            self.shape_pipeline = build_pipeline(cfg.shape_augment, where="shape_augment")
         self._plane_errors: dict[str, str] = {}
         if cfg.objects.source == "builtin":
             from datagen.assets import procedural_meshes as pm
@@ -74,7 +79,7 @@ class AssetLibrary:
         else:
             from datagen.assets.background_folders import BackgroundFolderConfig, BackgroundLibrary
             folders = [BackgroundFolderConfig.model_validate(f) for f in cfg.backgrounds.folders]
-            self._bg_lib = BackgroundLibrary(folders)
+            self._bg_lib = BackgroundLibrary(folders, cache_dir=cache_dir)
 
     # -- objects ---------------------------------------------------------------------------
     @lru_cache(maxsize=None)
@@ -84,12 +89,51 @@ class AssetLibrary:
         return tuple(self._mesh_lib.model_ids(category, split))
 
     def model(self, model_id: str) -> ObjectModel:
+        """The model of an id; ``<id>~<seed>`` is ``<id>`` deformed by the scene's
+        ``shape_augment`` pipeline with that seed (a new instance)."""
         def make():
+            if AUG_SEP in model_id:
+                return self._deformed(model_id)
             if self._mesh_lib is None:
                 category, split, index = _parse_builtin_id(model_id)
                 return self._pm.builtin_model(category, split, index)
-            return self._mesh_lib.load(model_id)
+            from datagen.assets.mesh_clean import MeshSkipped
+
+            try:
+                return self._mesh_lib.load(model_id)
+            except MeshSkipped as err:
+                raise FrameSkipped(f"mesh_{err.reason}", f"{err.path}: {err.detail}") from None
         return self._models.get(model_id, make)
+
+    def validate(self, categories: list[str], log=print) -> None:
+        """Check every folder asset once before rendering (skips counted and reported;
+        a category without usable meshes is an error). Built-in assets need no check."""
+        if self._mesh_lib is not None:
+            report = self._mesh_lib.validate(list(categories) + [DISTRACTOR_NAME] if self.cfg.objects.distractors[1] > 0
+                                             else list(categories))
+            log(report.summary())
+        if self._bg_lib is not None:
+            log(self._bg_lib.validate().summary())
+        self.model_ids.cache_clear()
+        self.background_ids.cache_clear()
+
+    def augmented_id(self, model_id: str, rng: np.random.Generator) -> str:
+        """A new deformed-instance id for ``model_id`` (or the id itself without shape_augment)."""
+        if self.shape_pipeline is None:
+            return model_id
+        return f"{model_id}{AUG_SEP}{int(rng.integers(0, 2**31)):010d}"
+
+    def _deformed(self, model_id: str) -> ObjectModel:
+        base_id, seed = model_id.split(AUG_SEP)
+        base = self.model(base_id)
+        v, info = self.shape_pipeline.deform_mesh(base.mesh.vertices, base.cls_id, np.random.default_rng(int(seed)))
+        # Re-normalise to NOCS (tight box centred, unit diagonal) whatever the steps did.
+        lo, hi = v.min(0), v.max(0)
+        v = (v - (lo + hi) / 2) / np.linalg.norm(hi - lo)
+        mesh = base.mesh.copy()
+        mesh.vertices = v
+        return ObjectModel(model_id=model_id, category=base.category, cls_id=base.cls_id, synset=base.synset,
+                           mesh=mesh, handle_faces=base.handle_faces, source=f"{base.source} deformed {info['steps']}")
 
     # -- backgrounds -----------------------------------------------------------------------
     @lru_cache(maxsize=None)
@@ -104,7 +148,12 @@ class AssetLibrary:
                 split, index = _parse_builtin_bg(bg_id)
                 return self._pb.builtin_background(split, index, width=self.cfg.camera.width,
                                                    height=self.cfg.camera.height, K=self.K)
-            return self._bg_lib.load(bg_id)
+            from datagen.assets.background_folders import BackgroundSkipped
+
+            try:
+                return self._bg_lib.load(bg_id)
+            except BackgroundSkipped as err:
+                raise FrameSkipped(f"background_{err.reason}", f"{err.path}: {err.detail}") from None
         bg = self._backgrounds.get(bg_id, make)
         w, h = bg.size
         if (w, h) != (self.cfg.camera.width, self.cfg.camera.height):
@@ -140,6 +189,9 @@ class AssetLibrary:
             raise FrameSkipped("no_plane", self._plane_errors[bg_id]) from None
         self._planes[bg_id] = plane
         return plane
+
+
+AUG_SEP = "~"  # model ids of deformed instances: <base id>~<seed>
 
 
 def _parse_builtin_id(model_id: str) -> tuple[str, str, int]:
