@@ -108,7 +108,9 @@ def harmonize(obj_rgb: np.ndarray, alpha: np.ndarray, inst: np.ndarray, backgrou
         alpha = cv2.GaussianBlur(alpha[:, :, 0], (0, 0), sigma)[:, :, None]
     noise = np.zeros_like(obj_rgb)
     if hc.match_noise:
-        s = image_noise_sigma(background.rgb)
+        if "noise_sigma" not in background.info:  # once per (cached) background
+            background.info["noise_sigma"] = image_noise_sigma(background.rgb)
+        s = background.info["noise_sigma"]
         if s > 0:
             noise = rng.normal(0.0, s, obj_rgb.shape).astype(np.float32) * alpha
     return obj_rgb, alpha, noise
@@ -150,12 +152,20 @@ def compose(background: Background, render: RenderOut, spec: FrameSpec, cfg: Sce
         drop = (hidden | (hidden_near & ~visible))[:, :, None]
         alpha = np.where(drop, 0.0, alpha)
         obj_rgb = np.where(drop, 0.0, obj_rgb)
-    noise = 0.0
-    if cfg.harmonize.enabled:
-        rng = frame_rng(spec.seed, spec.split, spec.index, spec.attempt, stream="harmonize")
-        obj_rgb, alpha, noise = harmonize(obj_rgb, alpha, render.inst, background, rng, cfg.harmonize)
-    rgb = obj_rgb + (1.0 - alpha) * background.rgb.astype(np.float32) + noise
-    rgb = np.clip(np.round(rgb), 0, 255).astype(np.uint8)
+    rgb = background.rgb.copy()
+    cover = alpha[:, :, 0] > 0
+    if cover.any():
+        # Only the objects' bounding window changes (with room for the blur): a fraction
+        # of the image, so harmonisation and blending cost little.
+        m = 2 + int(np.ceil(3 * cfg.harmonize.blur_sigma_px[1]))
+        ys, xs = np.nonzero(cover.any(axis=1))[0], np.nonzero(cover.any(axis=0))[0]
+        win = (slice(max(ys[0] - m, 0), ys[-1] + m + 1), slice(max(xs[0] - m, 0), xs[-1] + m + 1))
+        o, a, noise = obj_rgb[win], alpha[win], 0.0
+        if cfg.harmonize.enabled:
+            rng = frame_rng(spec.seed, spec.split, spec.index, spec.attempt, stream="harmonize")
+            o, a, noise = harmonize(o, a, render.inst[win], background, rng, cfg.harmonize)
+        out = o + (1.0 - a) * background.rgb[win].astype(np.float32) + noise
+        rgb[win] = np.clip(np.round(out), 0, 255).astype(np.uint8)
 
     object_depth_mm = to_mm(render.depth)
     depth_mm = np.where(visible, object_depth_mm, to_mm(bg_depth)).astype(np.uint16)

@@ -173,7 +173,7 @@ def test_camera25_layout_and_float_maps(dataset, cfg, tmp_path):
     assert (composed[mask == 255] > 0).mean() > 0.5  # the background's depth
     z = OpenEXR.File(f"{p}_depth.exr").channels()["Z"].pixels
     assert z.dtype == np.float32 and np.allclose(z, composed / 1000.0, atol=1e-6)
-    ch = OpenEXR.File(f"{p}_coord.exr").channels()
+    ch = OpenEXR.File(f"{p}_coord.exr", separate_channels=True).channels()
     nocs = np.stack([ch[c].pixels for c in "RGB"], -1)
     coord, _, _ = read_like_nocs_loaders(p)
     sel = mask != 255

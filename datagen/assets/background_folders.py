@@ -1,0 +1,509 @@
+"""Users' RGB-D recordings as backgrounds: colour, metric depth and intrinsics per frame.
+
+Layouts read (one :class:`BackgroundFolderConfig` each, the ``backgrounds.folders`` entries
+of a scene):
+
+- ``real275``: REAL275-like scene folders, ``<root>/scene_*/%04d_color.png`` with
+  ``%04d_depth.png`` (Wang et al., CVPR 2019); a ``<root>`` that itself holds
+  ``%04d_color.png`` files is read as one scene.
+- ``paired``: ``*_color.<ext>`` beside ``*_depth.<ext>`` (same prefix, same folder),
+  anywhere under ``<root>``.
+- ``rgb_depth_dirs``: ``rgb/`` beside ``depth/`` (anywhere under ``<root>``), frames matched by
+  file stem.
+- ``auto``: ``real275`` if there are ``scene_*`` folders (or ``%04d_color.png`` files in the
+  root), else ``rgb_depth_dirs`` if some folder has ``rgb/`` and ``depth/``, else ``paired``.
+
+Colour: PNG / JPEG read with OpenCV and turned from BGR to RGB, 8-bit. Depth, stored as:
+
+- uint16 PNG / TIFF: value x ``depth_unit_m`` (REAL275: millimetres, the default 0.001);
+- 3-channel 8-bit PNG: the legacy NOCS encoding, value = G * 256 + B (OpenCV's BGR order),
+  then x ``depth_unit_m`` (read only: the NOCS loaders accept it, nocsforge never writes it);
+- float TIFF or OpenEXR: metres. EXR files are read with the ``OpenEXR`` package (3.x API);
+  the depth channel is the first present of ``Z``, ``depth.Z``, ``depth``, ``Y``, ``R``
+  (a Z buffer, a depth layer, a luminance or red copy).
+Non-finite and negative depths become 0 (no measurement).
+
+Intrinsics: ``intrinsics`` in the config (a path, relative to the folder), else the first of
+``intrinsics.yaml``, ``intrinsics.yml``, ``intrinsics.json``, ``camera.yaml``, ``camera.yml``,
+``camera.json`` found in the frame's folder, then its parents up to the configured folder,
+then that folder's parent. The file holds ``fx, fy, cx, cy`` (OpenCV convention, pixel centres
+at integer coordinates) or ``K`` (3 x 3, or 9 numbers row-major), optionally under a top-level
+``intrinsics`` or ``camera`` key, optionally with ``width`` / ``height`` (checked against
+the frames). A missing or malformed file is an error when the library is built; an
+unreadable or inconsistent frame is skipped at load (:class:`BackgroundSkipped`) and counted.
+
+``bg_id`` = ``<folder name>-<frame path relative to the folder, without _color / suffix>``,
+sanitised; it depends only on the configured folder name and the relative layout, so it is
+the same on every machine. ``content_key(bg_id)`` hashes the colour and depth bytes, K and the
+depth unit, for caches (e.g. the support plane) that must notice edited recordings.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import re
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import cv2
+import numpy as np
+import yaml
+from pydantic import BaseModel, ConfigDict, Field
+
+from datagen.assets.base import Background
+from datagen.assets.cache import StampedManifest, content_key, file_stamp
+
+__all__ = ["BackgroundFolderConfig", "BackgroundLibrary", "BackgroundSkipped", "BackgroundReport",
+           "IntrinsicsError", "INTRINSICS_NAMES", "read_depth", "read_intrinsics", "BG_SKIP_REASONS"]
+
+log = logging.getLogger(__name__)
+
+INTRINSICS_NAMES = ("intrinsics.yaml", "intrinsics.yml", "intrinsics.json",
+                    "camera.yaml", "camera.yml", "camera.json")
+COLOR_SUFFIXES = (".png", ".jpg", ".jpeg")
+DEPTH_SUFFIXES = (".png", ".exr", ".tif", ".tiff")
+EXR_DEPTH_CHANNELS = ("Z", "depth.Z", "depth", "Y", "R")
+BG_SKIP_REASONS = ("unreadable", "size_mismatch", "bad_depth_format", "no_valid_depth")
+SPLITS = ("train", "val")
+_FRAME = re.compile(r"^(\d+)_color$")
+
+
+class BackgroundFolderConfig(BaseModel):
+    """One entry of the scene YAML's ``backgrounds.folders`` list."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    path: str
+    layout: Literal["real275", "paired", "rgb_depth_dirs", "auto"] = "auto"
+    depth_unit_m: float = Field(0.001, gt=0.0)  # metres per integer depth unit (PNG / TIFF)
+    intrinsics: str | None = None  # a YAML / JSON file; default: searched (module docstring)
+    split: Literal["train", "val", "both"] = "both"
+
+
+class IntrinsicsError(ValueError):
+    """Missing or malformed intrinsics (raised while indexing, before any rendering)."""
+
+
+class BackgroundSkipped(Exception):
+    """A frame that cannot be used. ``reason`` is one of :data:`BG_SKIP_REASONS`."""
+
+    def __init__(self, reason: str, path: str | Path, detail: str = ""):
+        if reason not in BG_SKIP_REASONS:
+            raise ValueError(f"unknown skip reason {reason!r}; expected one of {BG_SKIP_REASONS}")
+        self.reason, self.path, self.detail = reason, str(path), detail
+        super().__init__(f"skipped background {path}: {reason}" + (f" ({detail})" if detail else ""))
+
+
+@dataclass
+class BackgroundReport:
+    loaded: int = 0
+    skipped: Counter = field(default_factory=Counter)
+    files: list[tuple[str, str, str]] = field(default_factory=list)
+    usable: dict[str, int] = field(default_factory=dict)  # split -> n
+
+    @property
+    def total_skipped(self) -> int:
+        return sum(self.skipped.values())
+
+    def summary(self) -> str:
+        reasons = ", ".join(f"{r}: {n}" for r, n in sorted(self.skipped.items()))
+        return f"backgrounds: {self.loaded} loaded, {self.total_skipped} skipped" + (f" ({reasons})" if reasons else "")
+
+
+@dataclass(frozen=True)
+class FrameEntry:
+    bg_id: str
+    color: Path
+    depth: Path
+    K: np.ndarray = field(compare=False)
+    size: tuple[int, int] | None  # (width, height) declared by the intrinsics file
+    intrinsics_file: Path
+    folder: int
+
+
+def _sanitise(text: str) -> str:
+    return re.sub(r"[^A-Za-z0-9._-]+", "_", text).strip("._") or "bg"
+
+
+# --------------------------------------------------------------------------- intrinsics
+
+
+def read_intrinsics(path: str | Path) -> tuple[np.ndarray, tuple[int, int] | None]:
+    """``(K (3, 3), (width, height) or None)`` from a YAML / JSON intrinsics file."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+        doc = json.loads(text) if path.suffix.lower() == ".json" else yaml.safe_load(text)
+    except (OSError, ValueError, yaml.YAMLError) as e:
+        raise IntrinsicsError(f"intrinsics file {path}: unreadable ({e})") from None
+    if isinstance(doc, dict):
+        for key in ("intrinsics", "camera"):
+            if isinstance(doc.get(key), dict):
+                doc = doc[key]
+                break
+    if not isinstance(doc, dict):
+        raise IntrinsicsError(f"intrinsics file {path}: expected a mapping with fx, fy, cx, cy or K, "
+                              f"got {type(doc).__name__}")
+    try:
+        if "K" in doc:
+            K = np.asarray(doc["K"], dtype=np.float64).reshape(3, 3)
+        elif all(k in doc for k in ("fx", "fy", "cx", "cy")):
+            K = np.array([[doc["fx"], 0.0, doc["cx"]], [0.0, doc["fy"], doc["cy"]], [0.0, 0.0, 1.0]],
+                         dtype=np.float64)
+        else:
+            raise IntrinsicsError(f"intrinsics file {path}: expected keys fx, fy, cx, cy or K (3x3), "
+                                  f"got keys {sorted(doc)}")
+    except (TypeError, ValueError) as e:
+        if isinstance(e, IntrinsicsError):
+            raise
+        raise IntrinsicsError(f"intrinsics file {path}: K must be 3x3 numbers (or fx, fy, cx, cy "
+                              f"numbers): {e}") from None
+    if not np.isfinite(K).all() or K[0, 0] <= 0 or K[1, 1] <= 0 or not np.allclose(K[2], [0, 0, 1]):
+        raise IntrinsicsError(f"intrinsics file {path}: expected positive finite fx, fy and a last row "
+                              f"0 0 1, got K={K.tolist()}")
+    size = None
+    if "width" in doc or "height" in doc:
+        try:
+            size = (int(doc["width"]), int(doc["height"]))
+        except (KeyError, TypeError, ValueError):
+            raise IntrinsicsError(f"intrinsics file {path}: width and height must both be integers") from None
+    return K, size
+
+
+# --------------------------------------------------------------------------- images
+
+
+def _decode(data: bytes, flags: int, path: Path) -> np.ndarray:
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), flags) if data else None
+    if img is None:
+        raise BackgroundSkipped("unreadable", path, "OpenCV could not decode it")
+    return img
+
+
+def _read_exr(path: Path) -> np.ndarray:
+    import OpenEXR
+
+    try:
+        with OpenEXR.File(str(path), separate_channels=True) as f:
+            channels = f.channels()
+            name = next((c for c in EXR_DEPTH_CHANNELS if c in channels), None)
+            if name is None:
+                raise BackgroundSkipped("bad_depth_format", path, f"no depth channel among {sorted(channels)}; "
+                                        f"expected one of {EXR_DEPTH_CHANNELS}")
+            return np.asarray(channels[name].pixels, dtype=np.float32)
+    except BackgroundSkipped:
+        raise
+    except Exception as e:  # OpenEXR raises RuntimeError / OSError for bad files
+        raise BackgroundSkipped("unreadable", path, f"{type(e).__name__}: {e}") from None
+
+
+def read_depth(path: str | Path, depth_unit_m: float, data: bytes | None = None) -> np.ndarray:
+    """(H, W) float32 metres from a depth file (formats in the module docstring)."""
+    path = Path(path)
+    if path.suffix.lower() == ".exr":
+        depth = _read_exr(path)
+    else:
+        raw = _decode(path.read_bytes() if data is None else data, cv2.IMREAD_UNCHANGED, path)
+        if raw.ndim == 3 and raw.dtype == np.uint8 and raw.shape[2] >= 3:
+            raw = raw[:, :, 1].astype(np.uint16) * 256 + raw[:, :, 2]  # legacy NOCS G*256+B
+        if raw.ndim != 2:
+            raise BackgroundSkipped("bad_depth_format", path, f"expected one channel, got shape {raw.shape}")
+        if raw.dtype == np.uint16 or raw.dtype == np.int32:
+            depth = raw.astype(np.float64) * depth_unit_m
+        elif raw.dtype in (np.float32, np.float64):
+            depth = raw  # float images hold metres
+        else:
+            raise BackgroundSkipped("bad_depth_format", path, f"expected uint16 or float depth, got {raw.dtype}")
+    depth = np.asarray(depth, np.float32)
+    return np.where(np.isfinite(depth) & (depth > 0), depth, np.float32(0.0)).astype(np.float32)
+
+
+# --------------------------------------------------------------------------- layouts
+
+
+def _pairs_real275(root: Path) -> list[tuple[Path, Path]]:
+    scenes = sorted(p for p in root.glob("scene_*") if p.is_dir())
+    out = []
+    for scene in scenes or [root]:
+        for c in sorted(scene.glob("*_color.png")):
+            if _FRAME.match(c.stem):
+                out.append((c, c.with_name(c.stem[: -len("_color")] + "_depth.png")))
+    return out
+
+
+def _pairs_paired(root: Path) -> list[tuple[Path, Path]]:
+    out = []
+    for c in sorted(root.rglob("*_color.*")):
+        if c.suffix.lower() not in COLOR_SUFFIXES:
+            continue
+        prefix = c.name[: c.name.rindex("_color.")]
+        depths = [c.with_name(f"{prefix}_depth{s}") for s in DEPTH_SUFFIXES]
+        depths += [d.with_suffix(d.suffix.upper()) for d in depths]
+        out.append((c, next((d for d in depths if d.is_file()), depths[0])))
+    return out
+
+
+def _pairs_rgb_depth(root: Path) -> list[tuple[Path, Path]]:
+    out = []
+    for rgb in sorted(p for p in [root, *root.rglob("*")] if p.is_dir() and p.name == "rgb"):
+        ddir = rgb.parent / "depth"
+        if not ddir.is_dir():
+            continue
+        by_stem = {d.stem: d for d in sorted(ddir.iterdir()) if d.suffix.lower() in DEPTH_SUFFIXES}
+        for c in sorted(rgb.iterdir()):
+            if c.suffix.lower() in COLOR_SUFFIXES:
+                out.append((c, by_stem.get(c.stem, ddir / f"{c.stem}.png")))
+    return out
+
+
+def detect_layout(root: Path) -> str:
+    if any(p.is_dir() for p in root.glob("scene_*")) or any(_FRAME.match(c.stem) for c in root.glob("*_color.png")):
+        return "real275"
+    if any(p.is_dir() and (p.parent / "depth").is_dir() for p in [root / "rgb", *root.rglob("rgb")]):
+        return "rgb_depth_dirs"
+    return "paired"
+
+
+_PAIRS = {"real275": _pairs_real275, "paired": _pairs_paired, "rgb_depth_dirs": _pairs_rgb_depth}
+
+
+class BackgroundLibrary:
+    """Backgrounds of some RGB-D folders, by split; frames are read when loaded.
+
+    ``ids(split)`` lists the indexed frames (a colour file without its depth partner is left
+    out while indexing, counted as "unreadable") minus those a validation found unusable —
+    this library's ``validate``, or an earlier one's through ``cache_dir``'s skip manifest
+    (records hold while the frame's files keep their size and mtime). A frame that fails
+    only at ``load`` stays listed, so the lists never change during a run.
+    """
+
+    def __init__(self, folders: list[BackgroundFolderConfig], cache_dir: Path | None = None):
+        self.folders = [f if isinstance(f, BackgroundFolderConfig) else BackgroundFolderConfig.model_validate(f)
+                        for f in folders]
+        self.report = BackgroundReport()
+        self._entries: dict[str, FrameEntry] = {}
+        self._split_ids: dict[str, list[str]] = {s: [] for s in SPLITS}
+        self._index_skips: dict[str, list[BackgroundSkipped]] = {s: [] for s in SPLITS}
+        self._skipped: dict[str, BackgroundSkipped] = {}
+        self._excluded: set[str] = set()
+        self._loaded: set[str] = set()
+        self._keys: dict[str, str] = {}
+        self._manifest = None
+        if cache_dir is not None:
+            (Path(cache_dir) / "backgrounds").mkdir(parents=True, exist_ok=True)
+            self._manifest = StampedManifest(Path(cache_dir) / "backgrounds" / "skips.json")
+        prefixes: set[str] = set()
+        for i, cfg in enumerate(self.folders):
+            root = Path(cfg.path).expanduser()
+            prefix = _sanitise(root.name if root.name not in ("", ".", "..") else root.resolve().name)
+            if prefix in prefixes:  # two folders of one name: tell them apart, deterministically
+                prefix = f"{prefix}{i}"
+            prefixes.add(prefix)
+            self._index_folder(i, cfg, root, prefix)
+        for ids in self._split_ids.values():
+            ids.sort()
+        self._apply_manifest()
+
+    def _index_folder(self, index: int, cfg: BackgroundFolderConfig, root: Path, prefix: str) -> None:
+        where = f"backgrounds.folders[{index}]"
+        if not root.is_dir():
+            raise FileNotFoundError(f"{where}.path: background folder {root} does not exist")
+        layout = detect_layout(root) if cfg.layout == "auto" else cfg.layout
+        pairs = _PAIRS[layout](root)
+        splits = SPLITS if cfg.split == "both" else (cfg.split,)
+        lonely = [c for c, d in pairs if not d.is_file()]
+        for c, d in pairs:
+            if not d.is_file():
+                err = BackgroundSkipped("unreadable", c, f"no depth file {d.name} beside it")
+                self.report.skipped[err.reason] += 1
+                self.report.files.append((err.path, err.reason, err.detail))
+                for s in splits:
+                    self._index_skips[s].append(err)
+        if lonely:
+            log.warning("%d colour frames in %s have no depth partner (e.g. %s); left out",
+                        len(lonely), root, lonely[0])
+        pairs = [(c, d) for c, d in pairs if d.is_file()]
+        if not pairs:
+            raise FileNotFoundError(f"{where}: no RGB-D frames in {root} for layout {layout!r} (expected "
+                                    "scene_*/%04d_color.png + %04d_depth.png, *_color.* + *_depth.*, "
+                                    "or rgb/ + depth/ folders with matching file stems)")
+        fixed = None
+        if cfg.intrinsics is not None:
+            p = Path(cfg.intrinsics).expanduser()
+            p = p if p.is_absolute() else root / p
+            if not p.is_file():
+                raise IntrinsicsError(f"{where}.intrinsics: file {p} does not exist")
+            fixed = (p, *read_intrinsics(p))
+        found: dict[Path, tuple] = {}
+        for color, depth in pairs:
+            if fixed is not None:
+                intr = fixed
+            else:
+                d = color.parent
+                if d not in found:
+                    found[d] = self._find_intrinsics(d, root, where)
+                intr = found[d]
+            rel = color.relative_to(root).with_suffix("").as_posix()
+            rel = re.sub(r"_color$", "", rel)
+            if layout == "rgb_depth_dirs":
+                rel = re.sub(r"(^|/)rgb/", r"\1", rel)
+            bg_id = f"{prefix}-{_sanitise(rel.replace('/', '-'))}"
+            if bg_id in self._entries:
+                bg_id = f"{bg_id}-{hashlib.sha1(color.relative_to(root).as_posix().encode()).hexdigest()[:8]}"
+            self._entries[bg_id] = FrameEntry(bg_id, color, depth, intr[1], intr[2], intr[0], index)
+            for s in splits:
+                self._split_ids[s].append(bg_id)
+
+    @staticmethod
+    def _find_intrinsics(d: Path, root: Path, where: str) -> tuple:
+        dirs = []
+        cur = d
+        while True:
+            dirs.append(cur)
+            if cur == root or root not in cur.parents:
+                break
+            cur = cur.parent
+        dirs.append(root.parent)
+        for folder in dirs:
+            for name in INTRINSICS_NAMES:
+                if (folder / name).is_file():
+                    return (folder / name, *read_intrinsics(folder / name))
+        raise IntrinsicsError(f"{where}: no intrinsics for frames in {d}: looked for {list(INTRINSICS_NAMES)} "
+                              f"in {[str(x) for x in dict.fromkeys(dirs)]}; add one (fx, fy, cx, cy or K) "
+                              f"or set 'intrinsics' in the folder's config")
+
+    def _stamp(self, e: FrameEntry) -> list[int]:
+        return file_stamp(e.color, e.depth)
+
+    def _apply_manifest(self) -> None:
+        if self._manifest is None:
+            return
+        records = self._manifest.read()
+        for e in self._entries.values():
+            rec = StampedManifest.valid(records, str(e.color), self._stamp(e))
+            if rec is not None:
+                err = BackgroundSkipped(rec["reason"], rec.get("path", e.color), rec.get("detail", ""))
+                self._skipped[e.bg_id] = err
+                self._excluded.add(e.bg_id)
+                self._count(self.report, err)
+
+    @staticmethod
+    def _count(report: BackgroundReport, err: BackgroundSkipped) -> None:
+        report.skipped[err.reason] += 1
+        report.files.append((err.path, err.reason, err.detail))
+
+    # -- queries ----------------------------------------------------------------------------
+    def ids(self, split: str) -> list[str]:
+        """Sorted background ids of a split ('train' or 'val'); see the class docstring."""
+        if split not in SPLITS:
+            raise KeyError(f"unknown split {split!r}; expected one of {SPLITS}")
+        return [b for b in self._split_ids[split] if b not in self._excluded]
+
+    def entry(self, bg_id: str) -> FrameEntry:
+        try:
+            return self._entries[bg_id]
+        except KeyError:
+            raise KeyError(f"unknown background id {bg_id!r} (not in any of the {len(self.folders)} "
+                           f"background folders)") from None
+
+    def content_key(self, bg_id: str) -> str:
+        """sha256 of the frame's colour and depth bytes, K and depth unit (for caches)."""
+        if bg_id not in self._keys:
+            e = self.entry(bg_id)
+            try:
+                c, d = e.color.read_bytes(), e.depth.read_bytes()
+            except OSError as err:
+                raise BackgroundSkipped("unreadable", e.color, str(err)) from None
+            self._keys[bg_id] = content_key(c, d, e.K.tolist(), self.folders[e.folder].depth_unit_m)
+        return self._keys[bg_id]
+
+    def load(self, bg_id: str) -> Background:
+        """The frame: rgb (H, W, 3) uint8 RGB, depth (H, W) float32 metres, K (3, 3).
+
+        Raises :class:`BackgroundSkipped` (logged once, counted in ``report``)."""
+        e = self.entry(bg_id)
+        if bg_id in self._skipped:
+            raise self._skipped[bg_id]
+        try:
+            bg = self._read(e)
+        except BackgroundSkipped as err:
+            log.warning("skipping background %s: %s%s", err.path, err.reason, f" ({err.detail})" if err.detail else "")
+            self._skipped[bg_id] = err
+            self._count(self.report, err)
+            raise
+        if bg_id not in self._loaded:
+            self._loaded.add(bg_id)
+            self.report.loaded += 1
+        return bg
+
+    def _read(self, e: FrameEntry) -> Background:
+        unit = self.folders[e.folder].depth_unit_m
+        try:
+            cdata, ddata = e.color.read_bytes(), e.depth.read_bytes()
+        except OSError as err:
+            raise BackgroundSkipped("unreadable", e.color, str(err)) from None
+        bgr = _decode(cdata, cv2.IMREAD_COLOR, e.color)
+        rgb = np.ascontiguousarray(bgr[:, :, ::-1])
+        depth = read_depth(e.depth, unit, None if e.depth.suffix.lower() == ".exr" else ddata)
+        h, w = rgb.shape[:2]
+        if depth.shape != (h, w):
+            raise BackgroundSkipped("size_mismatch", e.depth, f"depth is {depth.shape[1]}x{depth.shape[0]}, "
+                                    f"colour {e.color.name} is {w}x{h}")
+        if e.size is not None and e.size != (w, h):
+            raise BackgroundSkipped("size_mismatch", e.color, f"frame is {w}x{h}, intrinsics file "
+                                    f"{e.intrinsics_file} says {e.size[0]}x{e.size[1]}")
+        if not (0 <= e.K[0, 2] <= w and 0 <= e.K[1, 2] <= h):
+            raise BackgroundSkipped("size_mismatch", e.color, f"principal point ({e.K[0, 2]}, {e.K[1, 2]}) of "
+                                    f"{e.intrinsics_file} lies outside the {w}x{h} frame")
+        if not (depth > 0).any():
+            raise BackgroundSkipped("no_valid_depth", e.depth, "every pixel is 0 / invalid")
+        key = content_key(cdata, ddata, e.K.tolist(), unit)
+        self._keys[e.bg_id] = key
+        return Background(bg_id=e.bg_id, rgb=rgb, depth=depth, K=e.K.copy(), source=str(e.color),
+                          info={"depth_file": str(e.depth), "intrinsics_file": str(e.intrinsics_file),
+                                "depth_unit_m": unit, "content_key": key})
+
+    def validate(self, splits: list[str] = SPLITS) -> BackgroundReport:
+        """Read every frame of ``splits``; counts by reason (frames left out while indexing
+        included). Unusable frames leave ``ids`` (and, with a cache, later libraries' ids).
+        A split with no usable frame is a ValueError naming it and the folders."""
+        for s in splits:
+            if s not in SPLITS:
+                raise KeyError(f"unknown split {s!r}; expected one of {SPLITS}")
+        report = BackgroundReport()
+        seen: set[str] = set()
+        seen_index: set[str] = set()
+        changes: dict[str, dict | None] = {}
+        for s in splits:
+            for err in self._index_skips[s]:
+                if err.path not in seen_index:
+                    seen_index.add(err.path)
+                    self._count(report, err)
+            ok = 0
+            for bg_id in self._split_ids[s]:
+                e = self._entries[bg_id]
+                try:
+                    self.load(bg_id)
+                    ok += 1
+                    if bg_id not in seen:
+                        report.loaded += 1
+                    changes[str(e.color)] = None
+                except BackgroundSkipped as err:
+                    if bg_id not in seen:
+                        self._count(report, err)
+                    self._excluded.add(bg_id)
+                    changes[str(e.color)] = {"reason": err.reason, "detail": err.detail, "path": err.path,
+                                             "stamp": self._stamp(e)}
+                seen.add(bg_id)
+            report.usable[s] = ok
+        if self._manifest is not None:
+            self._manifest.update(changes)
+        log.info("%s", report.summary())
+        empty = [s for s in splits if report.usable[s] == 0]
+        if empty:
+            raise ValueError(f"no usable background for split(s) {empty} in background folders "
+                             f"{[f.path for f in self.folders]} ({report.summary()})")
+        return report

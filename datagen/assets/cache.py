@@ -1,0 +1,200 @@
+"""Content-keyed on-disk cache helpers: file digests, keys, atomic writes, an npz store.
+
+A key is the sha256 of everything a cached result depends on (the bytes of the source files
+and the settings that change the result), so an entry never goes stale: an edited file or a
+changed setting gives a new key, and an old entry is simply never asked for again. Writes go
+to a temporary file in the destination folder and are moved into place with ``os.replace``
+(atomic on POSIX), so a crash or two workers writing the same key never leave a half-written
+entry behind; a reader sees the old state or the whole new file.
+"""
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import logging
+import os
+import tempfile
+import zipfile
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+_CHUNK = 1 << 20
+
+
+def sha256_file(path: str | os.PathLike) -> str:
+    """Hex sha256 of a file's bytes, read in 1 MiB chunks."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(_CHUNK), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def sha256_bytes(data: bytes) -> str:
+    """Hex sha256 of ``data``."""
+    return hashlib.sha256(data).hexdigest()
+
+
+def content_key(*parts: Any) -> str:
+    """Hex sha256 over ``parts`` (bytes, str, numbers, or JSON-able mappings / lists).
+
+    Each part is serialised canonically (JSON with sorted keys; bytes as they are) and
+    length-prefixed, so ``("ab", "c")`` and ``("a", "bc")`` give different keys.
+    """
+    h = hashlib.sha256()
+    for part in parts:
+        if isinstance(part, (bytes, bytearray, memoryview)):
+            blob = bytes(part)
+        else:
+            blob = json.dumps(part, sort_keys=True, separators=(",", ":"), default=str).encode()
+        h.update(len(blob).to_bytes(8, "little"))
+        h.update(blob)
+    return h.hexdigest()
+
+
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
+    """Write ``data`` to ``path`` via a temporary file in the same folder and ``os.replace``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+
+
+def npz_bytes(arrays: Mapping[str, np.ndarray]) -> bytes:
+    """The bytes of an uncompressed ``.npz`` holding ``arrays`` (no pickled objects)."""
+    buf = io.BytesIO()
+    np.savez(buf, **{k: np.asarray(v) for k, v in arrays.items()})
+    return buf.getvalue()
+
+
+def atomic_save_npz(path: str | os.PathLike, arrays: Mapping[str, np.ndarray]) -> None:
+    """Save ``arrays`` as an ``.npz`` at ``path`` atomically."""
+    atomic_write_bytes(path, npz_bytes(arrays))
+
+
+class DiskCache:
+    """A folder of content-keyed entries: ``<root>/<namespace>/<key[:2]>/<key><suffix>``.
+
+    ``hits`` / ``misses`` count lookups, so callers (and tests) can see where a result came
+    from. A corrupt entry (truncated, unreadable) counts as a miss and is logged; the caller
+    recomputes and overwrites it.
+    """
+
+    def __init__(self, root: str | os.PathLike, namespace: str):
+        self.root = Path(root) / namespace
+        self.root.mkdir(parents=True, exist_ok=True)
+        self.hits = 0
+        self.misses = 0
+
+    def path(self, key: str, suffix: str = ".npz") -> Path:
+        if len(key) < 8 or not all(c in "0123456789abcdef" for c in key):
+            raise ValueError(f"cache key must be a hex digest, got {key!r}")
+        return self.root / key[:2] / f"{key}{suffix}"
+
+    def load_npz(self, key: str) -> dict[str, np.ndarray] | None:
+        """The arrays stored under ``key``, or None on a miss."""
+        p = self.path(key, ".npz")
+        if not p.is_file():
+            self.misses += 1
+            return None
+        try:
+            with np.load(p, allow_pickle=False) as z:
+                arrays = {k: z[k] for k in z.files}
+        except (OSError, ValueError, zipfile.BadZipFile, EOFError) as e:
+            log.warning("cache entry %s is unreadable (%s); recomputing it", p, e)
+            self.misses += 1
+            return None
+        self.hits += 1
+        return arrays
+
+    def save_npz(self, key: str, arrays: Mapping[str, np.ndarray]) -> Path:
+        p = self.path(key, ".npz")
+        atomic_save_npz(p, arrays)
+        return p
+
+    def load_json(self, key: str, suffix: str = ".json") -> Any | None:
+        """The JSON value stored under ``key`` + ``suffix``, or None (not counted as a miss:
+        JSON entries are side records, e.g. skip verdicts, looked up before the main entry)."""
+        p = self.path(key, suffix)
+        if not p.is_file():
+            return None
+        try:
+            return json.loads(p.read_text())
+        except (OSError, ValueError) as e:
+            log.warning("cache entry %s is unreadable (%s); ignoring it", p, e)
+            return None
+
+    def save_json(self, key: str, value: Any, suffix: str = ".json") -> Path:
+        p = self.path(key, suffix)
+        atomic_write_bytes(p, json.dumps(value, sort_keys=True, indent=1).encode())
+        return p
+
+    def keys(self) -> Iterable[str]:
+        """Keys of the stored npz entries (for inspection and tests)."""
+        return sorted(p.stem for p in self.root.glob("*/*.npz"))
+
+
+def file_stamp(*paths: str | os.PathLike) -> list[int]:
+    """``[size, mtime_ns, ...]`` of files: a cheap "has it changed?" token (no hashing)."""
+    out: list[int] = []
+    for p in paths:
+        st = os.stat(p)
+        out += [int(st.st_size), int(st.st_mtime_ns)]
+    return out
+
+
+class StampedManifest:
+    """A JSON file of ``key -> record`` whose records hold while their files are unchanged.
+
+    Used for verdicts that are costly to find and cheap to reuse (which files a validation
+    found unusable): each record carries the :func:`file_stamp` of its files, and a record
+    whose files changed since is ignored. Updates are read-modify-write with an atomic
+    replace; two concurrent writers may lose one another's update, which only costs a
+    re-check later.
+    """
+
+    def __init__(self, path: str | os.PathLike):
+        self.path = Path(path)
+
+    def read(self) -> dict:
+        if not self.path.is_file():
+            return {}
+        try:
+            data = json.loads(self.path.read_text())
+        except (OSError, ValueError) as e:
+            log.warning("manifest %s is unreadable (%s); ignoring it", self.path, e)
+            return {}
+        return data if isinstance(data, dict) else {}
+
+    @staticmethod
+    def valid(records: dict, key: str, stamp: list[int]) -> dict | None:
+        """The record of ``key`` if it was written for files with this ``stamp``."""
+        rec = records.get(key)
+        return rec if isinstance(rec, dict) and rec.get("stamp") == stamp else None
+
+    def update(self, changes: Mapping[str, dict | None]) -> None:
+        """Set (record with a "stamp") or remove (None) entries, then write atomically."""
+        records = self.read()
+        for key, rec in changes.items():
+            if rec is None:
+                records.pop(key, None)
+            else:
+                records[key] = rec
+        atomic_write_bytes(self.path, json.dumps(records, sort_keys=True, indent=1).encode())

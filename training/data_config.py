@@ -1,0 +1,77 @@
+"""Validated description of the data a training run reads.
+
+A :class:`SourceConfig` names one set of frames (a layout, a root folder, a split) and how
+much of the training mix it should make up; :class:`DataSourcesConfig` bundles the sources
+with the instance-extraction parameters. Unknown keys are refused (``extra="forbid"``) so a
+typo fails at load time, naming the key.
+
+Layouts (see ../shared/reference/nocs-format.md):
+- ``nocsforge``: what ``nocsforge generate --out DIR`` writes (``DIR/manifest.json``).
+- ``camera25``: ``ROOT/CAMERA/{train,val}`` (+ ``camera_full_depths``, ``obj_models``,
+  ``gts/val``), NOCS (Wang et al., CVPR 2019) with SPD's labels (Tian et al., ECCV 2020).
+- ``real275``: ``ROOT/Real/{train,test}`` (+ ``obj_models/real_*``, ``gts/real_test``).
+- ``auto``: detected from the folder; an error says why when it cannot be.
+"""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+Layout = Literal["auto", "nocsforge", "camera25", "real275"]
+DepthMode = Literal["auto", "composed", "object_only"]
+
+
+class SourceConfig(BaseModel):
+    """One source of training (or validation) frames.
+
+    weight: relative share of the drawn samples (synthetic 3 : real 1 -> weights 3 and 1),
+        independent of how many instances each source holds.
+    max_frames: keep only the first ``max_frames`` frames of the split (in frame order).
+    depth: which depth image to read. CAMERA25 ships object-only ``_depth.png`` and, later,
+        the composed ``camera_full_depths``; ``auto`` takes composed when that folder is there.
+        nocsforge writes composed depth (``object_only`` masks it to the object pixels), or,
+        made with ``--layout camera25``, CAMERA's two files (read as for CAMERA25);
+        REAL275 has only sensor depth (``object_only`` is refused).
+    """
+
+    model_config = ConfigDict(extra="forbid")
+
+    layout: Layout = "auto"
+    root: Path
+    split: str = "train"
+    weight: float = Field(1.0, gt=0)
+    max_frames: int | None = Field(None, ge=1)
+    depth: DepthMode = "auto"
+
+    @field_validator("weight")
+    @classmethod
+    def _finite(cls, w: float) -> float:
+        if not math.isfinite(w):
+            raise ValueError(f"weight must be a finite positive number, got {w}")
+        return w
+
+    @field_validator("split")
+    @classmethod
+    def _split_name(cls, s: str) -> str:
+        if not s or "/" in s or s.startswith("."):
+            raise ValueError(f"split must be a plain folder name such as 'train', got {s!r}")
+        return s
+
+
+class DataSourcesConfig(BaseModel):
+    """Sources plus the instance-extraction parameters of :func:`training.datasets.build_dataset`."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    sources: list[SourceConfig] = Field(min_length=1)
+    n_points: int = Field(1024, ge=1)
+    n_model_points: int = Field(1024, ge=0)
+    seed: int = 0
+    cache_dir: Path | None = None
+    with_rgb: bool = False
+    crop_size: int = Field(192, ge=8)
+    min_pixels: int = Field(64, ge=1)
+    max_cached_points: int | None = Field(4096, ge=1)

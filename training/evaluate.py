@@ -1,0 +1,315 @@
+"""``nocsforge evaluate RESULTS``: the NOCS evaluation of a results folder.
+
+Results format (the one NOCS, Wang et al. CVPR 2019, and SPD, Tian et al. ECCV 2020, write,
+and ``nocsforge predict`` writes): one pickle per frame, named ``results_*.pkl``, holding a
+dict (or a list of such dicts, as SPD also accepts) with
+
+- ``gt_class_ids`` (G,) int, 1-based (1 bottle, 2 bowl, 3 camera, 4 can, 5 laptop, 6 mug)
+- ``gt_RTs`` (G, 4, 4): ``s R | t``, s the box diagonal folded into the 3x3 block, t metres,
+  NOCS frame -> OpenCV camera frame
+- ``gt_scales`` (G, 3): NOCS box extents (norm 1)
+- ``gt_handle_visibility`` (G,) 0/1 (``handle_visibility`` is accepted too; when absent all
+  handles count as visible, as in SPD's evaluate.py)
+- ``pred_class_ids`` (P,), ``pred_RTs`` (P, 4, 4), ``pred_scales`` (P, 3), ``pred_scores`` (P,)
+
+Other keys (``gt_bboxes``, ``pred_bboxes``, ``image_path``, ...) are ignored. The published
+NOCS and SPD ``results_*.pkl`` files read as they are. Pickles can run code when loaded:
+evaluate only results you trust.
+
+Outputs in ``--out``: ``metrics.json`` (every AP, per class and mean, curves included),
+``metrics.md`` (the tables, one per IoU method, labelled) and ``ap_curves.png`` (AP against
+the IoU, rotation and translation thresholds, per class and mean).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import pickle
+import re
+import sys
+import time
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from datagen.categories import CATEGORY_NAMES
+from training.metrics import (IOU_METHOD_LABELS, IOU_METHODS, METRICS, APResult, FrameResult,
+                              compute_ap_tables)
+
+REQUIRED_KEYS = ("gt_class_ids", "gt_RTs", "gt_scales", "pred_class_ids", "pred_RTs", "pred_scales", "pred_scores")
+RESULTS_PATTERN = "results_*.pkl"
+DEFAULT_IOU_METHODS = ("legacy", "aligned", "oriented")
+_COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:pink", "tab:olive", "tab:purple")
+
+
+class ResultsFormatError(ValueError):
+    """A results file that does not hold the NOCS results format; names the file and key."""
+
+
+# ----------------------------------------------------------------------------- reading
+
+
+def load_results(paths: str | Path | Sequence[str | Path]) -> list[FrameResult]:
+    """Frames of NOCS-format results, in sorted file order (the order NOCS / SPD use).
+
+    paths: a folder (every ``results_*.pkl`` below it), a pickle file, or a list of these.
+    Raises ``FileNotFoundError`` for a missing path or a folder without results and
+    :class:`ResultsFormatError` naming the file and key for a malformed pickle.
+    """
+    if isinstance(paths, (str, Path)):
+        paths = [paths]
+    frames: list[FrameResult] = []
+    for path in _result_files([Path(p) for p in paths]):
+        content = _read_pickle(path)
+        if isinstance(content, dict):
+            frames.append(frame_from_dict(content, str(path)))
+        elif isinstance(content, list):
+            frames.extend(frame_from_dict(d, f"{path}[{i}]") for i, d in enumerate(content))
+        else:
+            raise ResultsFormatError(f"{path}: holds a {type(content).__name__}; expected a dict of "
+                                     f"NOCS results (or a list of them) with keys {list(REQUIRED_KEYS)}")
+    return frames
+
+
+def _result_files(paths: list[Path]) -> list[Path]:
+    files: list[Path] = []
+    for p in paths:
+        if p.is_dir():
+            found = sorted(p.rglob(RESULTS_PATTERN), key=str)
+            if not found:
+                raise FileNotFoundError(f"{p}: no {RESULTS_PATTERN} files in this folder (expected NOCS "
+                                        f"results pickles, e.g. results_real_test_scene_1_0000.pkl)")
+            files.extend(found)
+        elif p.is_file():
+            files.append(p)
+        else:
+            raise FileNotFoundError(f"{p}: no such results file or folder")
+    return files
+
+
+def _read_pickle(path: Path):
+    try:
+        with open(path, "rb") as f:
+            return pickle.load(f)
+    except UnicodeDecodeError:  # pickles written by Python 2 (numpy arrays need latin1)
+        with open(path, "rb") as f:
+            return pickle.load(f, encoding="latin1")
+    except Exception as e:  # noqa: BLE001 - any unpickling failure is a bad input file
+        raise ResultsFormatError(f"{path}: not a readable pickle ({type(e).__name__}: {e})") from None
+
+
+def frame_from_dict(d: dict, source: str) -> FrameResult:
+    """One :class:`FrameResult` from a NOCS results dict; ``source`` names it in errors."""
+    if not isinstance(d, dict):
+        raise ResultsFormatError(f"{source}: holds a {type(d).__name__}; expected a dict with keys {list(REQUIRED_KEYS)}")
+    missing = [k for k in REQUIRED_KEYS if k not in d]
+    if missing:
+        raise ResultsFormatError(f"{source}: missing key {missing[0]!r} (a NOCS results dict holds "
+                                 f"{list(REQUIRED_KEYS)}; this one has {sorted(map(str, d))})")
+    hv = d.get("gt_handle_visibility", d.get("handle_visibility"))
+    try:
+        return FrameResult(gt_class_ids=d["gt_class_ids"], gt_RTs=d["gt_RTs"], gt_scales=d["gt_scales"],
+                           pred_class_ids=d["pred_class_ids"], pred_RTs=d["pred_RTs"],
+                           pred_scales=d["pred_scales"], pred_scores=d["pred_scores"],
+                           gt_handle_visibility=hv, source=source)
+    except ValueError as e:
+        raise ResultsFormatError(str(e)) from None
+
+
+# ----------------------------------------------------------------------------- outputs
+
+
+def evaluate(frames: Sequence[FrameResult], out_dir: str | Path,
+             iou_methods: Sequence[str] = DEFAULT_IOU_METHODS) -> dict:
+    """Evaluate ``frames`` with each IoU method; write metrics.json, metrics.md, ap_curves.png
+    to ``out_dir`` (created). Returns the JSON content (AP in [0, 1], NaN as None)."""
+    if not len(frames):
+        raise ValueError("evaluate: no frames to evaluate")
+    methods = parse_iou_methods(iou_methods)
+    results = {m: compute_ap_tables(frames, m) for m in methods}
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    summary = _summary(frames, results)
+    (out / "metrics.json").write_text(to_json(summary))
+    (out / "metrics.md").write_text(markdown_report(summary))
+    plot_ap_curves(results, out / "ap_curves.png")
+    return summary
+
+
+def to_json(summary: dict) -> str:
+    """Indented JSON with each list of numbers on one line (curves stay readable)."""
+    text = json.dumps(summary, indent=1, allow_nan=False)
+    return re.sub(r"\[\s+([^\[\]{}\"]*?)\s+\]", lambda m: "[" + re.sub(r"\s+", " ", m.group(1)) + "]", text) + "\n"
+
+
+def parse_iou_methods(methods: str | Sequence[str]) -> list[str]:
+    """``"legacy,aligned"`` or a sequence -> checked list, in the given order, no repeats."""
+    names = [m.strip() for m in methods.split(",")] if isinstance(methods, str) else list(methods)
+    bad = [m for m in names if m not in IOU_METHODS]
+    if bad or not names:
+        raise ValueError(f"--iou: unknown IoU method(s) {bad}; choose from {', '.join(IOU_METHODS)}")
+    return list(dict.fromkeys(names))
+
+
+def _clean(x, digits: int = 6):
+    """JSON-safe copy: arrays to lists, floats rounded, NaN to None."""
+    if isinstance(x, dict):
+        return {k: _clean(v, digits) for k, v in x.items()}
+    if isinstance(x, (list, tuple, np.ndarray)):
+        return [_clean(v, digits) for v in (x.tolist() if isinstance(x, np.ndarray) else x)]
+    if isinstance(x, (float, np.floating)):
+        return None if math.isnan(x) else round(float(x), digits)
+    if isinstance(x, np.integer):
+        return int(x)
+    return x
+
+
+def _per_class(values: np.ndarray, mean) -> dict:
+    return {**dict(zip(CATEGORY_NAMES, values)), "mean": mean}
+
+
+def _summary(frames: Sequence[FrameResult], results: dict[str, APResult]) -> dict:
+    first = next(iter(results.values()))
+    methods = {}
+    for name, r in results.items():
+        d_cm, s_deg = len(r.shift_thresholds) - 1, len(r.degree_thresholds) - 1  # the sentinels
+        methods[name] = {
+            "label": IOU_METHOD_LABELS[name],
+            "metrics": r.table(),
+            "num_pose_gt": dict(zip(CATEGORY_NAMES, r.num_pose_gt)),
+            "curves": {
+                "iou": {"thresholds": r.iou_thresholds, "ap": _per_class(r.iou_ap, r.mean_iou_ap)},
+                "degrees": {"thresholds": r.degree_thresholds[:-1], "at_cm": r.shift_thresholds[d_cm],
+                            "ap": _per_class(r.pose_ap[:, :-1, d_cm], r.mean_pose_ap[:-1, d_cm])},
+                "cm": {"thresholds": r.shift_thresholds[:-1], "at_degrees": r.degree_thresholds[s_deg],
+                       "ap": _per_class(r.pose_ap[:, s_deg, :-1], r.mean_pose_ap[s_deg, :-1])},
+            },
+            "pose_grid": {"degree_thresholds": r.degree_thresholds, "shift_thresholds": r.shift_thresholds,
+                          "ap": _per_class(r.pose_ap, r.mean_pose_ap)},
+        }
+    return _clean({
+        "protocol": "NOCS / SPD evaluation: IoU matching (strict >) by score, pose matching among pairs "
+                    f"matched at IoU > {first.pose_iou_threshold}, VOC all-point AP per class, mean over "
+                    "classes with ground truth",
+        "unit": "AP in [0, 1]; thresholds: IoU fraction, degrees, cm",
+        "num_frames": len(frames),
+        "num_gt": dict(zip(CATEGORY_NAMES, first.num_gt)),
+        "num_pred": dict(zip(CATEGORY_NAMES, first.num_pred)),
+        "num_invalid_pred": first.num_invalid_pred,
+        "pose_iou_threshold": first.pose_iou_threshold,
+        "iou_methods": list(results),
+        "methods": methods,
+    })
+
+
+def markdown_report(summary: dict) -> str:
+    """The Markdown tables (AP in percent) of a :func:`evaluate` summary, one per IoU method."""
+    names = list(METRICS)
+    lines = ["# NOCS evaluation", "",
+             f"{summary['num_frames']} frames; ground truths / predictions per class: "
+             + ", ".join(f"{c} {summary['num_gt'][c]}/{summary['num_pred'][c]}" for c in CATEGORY_NAMES)
+             + f"; {summary['num_invalid_pred']} predictions with an invalid pose (never matched).", ""]
+    for method in summary["iou_methods"]:
+        m = summary["methods"][method]
+        lines += [f"## IoU: {method} - {m['label']}", "",
+                  "| class | " + " | ".join(names) + " |", "|---" * (len(names) + 1) + "|"]
+        for row in list(CATEGORY_NAMES) + ["mean"]:
+            cells = [("-" if m["metrics"][k][row] is None else f"{100 * m['metrics'][k][row]:.1f}") for k in names]
+            label = f"**{row}**" if row == "mean" else row
+            lines.append(f"| {label} | " + " | ".join(cells) + " |")
+        lines.append("")
+    lines += [
+        "Notes",
+        "",
+        "- AP in percent (VOC all-point). IoU25/50/75: 3D IoU > 0.25/0.5/0.75. NdegMcm: rotation error "
+        "<= N degrees and translation error <= M cm, among predictions and ground truths matched at "
+        f"IoU > {summary['pose_iou_threshold']} with that table's IoU (as NOCS / SPD).",
+        "- **legacy** reproduces NOCS `compute_3d_iou_new` with its reduction over the wrong axis: "
+        "compare it with published tables; it is not a correct IoU. **aligned** is the corrected IoU "
+        "(CATRE); **oriented** the exact IoU of the oriented boxes.",
+        "- Bottle, bowl, can (and mugs with hidden handle): IoU maximised over 20 rotations of the "
+        "prediction about its y axis; rotation error between y axes only.",
+        "- '-': no ground truth of that class; the mean is over the classes with ground truth.",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def plot_ap_curves(results: dict[str, APResult], path: str | Path) -> None:
+    """PNG of AP against IoU, degrees (at the 100 cm sentinel) and cm (at 360 degrees): one
+    row per IoU method, one line per class and the mean (dashed)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg  # no pyplot: no global state
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(11, 3.3 * len(results)), layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(len(results), 3, squeeze=False)
+    for row, (method, r) in enumerate(results.items()):
+        d_cm, s_deg = len(r.shift_thresholds) - 1, len(r.degree_thresholds) - 1
+        curves = [
+            (100 * r.iou_thresholds, r.iou_ap, r.mean_iou_ap, f"3D IoU ({method}), %", (0, 100)),
+            (r.degree_thresholds[:-1], r.pose_ap[:, :-1, d_cm], r.mean_pose_ap[:-1, d_cm], "rotation, degrees", (0, 60)),
+            (r.shift_thresholds[:-1], r.pose_ap[:, s_deg, :-1], r.mean_pose_ap[s_deg, :-1], "translation, cm", (0, 10)),
+        ]
+        for ax, (x, per_class, mean, xlabel, xlim) in zip(axes[row], curves):
+            for k, name in enumerate(CATEGORY_NAMES):
+                if not np.all(np.isnan(per_class[k])):
+                    ax.plot(x, 100 * per_class[k], color=_COLOURS[k], label=name)
+            ax.plot(x, 100 * mean, color="black", linestyle="--", label="mean")
+            ax.set(xlim=xlim, ylim=(0, 100), xlabel=xlabel)
+            ax.grid(True, alpha=0.4)
+        axes[row, 0].set_ylabel(f"AP, % ({method})")
+    axes[0, 2].legend(loc="lower right", fontsize="small")
+    fig.savefig(path, dpi=100)
+
+
+# ----------------------------------------------------------------------------- CLI
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Arguments of ``nocsforge evaluate``."""
+    parser.add_argument("results", nargs="+", type=Path,
+                        help=f"results folder(s) ({RESULTS_PATTERN} below them) or pickle file(s), NOCS results format")
+    parser.add_argument("--out", type=Path, default=None,
+                        help="output folder (default: <first RESULTS folder>/evaluation)")
+    parser.add_argument("--iou", default=",".join(DEFAULT_IOU_METHODS),
+                        help=f"comma-separated IoU methods from {','.join(IOU_METHODS)} "
+                             f"(default: %(default)s); legacy is the one of the published tables")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``nocsforge evaluate``; prints the mean table; 0 on success, 2 on bad input."""
+    try:
+        methods = parse_iou_methods(args.iou)
+        t0 = time.perf_counter()
+        frames = load_results(args.results)
+        t_load = time.perf_counter() - t0
+    except (FileNotFoundError, ValueError) as e:
+        print(f"nocsforge evaluate: error: {e}", file=sys.stderr)
+        return 2
+    first = Path(args.results[0])
+    out = args.out if args.out is not None else (first if first.is_dir() else first.parent) / "evaluation"
+    t0 = time.perf_counter()
+    summary = evaluate(frames, out, methods)
+    t_eval = time.perf_counter() - t0
+    print(f"{len(frames)} frames, {sum(summary['num_gt'].values())} ground truths, "
+          f"{sum(summary['num_pred'].values())} predictions; read {t_load:.1f} s, evaluated {t_eval:.1f} s")
+    print("mean AP, %: " + " ".join(f"{k:>9}" for k in METRICS))
+    for method in methods:
+        means = summary["methods"][method]["metrics"]
+        print(f"{method:>11}: " + " ".join(
+            f"{'-' if means[k]['mean'] is None else format(100 * means[k]['mean'], '.1f'):>9}" for k in METRICS))
+    print(f"wrote {out / 'metrics.json'}, {out / 'metrics.md'}, {out / 'ap_curves.png'}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="nocsforge evaluate", description=__doc__.splitlines()[0])
+    add_arguments(parser)
+    return run(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
