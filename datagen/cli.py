@@ -17,6 +17,9 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "train": ("training.train", "train a pose/size estimator from a config"),
     "predict": ("training.predict", "write NOCS-format predictions for a dataset"),
     "evaluate": ("training.evaluate", "NOCS evaluation of a results folder"),
+    "audit": ("training.audit", "augmentation audit: variants x seeds, trained and evaluated, with a report"),
+    "transfer": ("training.transfer", "synthetic-to-real transfer: train on sources, report the gap on targets"),
+    "gap": ("training.gap", "domain-gap report between two datasets"),
 }
 
 

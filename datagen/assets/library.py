@@ -8,12 +8,14 @@ cached per process (one library per worker), so assets are loaded once per worke
 from __future__ import annotations
 
 import hashlib
+import json
 from collections import OrderedDict
 from functools import lru_cache
 
 import numpy as np
 
 from datagen.assets.base import Background, ObjectModel
+from datagen.assets.cache import content_key
 from datagen.categories import CAMERA_K, CATEGORY_NAMES, DISTRACTOR_NAME, REAL_K
 from datagen.config import SceneConfig
 from datagen.sample import FrameSkipped
@@ -27,6 +29,25 @@ def scene_intrinsics(cfg: SceneConfig) -> np.ndarray:
     if k == "real":
         return REAL_K.copy()
     return np.array([[k["fx"], 0.0, k["cx"]], [0.0, k["fy"], k["cy"]], [0.0, 0.0, 1.0]])
+
+
+@lru_cache(maxsize=1)
+def _source_digest() -> str:
+    """Digest of the code that makes built-in backgrounds and detects planes: part of every
+    disk-cache key, so a code change never serves stale entries."""
+    from pathlib import Path
+
+    here = Path(__file__).resolve().parent
+    files = [here / "procedural_backgrounds.py", here.parent / "plane.py", here.parent.parent / "augment" / "depth.py"]
+    return content_key(*[f.read_bytes() for f in files if f.is_file()])
+
+
+def _jsonable(v):
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    if isinstance(v, (np.floating, np.integer)):
+        return v.item()
+    raise TypeError(f"not JSON-able: {type(v).__name__}")
 
 
 def _stable_seed(text: str) -> int:
@@ -64,6 +85,7 @@ class AssetLibrary:
 
             self.shape_pipeline = build_pipeline(cfg.shape_augment, where="shape_augment")
         self._plane_errors: dict[str, str] = {}
+        self._disk_caches: dict[str, object] = {}
         if cfg.objects.source == "builtin":
             from datagen.assets import procedural_meshes as pm
             self._pm = pm
@@ -142,12 +164,41 @@ class AssetLibrary:
             return tuple(f"nf-bg-{split}-{i:04d}" for i in range(self._pb.POOL_SIZES[split]))
         return tuple(self._bg_lib.ids(split))
 
+    def _builtin_background(self, bg_id: str) -> Background:
+        """A built-in background, from the disk cache when there is one. The key holds the
+        generator's source code, so editing the generator invalidates the cache."""
+        split, index = _parse_builtin_bg(bg_id)
+        w, h = self.cfg.camera.width, self.cfg.camera.height
+        cache = self._disk("backgrounds")
+        key = None
+        if cache is not None:
+            key = content_key(_source_digest(), bg_id, w, h, self.K.tolist())
+            hit = cache.load_npz(key)
+            if hit is not None:
+                info = json.loads(bytes(hit["info"]).decode())
+                return Background(bg_id, hit["rgb"], hit["depth"], hit["K"], f"builtin:{bg_id}", info)
+        bg = self._pb.builtin_background(split, index, width=w, height=h, K=self.K)
+        if cache is not None:
+            # Only the JSON-able facts travel (the tests' clean depth stays out of the cache).
+            info = {k: v for k, v in bg.info.items() if k in ("light", "plane", "camera")}
+            cache.save_npz(key, {"rgb": bg.rgb, "depth": bg.depth, "K": np.asarray(bg.K),
+                                 "info": np.frombuffer(json.dumps(info, default=_jsonable).encode(), np.uint8)})
+            bg = Background(bg.bg_id, bg.rgb, bg.depth, bg.K, bg.source, info)
+        return bg
+
+    def _disk(self, namespace: str):
+        if self.cache_dir is None:
+            return None
+        from datagen.assets.cache import DiskCache
+
+        if namespace not in self._disk_caches:
+            self._disk_caches[namespace] = DiskCache(self.cache_dir, namespace)
+        return self._disk_caches[namespace]
+
     def background(self, bg_id: str) -> Background:
         def make():
             if self._bg_lib is None:
-                split, index = _parse_builtin_bg(bg_id)
-                return self._pb.builtin_background(split, index, width=self.cfg.camera.width,
-                                                   height=self.cfg.camera.height, K=self.K)
+                return self._builtin_background(bg_id)
             from datagen.assets.background_folders import BackgroundSkipped
 
             try:
@@ -177,16 +228,33 @@ class AssetLibrary:
             return self._planes[bg_id]
         if bg_id in self._plane_errors:
             raise FrameSkipped("no_plane", self._plane_errors[bg_id])
-        from datagen.plane import NoSupportPlaneError, detect_support_plane
+        from datagen.plane import NoSupportPlaneError, SupportPlane, detect_support_plane
         bg = self.background(bg_id)
         pc = self.cfg.placement
+        params = {"inlier_threshold_m": pc.plane_inlier_threshold_m, "max_angle_deg": pc.max_plane_angle_deg}
+        cache = self._disk("planes")
+        key = None
+        if cache is not None:
+            key = content_key(_source_digest(), bg_id, bg.rgb.tobytes(), bg.depth.tobytes(), np.asarray(bg.K).tolist(), params)
+            hit = cache.load_npz(key)
+            if hit is not None:
+                if "error" in hit:
+                    self._plane_errors[bg_id] = bytes(hit["error"]).decode()
+                    raise FrameSkipped("no_plane", self._plane_errors[bg_id])
+                plane = SupportPlane(hit["normal"], float(hit["d"]), hit["inlier_mask"], hit["origin"], hit["axes"], hit["polygon"])
+                self._planes[bg_id] = plane
+                return plane
         rng = np.random.default_rng(_stable_seed(bg_id))
         try:
-            plane = detect_support_plane(bg.depth, bg.K, rng, inlier_threshold_m=pc.plane_inlier_threshold_m,
-                                         max_angle_deg=pc.max_plane_angle_deg)
+            plane = detect_support_plane(bg.depth, bg.K, rng, **params)
         except NoSupportPlaneError as err:
             self._plane_errors[bg_id] = f"{bg_id}: {err}"
+            if cache is not None:
+                cache.save_npz(key, {"error": np.frombuffer(self._plane_errors[bg_id].encode(), np.uint8)})
             raise FrameSkipped("no_plane", self._plane_errors[bg_id]) from None
+        if cache is not None:
+            cache.save_npz(key, {"normal": plane.normal, "d": np.float64(plane.d), "inlier_mask": plane.inlier_mask,
+                                 "origin": plane.origin, "axes": plane.axes, "polygon": plane.polygon})
         self._planes[bg_id] = plane
         return plane
 

@@ -1,0 +1,370 @@
+"""Support-plane detection: find the table top in an RGB-D background from its depth alone.
+
+RANSAC (Fischler and Bolles, 1981) on back-projected pixels, restricted to planes whose
+normal lies within ``max_angle_deg`` of an up prior, refined by least squares (total least
+squares, the plane through the inliers' centroid normal to their smallest principal axis),
+and cut to the largest connected region of inliers. CAMERA25 (Wang et al., CVPR 2019)
+placed its objects on planes detected this way in real table-top depth.
+
+Which plane (documented rule): RANSAC is run sequentially, finding up to
+``_MAX_CANDIDATES`` planes, each the best-scoring plane of the points the previous ones left;
+the score counts inliers weighted toward the image centre (Gaussian, sigma = a quarter of the
+image diagonal: a support plane is where the camera looks). A candidate needs at least
+``min_inlier_fraction`` of the image's pixels. Candidates with parallel normals (within
+10 deg) form families; the family with the highest total score is taken as the horizontal one
+(table and floor together outweigh a wall that slipped through the prior). Its winner is the
+candidate nearest the camera (smallest ``d``) among those whose inliers cover at least
+``_MIN_SUPPORT_AREA_M2`` of metric area (0.05 m^2, a 22 cm square), else its best-scoring
+one: a table is nearer than the floor it stands on, even where the floor fills more of the
+view, and the top of a box on the table, though nearer still, is too small to be the
+support. (A pixel at depth z on a plane at distance d covers ``z^3 / (fx fy d)`` m^2.)
+
+Frames: OpenCV camera frame (x right, y down, z forward), metres.
+
+Products over many points use np.einsum, not ``@``: multi-threaded BLAS gains nothing on
+3-long inner dimensions and stalls badly when other processes share the cores (4x slower
+here with two engineers' tests running).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+_MAX_CANDIDATES = 4
+_MIN_SUPPORT_AREA_M2 = 0.05  # a nearer plane must be at least this large to win
+_PARALLEL_DEG = 10.0  # candidates this close in normal belong to one family (e.g. table, floor)
+_SAMPLE_POINTS = 3000  # RANSAC scores hypotheses on about this many pixels (a regular grid)
+_BRIDGE_PX = 5
+_NORMAL_TOL_DEG = 35.0  # a sample point supports a plane only if its local normal agrees
+_LOCAL_CELLS = 5  # local RANSAC triplets: within +-5 grid cells (~45 px at 640x480)  # inlier regions separated by fewer than this many pixels are one region
+
+
+class NoSupportPlaneError(ValueError):
+    """No usable support plane. ``reason`` is one of :data:`NO_PLANE_REASONS`, for counting
+    skipped backgrounds by cause."""
+
+    def __init__(self, reason: str, message: str):
+        super().__init__(message)
+        self.reason = reason
+
+
+NO_PLANE_REASONS = ("too_few_valid_pixels", "no_plane_within_prior", "too_few_inliers")
+
+
+@dataclass
+class SupportPlane:
+    """A detected plane ``normal . X + d = 0`` (camera frame, metres).
+
+    normal: (3,) unit, pointing from the plane toward the camera side ("up"); so ``d > 0`` is
+        the camera's distance to the plane.
+    inlier_mask: (H, W) bool, the inlier pixels of the plane's largest connected region
+        (gaps narrower than 5 px, e.g. sensor speckle, do not disconnect it).
+    origin: (3,) the point of the plane nearest the centroid of the inliers.
+    axes: (2, 3) orthonormal in-plane axes (u, v) with ``u x v = normal``; u is the camera
+        x axis projected onto the plane.
+    polygon: (P, 2) convex hull of the inliers in (u, v) plane coordinates (metres),
+        counter-clockwise.
+    """
+
+    normal: np.ndarray
+    d: float
+    inlier_mask: np.ndarray
+    origin: np.ndarray
+    axes: np.ndarray
+    polygon: np.ndarray
+
+    def to_camera(self, uv: np.ndarray) -> np.ndarray:
+        """Camera-frame points ``(N, 3)`` of plane coordinates ``uv`` ``(N, 2)``."""
+        uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
+        return self.origin + uv @ self.axes
+
+    def to_plane(self, X: np.ndarray) -> np.ndarray:
+        """Plane coordinates ``(N, 2)`` of camera-frame points ``X`` ``(N, 3)`` (projected
+        onto the plane along its normal)."""
+        X = np.asarray(X, dtype=np.float64).reshape(-1, 3)
+        return (X - self.origin) @ self.axes.T
+
+    def signed_distance(self, X: np.ndarray) -> np.ndarray:
+        """Height ``(N,)`` of camera-frame points ``(N, 3)`` above the plane, metres."""
+        X = np.asarray(X, dtype=np.float64).reshape(-1, 3)
+        return X @ self.normal + self.d
+
+    def contains(self, uv: np.ndarray, margin: float = 0.0) -> np.ndarray:
+        """``(N,)`` bool: plane points ``uv`` ``(N, 2)`` inside the polygon shrunk by
+        ``margin`` metres (the inward offset of a convex polygon is the intersection of its
+        edges' half-planes moved inward, so a point is inside iff it is ``margin`` inside
+        every edge line)."""
+        uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
+        p = self.polygon
+        if len(p) < 3:
+            return np.zeros(len(uv), bool)
+        edge = np.roll(p, -1, axis=0) - p
+        inward = np.stack([-edge[:, 1], edge[:, 0]], axis=1)  # left normal: inside for CCW
+        inward /= np.maximum(np.linalg.norm(inward, axis=1, keepdims=True), 1e-15)
+        dist = np.einsum("npk,pk->np", uv[:, None, :] - p[None], inward)
+        return np.all(dist >= margin, axis=1)
+
+
+def _check_inputs(depth_m, K, rng, up_prior, max_angle_deg, inlier_threshold_m, iterations, min_inlier_fraction):
+    if not isinstance(depth_m, np.ndarray) or depth_m.ndim != 2 or not np.issubdtype(depth_m.dtype, np.floating):
+        raise ValueError(
+            "detect_support_plane: depth_m must be an (H, W) floating array in metres (0 = invalid), got "
+            f"{getattr(depth_m, 'shape', type(depth_m).__name__)} {getattr(depth_m, 'dtype', '')}"
+        )
+    K = np.asarray(K, dtype=np.float64)
+    if K.shape != (3, 3) or not np.isfinite(K).all() or K[0, 0] <= 0 or K[1, 1] <= 0:
+        raise ValueError(f"detect_support_plane: K must be a (3, 3) intrinsics matrix with fx, fy > 0, got {K.tolist()}")
+    if not isinstance(rng, np.random.Generator):
+        raise TypeError(f"detect_support_plane: rng must be a numpy.random.Generator, got {type(rng).__name__}")
+    up = np.array([0.0, -1.0, 0.0]) if up_prior is None else np.asarray(up_prior, dtype=np.float64).reshape(-1)
+    if up.shape != (3,) or not np.isfinite(up).all() or np.linalg.norm(up) < 1e-9:
+        raise ValueError(f"detect_support_plane: up_prior must be a non-zero 3-vector, got {up_prior!r}")
+    if not 0 < max_angle_deg <= 180:
+        raise ValueError(f"detect_support_plane: max_angle_deg must lie in (0, 180], got {max_angle_deg}")
+    if not inlier_threshold_m > 0:
+        raise ValueError(f"detect_support_plane: inlier_threshold_m must be > 0 metres, got {inlier_threshold_m}")
+    if int(iterations) != iterations or iterations < 1:
+        raise ValueError(f"detect_support_plane: iterations must be an integer >= 1, got {iterations}")
+    if not 0 < min_inlier_fraction <= 1:
+        raise ValueError(f"detect_support_plane: min_inlier_fraction must lie in (0, 1], got {min_inlier_fraction}")
+    return K, up / np.linalg.norm(up)
+
+
+def _fit_plane(points: np.ndarray) -> tuple[np.ndarray, float]:
+    """Total-least-squares plane ``(n, d)`` of ``points`` (N, 3), n facing the camera (d > 0)."""
+    c = points.mean(0)
+    q = points - c
+    _, vecs = np.linalg.eigh(np.einsum("ij,ik->jk", q, q))  # einsum: no BLAS threads (see top)
+    n = vecs[:, 0]
+    d = -float(n @ c)
+    if d < 0:
+        n, d = -n, -d
+    return n, d
+
+
+def detect_support_plane(
+    depth_m: np.ndarray,
+    K: np.ndarray,
+    rng: np.random.Generator,
+    up_prior: np.ndarray | None = None,
+    max_angle_deg: float = 45.0,
+    inlier_threshold_m: float = 0.01,
+    iterations: int = 300,
+    min_inlier_fraction: float = 0.05,
+) -> SupportPlane:
+    """Detect the support plane (table top) in a depth image.
+
+    depth_m: (H, W) metres along the optical axis, 0 = invalid. K: (3, 3) OpenCV intrinsics.
+    up_prior: (3,) camera-frame direction of "up"; default the camera's up, -y. Note that the
+    table normal makes an angle with camera -y equal to how steeply the camera looks down
+    (its elevation), so a camera looking down 70 degrees needs ``max_angle_deg > 70``;
+    walls facing the camera lie about 90 degrees or more from -y whatever the elevation.
+    inlier_threshold_m: |n . X + d| of an inlier. min_inlier_fraction: of the image's pixels.
+
+    Raises :class:`NoSupportPlaneError` with ``reason`` "too_few_valid_pixels",
+    "no_plane_within_prior" or "too_few_inliers". See the module docstring for which plane
+    wins when several qualify. Deterministic given ``rng``'s state.
+    """
+    K, up = _check_inputs(depth_m, K, rng, up_prior, max_angle_deg, inlier_threshold_m, iterations, min_inlier_fraction)
+    h, w = depth_m.shape
+    n_pix = h * w
+    valid = np.isfinite(depth_m) & (depth_m > 0)
+    n_valid = int(np.count_nonzero(valid))
+    need = max(min_inlier_fraction * n_pix, 3.0)
+    if n_valid < need:
+        raise NoSupportPlaneError(
+            "too_few_valid_pixels",
+            f"only {n_valid} of {n_pix} pixels have depth; a support plane needs at least {int(np.ceil(need))} "
+            f"(min_inlier_fraction={min_inlier_fraction})",
+        )
+
+    # -- sequential RANSAC on a regular pixel grid -------------------------------------------
+    stride = max(1, int(round(np.sqrt(n_pix / _SAMPLE_POINTS))))
+    grid_r, grid_c = np.mgrid[stride // 2 : h : stride, stride // 2 : w : stride]
+    n_grid = grid_r.size
+    keep = valid[grid_r, grid_c]
+    index = np.full(keep.shape, -1, np.int64)  # grid cell -> sample point
+    index[keep] = np.arange(int(keep.sum()))
+    cell = np.argwhere(keep)  # (M, 2) grid cell of each sample point, same order
+    rows, cols = grid_r[keep], grid_c[keep]
+    z = depth_m[rows, cols].astype(np.float64)
+    pts = np.stack([(cols - K[0, 2]) * z / K[0, 0], (rows - K[1, 2]) * z / K[1, 1], z], axis=1)
+    if len(pts) < 3:
+        raise NoSupportPlaneError("too_few_valid_pixels", f"only {len(pts)} sampled pixels have depth")
+    pts32 = pts.astype(np.float32)
+    # Local surface normals of the sample points (central differences over two grid cells):
+    # a point counts for a plane only where its surface is parallel to the plane, else a
+    # plane slicing a wall collects the strip of wall it crosses. Unknown normals (next to
+    # holes) do not veto.
+    grid_pts = np.full(keep.shape + (3,), np.nan)
+    grid_pts[keep] = pts
+    du = np.full_like(grid_pts, np.nan)
+    dv = np.full_like(grid_pts, np.nan)
+    du[:, 1:-1] = grid_pts[:, 2:] - grid_pts[:, :-2]
+    dv[1:-1] = grid_pts[2:] - grid_pts[:-2]
+    local_n = np.cross(du, dv)[keep]
+    local_n /= np.linalg.norm(local_n, axis=1, keepdims=True)
+    unknown = ~np.isfinite(local_n).all(1)
+    local_rows = np.ascontiguousarray(np.nan_to_num(local_n).T.astype(np.float32))  # (3, M)
+    cos_normal = np.float32(np.cos(np.deg2rad(_NORMAL_TOL_DEG)))
+    sigma_px = 0.25 * np.hypot(w, h)
+    weight = np.exp(-((cols - (w - 1) / 2) ** 2 + (rows - (h - 1) / 2) ** 2) / (2 * sigma_px**2)).astype(np.float32)
+    pixel_area = (stride * stride * z**3 / (K[0, 0] * K[1, 1])).astype(np.float32)  # m^2, times 1/d
+    min_count = min_inlier_fraction * n_grid
+    cos_max = np.cos(np.deg2rad(max_angle_deg))
+
+    def hypotheses(member: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Planes ``(normals (k, 3), d (k,))`` through ``iterations`` triplets of the points
+        flagged in ``member``: half uniform, half local (the other two points within
+        _LOCAL_CELLS grid cells of the first, as in NAPSAC, Nasuto and Craddock 2002), so that
+        a plane filling a small part of the image is proposed too. Normals face the camera."""
+        pool = np.flatnonzero(member)
+        n_h, n_local = int(iterations), int(iterations) // 2
+        first = pool[rng.integers(0, len(pool), n_h)]
+        other = pool[rng.integers(0, len(pool), (n_h, 2))]
+        off = rng.integers(-_LOCAL_CELLS, _LOCAL_CELLS + 1, (n_local, 2, 2))
+        gr = np.clip(cell[first[:n_local], 0][:, None] + off[..., 0], 0, keep.shape[0] - 1)
+        gc = np.clip(cell[first[:n_local], 1][:, None] + off[..., 1], 0, keep.shape[1] - 1)
+        near = index[gr, gc]
+        usable = (near >= 0) & member[np.maximum(near, 0)]
+        other[:n_local] = np.where(usable, near, other[:n_local])
+        a, b, c = pts[first], pts[other[:, 0]], pts[other[:, 1]]
+        nrm = np.cross(b - a, c - a)
+        norm = np.linalg.norm(nrm, axis=1)
+        ok = norm > 1e-12
+        nrm = nrm[ok] / norm[ok, None]
+        dd = -np.einsum("ij,ij->i", nrm, a[ok])
+        flip = dd < 0
+        nrm[flip] *= -1
+        dd[flip] *= -1
+        return nrm, dd
+
+    pts_rows = np.ascontiguousarray(pts32.T)  # (3, M): the products below run along rows
+    thr = np.float32(inlier_threshold_m)
+
+    def inlier_matrix(nrm: np.ndarray, dd: np.ndarray) -> np.ndarray:  # (M, k) float32 0/1
+        nrm = nrm.astype(np.float32)
+        res = nrm[:, 0:1] * pts_rows[0]
+        res += nrm[:, 1:2] * pts_rows[1]
+        res += nrm[:, 2:3] * pts_rows[2]
+        res += dd.astype(np.float32)[:, None]
+        along = nrm[:, 0:1] * local_rows[0]
+        along += nrm[:, 1:2] * local_rows[1]
+        along += nrm[:, 2:3] * local_rows[2]
+        parallel = (np.abs(along) >= cos_normal) | unknown
+        return ((res < thr) & (res > -thr) & parallel).T.astype(np.float32)
+
+    remaining = np.ones(len(pts), np.float32)
+    candidates: list[tuple[np.ndarray, float, float, float]] = []  # (normal, d, area m^2, score)
+    for round_ in range(_MAX_CANDIDATES):
+        member = remaining > 0
+        if member.sum() < max(min_count, 3):
+            break
+        nrm, dd = hypotheses(member)
+        prior = nrm @ up >= cos_max
+        inl = inlier_matrix(nrm[prior], dd[prior])  # only the planes the prior allows are scored
+        if round_ == 0:
+            best_in_prior = float(inl.sum(0).max()) if prior.any() else 0.0
+            if best_in_prior < min_count:
+                counts = inlier_matrix(nrm[~prior], dd[~prior]).sum(0) if (~prior).any() else np.zeros(0)
+                if counts.size and counts.max() >= min_count:
+                    best_any = np.flatnonzero(~prior)[int(np.argmax(counts))]
+                    angle = np.degrees(np.arccos(np.clip(nrm[best_any] @ up, -1, 1)))
+                    raise NoSupportPlaneError(
+                        "no_plane_within_prior",
+                        f"the largest plane ({counts.max() / n_grid:.0%} of the image) is {angle:.0f} deg from "
+                        f"the up prior {np.round(up, 3).tolist()}; max_angle_deg={max_angle_deg}",
+                    )
+                raise NoSupportPlaneError(
+                    "too_few_inliers",
+                    f"the best plane within {max_angle_deg} deg of up covers {best_in_prior / n_grid:.1%} of the "
+                    f"image; min_inlier_fraction={min_inlier_fraction}",
+                )
+        if not prior.any():
+            break
+        j = int(np.argmax(np.einsum("i,ij->j", weight * remaining, inl)))
+        live = remaining * inl[:, j]
+        if live.sum() < min_count:
+            break
+        n_j, d_j = nrm[prior][j], float(dd[prior][j])
+        area = float(np.einsum("i,i->", live, pixel_area)) / d_j
+        candidates.append((n_j, d_j, area, float(np.einsum("i,i->", live, weight))))
+        # also clear a band around it, so a slightly tilted copy of it is not found again
+        remaining *= np.abs(np.einsum("ij,j->i", pts, n_j) + d_j) >= 2 * inlier_threshold_m
+    # the horizontal planes: the family of parallel candidates with the highest total score
+    families = [[c for c in candidates if c[0] @ ref[0] >= np.cos(np.deg2rad(_PARALLEL_DEG))] for ref in candidates]
+    level = max(families, key=lambda fam: sum(c[3] for c in fam))
+    large = [c for c in level if c[2] >= _MIN_SUPPORT_AREA_M2]
+    n, d, _, _ = min(large, key=lambda c: c[1]) if large else max(level, key=lambda c: c[3])
+
+    # -- refine on all pixels, keep the largest connected inlier region ----------------------
+    rx = ((np.arange(w) - K[0, 2]) / K[0, 0]).astype(np.float32)[None, :]
+    ry = ((np.arange(h) - K[1, 2]) / K[1, 1]).astype(np.float32)[:, None]
+    zf = np.where(valid, depth_m, 0).astype(np.float32)
+
+    def inliers_of(n: np.ndarray, d: float) -> np.ndarray:
+        res = zf * (np.float32(n[0]) * rx + np.float32(n[1]) * ry + np.float32(n[2])) + np.float32(d)
+        return valid & (np.abs(res) < inlier_threshold_m)
+
+    def points_of(mask: np.ndarray, step: int = 1) -> np.ndarray:
+        # the least-squares fits use every ``step``-th row and column: the fit is as good
+        # and four times cheaper with step 2
+        r, c = np.nonzero(mask[::step, ::step])
+        r, c = r * step, c * step
+        zz = zf[r, c].astype(np.float64)
+        return np.stack([(c - K[0, 2]) * zz / K[0, 0], (r - K[1, 2]) * zz / K[1, 1], zz], axis=1)
+
+    def largest_region(mask: np.ndarray) -> np.ndarray:
+        # Sensor speckle (dropout, noise beyond the threshold; dense at grazing angles) must
+        # not split one plane into pieces: regions closer than _BRIDGE_PX count as connected.
+        bridged = cv2.dilate(mask.view(np.uint8), np.ones((_BRIDGE_PX, _BRIDGE_PX), np.uint8))
+        n_lab, labels, stats, _ = cv2.connectedComponentsWithStats(bridged, connectivity=8)
+        if n_lab <= 1:
+            return bridged.astype(bool)
+        return labels == 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+
+    # fit to the RANSAC inliers; keep the largest region; refit to it. The region barely
+    # moves with the refit, so it is found once (connected components are the costly step).
+    n, d = _fit_plane(points_of(inliers_of(n, d), 2))
+    region = largest_region(inliers_of(n, d))
+    n, d = _fit_plane(points_of(inliers_of(n, d) & region, 2))
+    mask = inliers_of(n, d) & region
+    if np.degrees(np.arccos(np.clip(n @ up, -1, 1))) > max_angle_deg:
+        raise NoSupportPlaneError(
+            "no_plane_within_prior",
+            f"the refined plane is {np.degrees(np.arccos(np.clip(n @ up, -1, 1))):.0f} deg from the up prior; "
+            f"max_angle_deg={max_angle_deg}",
+        )
+    n_in = int(np.count_nonzero(mask))
+    if n_in < min_inlier_fraction * n_pix:
+        raise NoSupportPlaneError(
+            "too_few_inliers",
+            f"the support plane's largest connected region covers {n_in / n_pix:.1%} of the image; "
+            f"min_inlier_fraction={min_inlier_fraction}",
+        )
+
+    # -- plane frame and polygon --------------------------------------------------------------
+    centroid = points_of(mask, 2).mean(0)
+    origin = centroid - (centroid @ n + d) * n
+    u_axis = np.array([1.0, 0.0, 0.0]) - n[0] * n
+    if np.linalg.norm(u_axis) < 1e-6:  # plane normal along camera x: use z instead
+        u_axis = np.array([0.0, 0.0, 1.0]) - n[2] * n
+    u_axis /= np.linalg.norm(u_axis)
+    v_axis = np.cross(n, u_axis)  # u x v = u x (n x u) = n
+    axes = np.stack([u_axis, v_axis])
+    # The image of a plane is a homography of it, and a homography maps the convex hull of
+    # points in front of the camera to their convex hull: take the hull in pixels and
+    # intersect its rays with the plane. Cheap: the outer contour of the one connected
+    # region holds every hull vertex.
+    contours, _ = cv2.findContours(mask.view(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    hull_px = cv2.convexHull(np.concatenate(contours)).reshape(-1, 2).astype(np.float64)
+    rays = np.stack([(hull_px[:, 0] - K[0, 2]) / K[0, 0], (hull_px[:, 1] - K[1, 2]) / K[1, 1], np.ones(len(hull_px))], 1)
+    t = -d / (rays @ n)
+    hull_uv = ((rays * t[:, None]) - origin) @ axes.T
+    hull_uv = cv2.convexHull(hull_uv.astype(np.float32)).reshape(-1, 2).astype(np.float64)
+    area2 = np.sum(hull_uv[:, 0] * np.roll(hull_uv[:, 1], -1) - np.roll(hull_uv[:, 0], -1) * hull_uv[:, 1])
+    if area2 < 0:
+        hull_uv = hull_uv[::-1].copy()
+    return SupportPlane(normal=n, d=float(d), inlier_mask=mask, origin=origin, axes=axes, polygon=hull_uv)
