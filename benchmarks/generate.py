@@ -1,11 +1,15 @@
-"""Benchmark of ``nocsforge generate``: frames/s and per-stage milliseconds.
+"""Benchmark of ``nocsforge generate``: frames/s, per-stage milliseconds, asset loading.
 
-Usage: ``.venv/bin/python benchmarks/generate.py [--frames 40] [--workers 1 2] [--scene FILE]``
+Usage: ``.venv/bin/python benchmarks/generate.py [--frames 40] [--workers 1 2] [--folders]``
 
-Prints the machine, then per worker count: frames/s, mean ms per frame of each stage
-(sampling, each render pass, composition, encoding, writing) and the share of the frame
-time spent in the render passes. Stage times are measured inside the workers, so with
-several workers they add up to more than the wall time.
+Prints the machine, then for each asset source (built-in; with ``--folders`` also the same
+assets exported to a plain mesh folder and a paired RGB-D folder) and worker count:
+- asset loading: the time to make / read and cache every background with its support plane
+  and the meshes of the run, cold (empty cache) and warm (from the disk cache);
+- frames/s of a run with a warm asset cache, the mean ms per frame of each stage (sampling,
+  each render pass, composition, encoding, writing) and the share of the in-worker frame time
+  spent in the render passes. Encoding and writing overlap the next frame's rendering (a
+  writer thread), so with one worker the stage times add up to more than the wall time.
 """
 from __future__ import annotations
 
@@ -20,7 +24,11 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from datagen.config import DEFAULT_SCENE, load_scene  # noqa: E402
+import cv2  # noqa: E402
+import numpy as np  # noqa: E402
+import yaml  # noqa: E402
+
+from datagen.config import DEFAULT_SCENE, load_scene, scene_from_dict  # noqa: E402
 from datagen.generate import generate  # noqa: E402
 
 
@@ -33,41 +41,100 @@ def machine() -> str:
                 break
     except OSError:
         pass
-    return f"{platform.node()} | {cpu} | {os.cpu_count()} CPUs | Python {platform.python_version()}"
+    return f"{cpu} | {os.cpu_count()} CPUs | Python {platform.python_version()} | {platform.platform()}"
 
 
-def bench(scene: Path, frames: int, workers: int) -> None:
-    """One run from a cold start (asset generation and shader compilation included)."""
-    cfg = load_scene(scene)
-    tmp = Path(tempfile.mkdtemp(prefix="nf-bench-"))
-    try:
+def load_assets(cfg, cache: Path, frames: int) -> float:
+    """Seconds to load every background + plane and the models of ``frames`` frames."""
+    from datagen.assets.library import AssetLibrary
+    from datagen.sample import FrameSkipped, sample_frame
+
+    t0 = time.perf_counter()
+    lib = AssetLibrary(cfg, cache_dir=cache)
+    for split in ("train", "val"):
+        for bg in lib.background_ids(split):
+            try:
+                lib.plane(bg)
+            except FrameSkipped:
+                pass
+    for i in range(frames):
+        try:
+            for o in sample_frame(cfg, 0, "train", i, lib).objects:
+                lib.model(o.model_id)
+        except FrameSkipped:
+            pass
+    return time.perf_counter() - t0
+
+
+def export_folders(root: Path, n_meshes: int = 12, n_backgrounds: int = 16) -> dict:
+    """The built-in assets written as a plain mesh folder (OBJ with vertex colours) and a
+    paired RGB-D folder (uint16 mm PNG + intrinsics.yaml); returns the scene dict."""
+    from datagen.assets.procedural_backgrounds import builtin_background
+    from datagen.assets.procedural_meshes import builtin_model
+    from datagen.categories import CATEGORY_NAMES
+
+    meshes, rgbd = root / "meshes", root / "rgbd"
+    for c in CATEGORY_NAMES:
+        for i in range(n_meshes):
+            m = builtin_model(c, "train" if i < n_meshes - 2 else "val", i)
+            d = meshes / c / ("train" if i < n_meshes - 2 else "val")
+            d.mkdir(parents=True, exist_ok=True)
+            m.mesh.export(d / f"{m.model_id}.obj")
+    rgbd.mkdir(parents=True)
+    for i in range(n_backgrounds):
+        bg = builtin_background("train", i)
+        cv2.imwrite(str(rgbd / f"v{i:03d}_color.png"), bg.rgb[:, :, ::-1])
+        cv2.imwrite(str(rgbd / f"v{i:03d}_depth.png"), np.round(bg.depth * 1000).astype(np.uint16))
+    K = bg.K
+    (rgbd / "intrinsics.yaml").write_text(yaml.safe_dump({"fx": float(K[0, 0]), "fy": float(K[1, 1]),
+                                                         "cx": float(K[0, 2]), "cy": float(K[1, 2])}))
+    return {"name": "folders-bench",
+            "objects": {"source": "folders", "distractors": [0, 0],
+                        "folders": [{"path": str(meshes), "layout": "plain", "split": "seeded", "val_fraction": 0.2}]},
+            "backgrounds": {"source": "folders", "folders": [{"path": str(rgbd), "layout": "paired"}]}}
+
+
+def bench(cfg, label: str, frames: int, workers_list: list[int], tmp: Path) -> None:
+    cache = tmp / f"cache-{label}"
+    cold = load_assets(cfg, cache, frames)
+    warm = load_assets(cfg, cache, frames)
+    print(f"\n[{label}] asset loading (all backgrounds + planes, models of {frames} frames): "
+          f"cold {cold:.1f} s, from the disk cache {warm:.2f} s")
+    for workers in workers_list:
+        out = tmp / f"run-{label}-{workers}"
         t0 = time.perf_counter()
-        summary = generate(cfg, tmp / "run", frames=frames, seed=0, workers=workers, progress=False,
-                           preview=False, log=lambda s: None)
+        summary = generate(cfg, out, frames=frames, seed=0, workers=workers, progress=False, preview=False,
+                           cache_dir=cache, log=lambda s: None)
         wall = time.perf_counter() - t0
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
-    n = max(summary.frames_timed, 1)
-    per = {k: v / n for k, v in summary.timings_ms.items()}
-    total = sum(per.values())
-    render = sum(v for k, v in per.items() if k.startswith("render_"))
-    print(f"\nworkers={workers}: {summary.written} frames in {wall:.1f} s = {summary.written / wall:.2f} frames/s "
-          f"(skipped {sum(summary.skipped.values())})")
-    for k, v in per.items():
-        print(f"  {k:<14} {v:8.1f} ms")
-    print(f"  {'total':<14} {total:8.1f} ms per frame (in-worker); render passes {100 * render / max(total, 1e-9):.0f} %")
+        n = max(summary.frames_timed, 1)
+        per = {k: v / n for k, v in summary.timings_ms.items()}
+        total = sum(per.values())
+        render = sum(v for k, v in per.items() if k.startswith("render_"))
+        print(f"[{label}] workers={workers}: {summary.written} frames in {wall:.1f} s = "
+              f"{summary.written / wall:.2f} frames/s, {summary.written / wall / (os.cpu_count() or 1):.2f} frames/s per core "
+              f"(skipped {sum(summary.skipped.values())}; wall includes process start-up)")
+        for k, v in per.items():
+            print(f"    {k:<14} {v:8.1f} ms")
+        print(f"    {'total':<14} {total:8.1f} ms per frame in-worker; render passes {100 * render / max(total, 1e-9):.0f} %")
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scene", default=str(DEFAULT_SCENE))
     ap.add_argument("--frames", type=int, default=40)
-    ap.add_argument("--workers", type=int, nargs="+", default=[1])
+    ap.add_argument("--workers", type=int, nargs="+", default=[1, 2])
+    ap.add_argument("--folders", action="store_true", help="also benchmark folder-loaded assets")
     args = ap.parse_args()
     print("machine:", machine())
     print(f"scene: {args.scene}, {args.frames} frames at 640x480")
-    for w in args.workers:
-        bench(Path(args.scene), args.frames, w)
+    tmp = Path(tempfile.mkdtemp(prefix="nf-bench-"))
+    try:
+        bench(load_scene(args.scene), "built-in", args.frames, args.workers, tmp)
+        if args.folders:
+            scene = export_folders(tmp / "assets")
+            bench(scene_from_dict(scene, "folders"), "folders", args.frames, args.workers, tmp)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
 
 
 if __name__ == "__main__":

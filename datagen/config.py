@@ -152,7 +152,9 @@ class PlacementConfig(_Strict):
     image_margin_px: int = Field(10, ge=0)
     min_distance_m: float = Field(0.25, gt=0.0)
     plane_inlier_threshold_m: float = Field(0.012, gt=0.0)
-    max_plane_angle_deg: float = Field(50.0, gt=0.0, le=90.0)
+    # A table seen by a camera looking down 80 degrees has its normal 80 degrees from the
+    # camera up (-y); walls facing the camera stay far outside.
+    max_plane_angle_deg: float = Field(85.0, gt=0.0, le=90.0)
 
 
 class RenderConfig(_Strict):
@@ -183,7 +185,7 @@ class HarmonizeConfig(_Strict):
 
 class OutputConfig(_Strict):
     val_fraction: float = Field(0.2, ge=0.0, le=1.0)
-    png_compression: int = Field(3, ge=0, le=9)
+    png_compression: int = Field(1, ge=0, le=9)  # zlib level: 1 is ~2x faster than 3, ~3 % larger
     depth_sensor: list[dict[str, Any]] = Field(default_factory=list)
 
 

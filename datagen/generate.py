@@ -147,8 +147,7 @@ def run_local(cfg: SceneConfig, seed: int, out: Path, tasks: list[tuple[str, int
 
         w = FrameWorker(cfg, seed, out, cache_dir=cache_dir, layout=layout, float_maps=float_maps)
         try:
-            for task in tasks:
-                yield w.run(*task)
+            yield from w.run_pipelined(tasks)
         finally:
             w.close()
         return

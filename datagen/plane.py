@@ -21,9 +21,14 @@ support. (A pixel at depth z on a plane at distance d covers ``z^3 / (fx fy d)``
 
 Frames: OpenCV camera frame (x right, y down, z forward), metres.
 
-Products over many points use np.einsum, not ``@``: multi-threaded BLAS gains nothing on
-3-long inner dimensions and stalls badly when other processes share the cores (4x slower
-here with two engineers' tests running).
+Hand-written rather than a library RANSAC (Open3D's segment_plane, scikit-learn's
+RANSACRegressor; neither is a dependency): those fit one unconstrained plane, while this
+needs the up prior, sequential candidates, the choice rule above and the reasons for failing,
+and vectorised numpy scoring of all hypotheses at once is fast enough (~25 ms at 640x480).
+
+Products over many points avoid ``@``: multi-threaded BLAS gains nothing on 3-long inner
+dimensions and stalls badly when other processes share the cores (4x slower measured on the
+shared 2-core machine).
 """
 from __future__ import annotations
 
@@ -36,9 +41,9 @@ _MAX_CANDIDATES = 4
 _MIN_SUPPORT_AREA_M2 = 0.05  # a nearer plane must be at least this large to win
 _PARALLEL_DEG = 10.0  # candidates this close in normal belong to one family (e.g. table, floor)
 _SAMPLE_POINTS = 3000  # RANSAC scores hypotheses on about this many pixels (a regular grid)
-_BRIDGE_PX = 5
+_BRIDGE_PX = 5  # inlier regions separated by fewer than this many pixels are one region
 _NORMAL_TOL_DEG = 35.0  # a sample point supports a plane only if its local normal agrees
-_LOCAL_CELLS = 5  # local RANSAC triplets: within +-5 grid cells (~45 px at 640x480)  # inlier regions separated by fewer than this many pixels are one region
+_LOCAL_CELLS = 5  # local RANSAC triplets: within +-5 grid cells (~45 px at 640x480)
 
 
 class NoSupportPlaneError(ValueError):
@@ -218,8 +223,8 @@ def detect_support_plane(
     def hypotheses(member: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Planes ``(normals (k, 3), d (k,))`` through ``iterations`` triplets of the points
         flagged in ``member``: half uniform, half local (the other two points within
-        _LOCAL_CELLS grid cells of the first, as in NAPSAC, Nasuto and Craddock 2002), so that
-        a plane filling a small part of the image is proposed too. Normals face the camera."""
+        _LOCAL_CELLS grid cells of the first, as NAPSAC does: Myatt et al., BMVC 2002), so a
+        plane filling a small part of the image is proposed too. Normals face the camera."""
         pool = np.flatnonzero(member)
         n_h, n_local = int(iterations), int(iterations) // 2
         first = pool[rng.integers(0, len(pool), n_h)]
@@ -284,15 +289,17 @@ def detect_support_plane(
                 )
         if not prior.any():
             break
-        j = int(np.argmax(np.einsum("i,ij->j", weight * remaining, inl)))
-        live = remaining * inl[:, j]
-        if live.sum() < min_count:
+        big_enough = np.einsum("i,ij->j", remaining, inl) >= min_count
+        if not big_enough.any():
             break
+        j = int(np.argmax(np.where(big_enough, np.einsum("i,ij->j", weight * remaining, inl), -1.0)))
+        live = remaining * inl[:, j]
         n_j, d_j = nrm[prior][j], float(dd[prior][j])
         area = float(np.einsum("i,i->", live, pixel_area)) / d_j
         candidates.append((n_j, d_j, area, float(np.einsum("i,i->", live, weight))))
         # also clear a band around it, so a slightly tilted copy of it is not found again
         remaining *= np.abs(np.einsum("ij,j->i", pts, n_j) + d_j) >= 2 * inlier_threshold_m
+    # (round 0 always adds one: its best plane in the prior passed the size check above)
     # the horizontal planes: the family of parallel candidates with the highest total score
     families = [[c for c in candidates if c[0] @ ref[0] >= np.cos(np.deg2rad(_PARALLEL_DEG))] for ref in candidates]
     level = max(families, key=lambda fam: sum(c[3] for c in fam))

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import time
 import traceback
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -72,27 +73,55 @@ class FrameWorker:
         assert last is not None
         return None, FrameResult(split, index, "skipped", last.reason, last.detail, timings)
 
-    def run(self, split: str, index: int) -> FrameResult:
-        """Make and write one frame (and the models it uses)."""
+    def _make_safe(self, split: str, index: int) -> tuple[Frame | None, FrameResult, list]:
+        """:meth:`make`, with every failure turned into a counted skip, and the models the
+        frame's visible instances use (resolved here, in the rendering thread)."""
         try:
             frame, result = self.make(split, index)
         except FrameSkipped as err:  # e.g. a background of the wrong size
-            return FrameResult(split, index, "skipped", err.reason, err.detail)
+            return None, FrameResult(split, index, "skipped", err.reason, err.detail), []
         except Exception as err:  # noqa: BLE001 - one bad asset must not end a long run
             where = traceback.extract_tb(err.__traceback__)[-1]
-            return FrameResult(split, index, "skipped", f"error:{type(err).__name__}",
-                               f"{split}/{index}: {err} (at {Path(where.filename).name}:{where.lineno})")
+            return None, FrameResult(split, index, "skipped", f"error:{type(err).__name__}",
+                                     f"{split}/{index}: {err} (at {Path(where.filename).name}:{where.lineno})"), []
         if frame is None:
-            return result
+            return None, result, []
+        shown = {i.inst_id for i in frame.instances}
+        models = [self.assets.model(o.model_id) for o in frame.spec.objects if o.inst_id in shown]
+        return frame, result, models
+
+    def _write(self, frame: Frame, result: FrameResult, models: list) -> FrameResult:
         t0 = time.perf_counter()
-        for o in frame.spec.objects:
-            if any(i.inst_id == o.inst_id for i in frame.instances):
-                write_model(self.out_dir, split, self.assets.model(o.model_id))
+        for model in models:
+            write_model(self.out_dir, frame.split, model)
         t1 = time.perf_counter()
         w = write_frame(self.out_dir, frame, self.cfg.output.png_compression, self.layout, self.float_maps)
         w["write"] += 1e3 * (t1 - t0)
         _add(result.timings_ms, w)
         return result
+
+    def run(self, split: str, index: int) -> FrameResult:
+        """Make and write one frame (and the models it uses)."""
+        frame, result, models = self._make_safe(split, index)
+        return result if frame is None else self._write(frame, result, models)
+
+    def run_pipelined(self, tasks: list[tuple[str, int]]):
+        """Yield a FrameResult per task, encoding and writing frame i in a thread while frame
+        i + 1 is sampled and rendered (OpenCV's PNG encoder and file I/O release the GIL).
+        The bytes are those of :meth:`run`."""
+        with ThreadPoolExecutor(max_workers=1) as pool:
+            pending = None
+            for split, index in tasks:
+                frame, result, models = self._make_safe(split, index)
+                if pending is not None:
+                    yield pending.result()
+                    pending = None
+                if frame is None:
+                    yield result
+                else:
+                    pending = pool.submit(self._write, frame, result, models)
+            if pending is not None:
+                yield pending.result()
 
 
 def _add(acc: dict, new: dict) -> None:

@@ -84,10 +84,9 @@ def _col(v) -> np.ndarray:
 
 
 def _mat3(M: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """``M @ v`` for a 3x3 M and (3, N) v, written out: BLAS threads only add overhead (and
-    contention on shared cores) for a 3-long inner dimension."""
-    M = np.asarray(M, np.float32)
-    return np.stack([M[i, 0] * v[0] + M[i, 1] * v[1] + M[i, 2] * v[2] for i in range(3)])
+    """``M @ v`` for a 3x3 M and (3, N) v by np.einsum (its own loops): BLAS threads only add
+    overhead for a 3-long inner dimension, and stall when other processes share the cores."""
+    return np.einsum("ij,jn->in", np.asarray(M, np.float32), v)
 
 
 def _intersect(prim: _Prim, o: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -155,24 +154,22 @@ def _intersect(prim: _Prim, o: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, n
 def _hit_room(o: np.ndarray, d: np.ndarray, lo: np.ndarray, hi: np.ndarray):
     """Where rays from inside the room box leave it: t (M,), surface id (M,) uint8 and the
     normal (3, M) facing into the room."""
-    m = d.shape[1]
-    ts = []
-    with np.errstate(divide="ignore", invalid="ignore"):
-        for a in range(3):
-            wall = np.where(d[a] > 0, np.float32(hi[a]), np.float32(lo[a]))
-            ts.append(np.where(d[a] != 0, (wall - o[a]) / d[a], np.inf).astype(np.float32))
+    with np.errstate(divide="ignore", invalid="ignore"):  # d = 0: t = inf, never the exit
+        ts = [(np.where(d[a] > 0, np.float32(hi[a]), np.float32(lo[a])) - o[a]) / d[a] for a in range(3)]
     t = np.minimum(np.minimum(ts[0], ts[1]), ts[2])
-    normal = np.zeros((3, m), np.float32)
-    taken = np.zeros(m, bool)
-    for a in range(3):
-        this = ~taken & (ts[a] <= t)
-        normal[a] = np.where(this, -np.sign(d[a]), 0)
-        taken |= this
-    surf = np.where(normal[2] > 0.5, _FLOOR, np.where(normal[2] < -0.5, _CEILING, _WALL)).astype(np.uint8)
-    return t, surf, normal
+    on_x = ts[0] <= t
+    on_y = ~on_x & (ts[1] <= t)
+    on_z = ~on_x & ~on_y
+    normal = np.stack([-np.sign(d[0]) * on_x, -np.sign(d[1]) * on_y, -np.sign(d[2]) * on_z]).astype(np.float32)
+    surf = np.where(on_z, np.where(d[2] < 0, _FLOOR, _CEILING), _WALL).astype(np.uint8)
+    return t.astype(np.float32), surf, normal
 
 
 # --------------------------------------------------------------------------- textures
+
+
+def _pad_wrap(lattice: np.ndarray) -> np.ndarray:
+    return cv2.copyMakeBorder(lattice, 0, 1, 0, 1, cv2.BORDER_WRAP)
 
 
 class _Noise:
@@ -182,7 +179,7 @@ class _Noise:
     inverse FFT, which is periodic, so it tiles), in [0, 1]."""
 
     def __init__(self, rng: np.random.Generator):
-        self.white = rng.random((256, 256), dtype=np.float32)
+        self.white = _pad_wrap(rng.random((256, 256), dtype=np.float32))
         fy = np.fft.fftfreq(256)[:, None]
         fx = np.fft.rfftfreq(256)[None, :]
         f = np.hypot(fx, fy)
@@ -190,7 +187,7 @@ class _Noise:
         spec = amp * np.exp(2j * np.pi * rng.random(f.shape))
         field = np.fft.irfft2(spec, s=(256, 256))
         field = (field - field.min()) / (field.max() - field.min())
-        self.fractal = field.astype(np.float32)
+        self.fractal = _pad_wrap(field.astype(np.float32))
 
     @staticmethod
     def _sample(lattice: np.ndarray, s: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -199,10 +196,12 @@ class _Noise:
         rows = -(-n // cols)
         mx = np.zeros(rows * cols, np.float32)
         my = np.zeros(rows * cols, np.float32)
+        # wrap into [0, 256) here: remap's border path is 10x slower than its inner loop, and
+        # the lattices carry one wrapped extra row and column, so no tap leaves them
         mx[:n] = _wrap(s, 256.0)
         my[:n] = _wrap(t, 256.0)
         out = cv2.remap(lattice, mx.reshape(rows, cols), my.reshape(rows, cols), cv2.INTER_LINEAR,
-                        borderMode=cv2.BORDER_WRAP)
+                        borderMode=cv2.BORDER_REPLICATE)
         return out.ravel()[:n]
 
     def __call__(self, s: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -232,9 +231,12 @@ def _albedo(mat: dict, s: np.ndarray, t: np.ndarray, noise: _Noise) -> np.ndarra
     s, t = s + ox, t + oy
     if kind in ("wood", "planks"):
         if kind == "planks":  # boards of width pw along s, each with its own offset and tone
-            board = np.floor(t / mat["plank_w"])
-            s = s + noise(board * 7.31, board * 3.17) * 40.0
-            tone = 0.8 + 0.4 * noise(board * 11.7 + 3.0, board * 5.3 + 9.0)
+            board = np.floor(t / np.float32(mat["plank_w"])).astype(np.int64)
+            b0 = board.min() if board.size else 0
+            ids = np.arange(b0, b0 + (np.ptp(board) if board.size else 0) + 1, dtype=np.float32)
+            board -= b0  # per-board values from a small table, not per pixel
+            s = s + (noise(ids * 7.31, ids * 3.17) * 40.0)[board]
+            tone = (0.8 + 0.4 * noise(ids * 11.7 + 3.0, ids * 5.3 + 9.0))[board]
         warp = noise.fbm(s * 1.5, t * 9.0)
         ring = 0.5 + 0.5 * np.sin(2 * np.pi * (t * mat["freq"] + warp * mat["warp"]))
         fibre = noise(s * 5.0, t * 180.0)
@@ -262,9 +264,14 @@ def _albedo(mat: dict, s: np.ndarray, t: np.ndarray, noise: _Noise) -> np.ndarra
         return _mix(c0, c1, noise.fbm(s * 3.0, t * 3.0)) * (0.7 + 0.6 * fine)
     if kind == "tiles":
         w = mat["cell"]
-        i, j = np.floor(s / w), np.floor(t / w)
+        i = np.floor(s / np.float32(w)).astype(np.int64)
+        j = np.floor(t / np.float32(w)).astype(np.int64)
         grout = (_wrap(s, w) < 0.006) | (_wrap(t, w) < 0.006)
-        tone = 0.85 + 0.3 * noise(i * 9.1 + j * 1.3, j * 7.7 + 2.0)
+        i0, j0 = (i.min(), j.min()) if i.size else (0, 0)
+        ii, jj = np.meshgrid(np.arange(i0, i.max() + 1 if i.size else 1, dtype=np.float32),
+                             np.arange(j0, j.max() + 1 if j.size else 1, dtype=np.float32), indexing="ij")
+        table = 0.85 + 0.3 * noise((ii * 9.1 + jj * 1.3).ravel(), (jj * 7.7 + 2.0).ravel()).reshape(ii.shape)
+        tone = table[i - i0, j - j0]  # per tile, from a small table
         col = _mix(c0, c1, noise.fbm(s * 8.0, t * 8.0)) * tone
         col[:, grout] = (c1 * 0.5)[:, None]
         return col
@@ -291,7 +298,7 @@ def _colour(rng: np.random.Generator, hue_lo: float, hue_hi: float, sat: tuple, 
 
 
 def _material(kind: str, rng: np.random.Generator) -> dict:
-    mat = {"kind": kind, "offset": rng.uniform(0, 200, 2), "gloss": 0.0, "freq": 1.0, "warp": 1.0}
+    mat = {"kind": kind, "offset": rng.uniform(0, 8, 2), "gloss": 0.0, "freq": 1.0, "warp": 1.0}
     if kind in ("wood", "planks"):
         light = _colour(rng, 18, 40, (0.35, 0.7), (0.45, 0.85))
         mat.update(c0=light * rng.uniform(0.45, 0.7), c1=light, freq=rng.uniform(25, 60), warp=rng.uniform(1.5, 4),
@@ -342,8 +349,16 @@ class _Scene:
 
 def _rays(K: np.ndarray, width: int, height: int, step: int = 1) -> np.ndarray:
     """Camera-frame ray directions with z = 1, (3, N) float32, row-major over the pixel grid."""
-    u, v = np.meshgrid(np.arange(0, width, step, dtype=np.float32), np.arange(0, height, step, dtype=np.float32))
-    return np.stack([(u.ravel() - K[0, 2]) / K[0, 0], (v.ravel() - K[1, 2]) / K[1, 1], np.ones(u.size)]).astype(np.float32)
+    return _rays_cached(tuple(np.asarray(K, np.float64).ravel()[[0, 2, 4, 5]]), width, height, step)
+
+
+@functools.lru_cache(maxsize=8)
+def _rays_cached(k: tuple, width: int, height: int, step: int) -> np.ndarray:
+    fx, cx, fy, cy = k
+    u, v = np.meshgrid(np.arange(0, width, step, dtype=np.float64), np.arange(0, height, step, dtype=np.float64))
+    rays = np.stack([(u.ravel() - cx) / fx, (v.ravel() - cy) / fy, np.ones(u.size)]).astype(np.float32)
+    rays.flags.writeable = False  # shared by every call
+    return rays
 
 
 def _table_top_hit(table: _Prim, C: np.ndarray, d: np.ndarray) -> np.ndarray:
@@ -378,6 +393,9 @@ def _sample_scene(rng: np.random.Generator, K: np.ndarray, width: int, height: i
     table = _Prim("box", np.array([0.0, 0.0, top_z - thick / 2]), np.array([hx, hy, thick / 2]), yaw)
     rot = _rot_z(yaw).astype(np.float64)
 
+    # the camera: resampled until the table top fills enough of the view (the best of 60
+    # tries otherwise; later tries come closer)
+    best = None
     for attempt in range(60):
         target_t = np.array([rng.uniform(-0.45, 0.45) * hx, rng.uniform(-0.45, 0.45) * hy, 0.0])
         target = rot @ target_t + np.array([0.0, 0.0, top_z])
@@ -390,10 +408,14 @@ def _sample_scene(rng: np.random.Generator, K: np.ndarray, width: int, height: i
         R = look_at_rotation(target - C, up)
         c, s = math.cos(roll), math.sin(roll)
         R = R @ np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
-        if _coverage(table, R, C, coarse, top_only=True) >= _MIN_TABLE_COVER:
+        cover = _coverage(table, R, C, coarse, top_only=True)
+        if best is None or cover > best[0]:
+            best = (cover, target_t, C, R, {"distance_m": dist, "elevation_deg": math.degrees(elev),
+                                             "roll_deg": math.degrees(roll), "azimuth_deg": math.degrees(azim),
+                                             "attempts": attempt + 1})
+        if cover >= _MIN_TABLE_COVER:
             break
-    camera = {"distance_m": dist, "elevation_deg": math.degrees(elev), "roll_deg": math.degrees(roll),
-              "azimuth_deg": math.degrees(azim), "attempts": attempt + 1}
+    _, target_t, C, R, camera = best
 
     # legs: inset from the corners, from the floor to the underside
     leg_w = rng.uniform(0.025, 0.05)
@@ -527,7 +549,7 @@ def _render(scene: _Scene, K: np.ndarray, width: int, height: int, rng: np.rando
     top_hit = t_top < t
     t = np.where(top_hit, t_top, t)
     surf[top_hit] = _TOP
-    nrm[:, top_hit] = np.array([[0.0], [0.0], [1.0]], np.float32)
+    nrm = np.where(top_hit, np.array([[0.0], [0.0], [1.0]], np.float32), nrm)
 
     solids = [(tab, _SIDE, -1)] + [(leg, _LEG, -1) for leg in scene.legs]
     solids += [(p, _CLUTTER, k) for k, p in enumerate(scene.clutter)]
@@ -620,7 +642,8 @@ def _render(scene: _Scene, K: np.ndarray, width: int, height: int, rng: np.rando
     gain = (rng.uniform(0.16, 0.26) / max(float(img.mean()), 1e-4)) * (1.0 + rng.uniform(-0.06, 0.06, 3))
     vignette = 1.0 - np.float32(rng.uniform(0.1, 0.35)) * _vignette_r2(w, h, float(K[0, 2]), float(K[1, 2]))
     blur = rng.uniform(0.4, 0.9)
-    grain = rng.standard_normal((h, w), dtype=np.float32) * np.float32(rng.uniform(0.004, 0.015))
+    # sensor grain: uniform with std 0.004-0.015 (uniforms are 4x cheaper than normals)
+    grain = (rng.random((h, w), dtype=np.float32) - np.float32(0.5)) * np.float32(rng.uniform(0.004, 0.015) * 12**0.5)
     rgb = np.empty((h, w, 3), np.uint8)
     for c in range(3):
         plane = cv2.GaussianBlur(img[c] * (np.float32(gain[c]) * vignette), (0, 0), blur)
