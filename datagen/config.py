@@ -6,11 +6,13 @@ A wrong key or value fails at load time with the key's dotted name and what is a
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, get_args
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from datagen.assets.background_folders import BackgroundFolderConfig
+from datagen.assets.mesh_folders import MeshFolderConfig
 from datagen.categories import CATEGORY_NAMES
 
 SCENES_DIR = Path(__file__).resolve().parent.parent / "scenes"
@@ -53,7 +55,7 @@ class ObjectsConfig(_Strict):
     ``diagonal_m`` overrides the metric box-diagonal range of a category."""
 
     source: Literal["builtin", "folders"] = "builtin"
-    folders: list[dict[str, Any]] = Field(default_factory=list)
+    folders: list[MeshFolderConfig] = Field(default_factory=list)
     count: tuple[int, int] = (3, 6)
     distractors: tuple[int, int] = (0, 2)
     categories: dict[str, float] = Field(default_factory=lambda: {c: 1.0 for c in CATEGORY_NAMES})
@@ -104,7 +106,7 @@ class ObjectsConfig(_Strict):
 
 class BackgroundsConfig(_Strict):
     source: Literal["builtin", "folders"] = "builtin"
-    folders: list[dict[str, Any]] = Field(default_factory=list)
+    folders: list[BackgroundFolderConfig] = Field(default_factory=list)
 
     @model_validator(mode="after")
     def _check_source(self):
@@ -228,15 +230,25 @@ class ConfigError(ValueError):
 
 
 def _allowed_keys(model: type[BaseModel], loc: tuple) -> list[str] | None:
-    """The field names of the sub-model at ``loc`` (for 'unknown key' errors)."""
-    cur: Any = model
+    """The field names of the sub-model at ``loc`` (for 'unknown key' errors); list indices
+    in ``loc`` step into the list's item model."""
+    def as_model(tp):
+        if isinstance(tp, type) and issubclass(tp, BaseModel):
+            return tp
+        for arg in get_args(tp):  # list[Model], Model | None, ...
+            m = as_model(arg)
+            if m is not None:
+                return m
+        return None
+
+    cur = as_model(model)
     for part in loc[:-1]:
-        if not (isinstance(cur, type) and issubclass(cur, BaseModel)) or part not in cur.model_fields:
+        if isinstance(part, int):
+            continue
+        if cur is None or part not in cur.model_fields:
             return None
-        cur = cur.model_fields[part].annotation
-    if isinstance(cur, type) and issubclass(cur, BaseModel):
-        return list(cur.model_fields)
-    return None
+        cur = as_model(cur.model_fields[part].annotation)
+    return list(cur.model_fields) if cur is not None else None
 
 
 def format_validation_error(err: ValidationError, model: type[BaseModel], source: str) -> str:

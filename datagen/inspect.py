@@ -69,8 +69,9 @@ class InspectReport:
 
 
 # With a depth-sensor model on the written depth, NOCS stays exact but the depth is noisy:
-# the check becomes a robust one (median and 80th percentile of the error, NOCS units).
-SENSOR_MEDIAN_TOLERANCE, SENSOR_P80_TOLERANCE = 0.01, 0.03
+# the check becomes one of bias (the mean error vector, where zero-mean noise averages out
+# and a wrong pose does not) and of a loose median (NOCS units).
+SENSOR_BIAS_TOLERANCE, SENSOR_MEDIAN_TOLERANCE = 0.01, 0.05
 
 
 def check_frame(prefix: Path, K: np.ndarray, report: InspectReport, sensor_depth: bool = False) -> None:
@@ -124,13 +125,14 @@ def check_frame(prefix: Path, K: np.ndarray, report: InspectReport, sensor_depth
         if len(rows):
             z = depth[rows, cols].astype(np.float64) / 1000.0
             X = np.stack([(cols - K[0, 2]) * z / K[0, 0], (rows - K[1, 2]) * z / K[1, 1], z], axis=1)
-            errs = np.abs((X - t) @ R / s - nocs[rows, cols]).max(axis=1)
+            diff = (X - t) @ R / s - nocs[rows, cols]
+            errs = np.abs(diff).max(axis=1)
             if sensor_depth:
-                med, p80 = np.median(errs), np.quantile(errs, 0.8)
-                report.max_nocs_error = max(report.max_nocs_error, float(med))
-                if med > SENSOR_MEDIAN_TOLERANCE or p80 > SENSOR_P80_TOLERANCE:
-                    fail(f"{name}: instance {inst_id} NOCS back-projection error median {med:.4f} / 80% {p80:.4f} "
-                         f"> {SENSOR_MEDIAN_TOLERANCE} / {SENSOR_P80_TOLERANCE} (sensor depth)")
+                bias, med = float(np.abs(diff.mean(axis=0)).max()), float(np.median(errs))
+                report.max_nocs_error = max(report.max_nocs_error, bias)
+                if bias > SENSOR_BIAS_TOLERANCE or med > SENSOR_MEDIAN_TOLERANCE:
+                    fail(f"{name}: instance {inst_id} NOCS back-projection bias {bias:.4f} / median {med:.4f} "
+                         f"> {SENSOR_BIAS_TOLERANCE} / {SENSOR_MEDIAN_TOLERANCE} (sensor depth)")
             else:
                 err = float(errs.max())
                 report.max_nocs_error = max(report.max_nocs_error, err)

@@ -198,10 +198,9 @@ def sample_frame(cfg: SceneConfig, seed: int, split: str, index: int, assets, at
         s = float(rng.uniform(*drange))
         radius = 0.5 * s * float(np.hypot(ext[0], ext[2]))
         yaw = float(rng.uniform(0.0, 2.0 * np.pi))
-        for _ in range(pc.max_tries):
-            uv = rng.uniform(lo, hi)
-            if not plane.contains(uv[None], margin=radius)[0]:
-                continue
+        # All candidate positions at once: the polygon test is vectorised.
+        candidates = rng.uniform(lo, hi, (pc.max_tries, 2))
+        for uv in candidates[plane.contains(candidates, margin=radius)]:
             if any(np.linalg.norm(uv - c) < radius + r + pc.margin_m for c, r in footprints):
                 continue
             if not _footprint_ok(plane, uv, radius, K, size, pc.image_margin_px):

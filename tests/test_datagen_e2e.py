@@ -179,3 +179,33 @@ def test_camera25_layout_and_float_maps(dataset, cfg, tmp_path):
     sel = mask != 255
     assert np.abs(nocs[sel] - coord[sel]).max() < 0.5 / 255 + 1e-4
     assert inspect_dataset(out).ok
+
+
+def test_shape_augmented_instances_and_sensor_depth(cfg, dataset, tmp_path):
+    """Deformed train instances get their own model files, NOCS maps and labels; sensor
+    depth changes the objects' depth only."""
+    from datagen.config import scene_from_dict, scene_to_dict
+
+    data = scene_to_dict(cfg)
+    data["shape_augment"] = [{"name": "box_scale", "p": 1.0}, {"name": "nonlinear", "p": 1.0}]
+    data["output"]["depth_sensor"] = [{"name": "depth", "model": "gaussian", "p": 1.0, "params": {"sigma_m": 0.003}}]
+    aug = scene_from_dict(data)
+    out = tmp_path / "aug"
+    generate(aug, out, frames=2, val_frames=0, seed=0, progress=False, preview=False, log=lambda s: None)
+    report = inspect_dataset(out)
+    assert report.ok, report.text()
+    meta = Path(f"{frame_prefix(out, 'train', 0)}_meta.txt").read_text().split()
+    ids = meta[3::4]
+    assert any("~" in m for m in ids)
+    ref_meta = Path(f"{frame_prefix(dataset, 'train', 0)}_meta.txt").read_text().split()[3::4]
+    base = [m.split("~")[0] for m in ids if "~" in m]
+    assert set(base) <= set(ref_meta)  # the same instances, deformed
+    for m in [m for m in ids if "~" in m][:2]:
+        synset = meta[meta.index(m) - 1]
+        mesh = trimesh.load(out / "obj_models" / "train" / synset / m / "model.obj", force="mesh")
+        ref = trimesh.load(dataset / "obj_models" / "train" / synset / m.split("~")[0] / "model.obj", force="mesh")
+        assert abs(np.linalg.norm(mesh.extents) - 1) < 1e-5
+        assert np.abs(mesh.extents - ref.extents).max() > 1e-3  # the shape changed
+    d_aug = cv2.imread(f"{frame_prefix(out, 'train', 0)}_depth.png", -1).astype(int)
+    mask = cv2.imread(f"{frame_prefix(out, 'train', 0)}_mask.png", -1)
+    assert d_aug.shape == mask.shape

@@ -50,3 +50,22 @@ def test_missing_file_and_bad_yaml(tmp_path):
     p.write_text("- a list\n")
     with pytest.raises(ConfigError, match="mapping"):
         load_scene(p)
+
+
+def test_folder_entries_are_validated_at_load_time():
+    with pytest.raises(ConfigError) as e:
+        scene_from_dict({"objects": {"source": "folders", "folders": [{"path": "m", "layuot": "plain"}]}}, "f.yaml")
+    assert "objects.folders.0.layuot" in str(e.value) and "'layout'" in str(e.value)
+    with pytest.raises(ConfigError) as e:
+        scene_from_dict({"backgrounds": {"source": "folders", "folders": [{"path": "b", "layout": "kinect"}]}}, "f.yaml")
+    assert "backgrounds.folders.0.layout" in str(e.value) and "'paired'" in str(e.value)
+
+
+def test_augment_blocks_are_validated_at_load_time():
+    with pytest.raises(ConfigError, match="shape_augment"):
+        scene_from_dict({"shape_augment": [{"name": "box_scael", "p": 0.5}]}, "a.yaml")
+    with pytest.raises(ConfigError, match="shape steps only"):
+        scene_from_dict({"shape_augment": [{"name": "jitter"}]}, "a.yaml")
+    cfg = scene_from_dict({"shape_augment": [{"name": "box_scale", "p": 1.0}],
+                           "output": {"depth_sensor": [{"name": "depth", "model": "gaussian"}]}}, "a.yaml")
+    assert cfg.shape_augment[0]["name"] == "box_scale"

@@ -91,17 +91,15 @@ class AssetLibrary:
             self._pm = pm
             self._mesh_lib = None
         else:
-            from datagen.assets.mesh_folders import MeshFolderConfig, MeshLibrary
-            folders = [MeshFolderConfig.model_validate(f) for f in cfg.objects.folders]
-            self._mesh_lib = MeshLibrary(folders, cache_dir=cache_dir)
+            from datagen.assets.mesh_folders import MeshLibrary
+            self._mesh_lib = MeshLibrary(list(cfg.objects.folders), cache_dir=cache_dir)
         if cfg.backgrounds.source == "builtin":
             from datagen.assets import procedural_backgrounds as pb
             self._pb = pb
             self._bg_lib = None
         else:
-            from datagen.assets.background_folders import BackgroundFolderConfig, BackgroundLibrary
-            folders = [BackgroundFolderConfig.model_validate(f) for f in cfg.backgrounds.folders]
-            self._bg_lib = BackgroundLibrary(folders, cache_dir=cache_dir)
+            from datagen.assets.background_folders import BackgroundLibrary
+            self._bg_lib = BackgroundLibrary(list(cfg.backgrounds.folders), cache_dir=cache_dir)
 
     # -- objects ---------------------------------------------------------------------------
     @lru_cache(maxsize=None)
@@ -217,10 +215,9 @@ class AssetLibrary:
 
     def background_info(self, bg_id: str) -> dict:
         bg = self.background(bg_id)
-        info = dict(bg.info)
-        # Mean brightness (0..1) of the image, for matching the lights to the scene.
-        info.setdefault("brightness", float(bg.rgb.mean() / 255.0))
-        return info
+        if "brightness" not in bg.info:  # mean brightness (0..1), for matching the lights
+            bg.info["brightness"] = float(bg.rgb.mean() / 255.0)
+        return bg.info
 
     def plane(self, bg_id: str):
         """The detected support plane of a background (cached); FrameSkipped('no_plane')."""
