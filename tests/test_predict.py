@@ -1,0 +1,152 @@
+"""``nocsforge predict`` and the trivial predictor: the files the evaluator reads, exact
+ground truth, the oracle ceiling, the Umeyama path and determinism."""
+from __future__ import annotations
+
+import json
+import pickle
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from scipy.spatial.transform import Rotation
+
+from datagen.geometry import make_RT
+from training.evaluate import evaluate, load_results
+from training.predict import main, predict_split, results_name
+from training.readers import open_dataset
+from training.testing import demo_objects, render_frame, write_nocsforge_dataset
+from training.trivial import TrivialPredictor, category_means
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("data")
+    frames = [render_frame(demo_objects(v)) for v in range(6)]
+    return write_nocsforge_dataset(root, {"train": frames[:4], "val": frames[4:]})
+
+
+class Oracle(torch.nn.Module):
+    """Returns the batch's own labels: the ceiling any predictor is measured against."""
+
+    def forward(self, batch):
+        return {"R": batch["R"], "t": batch["t"], "size": batch["size"], "nocs": batch["nocs"]}
+
+
+def test_results_hold_exact_ground_truth_and_the_evaluator_reads_them(tmp_path, dataset):
+    paths = predict_split(Oracle(), dataset, tmp_path / "pred", split="val", n_points=64, progress=False)
+    assert [p.name for p in paths] == ["results_val_00000_0000.pkl", "results_val_00000_0001.pkl"]
+    index = open_dataset(dataset, "nocsforge", "val")
+    objects = [o for o in demo_objects(4) if o.cls_id]
+    with open(paths[0], "rb") as f:
+        res = pickle.load(f)
+    assert res["image_path"] == index.frame_ids[0] == "val/00000/0000"
+    assert res["gt_class_ids"].tolist() == [o.cls_id for o in objects] == res["pred_class_ids"].tolist()
+    for k, o in enumerate(objects):
+        np.testing.assert_allclose(res["gt_RTs"][k], make_RT(o.R, o.t, o.s), atol=1e-9)
+        np.testing.assert_allclose(res["gt_scales"][k], o.extents, atol=1e-9)
+    assert res["gt_handle_visibility"].tolist() == [1, 1, 0]  # the fixture mug hides its handle
+    assert res["pred_bboxes"].shape == res["gt_bboxes"].shape == (3, 4) and res["pred_scores"].tolist() == [1, 1, 1]
+    # The evaluator reads the folder; the oracle scores 100 % everywhere.
+    frames = load_results(tmp_path / "pred")
+    assert len(frames) == 2
+    table = evaluate(frames, tmp_path / "eval", iou_methods=["aligned"])
+    text = json.dumps(table)
+    assert "5deg2cm" in text
+    from training.metrics import compute_ap_tables
+
+    ap = compute_ap_tables(frames, "aligned").table()
+    assert ap["5deg2cm"]["mean"] == pytest.approx(1.0) and ap["IoU75"]["mean"] == pytest.approx(1.0)
+
+
+def test_umeyama_pose_from_nocs_recovers_the_pose(tmp_path, dataset):
+    paths = predict_split(Oracle(), dataset, tmp_path / "pred", split="val", n_points=256, pose_source="nocs",
+                          progress=False)
+    for path in paths:
+        with open(path, "rb") as f:
+            res = pickle.load(f)
+        # The NOCS map is 8-bit and depth is in mm: the fit is exact up to that quantisation.
+        np.testing.assert_allclose(res["pred_RTs"][:, :3, 3], res["gt_RTs"][:, :3, 3], atol=3e-3)
+        np.testing.assert_allclose(res["pred_RTs"][:, :3, :3], res["gt_RTs"][:, :3, :3], atol=0.03)
+
+
+def test_trivial_predictor_is_mean_size_centroid_and_mean_rotation():
+    R = Rotation.from_euler("x", [[10], [20], [30]], degrees=True).as_matrix()
+    sizes = np.array([[0.1, 0.2, 0.1], [0.2, 0.3, 0.2], [0.3, 0.1, 0.3]])
+    cls = np.array([1, 1, 3])
+    mean_size, mean_R = category_means(cls, sizes, R)
+    np.testing.assert_allclose(mean_size[1], [0.15, 0.25, 0.15])
+    np.testing.assert_allclose(mean_size[3], [0.3, 0.1, 0.3])
+    np.testing.assert_allclose(mean_R[1], Rotation.from_euler("x", 15, degrees=True).as_matrix(), atol=1e-9)
+    np.testing.assert_allclose(mean_R[2], np.eye(3))  # no bowls: identity
+    pred = TrivialPredictor().fit(cls, sizes, R)
+    points = torch.tensor([[[0.0, 0, 1], [0.2, 0, 1], [0.1, 0.3, 1.3]]])
+    out = pred({"points": points, "cls_id": torch.tensor([3])})
+    np.testing.assert_allclose(out["t"][0].numpy(), [0.1, 0.1, 1.1], atol=1e-6)
+    np.testing.assert_allclose(out["size"][0].numpy(), [0.3, 0.1, 0.3], atol=1e-6)
+    np.testing.assert_allclose(out["R"][0].numpy(), R[2], atol=1e-6)
+    assert torch.equal(TrivialPredictor("identity").fit(cls, sizes, R)({"points": points, "cls_id": torch.tensor([3])})["R"][0],
+                       torch.eye(3))
+    with pytest.raises(ValueError, match="class ids must lie in 1..6"):
+        category_means(np.array([0]), np.ones((1, 3)))
+    with pytest.raises(ValueError, match="rotation must be"):
+        TrivialPredictor("median")
+
+
+def test_cli_trivial_is_deterministic_and_documents_itself(tmp_path, dataset):
+    args = ["--data", str(dataset), "--split", "val", "--model", "trivial", "--no-progress", "--n-points", "128"]
+    assert main(args + ["--out", str(tmp_path / "a")]) == 0
+    assert main(args + ["--out", str(tmp_path / "b")]) == 0
+    name = results_name("val/00000/0001")
+    assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes()
+    info = json.loads((tmp_path / "a" / "predict.json").read_text())
+    assert info["model"] == "trivial" and info["frames"] == 2 and "oracle" in info["detections"]
+    with open(tmp_path / "a" / name, "rb") as f:
+        res = pickle.load(f)
+    # Trivial: every prediction's translation is the mean of the sampled points -- off the
+    # true centre, which lies inside the object behind its visible surface.
+    err = np.linalg.norm(res["pred_RTs"][:, :3, 3] - res["gt_RTs"][:, :3, 3], axis=1)
+    assert np.all(err > 1e-3) and np.all(err < 0.1)
+
+
+def test_few_pixel_instances_stay_in_the_ground_truth_unpredicted(tmp_path, dataset):
+    paths = predict_split(Oracle(), dataset, tmp_path / "pred", split="val", n_points=32,
+                          min_pixels=10**7, progress=False)
+    with open(paths[0], "rb") as f:
+        res = pickle.load(f)
+    assert len(res["gt_class_ids"]) == 3 and len(res["pred_class_ids"]) == 0
+    assert res["pred_RTs"].shape == (0, 4, 4)
+    assert load_results(paths[0])[0].pred_RTs.shape == (0, 4, 4)
+
+
+def test_cli_errors(tmp_path, dataset, capsys):
+    assert main(["--data", str(dataset), "--checkpoint", str(tmp_path / "none.pt"), "--out", str(tmp_path / "o")]) == 2
+    assert "no such checkpoint" in capsys.readouterr().err
+    torch.save({"weights": 1}, tmp_path / "other.pt")
+    assert main(["--data", str(dataset), "--checkpoint", str(tmp_path / "other.pt"), "--out", str(tmp_path / "o")]) == 2
+    assert "not a nocsforge training checkpoint" in capsys.readouterr().err
+
+
+def test_cli_predicts_with_a_trained_checkpoint(tmp_path, dataset):
+    from training.config import parse_config
+    from training.train import train
+
+    cfg = parse_config({
+        "seed": 0, "device": "cpu", "threads": 1, "out_dir": str(tmp_path / "run"),
+        "data": {"train": [{"layout": "nocsforge", "root": str(dataset), "split": "train"}],
+                 "n_points": 96, "n_model_points": 0, "batch_size": 4},
+        "model": {"name": "baseline", "params": {"n_sample": 32, "width": 8, "centres": [8, 4],
+                                                  "neighbours": [4, 4], "embed_dim": 2, "nocs_head": True}},
+        "schedule": {"epochs": 1}, "log": {"progress": False, "tensorboard": False},
+    })
+    train(cfg)
+    ckpt = tmp_path / "run" / "checkpoint.pt"
+    for source in ("direct", "nocs"):
+        out = tmp_path / f"pred_{source}"
+        assert main(["--data", str(dataset), "--checkpoint", str(ckpt), "--out", str(out), "--no-progress",
+                     "--pose-source", source]) == 0
+        info = json.loads((out / "predict.json").read_text())
+        assert info["n_points"] == 96 and info["pose_source"] == source  # the checkpoint's n_points
+        frames = load_results(out)
+        assert len(frames) == 2 and all(len(f.pred_class_ids) == 3 and f.valid_pred.all() for f in frames)
+

@@ -1,0 +1,172 @@
+"""``nocsforge predict``: NOCS-format predictions of a dataset split, for ``nocsforge evaluate``.
+
+For every frame of the split it writes ``OUT/results_<frame id with / as _>.pkl`` (the NOCS /
+SPD results format, read by training.evaluate.load_results), holding the ground truth and the
+predictions side by side:
+
+- ``gt_class_ids`` (G,) 1-based, ``gt_bboxes`` (G, 4) y1 x1 y2 x2, ``gt_RTs`` (G, 4, 4)
+  ``s R | t`` (metres, NOCS -> OpenCV camera), ``gt_scales`` (G, 3) NOCS extents,
+  ``gt_handle_visibility`` (G,) 0/1, for every labelled category instance of the frame;
+- ``pred_class_ids`` (P,), ``pred_bboxes`` (P, 4), ``pred_RTs`` (P, 4, 4) with
+  ``s = ||size||`` folded in, ``pred_scales`` (P, 3) = size / ||size||, ``pred_scores`` (P,);
+- ``image_path`` (the frame id).
+
+Detections: the ground-truth masks, class ids and boxes stand for a detector (the oracle
+setting, as in SPD's and GPV-Pose's ablations with GT masks), each with score 1, so the
+numbers measure pose and size only. An instance with fewer than ``--min-pixels`` valid depth
+pixels gets no prediction (it stays in the ground truth and counts as missed); SPD's
+600 x 440 px box filter is a training filter and is not applied here.
+
+Predictors: ``--checkpoint OUT/checkpoint.pt`` (a trained model; ``--pose-source nocs`` fits
+the pose to the model's NOCS head output with Umeyama, keeping the direct size head's aspect
+ratio), or ``--model trivial`` (training.trivial, fitted on the labels of ``--fit-split``).
+Points per instance are drawn with ``np.random.default_rng([seed, frame index])``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import pickle
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from datagen.geometry import make_RT, umeyama
+from training.datasets import build_dataset, collate, to_device
+from training.instances import extract_instances, make_sample
+from training.readers import FrameRecord, atomic_write, open_dataset
+from training.train import label_arrays, load_checkpoint_model, nocs_poses, resolve_device
+from training.trivial import TrivialPredictor
+
+PRED_MIN_PIXELS = 32  # instances with fewer valid depth pixels are not predicted
+NO_BOX_LIMIT = 10**6  # the extraction's box filter, switched off for evaluation
+
+
+def results_name(frame_id: str) -> str:
+    """``val/00012/0003`` -> ``results_val_00012_0003.pkl`` (NOCS's naming)."""
+    return "results_" + frame_id.strip("/").replace("/", "_") + ".pkl"
+
+
+def frame_results(frame: FrameRecord, predictor: torch.nn.Module, *, n_points: int, rng: np.random.Generator,
+                  device: torch.device, min_pixels: int = PRED_MIN_PIXELS, pose_source: str = "direct") -> dict:
+    """The NOCS results dict of one frame (see the module docstring)."""
+    labels = frame.instances
+    gt = {
+        "gt_class_ids": np.array([lab.cls_id for lab in labels], np.int32),
+        "gt_bboxes": np.array([lab.bbox for lab in labels], np.int32).reshape(-1, 4),
+        "gt_RTs": np.array([make_RT(lab.R, lab.t, lab.s) for lab in labels], np.float64).reshape(-1, 4, 4),
+        "gt_scales": np.array([lab.nocs_extents for lab in labels], np.float64).reshape(-1, 3),
+        "gt_handle_visibility": np.array([int(lab.handle_visible) for lab in labels], np.int32),
+    }
+    kept = extract_instances(frame, min_pixels=min_pixels, max_box_width=NO_BOX_LIMIT, max_box_height=NO_BOX_LIMIT)
+    pred = {"pred_class_ids": np.zeros(0, np.int32), "pred_bboxes": np.zeros((0, 4), np.int32),
+            "pred_RTs": np.zeros((0, 4, 4)), "pred_scales": np.zeros((0, 3)), "pred_scores": np.zeros(0)}
+    if kept.instances:
+        samples = [make_sample(inst, frame.frame_id, n_points, rng) for inst in kept.instances]
+        batch = to_device(collate(samples), device)
+        with torch.no_grad():
+            out = predictor(batch)
+        R, t, size = (out[k].double().cpu().numpy() for k in ("R", "t", "size"))
+        if pose_source == "nocs":
+            if "nocs" not in out:
+                raise ValueError("--pose-source nocs needs a model with a NOCS head (model.params.nocs_head: true)")
+            nocs = out["nocs"].double().cpu().numpy()
+            points = batch["points"].double().cpu().numpy()
+            for k in range(len(R)):
+                s_k, R[k], t[k] = umeyama(nocs[k], points[k])
+                size[k] *= s_k / np.linalg.norm(size[k])  # the fitted scale, the size head's aspect
+        pred_RTs, pred_scales = nocs_poses(R, t, size)
+        pred = {
+            "pred_class_ids": np.array([i.label.cls_id for i in kept.instances], np.int32),
+            "pred_bboxes": np.array([i.label.bbox for i in kept.instances], np.int32).reshape(-1, 4),
+            "pred_RTs": pred_RTs, "pred_scales": pred_scales, "pred_scores": np.ones(len(R)),
+        }
+    return {"image_path": frame.frame_id, **gt, **pred}
+
+
+def predict_split(predictor: torch.nn.Module, root: str | Path, out_dir: str | Path, *, layout: str = "auto",
+                  split: str = "val", n_points: int = 1024, seed: int = 0, device: str = "cpu",
+                  min_pixels: int = PRED_MIN_PIXELS, pose_source: str = "direct", max_frames: int | None = None,
+                  progress: bool = True) -> list[Path]:
+    """Write one results pickle per frame of ``root``'s ``split``; returns their paths."""
+    dev = resolve_device(device)
+    predictor = predictor.to(dev).eval()
+    index = open_dataset(root, layout, split, max_frames=max_frames)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    for i in tqdm(range(len(index)), desc=f"predict {split}", disable=not progress):
+        frame = index.read(i, rgb=False)
+        res = frame_results(frame, predictor, n_points=n_points, rng=np.random.default_rng([seed, i]), device=dev,
+                            min_pixels=min_pixels, pose_source=pose_source)
+        path = out / results_name(frame.frame_id)
+        blob = pickle.dumps(res, protocol=4)
+        atomic_write(path, lambda fh: fh.write(blob))
+        written.append(path)
+    return written
+
+
+def fit_trivial(root: str | Path, layout: str = "auto", split: str = "train", cache_dir=None,
+                rotation: str = "mean") -> TrivialPredictor:
+    """The trivial predictor fitted on the kept instances of a training split."""
+    train_set, _ = build_dataset([{"layout": layout, "root": root, "split": split}], n_points=1,
+                                 n_model_points=0, cache_dir=cache_dir)
+    return TrivialPredictor(rotation).fit(*label_arrays(train_set))
+
+
+# -- CLI -----------------------------------------------------------------------------------
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--data", required=True, help="dataset root (nocsforge, CAMERA25 or REAL275 layout)")
+    parser.add_argument("--layout", default="auto", choices=["auto", "nocsforge", "camera25", "real275"])
+    parser.add_argument("--split", default="val", help="split to predict (default val)")
+    parser.add_argument("--out", required=True, help="folder for results_*.pkl")
+    which = parser.add_mutually_exclusive_group(required=True)
+    which.add_argument("--checkpoint", help="a training checkpoint (OUT/checkpoint.pt of nocsforge train)")
+    which.add_argument("--model", choices=["trivial"], help="a non-learned predictor")
+    parser.add_argument("--fit-split", default="train", help="--model trivial: split whose labels it is fitted on")
+    parser.add_argument("--trivial-rotation", default="mean", choices=["mean", "identity"])
+    parser.add_argument("--cache-dir", default=None, help="extraction cache (as data.cache_dir in training)")
+    parser.add_argument("--pose-source", default="direct", choices=["direct", "nocs"])
+    parser.add_argument("--n-points", type=int, default=None, help="points per instance (default: the checkpoint's)")
+    parser.add_argument("--min-pixels", type=int, default=PRED_MIN_PIXELS)
+    parser.add_argument("--max-frames", type=int, default=None)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"])
+    parser.add_argument("--no-progress", action="store_true")
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        if args.model == "trivial":
+            predictor = fit_trivial(args.data, args.layout, args.fit_split, args.cache_dir, args.trivial_rotation)
+            n_points = args.n_points or 1024
+            source = {"model": "trivial", "rotation": args.trivial_rotation, "fit_split": args.fit_split}
+        else:
+            predictor, cfg = load_checkpoint_model(args.checkpoint)
+            n_points = args.n_points or int(cfg["data"]["n_points"])
+            source = {"checkpoint": str(args.checkpoint), "model": cfg["model"]}
+        paths = predict_split(predictor, args.data, args.out, layout=args.layout, split=args.split,
+                              n_points=n_points, seed=args.seed, device=args.device, min_pixels=args.min_pixels,
+                              pose_source=args.pose_source, max_frames=args.max_frames,
+                              progress=not args.no_progress)
+    except (FileNotFoundError, ValueError) as err:
+        print(f"nocsforge predict: {err}", file=sys.stderr)
+        return 2
+    info = {"data": str(args.data), "split": args.split, "frames": len(paths), "n_points": n_points,
+            "pose_source": args.pose_source, "detections": "ground-truth masks (oracle), score 1", **source}
+    (Path(args.out) / "predict.json").write_text(json.dumps(info, indent=2))
+    print(f"nocsforge predict: wrote {len(paths)} results files to {args.out}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="nocsforge predict", description=__doc__.split("\n")[0])
+    add_arguments(parser)
+    return run(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,72 @@
+"""The trivial predictor and the per-category label statistics it (and training) start from.
+
+The trivial predictor is the floor a learned estimator must clear: size = the category's mean
+training size, translation = the centroid of the observed points, rotation = a constant per
+category (the chordal L2 mean of the category's training rotations, Hartley et al., IJCV
+2013, via scipy; or the identity). It takes the same batch dict as a model and returns the
+same prediction keys, so ``nocsforge predict --model trivial`` goes through the same writer
+and evaluator.
+"""
+from __future__ import annotations
+
+from typing import Literal
+
+import numpy as np
+import torch
+from scipy.spatial.transform import Rotation
+from torch import nn
+
+from training.model import N_CLASSES, default_mean_sizes
+
+
+def category_means(cls_ids: np.ndarray, sizes: np.ndarray, rotations: np.ndarray | None = None,
+                   fallback: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Per-category mean size and mean rotation of labelled instances.
+
+    cls_ids: (K,) 1-based; sizes: (K, 3) metric extents (m); rotations: (K, 3, 3) or None.
+    Returns ``(mean_size (N_CLASSES + 1, 3) m, mean_R (N_CLASSES + 1, 3, 3))``; a category
+    without instances keeps ``fallback`` (default: training.model.default_mean_sizes) and
+    the identity.
+    """
+    cls_ids = np.asarray(cls_ids, dtype=np.int64).reshape(-1)
+    sizes = np.asarray(sizes, dtype=np.float64).reshape(-1, 3)
+    if len(cls_ids) != len(sizes):
+        raise ValueError(f"category_means: {len(cls_ids)} class ids but {len(sizes)} sizes")
+    if len(cls_ids) and (cls_ids.min() < 1 or cls_ids.max() > N_CLASSES):
+        raise ValueError(f"category_means: class ids must lie in 1..{N_CLASSES}, got {sorted(set(cls_ids))}")
+    mean_size = (default_mean_sizes().numpy() if fallback is None else np.asarray(fallback)).astype(np.float64)
+    mean_R = np.tile(np.eye(3), (N_CLASSES + 1, 1, 1))
+    for c in np.unique(cls_ids):
+        sel = cls_ids == c
+        mean_size[c] = sizes[sel].mean(0)
+        if rotations is not None:
+            mean_R[c] = Rotation.from_matrix(np.asarray(rotations)[sel]).mean().as_matrix()
+    return mean_size, mean_R
+
+
+class TrivialPredictor(nn.Module):
+    """Category-mean size, points' centroid, constant rotation (see the module docstring).
+
+    Not trainable: :meth:`fit` sets its two tables from training labels. The tables are
+    buffers, so ``state_dict`` saves and restores a fitted predictor.
+    """
+
+    def __init__(self, rotation: Literal["mean", "identity"] = "mean") -> None:
+        super().__init__()
+        if rotation not in ("mean", "identity"):
+            raise ValueError(f"rotation must be 'mean' or 'identity', got {rotation!r}")
+        self.rotation = rotation
+        self.register_buffer("mean_size", default_mean_sizes())
+        self.register_buffer("mean_R", torch.eye(3).repeat(N_CLASSES + 1, 1, 1))
+
+    def fit(self, cls_ids: np.ndarray, sizes: np.ndarray, rotations: np.ndarray) -> "TrivialPredictor":
+        """Set the tables from training instances: (K,), (K, 3) m, (K, 3, 3)."""
+        mean_size, mean_R = category_means(cls_ids, sizes, rotations if self.rotation == "mean" else None)
+        self.mean_size.copy_(torch.as_tensor(mean_size, dtype=torch.float32))
+        self.mean_R.copy_(torch.as_tensor(mean_R, dtype=torch.float32))
+        return self
+
+    def forward(self, batch: dict) -> dict:
+        """points (B, N, 3), cls_id (B,) -> {R (B, 3, 3), t (B, 3) m, size (B, 3) m}."""
+        cls = batch["cls_id"]
+        return {"R": self.mean_R[cls], "t": batch["points"].mean(dim=1), "size": self.mean_size[cls]}
