@@ -111,8 +111,9 @@ def harmonize(obj_rgb: np.ndarray, alpha: np.ndarray, inst: np.ndarray, backgrou
         if "noise_sigma" not in background.info:  # once per (cached) background
             background.info["noise_sigma"] = image_noise_sigma(background.rgb)
         s = background.info["noise_sigma"]
-        if s > 0:
-            noise = rng.normal(0.0, s, obj_rgb.shape).astype(np.float32) * alpha
+        if s > 0:  # drawn for the covered pixels only: they are all the noise touches
+            cover = alpha[:, :, 0] > 0
+            noise[cover] = rng.standard_normal((int(cover.sum()), 3), dtype=np.float32) * np.float32(s) * alpha[cover]
     return obj_rgb, alpha, noise
 
 

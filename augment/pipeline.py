@@ -1,0 +1,288 @@
+"""Augmentation pipelines from a validated YAML block — the same block in a scene file and in a
+training config.
+
+```yaml
+augment:
+  - {name: box_scale, p: 0.3, range: [0.8, 1.2]}
+  - {name: box_cage, p: 0.3}
+  - {name: nonlinear, p: 0.3, skip_if: box_cage}
+  - {name: pose, p: 0.3, max_angle_deg: 15, max_shift_m: 0.05}
+  - {name: jitter, p: 1.0, sigma_m: 0.001, clip_m: 0.005}
+  - {name: outliers, p: 0.1}
+  - {name: canonicalize_symmetric}
+  - {name: depth, model: structured_light, p: 0.5, params: {}}
+  - {name: mask_noise, p: 0.5}
+  - {name: box_jitter}
+```
+
+Each entry is one step, run in the listed order where it applies: shape / pose / point steps on
+samples (:meth:`Pipeline.apply_numpy`, one sample) and batches (:meth:`Pipeline.apply_torch`,
+``(B, N, 3)`` on CPU or CUDA with per-sample flags), shape steps also on meshes before rendering
+(:meth:`Pipeline.deform_mesh`), ``depth`` steps on depth images (:meth:`Pipeline.apply_depth`,
+before back-projection), ``mask_noise`` / ``box_jitter`` on instance masks and 2D boxes. An unknown
+name or parameter fails at load time with the entry, the key and the allowed values.
+"""
+from __future__ import annotations
+
+import inspect
+from collections.abc import Mapping, Sequence
+from typing import Annotated, Any, ClassVar, Literal, Union
+
+import numpy as np
+import torch
+from pydantic import Field, TypeAdapter, ValidationError
+
+from augment.masks import BoxJitter, MaskNoise
+from augment.points import Dropout, Jitter, Outliers
+from augment.pose import CanonicalizeSymmetric, Pose
+from augment.shape import BoxCage, BoxScale, NonLinear
+from augment.torch_ops import Step, batch_device_dtype, check_batch, check_generator, check_rng, from_cf, to_cf
+
+
+class DepthNoise(Step):
+    """A depth-sensor model of :mod:`augment.depth` by name, with its keyword parameters."""
+
+    name: Literal["depth"] = "depth"
+    p: float = Field(0.5, ge=0.0, le=1.0)
+    model: str
+    params: dict[str, Any] = Field(default_factory=dict)
+    kind: ClassVar[str] = "depth"
+
+    def apply_depth(self, depth: np.ndarray, K: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        check_rng(rng, self.name)
+        if rng.random() >= self.p:
+            return depth
+        from augment import depth as depth_models  # lazy: written alongside, optional at import
+
+        return depth_models.apply_depth_model(self.model, depth, K, rng, **self.params)
+
+
+STEP_TYPES: tuple[type[Step], ...] = (BoxScale, BoxCage, NonLinear, Pose, Jitter, Outliers, Dropout, CanonicalizeSymmetric, DepthNoise, MaskNoise, BoxJitter)
+STEP_NAMES: tuple[str, ...] = tuple(t.model_fields["name"].default for t in STEP_TYPES)
+_BY_NAME = dict(zip(STEP_NAMES, STEP_TYPES))
+AnyStep = Annotated[Union[tuple(STEP_TYPES)], Field(discriminator="name")]
+AugmentBlock = list[AnyStep]  # embed in a scene / training config model: ``augment: AugmentBlock = []``
+_BLOCK = TypeAdapter(AugmentBlock)
+
+SAMPLE_KINDS = ("shape", "pose", "points")
+
+# The published default mix (GPV-Pose / HS-Pose / Query6DoF with RBP-Pose's warp, SPD's jitter and
+# canonicalisation). Depth, mask and box steps are opt-in.
+DEFAULT_PIPELINE: tuple[dict[str, Any], ...] = (
+    {"name": "box_scale", "p": 0.3, "range": [0.8, 1.2]},
+    {"name": "box_cage", "p": 0.3},
+    {"name": "nonlinear", "p": 0.3, "skip_if": "box_cage"},
+    {"name": "pose", "p": 0.3, "max_angle_deg": 15, "max_shift_m": 0.05},
+    {"name": "jitter", "p": 1.0, "sigma_m": 0.001, "clip_m": 0.005},
+    {"name": "outliers", "p": 0.1},
+    {"name": "canonicalize_symmetric"},
+)
+
+
+class AugmentConfigError(ValueError):
+    """An augment block that does not validate; the message names the entry and the key."""
+
+
+def _format_error(err: ValidationError, entries: Sequence[Any], where: str) -> str:
+    lines = []
+    for e in err.errors():
+        loc = e["loc"]
+        i = loc[0] if loc and isinstance(loc[0], int) else None
+        head = f"{where}[{i}]" if i is not None else where
+        if i is not None and i < len(entries) and isinstance(entries[i], Mapping) and "name" in entries[i]:
+            head += f" ({entries[i]['name']})"
+        typ = e["type"]
+        if typ == "union_tag_invalid":
+            lines.append(f"{head}: unknown step name {e['ctx']['tag']!r}; allowed: {', '.join(STEP_NAMES)}")
+        elif typ == "union_tag_not_found":
+            lines.append(f"{head}: missing 'name'; allowed names: {', '.join(STEP_NAMES)}")
+        elif typ == "extra_forbidden" and len(loc) >= 3:
+            allowed = [f for f in _BY_NAME[loc[1]].model_fields if f != "name"]
+            lines.append(f"{head}: unknown parameter {loc[2]!r}; allowed: {', '.join(allowed)}")
+        else:
+            key = ".".join(str(x) for x in loc[2:]) if len(loc) > 2 else ""
+            lines.append(f"{head}{': ' + key if key else ''}: {e['msg']} (got {e.get('input')!r})")
+    return "invalid augment block:\n  " + "\n  ".join(lines)
+
+
+def _check_depth_models(steps: Sequence[Step], where: str) -> None:
+    depth_steps = [(i, s) for i, s in enumerate(steps) if isinstance(s, DepthNoise)]
+    if not depth_steps:
+        return
+    try:
+        from augment import depth as depth_models
+    except ModuleNotFoundError as e:  # not written yet: checked when applied
+        if e.name in ("augment.depth",):
+            return
+        raise
+    models = depth_models.DEPTH_MODELS
+    for i, s in depth_steps:
+        if s.model not in models:
+            raise AugmentConfigError(f"{where}[{i}] (depth): unknown model {s.model!r}; allowed: {', '.join(sorted(models))}")
+        fn = models[s.model] if isinstance(models, Mapping) else None
+        if hasattr(depth_models, "model_params"):
+            allowed = list(depth_models.model_params(s.model))
+        elif callable(fn) and not any(p.kind is p.VAR_KEYWORD for p in inspect.signature(fn).parameters.values()):
+            allowed = [n for n in inspect.signature(fn).parameters if n not in ("depth_m", "depth", "K", "rng")]
+        else:
+            continue
+        unknown = sorted(set(s.params) - set(allowed))
+        if unknown:
+            raise AugmentConfigError(f"{where}[{i}] (depth {s.model}): unknown params {unknown}; allowed: {', '.join(allowed)}")
+
+
+def build_pipeline(block: Sequence[Any] | Mapping[str, Any] | None, where: str = "augment") -> "Pipeline":
+    """Validate an augment block and build its :class:`Pipeline`.
+
+    block: a list of entries (dicts as loaded from YAML, or step objects), or a mapping holding
+    it under ``augment``; None or [] gives the identity pipeline.
+    """
+    if block is None:
+        block = []
+    if isinstance(block, Mapping):
+        if set(block) != {"augment"}:
+            raise AugmentConfigError(f"{where}: expected a list of steps or {{augment: [...]}}, got a mapping with keys {sorted(block)}")
+        block = block["augment"] or []
+    if isinstance(block, (str, bytes)) or not isinstance(block, Sequence):
+        raise AugmentConfigError(f"{where}: expected a list of steps, got {type(block).__name__}")
+    entries = [e.model_dump() if isinstance(e, Step) else e for e in block]
+    try:
+        steps = _BLOCK.validate_python(entries)
+    except ValidationError as err:
+        raise AugmentConfigError(_format_error(err, entries, where)) from None
+    seen: list[str] = []
+    for i, s in enumerate(steps):
+        for name in s.skip_if:
+            if name not in seen:
+                raise AugmentConfigError(
+                    f"{where}[{i}] ({s.name}): skip_if {name!r} must name an earlier step; earlier steps: {seen or 'none'}"
+                )
+        seen.append(s.name)
+    _check_depth_models(steps, where)
+    return Pipeline(tuple(steps))
+
+
+class Pipeline:
+    """An ordered tuple of validated steps; see the module docstring for where each kind runs."""
+
+    def __init__(self, steps: Sequence[Step]):
+        self.steps: tuple[Step, ...] = tuple(steps)
+
+    def __repr__(self) -> str:
+        return f"Pipeline({[s.name for s in self.steps]})"
+
+    def to_block(self) -> list[dict[str, Any]]:
+        """The block back as plain dicts (every parameter spelled out), for logs and configs."""
+        return [s.model_dump(mode="json") for s in self.steps]
+
+    def of_kind(self, *kinds: str) -> tuple[Step, ...]:
+        return tuple(s for s in self.steps if s.kind in kinds)
+
+    # --- samples
+    def trace_numpy(self, sample: Mapping[str, Any], rng: np.random.Generator) -> list[tuple[str, bool, dict[str, Any]]]:
+        """Run the sample steps on one numpy sample, returning ``(name, fired, sample_after)``
+        per step (for audits)."""
+        check_rng(rng, "Pipeline.apply_numpy")
+        fired: dict[str, bool] = {}
+        trace = []
+        cur = dict(sample)
+        for step in self.of_kind(*SAMPLE_KINDS):
+            params = step.draw_numpy(rng, cur)
+            if any(fired.get(n, False) for n in step.skip_if):
+                params["active"] = False
+            cur = step.apply_numpy(cur, params)
+            fired[step.name] = fired.get(step.name, False) or bool(params["active"])
+            trace.append((step.name, bool(params["active"]), cur))
+        return trace
+
+    def apply_numpy(self, sample: Mapping[str, Any], rng: np.random.Generator) -> dict[str, Any]:
+        """One numpy sample (see :mod:`augment.torch_ops` for its keys) -> a new augmented sample."""
+        trace = self.trace_numpy(sample, rng)
+        return trace[-1][2] if trace else dict(sample)
+
+    def apply_torch(self, batch: Mapping[str, Any], generator: torch.Generator) -> dict[str, Any]:
+        """A torch batch ``points (B, N, 3)`` etc. on any device -> a new augmented batch. Each
+        step fires per sample with its probability; no Python loop over samples."""
+        check_generator(generator, "Pipeline.apply_torch")
+        steps = self.of_kind(*SAMPLE_KINDS)
+        if not steps:
+            return dict(batch)
+        for step in steps:  # each step names what it misses
+            B = check_batch(batch, step.needs, step.name)
+        N = int(batch["points"].shape[1]) if "points" in batch else 0
+        device, dtype = batch_device_dtype(batch)
+        fired: dict[str, torch.Tensor] = {}
+        with torch.no_grad():
+            cur = to_cf(batch)  # channel-first for the whole run (see augment.torch_ops.to_cf)
+            for step in steps:
+                params = step.draw_torch_sized(generator, cur, B, N, device, dtype)
+                for n in step.skip_if:
+                    if n in fired:
+                        params["active"] = params["active"] & ~fired[n]
+                cur = step._apply_torch(cur, params)
+                fired[step.name] = fired[step.name] | params["active"] if step.name in fired else params["active"]
+            return from_cf(cur)
+
+    # --- meshes before rendering
+    def deform_mesh(
+        self, vertices_nocs: np.ndarray, cls_id: int, rng: np.random.Generator, handle_visible: bool = True
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Shape steps on NOCS-normalised mesh vertices (V, 3); see
+        :func:`augment.shape.deform_mesh_vertices`."""
+        check_rng(rng, "deform_mesh")
+        v = np.asarray(vertices_nocs, dtype=np.float64)
+        if v.ndim != 2 or v.shape[1] != 3 or len(v) < 2 or not np.isfinite(v).all():
+            raise ValueError(f"deform_mesh: vertices_nocs must be a finite (V>=2, 3) array, got shape {v.shape}")
+        lo, hi = v.min(0), v.max(0)
+        if np.abs((lo + hi) / 2).max() > 1e-4 or abs(np.linalg.norm(hi - lo) - 1.0) > 1e-4:
+            raise ValueError(
+                "deform_mesh: vertices_nocs must be NOCS-normalised (tight box centred at 0, unit diagonal); "
+                f"got centre {((lo + hi) / 2).round(5).tolist()} and diagonal {np.linalg.norm(hi - lo):.5f}"
+            )
+        size0 = hi - lo
+        cur = {"model_points": v, "size": size0, "R": np.eye(3), "t": np.zeros(3), "cls_id": int(cls_id), "handle_visible": bool(handle_visible)}
+        fired: dict[str, bool] = {}
+        record = []
+        for step in self.of_kind("shape"):
+            params = step.draw_numpy(rng, cur)
+            if any(fired.get(n, False) for n in step.skip_if):
+                params["active"] = False
+            cur = step.apply_numpy(cur, params)
+            fired[step.name] = fired.get(step.name, False) or bool(params["active"])
+            record.append({"name": step.name, "fired": bool(params["active"]), "params": {k: np.asarray(x).tolist() for k, x in params.items() if k != "active"}})
+        info = {
+            "steps": record,
+            "scale_factor": float(np.linalg.norm(cur["size"]) / np.linalg.norm(size0)),
+            "extents": (cur["size"] / np.linalg.norm(cur["size"])).tolist(),
+            "centre_shift": np.asarray(cur["t"]).tolist(),
+        }
+        return cur["model_points"], info
+
+    # --- images
+    def apply_depth(self, depth: np.ndarray, K: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """Depth steps, in order, on a (H, W) depth image in metres (0 = no measurement)."""
+        check_rng(rng, "Pipeline.apply_depth")
+        for step in self.of_kind("depth"):
+            depth = step.apply_depth(depth, K, rng)
+        return depth
+
+    def apply_mask(self, mask: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """Mask steps, in order, on an (H, W) instance mask; returns bool."""
+        check_rng(rng, "Pipeline.apply_mask")
+        out = np.asarray(mask) != 0
+        for step in self.of_kind("mask"):
+            out = step.apply_mask(out, rng)
+        return out
+
+    def apply_box(self, bbox: np.ndarray, rng: np.random.Generator, image_size: tuple[int, int] | None = None) -> np.ndarray:
+        """Box steps on a ``y1 x1 y2 x2`` box; without one, the box itself as float."""
+        check_rng(rng, "Pipeline.apply_box")
+        out = np.asarray(bbox, dtype=np.float64)
+        for step in self.of_kind("box"):
+            out = step.apply_box(out, rng, image_size)
+        return out
+
+
+def default_pipeline() -> Pipeline:
+    """:data:`DEFAULT_PIPELINE` built."""
+    return build_pipeline(list(DEFAULT_PIPELINE))

@@ -1,0 +1,348 @@
+"""Shape augmentation: deformations of canonical object points with an exact label rule.
+
+Each deformation is a map ``q -> q'`` of canonical points (object frame, any uniform unit) that
+depends on the box extents only through ratios, so one formula serves the metric observation,
+its NOCS coordinates and the model points. The label rule (:func:`deform_labels`) is shared:
+
+1. observed points go to the object frame, ``p = R^T (x - t) / ||size||`` (NOCS units);
+2. points, NOCS and model points are deformed by the same map;
+3. the new metric size is the tight extent of the deformed **model** points (never of the partial
+   observation) times the old diagonal; the box is re-centred (``t`` moves by ``R c``) where the
+   deformation moves its centre (a taper of an asymmetric mug does);
+4. NOCS and model points are renormalised by the new diagonal, so the unit diagonal and
+   ``points = ||size|| R nocs + t`` hold exactly.
+
+Recipes and published parameter ranges (the defaults here):
+
+- ``box_scale``: FS-Net (Chen et al., CVPR 2021) box scaling ``e ~ U(0.8, 1.2)^3``, reused by
+  GPV-Pose (Di et al., CVPR 2022), HS-Pose (Zheng et al., CVPR 2023) and Query6DoF (Wang et al.,
+  ICCV 2023) with p = 0.3 and one factor for x and z of y-symmetric objects. FS-Net's flare
+  ``f(y) = 1 + sigma (y - y_min) / l_y``, ``sigma ~ U(-0.2, 0.2)`` for bowls and mugs, is an option
+  (``flare: true``); unlike FS-Net, the flare is reflected in the size label.
+- ``box_cage``: GPV-Pose's linear taper of x and z from ``e_down`` at the bottom to ``e_up`` at the
+  top, ``e ~ U(0.8, 1.2)``, bowl and mug. ``p_y`` and ``s_y`` are taken in the same units (GPV-Pose
+  and HS-Pose divide unit-diagonal model points by the metric ``s_y``, spanning 0.19-1.81).
+- ``nonlinear``: RBP-Pose (Zhang et al., ECCV 2022) cubic warp ``p_a <- p_a (r_min + 4 (r_max -
+  r_min) p_a^2 / s_a^2)``, ``r_max ~ U(1.1, 1.3)``, ``r_min ~ U(0.7, 0.9)``, along y for bottle,
+  bowl, can, mug and x for camera, laptop excluded (Query6DoF's use, p = 0.3, skipped where the
+  box cage fired).
+
+Mesh path: :func:`deform_mesh_vertices` makes a new instance from NOCS-normalised mesh vertices
+before rendering, so its NOCS maps and labels come from the deformed mesh.
+"""
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any, ClassVar, Literal
+
+import numpy as np
+import torch
+from pydantic import Field, PrivateAttr, model_validator
+
+from datagen.categories import CATEGORY_NAMES
+from augment.torch_ops import (
+    Step,
+    amax,
+    amin,
+    xp_of,
+    class_names_to_ids,
+    class_table,
+    lookup_torch,
+    norm_last,
+    rand,
+    update_rows,
+    symmetric_mask_numpy,
+    symmetric_mask_torch,
+    uniform_numpy,
+)
+
+SHAPE_NEEDS = ("model_points", "size", "R", "t", "cls_id")
+AXIS_INDEX = {"x": 0, "y": 1, "z": 2}
+
+
+# ---------------------------------------------------------------------------------------------
+# The deformations, channel-first: q is (3, K) numpy (a transposed view of a sample's (K, 3)) or
+# (B, 3, K) torch canonical points; size (3,) / (B, 3) box extents in the unit of q; per-sample
+# parameters are 0-d / (B,) scalars or (3,) / (B, 3) vectors. Written once with broadcasting so the
+# numpy and torch paths run the same formula. Each is q * (c0 + c1 * u) with per-sample, per-axis
+# coefficients, which keeps the torch kernels to a few contiguous passes.
+# ---------------------------------------------------------------------------------------------
+def scale_deform(q, size, e):
+    """Box scaling: ``q * e`` (e: per-axis factors)."""
+    return q * e[..., :, None]
+
+
+def taper_deform(q, size, e_up, e_down):
+    """Linear taper of x and z along y: factor ``e_down`` at the box bottom (``q_y = -s_y / 2``),
+    ``e_up`` at the top, linear in between (GPV-Pose's box cage; FS-Net's flare with e_down = 1):
+    ``f = (q_y / s_y + 0.5) (e_up - e_down) + e_down``, with q_y and s_y in one unit."""
+    xp = xp_of(q)
+    slope = (e_up - e_down) / size[..., 1]
+    mid = 0.5 * (e_up - e_down) + e_down  # the factor at q_y = 0
+    zero = slope * 0.0
+    c0 = xp.stack([mid, zero + 1.0, mid], -1)[..., None]
+    c1 = xp.stack([slope, zero, slope], -1)[..., None]
+    return q * (c0 + c1 * q[..., 1:2, :])
+
+
+def cubic_deform(q, size, r_max, r_min, axis_onehot):
+    """RBP-Pose's monotone cubic warp ``q_a (r_min + 4 (r_max - r_min) q_a^2 / s_a^2)`` along the
+    axis marked by ``axis_onehot`` (3,) / (B, 3); an all-zero row leaves the points unchanged."""
+    c0 = 1.0 + axis_onehot * (r_min - 1.0)[..., None]
+    c1 = axis_onehot * (4.0 * (r_max - r_min))[..., None] / (size * size)
+    return q * (c0[..., None] + c1[..., None] * (q * q))
+
+
+def deform_labels(cf: Mapping[str, Any], deform) -> dict[str, Any]:
+    """Apply ``deform(q, size_nocs)`` to a channel-first sample / batch and update every label.
+
+    cf: ``model_points`` (…, 3, M) NOCS units, ``size`` (…, 3) metres, ``R`` (…, 3, 3), ``t`` (…, 3);
+    ``points`` (…, 3, N) camera frame and ``nocs`` (…, 3, N) are deformed when present. Returns
+    a new dict; the input is not modified.
+    """
+    xp = xp_of(cf["model_points"])
+    out = dict(cf)
+    size, R, t = cf["size"], cf["R"], cf["t"]
+    d = norm_last(size)  # old diagonal, metres (…, 1)
+    size_n = size / d  # extents in NOCS units
+    # One map for all three point sets, in NOCS units: observed points R^T (x - t) / d, NOCS, model.
+    parts = []
+    if "points" in cf:
+        parts.append((R.swapaxes(-1, -2) / d[..., None]) @ (cf["points"] - t[..., None]))
+    if "nocs" in cf:
+        parts.append(cf["nocs"])
+    parts.append(cf["model_points"])
+    q = deform(xp.concatenate(parts, -1) if len(parts) > 1 else parts[0], size_n)
+    n_pts = cf["points"].shape[-1] if "points" in cf else 0
+    n_nocs = cf["nocs"].shape[-1] if "nocs" in cf else 0
+    model = q[..., n_pts + n_nocs :]
+    lo, hi = amin(model, -1), amax(model, -1)
+    centre = (lo + hi) / 2.0
+    extent = hi - lo
+    k = norm_last(extent)  # new diagonal in old NOCS units
+    labels = (q[..., n_pts:] - centre[..., None]) / k[..., None]  # NOCS and model, renormalised
+    out["model_points"] = labels[..., n_nocs:]
+    if "nocs" in cf:
+        out["nocs"] = labels[..., :n_nocs]
+    out["size"] = extent * d
+    # Re-centre the box: the object origin moves to the new box centre, x = R p + t still holds.
+    out["t"] = t + (R @ (centre * d)[..., None])[..., 0]
+    if "points" in cf:
+        out["points"] = (R * d[..., None]) @ q[..., :n_pts] + t[..., None]
+    return out
+
+
+def deform_sample(sample: Mapping[str, Any], deform) -> dict[str, Any]:
+    """:func:`deform_labels` for one numpy sample in its (K, 3) layout."""
+    cf = dict(sample)
+    for key in ("points", "nocs", "model_points"):
+        if key in sample:
+            cf[key] = np.asarray(sample[key], dtype=np.float64).T
+    out = deform_labels(cf, deform)
+    for key in ("points", "nocs", "model_points"):
+        if key in sample:
+            out[key] = np.ascontiguousarray(out[key].T)
+    return out
+
+
+class _ShapeStep(Step):
+    kind: ClassVar[str] = "shape"
+    needs: ClassVar[tuple[str, ...]] = SHAPE_NEEDS
+    _table: np.ndarray = PrivateAttr(default=None)
+
+    def model_post_init(self, __context) -> None:
+        self._table = class_table(class_names_to_ids(self.classes, f"{self.name}.classes"))
+
+    def applies_numpy(self, sample) -> bool:
+        return bool(self._table[int(sample["cls_id"])])
+
+    def applies_torch(self, batch) -> torch.Tensor:
+        return lookup_torch(self._table, batch["cls_id"], self._cache)
+
+    def deform(self, q, size, params):  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def _apply_numpy(self, sample, params):
+        return deform_sample(sample, lambda q, size: self.deform(q, size, params))
+
+    def _apply_torch(self, cf, params):
+        # Only the active samples are deformed (a step with p = 0.3 costs about 0.3 of the batch).
+        def fn(sub, take):
+            dtype = sub["model_points"].dtype
+            p = {k: take(v).to(dtype) for k, v in params.items() if k != "active"}
+            new = deform_labels(sub, lambda q, size: self.deform(q, size, p))
+            return {k: new[k] for k in ("points", "nocs", "model_points", "t", "size") if k in sub}
+
+        return update_rows(cf, params["active"], fn, ("points", "nocs", "model_points", "R", "t", "size"))
+
+
+def _check_range(name: str, r: tuple[float, float], lo_bound: float | None = None) -> None:
+    if r[0] > r[1]:
+        raise ValueError(f"{name}: range must be [low, high] with low <= high, got {list(r)}")
+    if lo_bound is not None and r[0] <= lo_bound:
+        raise ValueError(f"{name}: values must be > {lo_bound}, got {list(r)}")
+
+
+class BoxScale(_ShapeStep):
+    """Linear box scaling ``p <- p * e`` (FS-Net), one factor for x and z of y-symmetric
+    instances (``couple_symmetric``), optional FS-Net flare for ``flare_classes``."""
+
+    name: Literal["box_scale"] = "box_scale"
+    p: float = Field(0.3, ge=0.0, le=1.0)
+    range: tuple[float, float] = (0.8, 1.2)
+    couple_symmetric: bool = True
+    flare: bool = False
+    flare_range: tuple[float, float] = (-0.2, 0.2)
+    flare_classes: tuple[str, ...] = ("bowl", "mug")
+    classes: tuple[str, ...] = CATEGORY_NAMES
+    _flare_table: np.ndarray = PrivateAttr(default=None)
+
+    @model_validator(mode="after")
+    def _ranges(self):
+        _check_range("box_scale.range", self.range, 0.0)
+        _check_range("box_scale.flare_range", self.flare_range, -1.0)
+        return self
+
+    def model_post_init(self, __context) -> None:
+        super().model_post_init(__context)
+        self._flare_table = class_table(class_names_to_ids(self.flare_classes, "box_scale.flare_classes") if self.flare else ())
+
+    def _draw_numpy(self, rng, sample):
+        e = uniform_numpy(rng, *self.range, 3)
+        if self.couple_symmetric and symmetric_mask_numpy(sample):
+            e[0] = e[2] = (e[0] + e[2]) / 2.0
+        sigma = uniform_numpy(rng, *self.flare_range)
+        if not self._flare_table[int(sample["cls_id"])]:
+            sigma = 0.0
+        return {"e": e, "flare": np.float64(sigma)}
+
+    def _draw_torch(self, generator, batch, B, N, device, dtype):
+        lo, hi = self.range
+        e = lo + (hi - lo) * rand(generator, (B, 3), device, dtype)
+        if self.couple_symmetric:
+            sym = symmetric_mask_torch(batch)
+            exz = (e[:, 0] + e[:, 2]) / 2.0
+            e = torch.where(sym[:, None], torch.stack([exz, e[:, 1], exz], 1), e)
+        flo, fhi = self.flare_range
+        sigma = flo + (fhi - flo) * rand(generator, (B,), device, dtype)
+        sigma = torch.where(lookup_torch(self._flare_table, batch["cls_id"], self._cache), sigma, torch.zeros_like(sigma))
+        return {"e": e, "flare": sigma}
+
+    def deform(self, q, size, params):
+        e, sigma = params["e"], params["flare"]
+        q = scale_deform(q, size, e)
+        if not self.flare:
+            return q
+        one = sigma * 0.0 + 1.0
+        return taper_deform(q, size * e, one + sigma, one)
+
+
+class BoxCage(_ShapeStep):
+    """GPV-Pose's box-cage taper of x and z along y (bowl, mug), with consistent units."""
+
+    name: Literal["box_cage"] = "box_cage"
+    p: float = Field(0.3, ge=0.0, le=1.0)
+    range: tuple[float, float] = (0.8, 1.2)
+    classes: tuple[str, ...] = ("bowl", "mug")
+
+    @model_validator(mode="after")
+    def _ranges(self):
+        _check_range("box_cage.range", self.range, 0.0)
+        return self
+
+    def _draw_numpy(self, rng, sample):
+        up, down = uniform_numpy(rng, *self.range, 2)
+        return {"e_up": np.float64(up), "e_down": np.float64(down)}
+
+    def _draw_torch(self, generator, batch, B, N, device, dtype):
+        lo, hi = self.range
+        e = lo + (hi - lo) * rand(generator, (B, 2), device, dtype)
+        return {"e_up": e[:, 0], "e_down": e[:, 1]}
+
+    def deform(self, q, size, params):
+        return taper_deform(q, size, params["e_up"], params["e_down"])
+
+
+class NonLinear(_ShapeStep):
+    """RBP-Pose's cubic warp along a per-category axis (``axes``; classes without one are left
+    alone — laptops by default, their hinge geometry is rigid)."""
+
+    name: Literal["nonlinear"] = "nonlinear"
+    p: float = Field(0.3, ge=0.0, le=1.0)
+    r_max_range: tuple[float, float] = (1.1, 1.3)
+    r_min_range: tuple[float, float] = (0.7, 0.9)
+    axes: dict[str, Literal["x", "y", "z"]] = Field(
+        default_factory=lambda: {"bottle": "y", "bowl": "y", "can": "y", "mug": "y", "camera": "x"}
+    )
+    _axis_table: np.ndarray = PrivateAttr(default=None)
+
+    @property
+    def classes(self) -> tuple[str, ...]:
+        return tuple(self.axes)
+
+    @model_validator(mode="after")
+    def _ranges(self):
+        _check_range("nonlinear.r_max_range", self.r_max_range, 0.0)
+        _check_range("nonlinear.r_min_range", self.r_min_range, 0.0)
+        # g'(q) = r_min + 12 (r_max - r_min) q^2 / s^2 must stay > 0 on |q| <= s/2 (no folding).
+        if 3.0 * self.r_max_range[0] <= 2.0 * self.r_min_range[1]:
+            raise ValueError(
+                f"nonlinear: r_max_range {list(self.r_max_range)} and r_min_range {list(self.r_min_range)} "
+                "allow a non-monotone warp (needs 3 r_max > 2 r_min)"
+            )
+        return self
+
+    def model_post_init(self, __context) -> None:
+        super().model_post_init(__context)
+        table = np.zeros((256, 3))
+        for n, cid in zip(self.axes, class_names_to_ids(self.axes, "nonlinear.axes")):
+            table[cid, AXIS_INDEX[self.axes[n]]] = 1.0
+        self._axis_table = table
+
+    def _draw_numpy(self, rng, sample):
+        r_max = uniform_numpy(rng, *self.r_max_range)
+        r_min = uniform_numpy(rng, *self.r_min_range)
+        return {"r_max": np.float64(r_max), "r_min": np.float64(r_min), "axis": self._axis_table[int(sample["cls_id"])].copy()}
+
+    def _draw_torch(self, generator, batch, B, N, device, dtype):
+        u = rand(generator, (B, 2), device, dtype)
+        r_max = self.r_max_range[0] + (self.r_max_range[1] - self.r_max_range[0]) * u[:, 0]
+        r_min = self.r_min_range[0] + (self.r_min_range[1] - self.r_min_range[0]) * u[:, 1]
+        axis = lookup_torch(self._axis_table, batch["cls_id"], self._cache).to(dtype)
+        return {"r_max": r_max, "r_min": r_min, "axis": axis}
+
+    def deform(self, q, size, params):
+        return cubic_deform(q, size, params["r_max"], params["r_min"], params["axis"])
+
+
+SHAPE_STEPS = (BoxScale, BoxCage, NonLinear)
+
+
+def deform_mesh_vertices(
+    vertices_nocs: np.ndarray,
+    cls_id: int,
+    rng: np.random.Generator,
+    spec,
+    handle_visible: bool = True,
+) -> tuple[np.ndarray, dict[str, Any]]:
+    """Deform a NOCS-normalised mesh into a new instance (before rendering).
+
+    vertices_nocs: (V, 3), tight box centred at the origin with unit diagonal (NOCS frame).
+    spec: the shape steps to run — a shape step, an augment block (list of entries / dicts,
+    the same YAML block as in training; non-shape entries are ignored here) or a Pipeline.
+    handle_visible: for mugs; a mesh has its handle, so the default treats a mug as asymmetric.
+
+    Returns ``(new_vertices (V, 3), info)``: the deformed vertices renormalised to a centred
+    unit-diagonal box, and ``info`` with ``steps`` (name, fired, drawn parameters),
+    ``scale_factor`` (new metric diagonal / old, for the same placement scale), ``extents``
+    (unit-diagonal NOCS extents of the new mesh) and ``centre_shift`` (old NOCS units).
+    """
+    from augment.pipeline import Pipeline, build_pipeline  # lazy: pipeline imports this module
+
+    if isinstance(spec, Pipeline):
+        pipeline = spec
+    elif isinstance(spec, Step):
+        pipeline = Pipeline((spec,))
+    else:
+        pipeline = build_pipeline(spec)
+    return pipeline.deform_mesh(vertices_nocs, cls_id, rng, handle_visible=handle_visible)

@@ -1,0 +1,154 @@
+"""Throughput of the augment library.
+
+Prints the machine, then instances/s (and ms per batch) for every point-batch augmentation and
+for the full default pipeline on a batch of B x N points (M model points each): the numpy
+single-sample path looped over the batch, the torch batch path on CPU, and on CUDA when there is
+one; then ms per 640x480 frame for each depth model of ``augment.depth.DEPTH_MODELS``.
+
+Each single-step row runs the step with p = 1 (it fires on every sample it applies to: the box
+cage only on bowls and mugs, the warp not on laptops); the default-pipeline row uses the
+published probabilities. Times are the median of ``--reps`` runs after a warm-up (the best run in
+brackets), so a busy shared machine shows as a gap between the two.
+
+    .venv/bin/python benchmarks/augment.py [--batch 64] [--points 1024] [--reps 20] [--threads 2]
+
+On a shared machine, torch's OpenMP threads stall whenever another process holds a core (the
+median then runs far above the best); ``--threads 1`` gives steadier numbers there.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from augment.audit import synthetic_sample  # noqa: E402
+from augment.pipeline import DEFAULT_PIPELINE, build_pipeline  # noqa: E402
+from augment.torch_ops import to_batch  # noqa: E402
+from datagen.categories import CAMERA_K  # noqa: E402
+
+SINGLE_STEPS = [
+    {"name": "box_scale", "p": 1.0},
+    {"name": "box_scale", "p": 1.0, "flare": True},
+    {"name": "box_cage", "p": 1.0},
+    {"name": "nonlinear", "p": 1.0},
+    {"name": "pose", "p": 1.0},
+    {"name": "jitter", "p": 1.0},
+    {"name": "outliers", "p": 1.0},
+    {"name": "dropout", "p": 1.0},
+    {"name": "dropout", "p": 1.0, "mode": "occlusion"},
+    {"name": "canonicalize_symmetric", "p": 1.0},
+]
+
+
+def timed(fn, reps: int) -> tuple[float, float]:
+    """(median, best) seconds of ``fn()`` over ``reps`` runs after one warm-up."""
+    fn()
+    times = []
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times), min(times)
+
+
+def label(entry: dict) -> str:
+    extra = {k: v for k, v in entry.items() if k not in ("name", "p")}
+    return entry["name"] + (" " + " ".join(f"{k}={v}" for k, v in extra.items()) if extra else "")
+
+
+def row(name: str, B: int, numpy_s, cpu_s, cuda_s) -> str:
+    def cell(t):
+        if t is None:
+            return f"{'-':>26}"
+        med, best = t
+        return f"{B / med:9.0f} /s {med * 1e3:7.2f} ms [{best * 1e3:5.2f}]"
+
+    return f"{name:34s} {cell(numpy_s)} {cell(cpu_s)} {cell(cuda_s)}"
+
+
+def bench_points(B: int, N: int, M: int, reps: int) -> None:
+    rng = np.random.default_rng(0)
+    samples = [synthetic_sample(rng, 1 + i % 6, N, M, handle_visible=bool(i % 4 < 2)) for i in range(B)]
+    batch = to_batch(samples, dtype=torch.float32)
+    cuda_batch = {k: v.cuda() for k, v in batch.items()} if torch.cuda.is_available() else None
+    print(f"\npoint batches: B={B} N={N} M={M} float32; cells: instances/s, ms per batch [best ms]")
+    print(f"{'augmentation':34s} {'numpy (per-sample loop)':>26} {'torch CPU':>26} {'torch CUDA':>26}")
+    entries = [(label(e), [e]) for e in SINGLE_STEPS] + [("FULL default pipeline", list(DEFAULT_PIPELINE))]
+    for name, block in entries:
+        pipe = build_pipeline(block)
+        nrng = np.random.default_rng(1)
+        numpy_s = timed(lambda: [pipe.apply_numpy(s, nrng) for s in samples], max(3, reps // 5))
+        gen = torch.Generator().manual_seed(1)
+        cpu_s = timed(lambda: pipe.apply_torch(batch, gen), reps)
+        cuda_s = None
+        if cuda_batch is not None:
+            cgen = torch.Generator(device="cuda").manual_seed(1)
+
+            def run_cuda():
+                pipe.apply_torch(cuda_batch, cgen)
+                torch.cuda.synchronize()
+
+            cuda_s = timed(run_cuda, reps)
+        print(row(name, B, numpy_s, cpu_s, cuda_s), flush=True)
+
+
+def bench_depth(reps: int) -> None:
+    try:
+        from augment import depth as depth_models
+    except ModuleNotFoundError as e:
+        print(f"\ndepth models: skipped (augment.depth is not there yet: {e})")
+        return
+    h, w = 480, 640
+    yy, xx = np.mgrid[:h, :w]
+    depth = (0.9 - 0.0004 * (yy - h / 2)).astype(np.float32)  # a tilted table
+    depth[(np.abs(yy - 260) < 60) & (np.abs(xx - 320) < 80)] = 0.7  # a box on it
+    print("\ndepth models: ms per 640x480 frame [best]")
+    for name in sorted(depth_models.DEPTH_MODELS):
+        rng = np.random.default_rng(0)
+        try:
+            med, best = timed(lambda: depth_models.apply_depth_model(name, depth, CAMERA_K, rng), max(3, reps // 4))
+        except Exception as e:  # report and go on: one model failing says nothing about the others
+            print(f"{name:20s} failed: {type(e).__name__}: {e}")
+            continue
+        print(f"{name:20s} {med * 1e3:8.2f} ms [{best * 1e3:6.2f}]", flush=True)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--batch", type=int, default=64)
+    ap.add_argument("--points", type=int, default=1024)
+    ap.add_argument("--model-points", type=int, default=1024)
+    ap.add_argument("--reps", type=int, default=20)
+    ap.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's own)")
+    ap.add_argument("--no-depth", action="store_true")
+    args = ap.parse_args()
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    print(f"machine: {platform.platform()} | python {platform.python_version()} | {platform.processor() or platform.machine()}")
+    print(f"cpus: {os.cpu_count()} | torch {torch.__version__} threads {torch.get_num_threads()} | numpy {np.__version__}")
+    if torch.cuda.is_available():
+        print(f"cuda: {torch.cuda.get_device_name(0)}")
+    else:
+        print("cuda: not available")
+    try:
+        load = os.getloadavg()
+        print(f"load average: {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} (other work on the machine skews the medians)")
+    except OSError:
+        pass
+    with torch.no_grad():
+        bench_points(args.batch, args.points, args.model_points, args.reps)
+    if not args.no_depth:
+        bench_depth(args.reps)
+
+
+if __name__ == "__main__":
+    main()
