@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
@@ -45,6 +45,22 @@ class SourceConfig(BaseModel):
     weight: float = Field(1.0, gt=0)
     max_frames: int | None = Field(None, ge=1)
     depth: DepthMode = "auto"
+    # Depth-sensor augmentation of this source's depth images before back-projection: an
+    # augment block of depth steps (augment/depth.py models), drawn once per frame from a
+    # seed of the frame id and cached with the extracted instances (a sensor-like copy of the
+    # source, e.g. clean synthetic depth made to look like a structured-light camera's).
+    depth_augment: list[dict[str, Any]] = Field(default_factory=list)
+
+    @field_validator("depth_augment")
+    @classmethod
+    def _depth_steps(cls, block):
+        if block:
+            from augment.pipeline import build_pipeline
+
+            bad = [s.name for s in build_pipeline(block, where="depth_augment").steps if s.kind != "depth"]
+            if bad:
+                raise ValueError(f"depth_augment takes depth steps only ({{name: depth, model: ...}}), got {bad}")
+        return block
 
     @field_validator("weight")
     @classmethod

@@ -35,7 +35,7 @@ from torch.utils.data import ConcatDataset, Dataset, WeightedRandomSampler
 from training.data_config import DataSourcesConfig, SourceConfig
 from training.instances import (MAX_BOX_HEIGHT, MAX_BOX_WIDTH, MIN_PIXELS, extract_instances, make_sample,
                                 pack_frames, packed_instance, unpack_frame)
-from training.readers import CACHE_VERSION, DatasetIndex, atomic_write, cache_key, file_key, open_dataset
+from training.readers import CACHE_VERSION, DatasetIndex, atomic_write, cache_key, file_key, open_dataset, stable_seed
 
 __all__ = ["SourceConfig", "DataSourcesConfig", "InstanceDataset", "MixedDataset", "MixSamplerFactory",
            "MixSampler", "build_dataset", "build_from_config", "collate", "to_device", "format_stats"]
@@ -78,12 +78,27 @@ def _shard_job(args):
     """Extract frames ``start:stop`` of ``index`` into one pack; write it to ``path`` (and
     return only its header) or return (arrays, header) when path is None."""
     index, (start, stop), params, path = args
-    frames = [extract_instances(index.read(i, rgb=params["with_rgb"]), **params) for i in range(start, stop)]
+    params = dict(params)
+    block = params.pop("depth_augment", None)
+    frames = [extract_instances(_augment_depth(index.read(i, rgb=params["with_rgb"]), block), **params)
+              for i in range(start, stop)]
     arrays, header = pack_frames(frames)
     if path is None:
         return arrays, header
     write_shard(Path(path), arrays, header)
     return None, header
+
+
+def _augment_depth(frame, block):
+    """The frame with its depth passed through the depth steps of ``block`` (seeded by the
+    frame id, so every extraction of a frame gives the same depth)."""
+    if not block:
+        return frame
+    from augment.pipeline import build_pipeline
+
+    rng = np.random.default_rng(stable_seed("depth_augment", frame.frame_id))
+    frame.depth_m = build_pipeline(block, where="depth_augment").apply_depth(frame.depth_m, frame.K, rng)
+    return frame
 
 
 class InstanceDataset(Dataset):
@@ -101,7 +116,7 @@ class InstanceDataset(Dataset):
                  stream: int = 0, cache_dir=None, with_rgb: bool = False, crop_size: int = 192,
                  min_pixels: int = MIN_PIXELS, max_cached_points: int | None = 4096,
                  frames_per_shard: int = FRAMES_PER_SHARD, workers: int = 0, progress: bool = False,
-                 name: str | None = None):
+                 name: str | None = None, depth_augment: list | None = None):
         if n_points < 1 or n_model_points < 0 or seed < 0 or stream < 0 or frames_per_shard < 1:
             raise ValueError(f"need n_points >= 1, n_model_points >= 0, seed >= 0, stream >= 0, frames_per_shard "
                              f">= 1; got {n_points}, {n_model_points}, {seed}, {stream}, {frames_per_shard}")
@@ -115,6 +130,8 @@ class InstanceDataset(Dataset):
         cap = None if max_cached_points is None else max(int(max_cached_points), self.n_points)
         self.params = {"min_pixels": int(min_pixels), "max_box_width": MAX_BOX_WIDTH, "max_box_height": MAX_BOX_HEIGHT,
                        "with_rgb": bool(with_rgb), "crop_size": int(crop_size), "max_points": cap}
+        if depth_augment:  # only when set, so the cache keys of plain sources stay as they were
+            self.params["depth_augment"] = list(depth_augment)
         self._mem: dict[int, tuple[dict, dict]] = {}
         self._open: OrderedDict[int, tuple[dict, dict]] = OrderedDict()
         self._scan(workers, progress)
@@ -341,7 +358,7 @@ def build_dataset(sources, n_points: int = 1024, seed: int = 0, cache_dir=None, 
         ds = InstanceDataset(index, n_points=n_points, n_model_points=n_model_points, seed=seed, stream=k,
                              cache_dir=cache_dir, with_rgb=with_rgb, crop_size=crop_size, min_pixels=min_pixels,
                              max_cached_points=max_cached_points, workers=workers, progress=progress,
-                             name=f"{index.layout}:{src.root}:{src.split}")
+                             name=f"{index.layout}:{src.root}:{src.split}", depth_augment=src.depth_augment)
         log.info("%s", format_stats(ds.stats()))
         if len(ds) == 0:
             raise ValueError(f"source {k} ({src.root}, split {src.split!r}) has no usable instances: "
