@@ -1,0 +1,25 @@
+"""Shape, pose, point, mask and depth-sensor augmentation with exact label updates.
+
+Usable at generation time (meshes, depth images) and on the fly in training (one numpy
+sample, or a torch batch ``points (B, N, 3)`` on CPU or CUDA). See :mod:`augment.pipeline`.
+Imports are lazy so that ``import augment.depth`` does not pull in torch.
+"""
+from __future__ import annotations
+
+_EXPORTS = {
+    "build_pipeline": "augment.pipeline", "Pipeline": "augment.pipeline", "DEFAULT_PIPELINE": "augment.pipeline",
+    "default_pipeline": "augment.pipeline", "AugmentBlock": "augment.pipeline", "AugmentConfigError": "augment.pipeline",
+    "deform_mesh_vertices": "augment.shape", "label_consistency_error": "augment.audit",
+    "contact_sheet": "augment.audit", "size_distributions": "augment.audit", "perturb_mask": "augment.masks",
+    "jitter_box": "augment.masks", "resample": "augment.points", "apply_depth_model": "augment.depth",
+    "DEPTH_MODELS": "augment.depth",
+}
+__all__ = list(_EXPORTS)
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        import importlib
+
+        return getattr(importlib.import_module(_EXPORTS[name]), name)
+    raise AttributeError(f"module 'augment' has no attribute {name!r}")
