@@ -251,16 +251,22 @@ def _allowed_keys(model: type[BaseModel], loc: tuple) -> list[str] | None:
     return list(cur.model_fields) if cur is not None else None
 
 
-def format_validation_error(err: ValidationError, model: type[BaseModel], source: str) -> str:
-    lines = [f"{source}: invalid configuration"]
+def format_validation_error(err: ValidationError, model: type[BaseModel], source: str, what: str = "configuration") -> str:
+    """One line per bad key of a pydantic error: the dotted key and what is allowed (the
+    allowed keys for an unknown one). Shared by every config of the project."""
+    lines = [f"{source}: invalid {what}"]
     for e in err.errors():
-        key = ".".join(str(p) for p in e["loc"]) or "<top level>"
-        if e["type"] == "extra_forbidden":
+        key = ".".join(str(p) for p in e["loc"])
+        msg = e["msg"].removeprefix("Value error, ")
+        if not key:  # a check across keys: its message names them
+            lines.append(f"  - {msg}")
+        elif e["type"] == "extra_forbidden":
             allowed = _allowed_keys(model, e["loc"])
             hint = f"; allowed keys: {allowed}" if allowed else ""
             lines.append(f"  - unknown key '{key}'{hint}")
+        elif e["type"] == "missing":
+            lines.append(f"  - {key}: required key is missing")
         else:
-            msg = e["msg"].removeprefix("Value error, ")
             lines.append(f"  - {key}: {msg} (got {e.get('input')!r})")
     return "\n".join(lines)
 

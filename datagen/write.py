@@ -20,6 +20,7 @@ import cv2
 import numpy as np
 
 from datagen.assets.base import ObjectModel
+from datagen.assets.cache import atomic_write_bytes  # temporary name, fsync, rename
 from datagen.compose import Frame
 from datagen.geometry import make_RT
 
@@ -34,21 +35,6 @@ def frame_prefix(root: Path, split: str, index: int) -> Path:
 
 def frame_done(root: Path, split: str, index: int) -> bool:
     return Path(f"{frame_prefix(root, split, index)}_meta.txt").is_file()
-
-
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` via a temporary file in the same folder and a rename."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def atomic_write_text(path: Path, text: str) -> None:

@@ -78,6 +78,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from scipy import stats as scipy_stats
 
 from datagen.categories import CATEGORY_NAMES
+from datagen.config import format_validation_error
 from training.config import ConfigError, LogConfig, ModelConfig, OptimConfig, ScheduleConfig, TrainConfig, parse_config
 from training.data_config import DepthMode, Layout, SourceConfig
 from training.metrics import IOU_METHODS, METRICS
@@ -338,22 +339,6 @@ class AuditConfig(StudyConfig):
         return self.variants[variant].label or variant
 
 
-def format_errors(err: ValidationError) -> str:
-    lines = []
-    for e in err.errors():
-        key = ".".join(str(p) for p in e["loc"])
-        msg = e["msg"].removeprefix("Value error, ")
-        if not key:  # a check across keys: its message names them
-            lines.append(f"  {msg}")
-        elif e["type"] == "extra_forbidden":
-            lines.append(f"  {key}: unknown key")
-        elif e["type"] == "missing":
-            lines.append(f"  {key}: required key is missing")
-        else:
-            lines.append(f"  {key}: {msg}")
-    return "\n".join(lines)
-
-
 def validate_study(model: type[StudyConfig], data: Any, source: str) -> StudyConfig:
     """Validate a loaded mapping as ``model`` and every run's training config; errors name
     ``source`` and the dotted key. Fewer than 3 seeds warn (allowed for smoke runs)."""
@@ -362,7 +347,7 @@ def validate_study(model: type[StudyConfig], data: Any, source: str) -> StudyCon
     try:
         cfg = model.model_validate(data)
     except ValidationError as err:
-        raise ConfigError(f"{source}: invalid {model.__name__}:\n{format_errors(err)}") from None
+        raise ConfigError(format_validation_error(err, model, source, f"{model.__name__}")) from None
     for name, sources, augment in training_setups(cfg):
         train_config(cfg, sources, augment, cfg.seeds[0], cfg.out / "check", f"{source}: {name}")
     check_generate_outs(cfg, source)

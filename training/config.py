@@ -34,6 +34,7 @@ from typing import Any, Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from datagen.config import format_validation_error
 from training.model import MODELS
 from training.data_config import SourceConfig
 
@@ -131,14 +132,6 @@ class TrainConfig(_Strict):
         return d
 
 
-def _format(err: ValidationError) -> str:
-    lines = []
-    for e in err.errors():
-        key = ".".join(str(p) for p in e["loc"]) or "<top level>"
-        lines.append(f"  {key}: {e['msg']}" + (f" (got {e['input']!r})" if e["type"] != "missing" else ""))
-    return "\n".join(lines)
-
-
 def parse_config(data: Any, source: str = "<config>") -> TrainConfig:
     """Validate a loaded mapping; :class:`ConfigError` names ``source`` and each bad key."""
     if not isinstance(data, dict):
@@ -146,7 +139,7 @@ def parse_config(data: Any, source: str = "<config>") -> TrainConfig:
     try:
         return TrainConfig.model_validate(data)
     except ValidationError as err:
-        raise ConfigError(f"{source}: invalid training config:\n{_format(err)}") from None
+        raise ConfigError(format_validation_error(err, TrainConfig, source, "training config")) from None
 
 
 def load_config(path: str | Path) -> TrainConfig:

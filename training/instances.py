@@ -21,7 +21,6 @@ float32 (y1, x1, y2, x2) of the square crop in image pixels.
 """
 from __future__ import annotations
 
-import json
 from collections import Counter
 from dataclasses import dataclass, field
 
