@@ -147,10 +147,7 @@ class AssetLibrary:
         base_id, seed = model_id.split(AUG_SEP)
         base = self.model(base_id)
         v, info = self.shape_pipeline.deform_mesh(base.mesh.vertices, base.cls_id, np.random.default_rng(int(seed)))
-        # Re-normalise to NOCS (tight box centred, unit diagonal) whatever the steps did.
-        lo, hi = v.min(0), v.max(0)
-        v = (v - (lo + hi) / 2) / np.linalg.norm(hi - lo)
-        mesh = base.mesh.copy()
+        mesh = base.mesh.copy()  # deform_mesh returns NOCS-normalised vertices (tight box, unit diagonal)
         mesh.vertices = v
         return ObjectModel(model_id=model_id, category=base.category, cls_id=base.cls_id, synset=base.synset,
                            mesh=mesh, handle_faces=base.handle_faces, source=f"{base.source} deformed {info['steps']}")
