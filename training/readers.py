@@ -348,6 +348,21 @@ class DatasetIndex:
         self._poses: dict[str, dict] = {}
 
     # layout hooks
+    def _list_frame(self, fid: str, prefix: Path, names: set[str], composed_dir: Path | None = None,
+                    composed_names: set[str] = frozenset()) -> None:
+        """Add frame ``fid`` (files ``prefix_*``, listed in ``names``) to ``frames`` when all
+        its files exist, else to ``missing``. Depth: ``composed_dir/<j>_composed.png`` (the
+        camera_full_depths convention) when given, else ``prefix_depth.png``."""
+        j = prefix.name
+        if composed_dir is not None:
+            ok, dpath = f"{j}_composed.png" in composed_names, composed_dir / f"{j}_composed.png"
+        else:
+            ok, dpath = f"{j}_depth.png" in names, Path(f"{prefix}_depth.png")
+        if ok and all(f"{j}_{x}" in names for x in _FRAME_FILES):
+            self.frames.append(_Frame(fid, prefix, dpath))
+        else:
+            self.missing.append(fid)
+
     def _label_path(self, f: _Frame) -> Path | None:
         p = Path(f"{f.prefix}_label.pkl")
         return p if p.is_file() else None
@@ -635,13 +650,9 @@ class NocsforgeIndex(_ObjModelsMixin, DatasetIndex):
             prefix = self.root / split / f"{folder:05d}" / f"{j:04d}"
             if from_full:
                 full_names = listing.setdefault((full, folder), _listdir(full / f"{folder:05d}"))
-                ok, dpath = f"{j:04d}_composed.png" in full_names, full / f"{folder:05d}" / f"{j:04d}_composed.png"
+                self._list_frame(fid, prefix, names, full / f"{folder:05d}", full_names)
             else:
-                ok, dpath = f"{j:04d}_depth.png" in names, Path(f"{prefix}_depth.png")
-            if ok and all(f"{j:04d}_{x}" in names for x in _FRAME_FILES):
-                self.frames.append(_Frame(fid, prefix, dpath))
-            else:
-                self.missing.append(fid)
+                self._list_frame(fid, prefix, names)
 
     def _label_path(self, f: _Frame) -> Path | None:
         for name in ("label.json", "label.pkl"):  # JSON first: no unpickling needed
@@ -680,14 +691,7 @@ class Camera25Index(_ObjModelsMixin, DatasetIndex):
             for j in range(FRAMES_PER_FOLDER):
                 fid = f"CAMERA/{split}/{folder}/{j:04d}"
                 prefix = split_dir / folder / f"{j:04d}"
-                if depth == "composed":
-                    ok, dpath = f"{j:04d}_composed.png" in full_names, full / folder / f"{j:04d}_composed.png"
-                else:
-                    ok, dpath = f"{j:04d}_depth.png" in names, Path(f"{prefix}_depth.png")
-                if ok and all(f"{j:04d}_{x}" in names for x in _FRAME_FILES):
-                    self.frames.append(_Frame(fid, prefix, dpath))
-                else:
-                    self.missing.append(fid)
+                self._list_frame(fid, prefix, names, full / folder if depth == "composed" else None, full_names)
 
     def _gts_path(self, f: _Frame) -> Path | None:
         return self._gts.get((f.prefix.parent.name, f.prefix.name))
