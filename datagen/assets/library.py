@@ -77,7 +77,7 @@ class AssetLibrary:
         self.cache_dir = cache_dir
         self.K = scene_intrinsics(cfg)
         self._models = _LRU(512)
-        self._backgrounds = _LRU(32)
+        self._backgrounds = _LRU(128)  # the whole built-in pool (80 x 2 MB) stays in memory
         self._planes: dict[str, object] = {}
         self.shape_pipeline = None
         if cfg.shape_augment:
@@ -229,7 +229,13 @@ class AssetLibrary:
         cache = self._disk("planes")
         key = None
         if cache is not None:
-            key = content_key(_source_digest(), bg_id, bg.rgb.tobytes(), bg.depth.tobytes(), np.asarray(bg.K).tolist(), params)
+            # The background's own identity: for built-ins what makes it (code, id, size, K),
+            # for folders the hash of its files; hashing the decoded pixels would cost more.
+            if self._bg_lib is None:
+                bg_key = [bg_id, self.cfg.camera.width, self.cfg.camera.height, self.K.tolist()]
+            else:
+                bg_key = self._bg_lib.content_key(bg_id)
+            key = content_key(_source_digest(), bg_key, params)
             hit = cache.load_npz(key)
             if hit is not None:
                 if "error" in hit:
