@@ -24,7 +24,7 @@ from matplotlib.patches import Rectangle
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
-from datagen.categories import BY_ID
+from nocsforge.categories import BY_ID
 from augment.points import resample_indices
 from augment.torch_ops import check_rng, check_sample, from_batch
 

@@ -39,7 +39,7 @@ import numpy as np
 import torch
 from pydantic import Field, PrivateAttr, model_validator
 
-from datagen.categories import CATEGORY_NAMES
+from nocsforge.categories import CATEGORY_NAMES
 from augment.torch_ops import (
     Step,
     amax,

@@ -15,7 +15,7 @@ A **sample** (numpy) is a plain dict:
 - ``R`` (3, 3), ``t`` (3,): object-to-camera pose, so ``points = ||size|| R nocs + t``.
 - ``size`` (3,): metric box extents, metres (= NOCS scale ``s`` times NOCS extents; ``||size||``
   is the NOCS scale ``s`` of the ground-truth files).
-- ``cls_id``: 1-based class id (:mod:`datagen.categories`), 0 for distractors.
+- ``cls_id``: 1-based class id (:mod:`nocsforge.categories`), 0 for distractors.
 - ``handle_visible`` (optional, default True): for mugs, whether the handle is seen (a mug is
   y-symmetric only when it is not).
 - ``choose`` (optional, (N,) int): per-point pixel indices (training's RGB crops); steps that
@@ -36,7 +36,7 @@ import numpy as np
 import torch
 from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, field_validator
 
-from datagen.categories import BY_NAME, CATEGORY_NAMES, MUG_ID, SYMMETRIC_IDS
+from nocsforge.categories import BY_NAME, CATEGORY_NAMES, MUG_ID, SYMMETRIC_IDS
 
 ArrayLike = np.ndarray | torch.Tensor
 

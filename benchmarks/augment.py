@@ -33,7 +33,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from augment.audit import synthetic_sample  # noqa: E402
 from augment.pipeline import DEFAULT_PIPELINE, build_pipeline  # noqa: E402
 from augment.torch_ops import to_batch  # noqa: E402
-from datagen.categories import CAMERA_K  # noqa: E402
+from nocsforge.categories import CAMERA_K  # noqa: E402
 
 SINGLE_STEPS = [
     {"name": "box_scale", "p": 1.0},

@@ -71,7 +71,7 @@ def export_folders(root: Path, n_meshes: int = 12, n_backgrounds: int = 16) -> d
     paired RGB-D folder (uint16 mm PNG + intrinsics.yaml); returns the scene dict."""
     from datagen.assets.procedural_backgrounds import builtin_background
     from datagen.assets.procedural_meshes import builtin_model
-    from datagen.categories import CATEGORY_NAMES
+    from nocsforge.categories import CATEGORY_NAMES
 
     meshes, rgbd = root / "meshes", root / "rgbd"
     for c in CATEGORY_NAMES:

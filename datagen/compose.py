@@ -8,7 +8,7 @@
 - Labels come only from the exact SEG pass: instance mask of visible pixels, composed depth,
   NOCS from the written depth and the pose, boxes, mug handle visibility.
 
-Frames: depth in metres along the OpenCV camera z axis; NOCS as in :mod:`datagen.geometry`.
+Frames: depth in metres along the OpenCV camera z axis; NOCS as in :mod:`nocsforge.geometry`.
 """
 from __future__ import annotations
 
@@ -20,7 +20,7 @@ import cv2
 import numpy as np
 
 from datagen.assets.base import Background
-from datagen.categories import MUG_ID
+from nocsforge.categories import MUG_ID
 from datagen.config import HarmonizeConfig, SceneConfig
 from datagen.render import RenderOut
 from datagen.sample import FrameSpec, frame_rng

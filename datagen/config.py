@@ -6,18 +6,15 @@ A wrong key or value fails at load time with the key's dotted name and what is a
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, Literal, get_args
+from typing import Any, Literal
 
-import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from datagen.assets.background_folders import BackgroundFolderConfig
 from datagen.assets.mesh_folders import MeshFolderConfig
-from datagen.categories import CATEGORY_NAMES
-
-SCENES_DIR = Path(__file__).resolve().parent.parent / "scenes"
-DEFAULT_SCENE = SCENES_DIR / "default.yaml"
-
+from nocsforge.categories import CATEGORY_NAMES
+from nocsforge.errors import ConfigError, format_validation_error, read_yaml  # noqa: F401  (ConfigError re-exported)
+from nocsforge.resources import DEFAULT_SCENE, resolve_path
 
 class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -225,52 +222,6 @@ class SceneConfig(_Strict):
         return self
 
 
-class ConfigError(ValueError):
-    """A scene file that does not validate; the message names the file and each bad key."""
-
-
-def _allowed_keys(model: type[BaseModel], loc: tuple) -> list[str] | None:
-    """The field names of the sub-model at ``loc`` (for 'unknown key' errors); list indices
-    in ``loc`` step into the list's item model."""
-    def as_model(tp):
-        if isinstance(tp, type) and issubclass(tp, BaseModel):
-            return tp
-        for arg in get_args(tp):  # list[Model], Model | None, ...
-            m = as_model(arg)
-            if m is not None:
-                return m
-        return None
-
-    cur = as_model(model)
-    for part in loc[:-1]:
-        if isinstance(part, int):
-            continue
-        if cur is None or part not in cur.model_fields:
-            return None
-        cur = as_model(cur.model_fields[part].annotation)
-    return list(cur.model_fields) if cur is not None else None
-
-
-def format_validation_error(err: ValidationError, model: type[BaseModel], source: str, what: str = "configuration") -> str:
-    """One line per bad key of a pydantic error: the dotted key and what is allowed (the
-    allowed keys for an unknown one). Shared by every config of the project."""
-    lines = [f"{source}: invalid {what}"]
-    for e in err.errors():
-        key = ".".join(str(p) for p in e["loc"])
-        msg = e["msg"].removeprefix("Value error, ")
-        if not key:  # a check across keys: its message names them
-            lines.append(f"  - {msg}")
-        elif e["type"] == "extra_forbidden":
-            allowed = _allowed_keys(model, e["loc"])
-            hint = f"; allowed keys: {allowed}" if allowed else ""
-            lines.append(f"  - unknown key '{key}'{hint}")
-        elif e["type"] == "missing":
-            lines.append(f"  - {key}: required key is missing")
-        else:
-            lines.append(f"  - {key}: {msg} (got {e.get('input')!r})")
-    return "\n".join(lines)
-
-
 def scene_from_dict(data: dict, source: str = "<dict>") -> SceneConfig:
     if not isinstance(data, dict):
         raise ConfigError(f"{source}: a scene file must hold a mapping at the top level, got {type(data).__name__}")
@@ -282,14 +233,9 @@ def scene_from_dict(data: dict, source: str = "<dict>") -> SceneConfig:
 
 def load_scene(path: str | Path | None = None) -> SceneConfig:
     """Load and validate a scene YAML (default: ``scenes/default.yaml``)."""
-    p = Path(path) if path is not None else DEFAULT_SCENE
-    if not p.is_file():
-        raise ConfigError(f"scene file not found: {p}")
-    try:
-        data = yaml.safe_load(p.read_text()) or {}
-    except yaml.YAMLError as err:
-        raise ConfigError(f"{p}: not valid YAML: {err}") from None
-    return scene_from_dict(data, str(p))
+    p = resolve_path(path) if path is not None else DEFAULT_SCENE
+    data = read_yaml(p, "scene file")
+    return scene_from_dict({} if data is None else data, str(p))
 
 
 def scene_to_dict(cfg: SceneConfig) -> dict:

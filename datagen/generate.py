@@ -20,7 +20,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from datagen.config import SceneConfig, scene_to_dict
-from datagen.write import atomic_write_text, frame_done
+from nocsforge.camera25 import frame_done
+from nocsforge.files import atomic_write_text
 
 MANIFEST_VERSION = 1
 
@@ -265,7 +266,7 @@ def _check_compatible(out: Path, cfg: SceneConfig, seed: int, layout: str, float
 def _check_assets(cfg: SceneConfig, cache_dir, log=print) -> None:
     """Fail before any frame is rendered when a requested category has no usable model."""
     from datagen.assets.library import AssetLibrary
-    from datagen.categories import CATEGORY_NAMES
+    from nocsforge.categories import CATEGORY_NAMES
 
     lib = AssetLibrary(cfg, cache_dir=cache_dir)
     wanted = [c for c in CATEGORY_NAMES if cfg.objects.categories.get(c, 0) > 0]

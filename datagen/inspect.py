@@ -20,9 +20,9 @@ import cv2
 import numpy as np
 import trimesh
 
-from datagen.categories import BY_ID
+from nocsforge.categories import BY_ID
 from datagen.compose import mask_bbox
-from datagen.write import decode_coord, frame_prefix
+from nocsforge.camera25 import decode_coord, frame_prefix
 
 # A NOCS value is stored with 8 bits: rounding error <= 0.5/255; allow float slack on top.
 NOCS_TOLERANCE = 0.5 / 255 + 1e-4

@@ -13,8 +13,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from datagen.geometry import box_corners, project
-from datagen.write import atomic_write_bytes, frame_prefix
+from nocsforge.geometry import box_corners, project
+from nocsforge.camera25 import frame_prefix
+from nocsforge.files import atomic_write_bytes
 
 _EDGES = [(i, j) for i in range(8) for j in range(i + 1, 8) if bin(i ^ j).count("1") == 1]
 

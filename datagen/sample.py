@@ -14,9 +14,9 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from datagen.categories import BY_NAME, CATEGORY_NAMES, DISTRACTOR_NAME
+from nocsforge.categories import BY_NAME, CATEGORY_NAMES, DISTRACTOR_NAME
 from datagen.config import SceneConfig
-from datagen.geometry import rotation_y
+from nocsforge.geometry import rotation_y
 
 SPLIT_CODES = {"train": 0, "val": 1}
 

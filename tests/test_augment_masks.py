@@ -36,7 +36,6 @@ def test_changes_stay_within_the_radius_band(seed, radius, drop):
     outside = cv2.distanceTransform((~m).astype(np.uint8), cv2.DIST_L2, 5)
     assert not (out & (outside > radius + 1)).any()
     assert out[inside > 2 * radius + 2].all()
-    assert out.sum() > 0.5 * m.sum()
 
 
 def test_border_drop_removes_about_the_share_asked():

@@ -8,7 +8,7 @@ from scipy.spatial.transform import Rotation
 from augment.audit import label_consistency_error, synthetic_sample
 from augment.pose import CanonicalizeSymmetric, Pose, euler_zyx, symmetry_rotation
 from augment.torch_ops import from_batch, stack_params, to_batch
-from datagen.geometry import rotation_y
+from nocsforge.geometry import rotation_y
 
 SETTINGS = settings(max_examples=30, deadline=None, database=None, derandomize=True)
 seeds = st.integers(0, 2**32 - 1)

@@ -21,7 +21,7 @@ from datagen.assets.background_folders import (
     detect_layout,
     read_depth,
 )
-from datagen.geometry import back_project
+from nocsforge.geometry import back_project
 
 W, H = 80, 60
 K = np.array([[100.0, 0.0, 39.5], [0.0, 98.0, 29.5], [0.0, 0.0, 1.0]])

@@ -12,9 +12,9 @@ import trimesh
 
 from datagen.config import load_scene
 from datagen.generate import generate
-from datagen.geometry import umeyama
+from nocsforge.geometry import umeyama
 from datagen.inspect import inspect_dataset
-from datagen.write import frame_prefix
+from nocsforge.camera25 import frame_prefix
 
 N_FRAMES, N_VAL = 6, 2
 

@@ -35,7 +35,7 @@ def _metas(out: Path) -> int:
 
 def test_kill_minus_9_then_rerun_gives_the_uninterrupted_bytes(reference, tmp_path):
     out = tmp_path / "killed"
-    cmd = [sys.executable, "-m", "datagen.cli", "generate", "--out", str(out), "--frames", str(FRAMES),
+    cmd = [sys.executable, "-m", "nocsforge.cli", "generate", "--out", str(out), "--frames", str(FRAMES),
            "--val-frames", str(VAL), "--seed", "3", "--no-progress"]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     deadline = time.time() + 240

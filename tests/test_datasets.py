@@ -3,7 +3,6 @@ cache, weighted mixing of sources and collate, on analytic fixture frames."""
 from __future__ import annotations
 
 import os
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,7 +10,7 @@ import torch
 from pydantic import ValidationError
 from torch.utils.data import DataLoader
 
-from datagen.geometry import rotation_y
+from nocsforge.geometry import rotation_y
 from training.datasets import InstanceDataset, SourceConfig, build_dataset, collate
 from training.readers import DatasetIndex, open_dataset
 from training.testing import (FixtureObject, demo_objects, render_frame, write_camera25_dataset,

@@ -6,7 +6,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
 from augment import depth as D
-from datagen.categories import CAMERA_K
+from nocsforge.categories import CAMERA_K
 
 K = CAMERA_K
 H, W = 480, 640

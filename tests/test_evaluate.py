@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from matplotlib.image import imread
 
-from datagen import cli
-from datagen.geometry import make_RT, rotation_y
+from nocsforge import cli
+from nocsforge.geometry import make_RT, rotation_y
 from training.evaluate import (ResultsFormatError, add_arguments, evaluate, load_results, run)
 from training.metrics import compute_ap_tables
 

@@ -13,7 +13,7 @@ import torch
 from scipy import ndimage
 from scipy.spatial.transform import Rotation
 
-from datagen.categories import CAMERA_K, REAL_K
+from nocsforge.categories import CAMERA_K, REAL_K
 from training.gap import (GapConfig, box_visible_fraction, compare_features, depth_edges, elevation_deg,
                           encode_samples, frechet_distance, gap_report, gap_sentence, gaussian_frechet, hole_windows,
                           image_statistics, inplane_deg, main, measure_set, open_spec, parse_dataset_spec,

@@ -20,7 +20,7 @@ from datagen.assets.mesh_folders import (
     detect_layout,
     seeded_val_ids,
 )
-from datagen.categories import MUG_ID
+from nocsforge.categories import MUG_ID
 
 RED, BLUE = (255, 0, 0), (0, 0, 255)
 BOX_LO, BOX_HI = np.array([1.0, 2.0, 3.0]), np.array([3.0, 6.0, 4.0])  # extents (2, 4, 1)

@@ -10,8 +10,8 @@ from scipy.optimize import linprog
 from scipy.spatial import ConvexHull, HalfspaceIntersection
 from scipy.spatial.transform import Rotation
 
-from datagen.categories import BY_NAME
-from datagen.geometry import make_RT, rotation_y
+from nocsforge.categories import BY_NAME
+from nocsforge.geometry import make_RT, rotation_y
 from training import metrics as M
 from training.metrics import (DEGREE_THRESHOLDS, IOU_METHODS, SHIFT_THRESHOLDS, FrameResult,
                               ap_from_matches, compute_ap_tables, intersection_volume, iou_3d,

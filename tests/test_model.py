@@ -6,8 +6,8 @@ import pytest
 import torch
 from pydantic import ValidationError
 
-from datagen.categories import BY_NAME, MUG_ID
-from datagen.geometry import rotation_y
+from nocsforge.categories import BY_NAME, MUG_ID
+from nocsforge.geometry import rotation_y
 from training.model import (
     MODELS,
     BaselineModel,

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from datagen.assets.procedural_backgrounds import builtin_background
-from datagen.categories import CAMERA_K
-from datagen.plane import NO_PLANE_REASONS, NoSupportPlaneError, SupportPlane, detect_support_plane
+from nocsforge.categories import CAMERA_K
+from datagen.plane import NO_PLANE_REASONS, NoSupportPlaneError, detect_support_plane
 
 K = CAMERA_K
 H, W = 480, 640

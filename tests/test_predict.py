@@ -11,7 +11,7 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from datagen.geometry import make_RT
+from nocsforge.geometry import make_RT
 from training.evaluate import evaluate, load_results
 from training.predict import main, predict_split, results_name
 from training.readers import open_dataset

@@ -8,7 +8,7 @@ import pytest
 
 from datagen.assets import procedural_backgrounds as pb
 from datagen.assets.base import Background
-from datagen.categories import CAMERA_K, REAL_K
+from nocsforge.categories import CAMERA_K, REAL_K
 
 SAMPLE = [("train", i) for i in range(0, 10)] + [("val", i) for i in range(0, 4)]
 

@@ -27,7 +27,7 @@ from datagen.assets.procedural_meshes import (
     builtin_model,
     builtin_model_ids,
 )
-from datagen.categories import BY_NAME, BY_SYNSET, CATEGORY_NAMES
+from nocsforge.categories import BY_NAME, BY_SYNSET, CATEGORY_NAMES
 
 POOLS = list(CATEGORY_NAMES) + ["distractor"]
 REPO = Path(__file__).resolve().parents[1]

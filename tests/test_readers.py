@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from datagen.categories import CAMERA_K, REAL_K
-from datagen.geometry import umeyama
+from nocsforge.categories import CAMERA_K, REAL_K
+from nocsforge.geometry import umeyama
 import training.readers as readers
 from training.instances import extract_instances
 from training.readers import open_dataset, ransac_umeyama

@@ -6,10 +6,10 @@ import pytest
 import trimesh
 
 from datagen.assets.base import Background, ObjectModel
-from datagen.categories import CAMERA_K
+from nocsforge.categories import CAMERA_K
 from datagen.compose import compose
 from datagen.config import SceneConfig
-from datagen.geometry import rotation_y
+from nocsforge.geometry import rotation_y
 from datagen.sample import FrameSpec, LightSpec, ObjectSpec
 
 H, W = 480, 640

@@ -85,7 +85,7 @@ def test_config_errors_name_the_file_and_key(tmp_path, dataset, mutate, key):
 
 
 def test_config_file_errors(tmp_path):
-    with pytest.raises(ConfigError, match="no such config file"):
+    with pytest.raises(ConfigError, match="training config not found"):
         load_config(tmp_path / "missing.yaml")
     (tmp_path / "broken.yaml").write_text("data: [unclosed\n")
     with pytest.raises(ConfigError, match="broken.yaml: not valid YAML"):

@@ -77,8 +77,8 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 from scipy import stats as scipy_stats
 
-from datagen.categories import CATEGORY_NAMES
-from datagen.config import format_validation_error
+from nocsforge.categories import CATEGORY_NAMES
+from nocsforge.errors import format_validation_error
 from training.config import ConfigError, LogConfig, ModelConfig, OptimConfig, ScheduleConfig, TrainConfig, parse_config
 from training.data_config import DepthMode, Layout, SourceConfig
 from training.metrics import IOU_METHODS, METRICS
@@ -509,7 +509,7 @@ def prepare_target(name: str, spec: DataSpec, *, n_points: int, seed: int = 0, m
     does (frame i: ``default_rng([seed, i])``, instances with >= ``min_pixels`` valid depth
     pixels, no box filter), so every run of a study sees the same inputs and a results file
     equals the one ``nocsforge predict`` writes."""
-    from datagen.geometry import make_RT
+    from nocsforge.geometry import make_RT
     from training.datasets import collate
     from training.instances import extract_instances, make_sample
     from training.predict import NO_BOX_LIMIT
@@ -547,7 +547,7 @@ def predict_prepared(model, target: PreparedTarget, *, device: str = "cpu", batc
     prepared target; instances are independent, so they are batched across frames."""
     import torch
 
-    from datagen.geometry import umeyama
+    from nocsforge.geometry import umeyama
     from training.datasets import to_device
     from training.train import nocs_poses, resolve_device
 

@@ -31,16 +31,11 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, Literal
 
-import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from datagen.config import format_validation_error
+from nocsforge.errors import ConfigError, format_validation_error, read_yaml
 from training.model import MODELS
 from training.data_config import SourceConfig
-
-
-class ConfigError(ValueError):
-    """A config file that does not validate; the message names the file and the key."""
 
 
 class _Strict(BaseModel):
@@ -144,11 +139,5 @@ def parse_config(data: Any, source: str = "<config>") -> TrainConfig:
 
 def load_config(path: str | Path) -> TrainConfig:
     """Read and validate a YAML training config."""
-    path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"{path}: no such config file")
-    try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as err:
-        raise ConfigError(f"{path}: not valid YAML: {err}") from None
+    data = read_yaml(path, "training config")
     return parse_config(data, str(path))

@@ -35,7 +35,8 @@ from torch.utils.data import ConcatDataset, Dataset, WeightedRandomSampler
 from training.data_config import DataSourcesConfig, SourceConfig
 from training.instances import (MAX_BOX_HEIGHT, MAX_BOX_WIDTH, MIN_PIXELS, extract_instances, make_sample,
                                 pack_frames, packed_instance, unpack_frame)
-from training.readers import CACHE_VERSION, DatasetIndex, atomic_write, cache_key, file_key, open_dataset, stable_seed
+from nocsforge.files import atomic_write, content_key, file_stamp, stable_seed
+from training.readers import CACHE_VERSION, DatasetIndex, open_dataset
 
 __all__ = ["SourceConfig", "DataSourcesConfig", "InstanceDataset", "MixedDataset", "MixSamplerFactory",
            "MixSampler", "build_dataset", "build_from_config", "collate", "to_device", "format_stats"]
@@ -138,7 +139,7 @@ class InstanceDataset(Dataset):
 
     # -- building the item list ---------------------------------------------------------
     def _frame_key(self, i: int) -> list:
-        return [self.index.frame_ids[i], file_key(self.index.frame_files(i))]
+        return [self.index.frame_ids[i], file_stamp(*self.index.frame_files(i))]
 
     def _shard_dir(self, s: int) -> Path:
         return self.cache_dir / "shards" / self._shard_keys[s]
@@ -151,9 +152,9 @@ class InstanceDataset(Dataset):
         summary_path = None
         if self.cache_dir is not None:
             keys = [self._frame_key(i) for i in range(len(ix))]
-            self._shard_keys = [cache_key("shard", CACHE_VERSION, ix.layout, ix.depth, self.params, keys[a:b])
+            self._shard_keys = [content_key("shard", CACHE_VERSION, ix.layout, ix.depth, self.params, keys[a:b])
                                 for a, b in self._ranges]
-            summary_path = self.cache_dir / "indexes" / f"{cache_key('index', CACHE_VERSION, self._shard_keys)}.json"
+            summary_path = self.cache_dir / "indexes" / f"{content_key('index', CACHE_VERSION, self._shard_keys)}.json"
             if summary_path.is_file():
                 heads = json.loads(summary_path.read_text())["shards"]
             else:

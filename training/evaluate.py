@@ -34,7 +34,7 @@ from typing import Sequence
 
 import numpy as np
 
-from datagen.categories import CATEGORY_NAMES
+from nocsforge.categories import CATEGORY_NAMES
 from training.metrics import (IOU_METHOD_LABELS, IOU_METHODS, METRICS, APResult, FrameResult,
                               compute_ap_tables)
 

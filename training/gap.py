@@ -65,11 +65,12 @@ import cv2
 import numpy as np
 from scipy import linalg, stats
 
-from datagen.categories import BY_ID
+from nocsforge.categories import BY_ID
 from datagen.compose import image_noise_sigma
-from datagen.geometry import box_corners
+from nocsforge.geometry import box_corners
 from training.instances import extract_instances, make_sample
-from training.readers import DatasetIndex, FrameRecord, detect_layout, open_dataset, stable_seed
+from nocsforge.files import stable_seed
+from training.readers import DatasetIndex, FrameRecord, detect_layout, open_dataset
 
 LAYOUT_NAMES = ("auto", "nocsforge", "camera25", "real275")
 SPEC_SYNTAX = "PATH, PATH:LAYOUT or PATH:LAYOUT:SPLIT (LAYOUT one of auto, nocsforge, camera25, real275)"

@@ -27,8 +27,10 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from datagen.geometry import back_project
-from training.readers import FrameRecord, InstanceLabel, mask_bbox, stable_seed
+from nocsforge.geometry import back_project
+from nocsforge.camera25 import mask_bbox
+from nocsforge.files import stable_seed
+from training.readers import FrameRecord, InstanceLabel
 
 MAX_BOX_WIDTH = 600  # px, SPD
 MAX_BOX_HEIGHT = 440  # px, SPD

@@ -11,7 +11,7 @@ Conventions
   frame (+y up, front -z, unit box diagonal) to the OpenCV camera frame (x right, y down,
   z forward). ``scales``: (3,) NOCS box extents (norm 1). The box of an instance is the
   axis-aligned box of extents ``scales`` centred at the NOCS origin, mapped by ``RT``.
-- Class ids are 1-based (1 bottle ... 6 mug, :mod:`datagen.categories`). Bottle, bowl and
+- Class ids are 1-based (1 bottle ... 6 mug, :mod:`nocsforge.categories`). Bottle, bowl and
   can are symmetric about their y axis; a mug only when its handle is not visible.
 - In pair functions, argument 1 is the prediction and 2 the ground truth: for symmetric
   classes it is the prediction that is rotated about its own y axis.
@@ -39,8 +39,8 @@ from typing import Literal, Sequence
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError
 
-from datagen.categories import CATEGORIES, CATEGORY_NAMES, MUG_ID, SYMMETRIC_IDS, is_symmetric
-from datagen.geometry import box_corners, rotation_y
+from nocsforge.categories import CATEGORIES, CATEGORY_NAMES, MUG_ID, SYMMETRIC_IDS, is_symmetric
+from nocsforge.geometry import box_corners, rotation_y
 
 IoUMethod = Literal["legacy", "aligned", "oriented"]
 IOU_METHODS: tuple[str, ...] = ("legacy", "aligned", "oriented")
@@ -203,7 +203,7 @@ def valid_similarity(RTs: np.ndarray) -> np.ndarray:
 
 def box_corners_cam(RTs: np.ndarray, scales: np.ndarray) -> np.ndarray:
     """Camera-frame corners (N, 8, 3) of the boxes of extents ``scales`` (N, 3) under ``RTs``
-    (N, 4, 4); corner order of :func:`datagen.geometry.box_corners`."""
+    (N, 4, 4); corner order of :func:`nocsforge.geometry.box_corners`."""
     local = _SIGNS[None] * (scales[:, None, :] / 2.0)
     return local @ np.swapaxes(RTs[:, :3, :3], 1, 2) + RTs[:, None, :3, 3]
 
@@ -388,7 +388,7 @@ def iou_3d_batch(RT1: np.ndarray, RT2: np.ndarray, scales1: np.ndarray, scales2:
     """3D IoU (N,) of predictions 1 and ground truths 2.
 
     RT1, RT2: (N, 4, 4) s R | t; scales1, scales2: (N, 3) NOCS extents; symmetric: (N,) bool
-    (see :func:`datagen.categories.is_symmetric`). For symmetric pairs the IoU is the max over
+    (see :func:`nocsforge.categories.is_symmetric`). For symmetric pairs the IoU is the max over
     ``RT1 @ Ry(2 pi i / 20)``, i = 0..19. Legacy keeps NOCS's quirks: a NaN rotation is
     ignored by the max (which starts at 0, as Python's ``max`` does there), a NaN of an
     asymmetric pair is returned. A prediction that is not a similarity gets NaN.

@@ -33,7 +33,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
 from torch.nn import functional as F
 
-from datagen.categories import CATEGORIES, is_symmetric
+from nocsforge.categories import CATEGORIES, is_symmetric
 
 N_CLASSES = len(CATEGORIES)  # ids 1..6; index 0 of the per-class tables is unused
 
@@ -53,7 +53,7 @@ def default_mean_sizes() -> torch.Tensor:
 
 
 def symmetric_mask(cls_id: torch.Tensor, handle_visible: torch.Tensor | None) -> torch.Tensor:
-    """(B,) bool: rotation about NOCS y is unobservable (datagen.categories.is_symmetric)."""
+    """(B,) bool: rotation about NOCS y is unobservable (nocsforge.categories.is_symmetric)."""
     ids = range(N_CLASSES + 1)
     if_visible = torch.tensor([is_symmetric(c, True) for c in ids], device=cls_id.device)
     if_hidden = torch.tensor([is_symmetric(c, False) for c in ids], device=cls_id.device)

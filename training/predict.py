@@ -34,10 +34,11 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from datagen.geometry import make_RT, umeyama
+from nocsforge.geometry import make_RT, umeyama
 from training.datasets import build_dataset, collate, to_device
 from training.instances import extract_instances, make_sample
-from training.readers import FrameRecord, atomic_write, open_dataset
+from nocsforge.files import atomic_write
+from training.readers import FrameRecord, open_dataset
 from training.train import label_arrays, load_checkpoint_model, nocs_poses, resolve_device
 from training.trivial import TrivialPredictor
 

@@ -16,7 +16,7 @@ ECCV 2020):
   to the mask's instances by class and box (SPD's rule: same class, L1 box distance <= 5 px);
   else recovery from the NOCS map and depth by Umeyama inside SPD's RANSAC (cached on disk).
 - Frames: camera ``X_cam = s R X_nocs + t`` (OpenCV camera frame, metres); NOCS frame +y up,
-  front -z, tight box centred, unit diagonal. Ids are 1-based (``datagen.categories``).
+  front -z, tight box centred, unit diagonal. Ids are 1-based (``nocsforge.categories``).
 
 Known traps handled here: CAMERA's ``model.obj`` must be z-flipped to agree with its poses and
 NOCS maps; SPD's label files re-centre mug models (their mug poses are not those of the NOCS
@@ -25,26 +25,24 @@ metres and is divided by the diagonal of ``_norm.txt``.
 """
 from __future__ import annotations
 
-import hashlib
 import json
 import os
-import pickle
 import re
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, ClassVar, IO
+from typing import ClassVar
 
-import cv2
 import numpy as np
 import trimesh
 
-from datagen.categories import CAMERA_K, MUG_ID, REAL_K
-from datagen.geometry import back_project, split_RT, umeyama
+from nocsforge.camera25 import (FRAMES_PER_FOLDER, MetaLine, load_gts, load_label, load_pickle, mask_bbox,  # noqa: F401
+                                read_color, read_depth_m, read_mask, read_meta, read_nocs)
+from nocsforge.categories import CAMERA_K, MUG_ID, REAL_K
+from nocsforge.files import atomic_write, content_key, file_stamp, stable_seed
+from nocsforge.geometry import back_project, split_RT, umeyama
 from training.data_config import DepthMode, Layout, SourceConfig  # noqa: F401  (re-exported)
 
 CACHE_VERSION = 1
-FRAMES_PER_FOLDER = 10  # CAMERA25 / nocsforge: frame i -> folder i // 10, file i % 10
 # SPD drops this CAMERA mug from training: its model is broken (preprocess/pose_data.py).
 EXCLUDED_CAMERA_MODELS = frozenset({"b9be7cfe653740eb7633a2dd89cec754"})
 GT_BOX_TOLERANCE_PX = 5  # SPD: a gts entry matches an instance of its class within 5 px (L1)
@@ -92,195 +90,6 @@ class FrameRecord:
     K: np.ndarray
     instances: list[InstanceLabel]
     skipped: list[tuple[int, str]] = field(default_factory=list)
-
-
-# -- small file helpers (also used by training.datasets) ---------------------------------
-
-def atomic_write(path: Path, write: Callable[[IO[bytes]], None]) -> None:
-    """Write ``path`` via a temporary file in its folder and ``os.replace``, so readers
-    (other workers, other runs) never see a half-written cache file."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
-def file_key(paths) -> list:
-    """Identity of files for cache keys: ``[absolute path, mtime_ns, size]`` each."""
-    out = []
-    for p in paths:
-        st = os.stat(p)
-        out.append([str(Path(p).resolve()), st.st_mtime_ns, st.st_size])
-    return out
-
-
-def cache_key(*parts) -> str:
-    return hashlib.sha256(json.dumps(parts, sort_keys=True, default=str).encode()).hexdigest()[:40]
-
-
-def stable_seed(*parts) -> int:
-    """A seed from strings / ints that is the same in every process (unlike ``hash``)."""
-    return int.from_bytes(hashlib.sha256(repr(parts).encode()).digest()[:8], "little")
-
-
-def _imread(path: Path, flags: int) -> np.ndarray:
-    img = cv2.imread(str(path), flags)
-    if img is None:
-        raise ValueError(f"{path}: cannot be read as an image (missing or not a PNG)")
-    return img
-
-
-def read_color(path: Path) -> np.ndarray:
-    """(H, W, 3) uint8 RGB."""
-    return np.ascontiguousarray(_imread(path, cv2.IMREAD_COLOR)[:, :, ::-1])
-
-
-def read_mask(path: Path) -> np.ndarray:
-    """(H, W) uint8 instance ids, 255 background: ``cv2.imread(p)[:, :, 2]`` as the loaders."""
-    return np.ascontiguousarray(_imread(path, cv2.IMREAD_COLOR)[:, :, 2])
-
-
-def read_depth_m(path: Path) -> np.ndarray:
-    """(H, W) float32 metres from uint16 millimetres, or from the legacy 3-channel encoding
-    decoded as the NOCS / SPD ``load_depth`` does (channel 1 * 256 + channel 2 of cv2's array,
-    32001 = invalid)."""
-    img = _imread(path, cv2.IMREAD_UNCHANGED)
-    if img.ndim == 2 and img.dtype == np.uint16:
-        mm = img
-    elif img.ndim == 3 and img.shape[2] >= 3 and img.dtype == np.uint8:
-        mm = img[:, :, 1].astype(np.uint16) * 256 + img[:, :, 2].astype(np.uint16)
-        mm[mm == 32001] = 0
-    else:
-        raise ValueError(f"{path}: depth must be a uint16 single-channel PNG (millimetres) or the "
-                         f"3-channel 8-bit encoding, got dtype {img.dtype} shape {img.shape}")
-    return mm.astype(np.float32) / 1000.0
-
-
-def read_nocs(path: Path) -> np.ndarray:
-    """(H, W, 3) float32 NOCS map (background pixels decode to (-0.5, -0.5, 0.5))."""
-    img = _imread(path, cv2.IMREAD_COLOR)[:, :, ::-1].astype(np.float32) / 255.0
-    img[..., 2] = 1.0 - img[..., 2]
-    return img - 0.5
-
-
-@dataclass
-class MetaLine:
-    inst_id: int
-    cls_id: int
-    model_id: str
-    synset: str | None
-
-
-def read_meta(path: Path) -> list[MetaLine]:
-    """``inst_id cls_id synset_id model_id`` (CAMERA, nocsforge) or ``inst_id cls_id model_name``
-    (REAL), one line per placed object, distractors (cls_id 0) included."""
-    out = []
-    for n, line in enumerate(Path(path).read_text().splitlines(), 1):
-        f = line.split()
-        if not f:
-            continue
-        if len(f) not in (3, 4):
-            raise ValueError(f"{path}:{n}: expected 'inst_id cls_id [synset_id] model_id', got {line!r}")
-        try:
-            inst_id, cls_id = int(f[0]), int(f[1])
-        except ValueError:
-            raise ValueError(f"{path}:{n}: inst_id and cls_id must be integers, got {line!r}") from None
-        out.append(MetaLine(inst_id, cls_id, f[-1], f[2] if len(f) == 4 else None))
-    return out
-
-
-def mask_bbox(m: np.ndarray) -> np.ndarray | None:
-    """(y1, x1, y2, x2) int64 of a boolean mask, exclusive max (SPD); None when empty."""
-    rows = np.flatnonzero(m.any(axis=1))
-    if len(rows) == 0:
-        return None
-    cols = np.flatnonzero(m.any(axis=0))
-    return np.array([rows[0], cols[0], rows[-1] + 1, cols[-1] + 1], dtype=np.int64)
-
-
-# -- label files --------------------------------------------------------------------------
-
-def load_pickle(path: Path):
-    """Unpickle a ground-truth file. Pickles run code when loaded: open only dataset files
-    you trust (nocsforge's ``_label.json`` twin is read in preference)."""
-    data = Path(path).read_bytes()
-    try:
-        return pickle.loads(data)
-    except UnicodeDecodeError:  # Python 2 pickles (NOCS era) need latin1 for numpy buffers
-        return pickle.loads(data, encoding="latin1")
-
-
-def _array(d: dict, key: str, path: Path, shape: tuple, dtype=np.float64) -> np.ndarray:
-    try:
-        a = np.asarray(d[key], dtype=dtype)
-    except (TypeError, ValueError) as err:
-        raise ValueError(f"{path}: key {key!r} is not a numeric array ({err})") from None
-    if a.size == 0 and shape[0] == 0:
-        a = a.reshape(shape)
-    if a.shape != shape:
-        raise ValueError(f"{path}: key {key!r} has shape {a.shape}, expected {shape}")
-    return a
-
-
-def load_label(path: Path) -> dict:
-    """A per-frame label (nocsforge JSON / pickle, SPD ``_label.pkl``) as validated arrays:
-    class_ids, instance_ids (N,), model_list [str], R (N, 3, 3), t (N, 3), s (N,), and
-    optional bboxes (N, 4), size (N, 3), handle_visibility (N,) (None when absent)."""
-    path = Path(path)
-    d = json.loads(path.read_text()) if path.suffix == ".json" else load_pickle(path)
-    if not isinstance(d, dict):
-        raise ValueError(f"{path}: expected a dict of label arrays, got {type(d).__name__}")
-    for key in ("class_ids", "instance_ids", "model_list"):
-        if key not in d:
-            raise ValueError(f"{path}: missing key {key!r} (SPD label keys: class_ids, instance_ids, "
-                             f"model_list, rotations, translations, scales)")
-    n = len(np.atleast_1d(d["class_ids"]))
-    out = {"class_ids": _array(d, "class_ids", path, (n,), np.int64),
-           "instance_ids": _array(d, "instance_ids", path, (n,), np.int64)}
-    models = [m.decode() if isinstance(m, bytes) else str(m) for m in list(d["model_list"])]
-    if len(models) != n:
-        raise ValueError(f"{path}: key 'model_list' has {len(models)} entries, expected {n}")
-    out["model_list"] = models
-    if all(k in d for k in ("rotations", "translations", "scales")):
-        out["R"] = _array(d, "rotations", path, (n, 3, 3))
-        out["t"] = _array(d, "translations", path, (n, 3))
-        out["s"] = _array(d, "scales", path, (n,))
-    elif "poses" in d:
-        poses = _array(d, "poses", path, (n, 4, 4))
-        parts = [split_RT(p) for p in poses]
-        out["R"] = np.array([p[0] for p in parts]).reshape(n, 3, 3)
-        out["t"] = np.array([p[1] for p in parts]).reshape(n, 3)
-        out["s"] = np.array([p[2] for p in parts]).reshape(n)
-    else:
-        raise ValueError(f"{path}: needs 'rotations', 'translations' and 'scales' (or 'poses')")
-    out["bboxes"] = _array(d, "bboxes", path, (n, 4), np.int64) if "bboxes" in d else None
-    out["size"] = _array(d, "size", path, (n, 3)) if "size" in d else None
-    hv = d.get("handle_visibility")
-    out["handle_visibility"] = _array(d, "handle_visibility", path, (n,), np.int64) if hv is not None else None
-    return out
-
-
-def load_gts(path: Path) -> dict:
-    """A NOCS ``gts/*/results_*.pkl``: gt_class_ids (N,), gt_bboxes (N, 4), gt_RTs (N, 4, 4)
-    with s folded in, gt_scales (N, 3) NOCS extents and gt_handle_visibility (N,) if present."""
-    d = load_pickle(path)
-    if not isinstance(d, dict) or "gt_class_ids" not in d or "gt_RTs" not in d:
-        raise ValueError(f"{path}: expected a NOCS gts dict with 'gt_class_ids', 'gt_bboxes', 'gt_RTs'")
-    n = len(np.atleast_1d(d["gt_class_ids"]))
-    out = {"cls": _array(d, "gt_class_ids", path, (n,), np.int64),
-           "bboxes": _array(d, "gt_bboxes", path, (n, 4), np.int64),
-           "RTs": _array(d, "gt_RTs", path, (n, 4, 4))}
-    out["scales"] = _array(d, "gt_scales", path, (n, 3)) if "gt_scales" in d else None
-    hv = d.get("gt_handle_visibility")
-    out["handle"] = _array(d, "gt_handle_visibility", path, (n,), np.int64) if hv is not None else None
-    return out
 
 
 # -- pose recovery ------------------------------------------------------------------------
@@ -433,7 +242,7 @@ class DatasetIndex:
         path = self._mesh_path(model_id)
         disk = None
         if self.cache_dir is not None:
-            disk_key = cache_key("model", CACHE_VERSION, self.layout, model_id, n, file_key([path]))
+            disk_key = content_key("model", CACHE_VERSION, self.layout, model_id, n, file_stamp(path))
             disk = self.cache_dir / "models" / f"{disk_key}.npy"
             if disk.is_file():
                 pts = np.load(disk)
@@ -520,8 +329,8 @@ class DatasetIndex:
         if nocs is None:
             return [], [(inst_id, "no_label") for inst_id, *_ in todo]
         ids = sorted(inst_id for inst_id, *_ in todo)
-        key = cache_key("pose", CACHE_VERSION, RANSAC, f.frame_id, ids, self.K.tolist(),
-                        file_key([Path(f"{f.prefix}_mask.png"), f.depth, Path(f"{f.prefix}_coord.png")]))
+        key = content_key("pose", CACHE_VERSION, RANSAC, f.frame_id, ids, self.K.tolist(),
+                        file_stamp(Path(f"{f.prefix}_mask.png"), f.depth, Path(f"{f.prefix}_coord.png")))
         fits = self._poses.get(key)
         disk = self.cache_dir / "poses" / f"{key}.json" if self.cache_dir is not None else None
         if fits is None and disk is not None and disk.is_file():

@@ -26,8 +26,8 @@ import trimesh
 from scipy.spatial import ConvexHull
 from scipy.spatial.transform import Rotation
 
-from datagen.categories import BY_ID, CAMERA_K
-from datagen.geometry import make_RT
+from nocsforge.categories import BY_ID, CAMERA_K
+from nocsforge.geometry import make_RT
 
 DISTRACTOR_SYNSET = "00000000"
 SPD_MUG_SHIFT = np.array([0.1, 0.0, 0.0])  # stands in for SPD's per-mug re-centring shift

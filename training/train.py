@@ -45,7 +45,7 @@ from torch.utils.data import DataLoader
 from tqdm import tqdm
 
 from augment.pipeline import build_pipeline
-from datagen.geometry import make_RT
+from nocsforge.geometry import make_RT
 from training.config import ConfigError, TrainConfig, load_config
 from training.datasets import build_dataset, collate, to_device
 from training.metrics import FrameResult, compute_ap_tables, iou_3d_batch, rot_trans_error_batch

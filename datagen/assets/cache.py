@@ -9,12 +9,10 @@ entry behind; a reader sees the old state or the whole new file.
 """
 from __future__ import annotations
 
-import hashlib
 import io
 import json
 import logging
 import os
-import tempfile
 import zipfile
 from collections.abc import Iterable, Mapping
 from pathlib import Path
@@ -22,59 +20,9 @@ from typing import Any
 
 import numpy as np
 
+from nocsforge.files import atomic_write_bytes, content_key, file_stamp, sha256_bytes, sha256_file  # noqa: F401
+
 log = logging.getLogger(__name__)
-
-_CHUNK = 1 << 20
-
-
-def sha256_file(path: str | os.PathLike) -> str:
-    """Hex sha256 of a file's bytes, read in 1 MiB chunks."""
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(_CHUNK), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
-def sha256_bytes(data: bytes) -> str:
-    """Hex sha256 of ``data``."""
-    return hashlib.sha256(data).hexdigest()
-
-
-def content_key(*parts: Any) -> str:
-    """Hex sha256 over ``parts`` (bytes, str, numbers, or JSON-able mappings / lists).
-
-    Each part is serialised canonically (JSON with sorted keys; bytes as they are) and
-    length-prefixed, so ``("ab", "c")`` and ``("a", "bc")`` give different keys.
-    """
-    h = hashlib.sha256()
-    for part in parts:
-        if isinstance(part, (bytes, bytearray, memoryview)):
-            blob = bytes(part)
-        else:
-            blob = json.dumps(part, sort_keys=True, separators=(",", ":"), default=str).encode()
-        h.update(len(blob).to_bytes(8, "little"))
-        h.update(blob)
-    return h.hexdigest()
-
-
-def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
-    """Write ``data`` to ``path`` via a temporary file in the same folder and ``os.replace``."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
 
 
 def npz_bytes(arrays: Mapping[str, np.ndarray]) -> bytes:
@@ -149,15 +97,6 @@ class DiskCache:
     def keys(self) -> Iterable[str]:
         """Keys of the stored npz entries (for inspection and tests)."""
         return sorted(p.stem for p in self.root.glob("*/*.npz"))
-
-
-def file_stamp(*paths: str | os.PathLike) -> list[int]:
-    """``[size, mtime_ns, ...]`` of files: a cheap "has it changed?" token (no hashing)."""
-    out: list[int] = []
-    for p in paths:
-        st = os.stat(p)
-        out += [int(st.st_size), int(st.st_mtime_ns)]
-    return out
 
 
 class StampedManifest:

@@ -16,7 +16,7 @@ import numpy as np
 
 from datagen.assets.base import Background, ObjectModel
 from datagen.assets.cache import content_key
-from datagen.categories import CAMERA_K, CATEGORY_NAMES, DISTRACTOR_NAME, REAL_K
+from nocsforge.categories import CAMERA_K, CATEGORY_NAMES, DISTRACTOR_NAME, REAL_K
 from datagen.config import SceneConfig
 from datagen.sample import FrameSkipped
 

@@ -47,7 +47,7 @@ from datagen.assets import mesh_clean
 from datagen.assets.base import ObjectModel
 from datagen.assets.cache import DiskCache, StampedManifest, content_key, file_stamp, sha256_bytes, sha256_file
 from datagen.assets.mesh_clean import SKIP_REASONS, MeshSkipped, canonical_rotation
-from datagen.categories import BY_NAME, BY_SYNSET, CATEGORY_NAMES, DISTRACTOR_ID, DISTRACTOR_NAME, MUG_ID
+from nocsforge.categories import BY_NAME, BY_SYNSET, CATEGORY_NAMES, DISTRACTOR_ID, DISTRACTOR_NAME, MUG_ID
 
 __all__ = ["MeshFolderConfig", "MeshLibrary", "MeshEntry", "MeshSkipped", "SkipReport",
            "NoUsableMeshError", "MESH_SUFFIXES", "detect_layout", "SKIP_REASONS"]

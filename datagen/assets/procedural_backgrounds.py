@@ -29,8 +29,8 @@ import numpy as np
 
 from augment.depth import random_dropout, structured_light
 from datagen.assets.base import Background
-from datagen.geometry import look_at_rotation
-from datagen.categories import CAMERA_K
+from nocsforge.geometry import look_at_rotation
+from nocsforge.categories import CAMERA_K
 
 POOL_SIZES: dict[str, int] = {"train": 64, "val": 16}
 _SEED_TAG = "nocsforge/procedural-background/v1"
@@ -679,7 +679,7 @@ def builtin_background(split: str, index: int, width: int = 640, height: int = 4
 
     Returns a :class:`Background` with rgb (height, width, 3) uint8, depth (height, width)
     float32 metres, sensor-like (structured-light noise, quantisation and holes; 0 = no
-    measurement), and K (3, 3) (default :data:`datagen.categories.CAMERA_K`). Deterministic:
+    measurement), and K (3, 3) (default :data:`nocsforge.categories.CAMERA_K`). Deterministic:
     the same arguments give the same bytes; train and val scenes come from distinct seeds.
     bg_id "nf-bg-<split>-<index:04d>" names the scene; its pixels also depend on width,
     height and K.

@@ -28,8 +28,8 @@ import numpy as np
 
 from datagen.assets import mesh_parts as mp
 from datagen.assets.base import ObjectModel
-from datagen.categories import BY_NAME, CATEGORY_NAMES, DISTRACTOR_ID, DISTRACTOR_NAME
-from datagen.geometry import rotation_y
+from nocsforge.categories import BY_NAME, CATEGORY_NAMES, DISTRACTOR_ID, DISTRACTOR_NAME
+from nocsforge.geometry import rotation_y
 
 POOL_SIZES: dict[str, dict[str, int]] = {name: {"train": 400, "val": 60} for name in CATEGORY_NAMES}
 POOL_SIZES[DISTRACTOR_NAME] = {"train": 480, "val": 80}
@@ -808,7 +808,7 @@ def build_instance(category: str, split: str, index: int) -> BuiltInstance:
 def builtin_model(category: str, split: str, index: int) -> ObjectModel:
     """Instance ``index`` of the built-in ``category`` pool of ``split``.
 
-    category: one of datagen.categories.CATEGORY_NAMES or "distractor"; split: "train" or
+    category: one of nocsforge.categories.CATEGORY_NAMES or "distractor"; split: "train" or
     "val"; 0 <= index < POOL_SIZES[category][split]. Deterministic: the same arguments give
     byte-identical vertices, faces and colours; train and val instances are distinct shapes
     (their generators are seeded from (category, split, index)). ValueError on bad arguments.

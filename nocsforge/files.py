@@ -1,0 +1,135 @@
+"""File and identity helpers shared by every package: atomic writes, content keys, seeds, JSON.
+
+Atomic writes go to a temporary file in the destination folder and are moved into place with
+``os.replace`` (atomic on POSIX), so a crash or two workers writing the same path never leave a
+half-written file behind; a reader sees the old state or the whole new file. Temporary names
+follow one distinctive pattern (:data:`TMP_PREFIX` ... :data:`TMP_SUFFIX`), so only files that
+nocsforge itself made are ever cleaned up.
+
+A content key is the sha256 of everything a cached result depends on, so a cache entry never
+goes stale: an edited file or a changed setting gives a new key.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+
+_CHUNK = 1 << 20
+TMP_PREFIX = ".nocsforge-"  # temporary files: .nocsforge-<name>.<random>.tmp
+TMP_SUFFIX = ".tmp"
+
+
+def atomic_write(path: str | os.PathLike, write: Callable[[IO[bytes]], None], *, fsync: bool = True) -> None:
+    """Write ``path`` by calling ``write(f)`` on a temporary file in its folder, then rename.
+
+    The file gets the mode the process umask gives (``mkstemp`` would leave 0600, unreadable
+    to other users and cluster nodes of a shared file system)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f"{TMP_PREFIX}{path.name}.", suffix=TMP_SUFFIX, dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            write(f)
+            if fsync:
+                f.flush()
+                os.fsync(f.fileno())
+        os.chmod(tmp, 0o666 & ~_umask())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+
+
+def _umask() -> int:
+    # os.umask can only be read by setting it; set it back at once.
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
+    """Write ``data`` to ``path`` atomically (temporary name, fsync, rename)."""
+    atomic_write(path, lambda f: f.write(data))
+
+
+def atomic_write_text(path: str | os.PathLike, text: str) -> None:
+    """Write UTF-8 ``text`` to ``path`` atomically."""
+    atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def is_own_tmp(name: str) -> bool:
+    """Whether a file name is one of nocsforge's temporary files (safe to remove when stale)."""
+    return name.startswith(TMP_PREFIX) and name.endswith(TMP_SUFFIX)
+
+
+def sha256_file(path: str | os.PathLike) -> str:
+    """Hex sha256 of a file's bytes, read in 1 MiB chunks."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(_CHUNK), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def sha256_bytes(data: bytes) -> str:
+    """Hex sha256 of ``data``."""
+    return hashlib.sha256(data).hexdigest()
+
+
+def content_key(*parts: Any) -> str:
+    """Hex sha256 over ``parts`` (bytes, str, numbers, or JSON-able mappings / lists).
+
+    Each part is serialised canonically (JSON with sorted keys; bytes as they are) and
+    length-prefixed, so ``("ab", "c")`` and ``("a", "bc")`` give different keys.
+    """
+    h = hashlib.sha256()
+    for part in parts:
+        if isinstance(part, (bytes, bytearray, memoryview)):
+            blob = bytes(part)
+        else:
+            blob = json.dumps(part, sort_keys=True, separators=(",", ":"), default=str).encode()
+        h.update(len(blob).to_bytes(8, "little"))
+        h.update(blob)
+    return h.hexdigest()
+
+
+def file_stamp(*paths: str | os.PathLike) -> list[list]:
+    """Cheap identity of files for cache keys: ``[absolute path, mtime_ns, size]`` each."""
+    out = []
+    for p in paths:
+        st = os.stat(p)
+        out.append([str(Path(p).resolve()), st.st_mtime_ns, st.st_size])
+    return out
+
+
+def stable_seed(*parts: Any) -> int:
+    """A 64-bit seed from strings / ints that is the same in every process (unlike ``hash``)."""
+    return int.from_bytes(hashlib.sha256(repr(parts).encode()).digest()[:8], "little")
+
+
+def to_jsonable(obj: Any) -> Any:
+    """numpy arrays, scalars, paths, tuples and sets inside ``obj`` -> plain JSON values, recursively.
+    Non-finite floats become None (JSON has no NaN)."""
+    if isinstance(obj, dict):
+        return {str(k): to_jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple, set, frozenset)):
+        return [to_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return to_jsonable(obj.tolist())
+    if isinstance(obj, np.generic):
+        return to_jsonable(obj.item())
+    if isinstance(obj, float):
+        return obj if np.isfinite(obj) else None
+    if isinstance(obj, os.PathLike):
+        return os.fspath(obj)
+    return obj
