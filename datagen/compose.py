@@ -20,6 +20,8 @@ import cv2
 import numpy as np
 
 from datagen.assets.base import Background
+from nocsforge.camera25 import mask_bbox, to_mm
+from nocsforge.images import image_noise_sigma
 from nocsforge.categories import MUG_ID
 from datagen.config import HarmonizeConfig, SceneConfig
 from datagen.render import RenderOut
@@ -67,27 +69,6 @@ class Frame:
     K: np.ndarray
     spec: FrameSpec
     timings_ms: dict = field(default_factory=dict)
-
-
-def to_mm(depth_m: np.ndarray) -> np.ndarray:
-    """Metres -> uint16 millimetres (rounded; 0 stays 0, beyond 65.535 m clipped)."""
-    return np.clip(np.round(np.asarray(depth_m, dtype=np.float64) * 1000.0), 0, 65535).astype(np.uint16)
-
-
-def mask_bbox(m: np.ndarray) -> np.ndarray:
-    """(y1, x1, y2, x2) of a boolean mask, exclusive max (the SPD convention)."""
-    rows = np.nonzero(m.any(axis=1))[0]
-    cols = np.nonzero(m.any(axis=0))[0]
-    return np.array([rows[0], cols[0], rows[-1] + 1, cols[-1] + 1], dtype=np.int64)
-
-
-def image_noise_sigma(rgb: np.ndarray) -> float:
-    """Std of the per-channel image noise (grey levels, mean over channels) by Immerkaer's
-    fast estimator (CVIU 1996): the mean absolute response to a Laplacian-difference kernel
-    that cancels smooth image structure. Hand-written: OpenCV and SciPy have none."""
-    kernel = np.array([[1, -2, 1], [-2, 4, -2], [1, -2, 1]], np.float32)
-    resp = np.abs(cv2.filter2D(rgb.astype(np.float32), -1, kernel)[1:-1, 1:-1])
-    return float(np.sqrt(np.pi / 2.0) * resp.mean() / 6.0)
 
 
 def harmonize(obj_rgb: np.ndarray, alpha: np.ndarray, inst: np.ndarray, background: Background,

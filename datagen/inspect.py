@@ -21,7 +21,7 @@ import numpy as np
 import trimesh
 
 from nocsforge.categories import BY_ID
-from datagen.compose import mask_bbox
+from nocsforge.camera25 import mask_bbox
 from nocsforge.camera25 import decode_coord, frame_prefix
 
 # A NOCS value is stored with 8 bits: rounding error <= 0.5/255; allow float slack on top.

@@ -134,7 +134,7 @@ def test_mug_handle_visibility_follows_the_view(renderer):
 
 
 def test_noise_estimator_and_harmonized_layer_stay_inside_the_objects(renderer):
-    from datagen.compose import image_noise_sigma
+    from nocsforge.images import image_noise_sigma
 
     rng = np.random.default_rng(0)
     yy, xx = np.mgrid[0:H, 0:W]

@@ -36,7 +36,7 @@ gap points:
   counts as not visible).
 - Image statistics per frame: brightness (mean grey level), colour (mean R, G, B and their
   chromaticity, mean HSV saturation), sharpness (variance of the Laplacian, Pech-Pacheco et al.,
-  ICPR 2000) and noise (Immerkaer's estimator, :func:`datagen.compose.image_noise_sigma`).
+  ICPR 2000) and noise (Immerkaer's estimator, :func:`nocsforge.images.image_noise_sigma`).
 - Learned-feature distance (``--checkpoint``): the Frechet distance (Dowson & Landau 1982; as
   FID, Heusel et al., NeurIPS 2017) between Gaussians fitted to the trained encoder's
   per-instance features (``model.encode``). Features are first projected on the top
@@ -66,7 +66,7 @@ import numpy as np
 from scipy import linalg, stats
 
 from nocsforge.categories import BY_ID
-from datagen.compose import image_noise_sigma
+from nocsforge.images import image_noise_sigma
 from nocsforge.geometry import box_corners
 from training.instances import extract_instances, make_sample
 from nocsforge.files import stable_seed
