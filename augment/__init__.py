@@ -9,8 +9,8 @@ from __future__ import annotations
 _EXPORTS = {
     "build_pipeline": "augment.pipeline", "Pipeline": "augment.pipeline", "DEFAULT_PIPELINE": "augment.pipeline",
     "default_pipeline": "augment.pipeline", "AugmentBlock": "augment.pipeline", "AugmentConfigError": "augment.pipeline",
-    "deform_mesh_vertices": "augment.shape", "label_consistency_error": "augment.audit",
-    "contact_sheet": "augment.audit", "size_distributions": "augment.audit", "perturb_mask": "augment.masks",
+    "deform_mesh_vertices": "augment.pipeline", "label_consistency_error": "augment.diagnostics",
+    "contact_sheet": "augment.diagnostics", "size_distributions": "augment.diagnostics", "perturb_mask": "augment.masks",
     "jitter_box": "augment.masks", "resample": "augment.points", "apply_depth_model": "augment.depth",
     "DEPTH_MODELS": "augment.depth",
 }

@@ -24,7 +24,6 @@ name or parameter fails at load time with the entry, the key and the allowed val
 """
 from __future__ import annotations
 
-import inspect
 from collections.abc import Mapping, Sequence
 from typing import Annotated, Any, ClassVar, Literal, Union
 
@@ -32,6 +31,9 @@ import numpy as np
 import torch
 from pydantic import Field, TypeAdapter, ValidationError
 
+from nocsforge.errors import ConfigError
+from nocsforge.files import to_jsonable
+from augment.depth import DEPTH_MODELS, apply_depth_model, model_params
 from augment.masks import BoxJitter, MaskNoise
 from augment.points import Dropout, Jitter, Outliers
 from augment.pose import CanonicalizeSymmetric, Pose
@@ -52,9 +54,7 @@ class DepthNoise(Step):
         check_rng(rng, self.name)
         if rng.random() >= self.p:
             return depth
-        from augment import depth as depth_models  # lazy: written alongside, optional at import
-
-        return depth_models.apply_depth_model(self.model, depth, K, rng, **self.params)
+        return apply_depth_model(self.model, depth, K, rng, **self.params)
 
 
 STEP_TYPES: tuple[type[Step], ...] = (BoxScale, BoxCage, NonLinear, Pose, Jitter, Outliers, Dropout, CanonicalizeSymmetric, DepthNoise, MaskNoise, BoxJitter)
@@ -79,7 +79,7 @@ DEFAULT_PIPELINE: tuple[dict[str, Any], ...] = (
 )
 
 
-class AugmentConfigError(ValueError):
+class AugmentConfigError(ConfigError):
     """An augment block that does not validate; the message names the entry and the key."""
 
 
@@ -106,26 +106,12 @@ def _format_error(err: ValidationError, entries: Sequence[Any], where: str) -> s
 
 
 def _check_depth_models(steps: Sequence[Step], where: str) -> None:
-    depth_steps = [(i, s) for i, s in enumerate(steps) if isinstance(s, DepthNoise)]
-    if not depth_steps:
-        return
-    try:
-        from augment import depth as depth_models
-    except ModuleNotFoundError as e:  # not written yet: checked when applied
-        if e.name in ("augment.depth",):
-            return
-        raise
-    models = depth_models.DEPTH_MODELS
-    for i, s in depth_steps:
-        if s.model not in models:
-            raise AugmentConfigError(f"{where}[{i}] (depth): unknown model {s.model!r}; allowed: {', '.join(sorted(models))}")
-        fn = models[s.model] if isinstance(models, Mapping) else None
-        if hasattr(depth_models, "model_params"):
-            allowed = list(depth_models.model_params(s.model))
-        elif callable(fn) and not any(p.kind is p.VAR_KEYWORD for p in inspect.signature(fn).parameters.values()):
-            allowed = [n for n in inspect.signature(fn).parameters if n not in ("depth_m", "depth", "K", "rng")]
-        else:
+    for i, s in enumerate(steps):
+        if not isinstance(s, DepthNoise):
             continue
+        if s.model not in DEPTH_MODELS:
+            raise AugmentConfigError(f"{where}[{i}] (depth): unknown model {s.model!r}; allowed: {', '.join(sorted(DEPTH_MODELS))}")
+        allowed = list(model_params(s.model))
         unknown = sorted(set(s.params) - set(allowed))
         if unknown:
             raise AugmentConfigError(f"{where}[{i}] (depth {s.model}): unknown params {unknown}; allowed: {', '.join(allowed)}")
@@ -227,8 +213,7 @@ class Pipeline:
     def deform_mesh(
         self, vertices_nocs: np.ndarray, cls_id: int, rng: np.random.Generator, handle_visible: bool = True
     ) -> tuple[np.ndarray, dict[str, Any]]:
-        """Shape steps on NOCS-normalised mesh vertices (V, 3); see
-        :func:`augment.shape.deform_mesh_vertices`."""
+        """Shape steps on NOCS-normalised mesh vertices (V, 3); see :func:`deform_mesh_vertices`."""
         check_rng(rng, "deform_mesh")
         v = np.asarray(vertices_nocs, dtype=np.float64)
         if v.ndim != 2 or v.shape[1] != 3 or len(v) < 2 or not np.isfinite(v).all():
@@ -249,7 +234,7 @@ class Pipeline:
                 params["active"] = False
             cur = step.apply_numpy(cur, params)
             fired[step.name] = fired.get(step.name, False) or bool(params["active"])
-            record.append({"name": step.name, "fired": bool(params["active"]), "params": {k: np.asarray(x).tolist() for k, x in params.items() if k != "active"}})
+            record.append({"name": step.name, "fired": bool(params["active"]), "params": to_jsonable({k: x for k, x in params.items() if k != "active"})})
         info = {
             "steps": record,
             "scale_factor": float(np.linalg.norm(cur["size"]) / np.linalg.norm(size0)),
@@ -286,3 +271,31 @@ class Pipeline:
 def default_pipeline() -> Pipeline:
     """:data:`DEFAULT_PIPELINE` built."""
     return build_pipeline(list(DEFAULT_PIPELINE))
+
+
+def deform_mesh_vertices(
+    vertices_nocs: np.ndarray,
+    cls_id: int,
+    rng: np.random.Generator,
+    spec,
+    handle_visible: bool = True,
+) -> tuple[np.ndarray, dict[str, Any]]:
+    """Deform a NOCS-normalised mesh into a new instance (before rendering).
+
+    vertices_nocs: (V, 3), tight box centred at the origin with unit diagonal (NOCS frame).
+    spec: the shape steps to run — a shape step, an augment block (list of entries / dicts,
+    the same YAML block as in training; non-shape entries are ignored here) or a Pipeline.
+    handle_visible: for mugs; a mesh has its handle, so the default treats a mug as asymmetric.
+
+    Returns ``(new_vertices (V, 3), info)``: the deformed vertices renormalised to a centred
+    unit-diagonal box, and ``info`` with ``steps`` (name, fired, drawn parameters),
+    ``scale_factor`` (new metric diagonal / old, for the same placement scale), ``extents``
+    (unit-diagonal NOCS extents of the new mesh) and ``centre_shift`` (old NOCS units).
+    """
+    if isinstance(spec, Pipeline):
+        pipeline = spec
+    elif isinstance(spec, Step):
+        pipeline = Pipeline((spec,))
+    else:
+        pipeline = build_pipeline(spec)
+    return pipeline.deform_mesh(vertices_nocs, cls_id, rng, handle_visible=handle_visible)

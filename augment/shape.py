@@ -27,8 +27,8 @@ Recipes and published parameter ranges (the defaults here):
   bowl, can, mug and x for camera, laptop excluded (Query6DoF's use, p = 0.3, skipped where the
   box cage fired).
 
-Mesh path: :func:`deform_mesh_vertices` makes a new instance from NOCS-normalised mesh vertices
-before rendering, so its NOCS maps and labels come from the deformed mesh.
+Mesh path: :func:`augment.pipeline.deform_mesh_vertices` makes a new instance from NOCS-normalised
+mesh vertices before rendering, so its NOCS maps and labels come from the deformed mesh.
 """
 from __future__ import annotations
 
@@ -157,7 +157,7 @@ class _ShapeStep(Step):
         return bool(self._table[int(sample["cls_id"])])
 
     def applies_torch(self, batch) -> torch.Tensor:
-        return lookup_torch(self._table, batch["cls_id"], self._cache)
+        return lookup_torch(self._table, batch["cls_id"])
 
     def deform(self, q, size, params):  # pragma: no cover - abstract
         raise NotImplementedError
@@ -225,7 +225,7 @@ class BoxScale(_ShapeStep):
             e = torch.where(sym[:, None], torch.stack([exz, e[:, 1], exz], 1), e)
         flo, fhi = self.flare_range
         sigma = flo + (fhi - flo) * rand(generator, (B,), device, dtype)
-        sigma = torch.where(lookup_torch(self._flare_table, batch["cls_id"], self._cache), sigma, torch.zeros_like(sigma))
+        sigma = torch.where(lookup_torch(self._flare_table, batch["cls_id"]), sigma, torch.zeros_like(sigma))
         return {"e": e, "flare": sigma}
 
     def deform(self, q, size, params):
@@ -308,41 +308,8 @@ class NonLinear(_ShapeStep):
         u = rand(generator, (B, 2), device, dtype)
         r_max = self.r_max_range[0] + (self.r_max_range[1] - self.r_max_range[0]) * u[:, 0]
         r_min = self.r_min_range[0] + (self.r_min_range[1] - self.r_min_range[0]) * u[:, 1]
-        axis = lookup_torch(self._axis_table, batch["cls_id"], self._cache).to(dtype)
+        axis = lookup_torch(self._axis_table, batch["cls_id"]).to(dtype)
         return {"r_max": r_max, "r_min": r_min, "axis": axis}
 
     def deform(self, q, size, params):
         return cubic_deform(q, size, params["r_max"], params["r_min"], params["axis"])
-
-
-SHAPE_STEPS = (BoxScale, BoxCage, NonLinear)
-
-
-def deform_mesh_vertices(
-    vertices_nocs: np.ndarray,
-    cls_id: int,
-    rng: np.random.Generator,
-    spec,
-    handle_visible: bool = True,
-) -> tuple[np.ndarray, dict[str, Any]]:
-    """Deform a NOCS-normalised mesh into a new instance (before rendering).
-
-    vertices_nocs: (V, 3), tight box centred at the origin with unit diagonal (NOCS frame).
-    spec: the shape steps to run — a shape step, an augment block (list of entries / dicts,
-    the same YAML block as in training; non-shape entries are ignored here) or a Pipeline.
-    handle_visible: for mugs; a mesh has its handle, so the default treats a mug as asymmetric.
-
-    Returns ``(new_vertices (V, 3), info)``: the deformed vertices renormalised to a centred
-    unit-diagonal box, and ``info`` with ``steps`` (name, fired, drawn parameters),
-    ``scale_factor`` (new metric diagonal / old, for the same placement scale), ``extents``
-    (unit-diagonal NOCS extents of the new mesh) and ``centre_shift`` (old NOCS units).
-    """
-    from augment.pipeline import Pipeline, build_pipeline  # lazy: pipeline imports this module
-
-    if isinstance(spec, Pipeline):
-        pipeline = spec
-    elif isinstance(spec, Step):
-        pipeline = Pipeline((spec,))
-    else:
-        pipeline = build_pipeline(spec)
-    return pipeline.deform_mesh(vertices_nocs, cls_id, rng, handle_visible=handle_visible)

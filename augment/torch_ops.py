@@ -1,4 +1,6 @@
-"""The sample / batch contract of :mod:`augment` and the bridge between its numpy and torch paths.
+"""The sample / batch contract of :mod:`augment` and the bridge between its numpy and torch paths
+(about 410 lines: the contract, its checks, the numpy <-> torch helpers and the :class:`Step` base
+that uses them are one unit).
 
 Every augmentation has two paths that share one parameter format: a numpy path for one sample
 (data loaders, datagen) and a torch path for a batch on CPU or CUDA (training). Both are written
@@ -30,13 +32,15 @@ need may be absent; other keys pass through untouched.
 from __future__ import annotations
 
 from collections.abc import Iterable, Mapping, Sequence
+from functools import lru_cache
 from typing import Any, ClassVar
 
 import numpy as np
 import torch
-from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, field_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from nocsforge.categories import BY_NAME, CATEGORY_NAMES, MUG_ID, SYMMETRIC_IDS
+from augment.checks import check_rng
 
 ArrayLike = np.ndarray | torch.Tensor
 
@@ -167,13 +171,15 @@ def class_table(class_ids: Iterable[int]) -> np.ndarray:
     return table
 
 
-def lookup_torch(table: np.ndarray, cls_id: torch.Tensor, cache: dict) -> torch.Tensor:
-    """``table[cls_id]`` on ``cls_id``'s device; the device copy of the table is cached."""
-    key = (cls_id.device, table.dtype.str, id(table))
-    t = cache.get(key)
-    if t is None:
-        t = cache[key] = torch.as_tensor(table, device=cls_id.device)
-    return t[cls_id.long()]
+@lru_cache(maxsize=64)
+def _table_on(data: bytes, dtype: str, shape: tuple[int, ...], device: torch.device) -> torch.Tensor:
+    return torch.as_tensor(np.frombuffer(data, dtype=dtype).reshape(shape).copy(), device=device)
+
+
+def lookup_torch(table: np.ndarray, cls_id: torch.Tensor) -> torch.Tensor:
+    """``table[cls_id]`` on ``cls_id``'s device; the device copy of the table is cached (keyed by
+    the table's contents and the device)."""
+    return _table_on(table.tobytes(), table.dtype.str, table.shape, cls_id.device)[cls_id.long()]
 
 
 def rand(generator: torch.Generator, shape: Sequence[int], device: torch.device, dtype: torch.dtype) -> torch.Tensor:
@@ -189,11 +195,6 @@ def randn(generator: torch.Generator, shape: Sequence[int], device: torch.device
 
 def uniform_numpy(rng: np.random.Generator, lo: float, hi: float, size=None) -> np.ndarray | float:
     return lo + (hi - lo) * rng.random(size)
-
-
-def check_rng(rng: Any, op: str) -> None:
-    if not isinstance(rng, np.random.Generator):
-        raise TypeError(f"{op}: rng must be a numpy.random.Generator (np.random.default_rng(seed)), got {type(rng).__name__}")
 
 
 def check_generator(generator: Any, op: str) -> None:
@@ -323,7 +324,6 @@ class Step(BaseModel):
 
     kind: ClassVar[str] = "points"  # shape | pose | points | depth | mask | box
     needs: ClassVar[tuple[str, ...]] = ()
-    _cache: dict = PrivateAttr(default_factory=dict)
 
     @field_validator("skip_if", mode="before")
     @classmethod

@@ -5,7 +5,7 @@ import pytest
 import torch
 import yaml
 
-from augment.audit import audit_pipeline, label_consistency_error, synthetic_sample
+from augment.diagnostics import audit_pipeline, label_consistency_error, synthetic_sample
 from augment.pipeline import DEFAULT_PIPELINE, STEP_NAMES, AugmentConfigError, Pipeline, build_pipeline, default_pipeline
 from augment.torch_ops import from_batch, stack_params, to_batch, to_cf, from_cf
 from nocsforge.categories import CAMERA_K
@@ -180,7 +180,7 @@ def test_depth_mask_and_box_entries():
 
 
 def test_mesh_entries_run_shape_steps_only():
-    from augment.audit import synthetic_mesh
+    from augment.diagnostics import synthetic_mesh
 
     v = np.asarray(synthetic_mesh(2).vertices)
     pipe = build_pipeline(yaml.safe_load(BLOCK_YAML))

@@ -4,7 +4,7 @@ import pytest
 import torch
 from hypothesis import given, settings, strategies as st
 
-from augment.audit import label_consistency_error, synthetic_sample
+from augment.diagnostics import label_consistency_error, synthetic_sample
 from augment.points import Dropout, Jitter, Outliers, resample, resample_indices, resample_sample
 from augment.torch_ops import from_batch, stack_params, to_batch
 

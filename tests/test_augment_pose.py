@@ -5,7 +5,7 @@ import torch
 from hypothesis import given, settings, strategies as st
 from scipy.spatial.transform import Rotation
 
-from augment.audit import label_consistency_error, synthetic_sample
+from augment.diagnostics import label_consistency_error, synthetic_sample
 from augment.pose import CanonicalizeSymmetric, Pose, euler_zyx, symmetry_rotation
 from augment.torch_ops import from_batch, stack_params, to_batch
 from nocsforge.geometry import rotation_y

@@ -5,8 +5,9 @@ import pytest
 import torch
 from hypothesis import given, settings, strategies as st
 
-from augment.audit import label_consistency_error, synthetic_mesh, synthetic_sample
-from augment.shape import BoxCage, BoxScale, NonLinear, cubic_deform, deform_mesh_vertices, taper_deform
+from augment.diagnostics import label_consistency_error, synthetic_mesh, synthetic_sample
+from augment.pipeline import deform_mesh_vertices
+from augment.shape import BoxCage, BoxScale, NonLinear, cubic_deform, taper_deform
 from augment.torch_ops import stack_params, to_batch, from_batch
 
 SETTINGS = settings(max_examples=25, deadline=None, database=None, derandomize=True)

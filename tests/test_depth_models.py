@@ -1,4 +1,4 @@
-"""Depth-sensor models (augment/depth.py): invariants, hand-computed geometry, noise levels."""
+"""Depth-sensor models (augment/depth/): invariants, hand-computed geometry, noise levels."""
 import math
 
 import numpy as np

@@ -1,10 +1,14 @@
-"""Audit helpers: label consistency after augmentation, and before / after pictures.
+"""Diagnostics of augmentation: label consistency, synthetic instances, before / after pictures.
 
-:func:`label_consistency_error` is the check that catches every published label trap (see
-``/work/shared/reference/augmentation.md``): after an augmentation, points mapped through the new
-pose and size must land on their new NOCS coordinates and on the new model surface, the size must
-be the extent of the model points, and the model must keep its centred unit-diagonal box.
-:func:`audit_pipeline` runs it after every step of a pipeline.
+:func:`label_consistency_error` is the check that catches the label traps of the published
+recipes (the flare of FS-Net, Chen et al., CVPR 2021, left out of the size label; the box cage of
+GPV-Pose, Di et al., CVPR 2022, and HS-Pose, Zheng et al., CVPR 2023, mixing metric and NOCS
+units; see :mod:`augment.shape`): after an augmentation, points mapped through
+the new pose and size must land on their new NOCS coordinates and on the new model surface, the
+size must be the extent of the model points, and the model must keep its centred unit-diagonal
+box. :func:`audit_pipeline` runs it after every step of a pipeline. :func:`synthetic_mesh` /
+:func:`synthetic_sample` give coarse, exactly labelled instances of the six categories for tests
+and benchmarks; :func:`contact_sheet` and :func:`size_distributions` write PNGs.
 
 The PNG writers use matplotlib's object API with the Agg canvas (no pyplot, no global backend).
 """

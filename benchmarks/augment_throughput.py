@@ -10,7 +10,7 @@ cage only on bowls and mugs, the warp not on laptops); the default-pipeline row 
 published probabilities. Times are the median of ``--reps`` runs after a warm-up (the best run in
 brackets), so a busy shared machine shows as a gap between the two.
 
-    .venv/bin/python benchmarks/augment.py [--batch 64] [--points 1024] [--reps 20] [--threads 2]
+    .venv/bin/python benchmarks/augment_throughput.py [--batch 64] [--points 1024] [--reps 20] [--threads 2]
 
 On a shared machine, torch's OpenMP threads stall whenever another process holds a core (the
 median then runs far above the best); ``--threads 1`` gives steadier numbers there.
@@ -21,19 +21,16 @@ import argparse
 import os
 import platform
 import statistics
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from augment.audit import synthetic_sample  # noqa: E402
-from augment.pipeline import DEFAULT_PIPELINE, build_pipeline  # noqa: E402
-from augment.torch_ops import to_batch  # noqa: E402
-from nocsforge.categories import CAMERA_K  # noqa: E402
+from augment import depth as depth_models
+from augment.diagnostics import synthetic_sample
+from augment.pipeline import DEFAULT_PIPELINE, build_pipeline
+from augment.torch_ops import to_batch
+from nocsforge.categories import CAMERA_K
 
 SINGLE_STEPS = [
     {"name": "box_scale", "p": 1.0},
@@ -102,11 +99,6 @@ def bench_points(B: int, N: int, M: int, reps: int) -> None:
 
 
 def bench_depth(reps: int) -> None:
-    try:
-        from augment import depth as depth_models
-    except ModuleNotFoundError as e:
-        print(f"\ndepth models: skipped (augment.depth is not there yet: {e})")
-        return
     h, w = 480, 640
     yy, xx = np.mgrid[:h, :w]
     depth = (0.9 - 0.0004 * (yy - h / 2)).astype(np.float32)  # a tilted table
