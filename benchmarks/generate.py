@@ -17,22 +17,20 @@ import argparse
 import os
 import platform
 import shutil
-import sys
 import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+import cv2
+import numpy as np
+import yaml
 
-import cv2  # noqa: E402
-import numpy as np  # noqa: E402
-import yaml  # noqa: E402
-
-from datagen.config import DEFAULT_SCENE, load_scene, scene_from_dict  # noqa: E402
-from datagen.generate import generate  # noqa: E402
+from datagen.config import DEFAULT_SCENE, load_scene, scene_from_dict
+from datagen.generate import generate
 
 
 def machine() -> str:
+    """CPU model, core count, Python and platform (also used by benchmarks/assets.py)."""
     cpu = platform.processor() or platform.machine()
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():

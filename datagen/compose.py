@@ -72,11 +72,14 @@ class Frame:
 
 
 def harmonize(obj_rgb: np.ndarray, alpha: np.ndarray, inst: np.ndarray, background: Background,
-              rng: np.random.Generator, hc: HarmonizeConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+              rng: np.random.Generator, hc: HarmonizeConfig,
+              noise_sigma: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Colour jitter per instance, blur and background-matched noise of the object layer.
 
     obj_rgb: (H, W, 3) float32 premultiplied colour; alpha: (H, W, 1) coverage; returns the
     new colour and alpha, and the additive noise (H, W, 3) to apply after compositing.
+    noise_sigma: the background's :func:`~nocsforge.images.image_noise_sigma` when the caller
+    keeps it (measured here when None).
     """
     if hc.color_jitter > 0:
         gains = np.ones((256, 3), np.float32)
@@ -89,9 +92,7 @@ def harmonize(obj_rgb: np.ndarray, alpha: np.ndarray, inst: np.ndarray, backgrou
         alpha = cv2.GaussianBlur(alpha[:, :, 0], (0, 0), sigma)[:, :, None]
     noise = np.zeros_like(obj_rgb)
     if hc.match_noise:
-        if "noise_sigma" not in background.info:  # once per (cached) background
-            background.info["noise_sigma"] = image_noise_sigma(background.rgb)
-        s = background.info["noise_sigma"]
+        s = image_noise_sigma(background.rgb) if noise_sigma is None else noise_sigma
         if s > 0:  # drawn for the covered pixels only: they are all the noise touches
             cover = alpha[:, :, 0] > 0
             noise[cover] = rng.standard_normal((int(cover.sum()), 3), dtype=np.float32) * np.float32(s) * alpha[cover]
@@ -117,8 +118,11 @@ def sensor_depth(depth_mm: np.ndarray, visible: np.ndarray, K: np.ndarray, spec:
     return np.where(near, to_mm(noisy), depth_mm).astype(np.uint16)
 
 
-def compose(background: Background, render: RenderOut, spec: FrameSpec, cfg: SceneConfig) -> Frame:
-    """Compose ``render`` over ``background`` and derive every label of the frame."""
+def compose(background: Background, render: RenderOut, spec: FrameSpec, cfg: SceneConfig,
+            noise_sigma: float | None = None) -> Frame:
+    """Compose ``render`` over ``background`` and derive every label of the frame.
+    ``noise_sigma``: the background's image noise, as :func:`harmonize` takes it (the asset
+    library keeps it per background). ``background`` is only read."""
     rc = cfg.render
     bg_depth = background.depth.astype(np.float32)
     on_obj = render.inst > 0
@@ -145,7 +149,7 @@ def compose(background: Background, render: RenderOut, spec: FrameSpec, cfg: Sce
         o, a, noise = obj_rgb[win], alpha[win], 0.0
         if cfg.harmonize.enabled:
             rng = frame_rng(spec.seed, spec.split, spec.index, spec.attempt, stream="harmonize")
-            o, a, noise = harmonize(o, a, render.inst[win], background, rng, cfg.harmonize)
+            o, a, noise = harmonize(o, a, render.inst[win], background, rng, cfg.harmonize, noise_sigma)
         out = o + (1.0 - a) * background.rgb[win].astype(np.float32) + noise
         rgb[win] = np.clip(np.round(out), 0, 255).astype(np.uint8)
 

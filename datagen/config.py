@@ -11,7 +11,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from datagen.assets.background_folders import BackgroundFolderConfig
-from datagen.assets.mesh_folders import MeshFolderConfig
+from datagen.assets.mesh_index import MeshFolderConfig
 from nocsforge.categories import CATEGORY_NAMES
 from nocsforge.errors import ConfigError, format_validation_error, read_yaml  # noqa: F401  (ConfigError re-exported)
 from nocsforge.resources import DEFAULT_SCENE, resolve_path

@@ -14,7 +14,7 @@ from pathlib import Path
 
 def run_ray(cfg, seed: int, out: Path, tasks: list[tuple[str, int]], workers: int, cache_dir=None,
             layout: str = "nocsforge", float_maps: bool = False, address: str | None = None):
-    """Yield FrameResults for ``tasks`` on ``workers`` Ray actors. ``address``: an existing
+    """Yield FrameOutcomes for ``tasks`` on ``workers`` Ray actors. ``address``: an existing
     cluster ("auto" or "ray://host:port"); None starts a local Ray instance for this run."""
     try:
         import ray

@@ -140,13 +140,14 @@ def _run_task(task: tuple[str, int]):
 
 
 def run_local(cfg: SceneConfig, seed: int, out: Path, tasks: list[tuple[str, int]], workers: int, cache_dir=None,
-              layout: str = "nocsforge", float_maps: bool = False):
-    """Yield FrameResults for ``tasks`` on ``workers`` local processes (spawned, never
-    forked: a forked GL context hangs), or in this process when ``workers`` is 1."""
+              layout: str = "nocsforge", float_maps: bool = False, assets=None):
+    """Yield FrameOutcomes for ``tasks`` on ``workers`` local processes (spawned, never
+    forked: a forked GL context hangs), or in this process when ``workers`` is 1, with
+    ``assets`` (this process's AssetLibrary) when given."""
     if workers <= 1:
         from datagen.worker import FrameWorker
 
-        w = FrameWorker(cfg, seed, out, cache_dir=cache_dir, layout=layout, float_maps=float_maps)
+        w = FrameWorker(cfg, seed, out, cache_dir=cache_dir, layout=layout, float_maps=float_maps, assets=assets)
         try:
             yield from w.run_pipelined(tasks)
         finally:
@@ -189,7 +190,7 @@ def generate(cfg: SceneConfig, out: Path, frames: int = 100, seed: int = 0, work
     out.mkdir(parents=True, exist_ok=True)
     plan = plan_frames(cfg, frames, val_frames)
     K = scene_intrinsics(cfg)
-    _check_assets(cfg, cache_dir, log)
+    assets = _checked_assets(cfg, cache_dir, log)
     if layout not in ("nocsforge", "camera25"):
         raise ValueError(f"--layout must be nocsforge or camera25, got {layout!r}")
     _check_compatible(out, cfg, seed, layout, float_maps)
@@ -208,7 +209,7 @@ def generate(cfg: SceneConfig, out: Path, frames: int = 100, seed: int = 0, work
         bar = tqdm(total=len(tasks), unit="frame", desc="generate", file=sys.stderr, dynamic_ncols=True)
     try:
         if executor == "local":
-            results = run_local(cfg, seed, out, tasks, workers, cache_dir, layout, float_maps)
+            results = run_local(cfg, seed, out, tasks, workers, cache_dir, layout, float_maps, assets)
         elif executor == "ray":
             from datagen.executors import run_ray
 
@@ -238,10 +239,11 @@ def generate(cfg: SceneConfig, out: Path, frames: int = 100, seed: int = 0, work
 
 
 def _remove_stale_temporaries(out: Path) -> int:
-    """Delete temporary files a killed run left behind (``.<name>.<random>.tmp``)."""
+    """Delete the temporary files (``.<name>.<random>.tmp``) a killed run left behind in
+    ``out``: in its frames and models, and in its default asset cache ``out/.cache``."""
     n = 0
     for p in out.rglob(".*.tmp"):
-        if ".cache" not in p.relative_to(out).parts and p.is_file():
+        if p.is_file():
             p.unlink()
             n += 1
     return n
@@ -263,8 +265,9 @@ def _check_compatible(out: Path, cfg: SceneConfig, seed: int, layout: str, float
                          f"use a new --out or the same settings to resume it")
 
 
-def _check_assets(cfg: SceneConfig, cache_dir, log=print) -> None:
-    """Fail before any frame is rendered when a requested category has no usable model."""
+def _checked_assets(cfg: SceneConfig, cache_dir, log=print):
+    """This process's AssetLibrary, validated: fail before any frame is rendered when a
+    requested category has no usable model or a split no background."""
     from datagen.assets.library import AssetLibrary
     from nocsforge.categories import CATEGORY_NAMES
 
@@ -278,3 +281,4 @@ def _check_assets(cfg: SceneConfig, cache_dir, log=print) -> None:
                              f"or set their weight in objects.categories to 0")
         if not lib.background_ids(split):
             raise ValueError(f"no {split} backgrounds: check backgrounds.folders")
+    return lib

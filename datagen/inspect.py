@@ -7,6 +7,8 @@ Checks per frame (each failure is reported with the frame and the numbers):
 - NOCS: every labelled object pixel with depth, back-projected with the intrinsics and mapped
   through the inverse label pose, gives the stored NOCS value within 8-bit quantisation;
 - model files exist; their extents match ``bbox.txt`` and the label's NOCS size.
+
+Every file is read through :mod:`nocsforge.camera25`, the one definition of the format.
 """
 from __future__ import annotations
 
@@ -16,13 +18,12 @@ from collections import Counter, defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import cv2
 import numpy as np
 import trimesh
 
+from nocsforge.camera25 import (decode_coord, frame_done, frame_prefix, mask_bbox, model_dir, read_bbox_extents,
+                                read_color, read_depth_mm, read_label_dict, read_mask, read_meta)
 from nocsforge.categories import BY_ID
-from nocsforge.camera25 import mask_bbox
-from nocsforge.camera25 import decode_coord, frame_prefix
 
 # A NOCS value is stored with 8 bits: rounding error <= 0.5/255; allow float slack on top.
 NOCS_TOLERANCE = 0.5 / 255 + 1e-4
@@ -74,40 +75,39 @@ class InspectReport:
 SENSOR_BIAS_TOLERANCE, SENSOR_MEDIAN_TOLERANCE = 0.01, 0.05
 
 
+def _read_labels(prefix: Path):
+    """(label dict, meta lines) of a frame. The SPD pickle is what the field's loaders read,
+    so it is the file checked (its JSON twin holds the same values)."""
+    return read_label_dict(Path(f"{prefix}_label.pkl")), read_meta(Path(f"{prefix}_meta.txt"))
+
+
 def check_frame(prefix: Path, K: np.ndarray, report: InspectReport, sensor_depth: bool = False) -> None:
     name = str(prefix)
     fail = report.failures.append
-    color = cv2.imread(f"{prefix}_color.png", cv2.IMREAD_COLOR)
-    coord = cv2.imread(f"{prefix}_coord.png", cv2.IMREAD_COLOR)
-    depth = cv2.imread(f"{prefix}_depth.png", cv2.IMREAD_UNCHANGED)
-    mask = cv2.imread(f"{prefix}_mask.png", cv2.IMREAD_UNCHANGED)
-    for what, img in (("color", color), ("coord", coord), ("depth", depth), ("mask", mask)):
-        if img is None:
-            fail(f"{name}_{what}.png: missing or unreadable")
+    images = {}
+    for what, read in (("color", read_color), ("coord", read_color), ("depth", read_depth_mm), ("mask", read_mask)):
+        try:
+            images[what] = read(Path(f"{prefix}_{what}.png"))
+        except ValueError as err:  # missing, not an image, or (depth) not a depth encoding
+            fail(str(err))
             return
-    if depth.dtype != np.uint16 or depth.ndim != 2:
-        fail(f"{name}_depth.png: expected uint16 single channel, got {depth.dtype} {depth.shape}")
-        return
-    if mask.ndim != 2:
-        mask = mask[:, :, 2]  # what the NOCS loaders read
+    coord, depth, mask = images["coord"], images["depth"], images["mask"]
     try:
-        with open(f"{prefix}_label.pkl", "rb") as f:
-            labels = pickle.load(f)
-        meta = [line.split() for line in Path(f"{prefix}_meta.txt").read_text().splitlines() if line.strip()]
-    except (OSError, pickle.UnpicklingError, EOFError) as err:
+        labels, meta = _read_labels(prefix)
+    except (OSError, ValueError, pickle.UnpicklingError, EOFError) as err:
         fail(f"{name}: label or meta unreadable: {err}")
         return
-    meta_ids = {int(m[0]): m for m in meta}
+    meta_ids = {m.inst_id: m for m in meta}
     mask_ids = set(np.unique(mask).tolist()) - {255}
     if mask_ids != set(meta_ids):
         fail(f"{name}: mask ids {sorted(mask_ids)} != meta ids {sorted(meta_ids)}")
     if len(mask_ids) + 1 >= 20:
         fail(f"{name}: {len(mask_ids) + 1} distinct mask values (loaders need < 20)")
-    report.distractors += sum(1 for m in meta if int(m[1]) == 0)
-    nocs = decode_coord(coord[:, :, ::-1])
+    report.distractors += sum(1 for m in meta if m.cls_id == 0)
+    nocs = decode_coord(coord)
     for k, inst_id in enumerate(np.asarray(labels["instance_ids"]).tolist()):
         cls_id = int(labels["class_ids"][k])
-        if inst_id not in meta_ids or int(meta_ids[inst_id][1]) != cls_id or cls_id == 0:
+        if inst_id not in meta_ids or meta_ids[inst_id].cls_id != cls_id or cls_id == 0:
             fail(f"{name}: label instance {inst_id} (class {cls_id}) does not match meta")
             continue
         m = mask == inst_id
@@ -149,14 +149,13 @@ def check_frame(prefix: Path, K: np.ndarray, report: InspectReport, sensor_depth
 def check_models(root: Path, used: dict[tuple[str, str, str], np.ndarray], report: InspectReport) -> None:
     """Every used model exists; its extents match bbox.txt and the labels' NOCS size."""
     for (split, synset, model_id), sizes in sorted(used.items()):
-        d = root / "obj_models" / split / synset / model_id
+        d = model_dir(root, split, synset, model_id)
         obj, bbox = d / "model.obj", d / "bbox.txt"
         if not obj.is_file() or not bbox.is_file():
             report.failures.append(f"{d}: model.obj or bbox.txt missing")
             continue
         mesh = trimesh.load(obj, force="mesh", process=False)
-        b = np.loadtxt(bbox)
-        ext_file = b[0] - b[1]
+        ext_file = read_bbox_extents(bbox)
         report.models_checked += 1
         if np.abs(mesh.extents - ext_file).max() > 2e-5:
             report.failures.append(f"{bbox}: extents {ext_file.round(5).tolist()} != model.obj extents "
@@ -182,21 +181,20 @@ def inspect_dataset(root: Path) -> InspectReport:
     sensor_depth = bool(manifest.get("scene", {}).get("output", {}).get("depth_sensor"))
     for split, info in manifest["splits"].items():
         for i in range(info["frames_requested"]):
-            prefix = frame_prefix(root, split, i)
-            if not Path(f"{prefix}_meta.txt").is_file():
+            if not frame_done(root, split, i):
                 report.missing += 1
                 continue
+            prefix = frame_prefix(root, split, i)
             report.frames += 1
             n_fail = len(report.failures)
             check_frame(prefix, K, report, sensor_depth)
             if len(report.failures) == n_fail:
-                with open(f"{prefix}_label.pkl", "rb") as f:
-                    labels = pickle.load(f)
-                meta = {int(m.split()[0]): m.split() for m in Path(f"{prefix}_meta.txt").read_text().splitlines() if m}
+                labels, lines = _read_labels(prefix)
+                meta = {m.inst_id: m for m in lines}
                 for k_, inst_id in enumerate(np.asarray(labels["instance_ids"]).tolist()):
-                    used[(split, meta[inst_id][2], meta[inst_id][3])].append(labels["size"][k_])
+                    used[(split, meta[inst_id].synset, meta[inst_id].model_id)].append(labels["size"][k_])
                 for m in meta.values():
-                    used.setdefault((split, m[2], m[3]), [])
+                    used.setdefault((split, m.synset, m.model_id), [])
     check_models(root, used, report)
     skipped = manifest.get("skipped", {})
     if report.missing and sum(skipped.values()) < report.missing:

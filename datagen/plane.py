@@ -27,8 +27,12 @@ needs the up prior, sequential candidates, the choice rule above and the reasons
 and vectorised numpy scoring of all hypotheses at once is fast enough (~25 ms at 640x480).
 
 Products over many points avoid ``@``: multi-threaded BLAS gains nothing on 3-long inner
-dimensions and stalls badly when other processes share the cores (4x slower measured on the
-shared 2-core machine).
+dimensions and stalls badly when other processes share the cores (4x slower measured on a
+2-core machine running other jobs).
+
+Why one module of about 470 lines: it is one algorithm, :func:`detect_support_plane`, and its
+named steps (sample grid, RANSAC hypotheses and scoring, candidate choice, refinement, frame
+and extent) read in order below it; the :class:`SupportPlane` record comes first.
 """
 from __future__ import annotations
 
@@ -171,6 +175,11 @@ def detect_support_plane(
     Raises :class:`NoSupportPlaneError` with ``reason`` "too_few_valid_pixels",
     "no_plane_within_prior" or "too_few_inliers". See the module docstring for which plane
     wins when several qualify. Deterministic given ``rng``'s state.
+
+    The steps: sample a pixel grid (:func:`_sample_grid`), sequential RANSAC for candidate
+    planes (:func:`_ransac_candidates`), the choice among them (:func:`_choose_candidate`),
+    least-squares refinement on the largest connected inlier region (:func:`_refine`), then
+    the plane's frame and extent (:func:`_plane_frame`, :func:`_extent_polygon`).
     """
     K, up = _check_inputs(depth_m, K, rng, up_prior, max_angle_deg, inlier_threshold_m, iterations, min_inlier_fraction)
     h, w = depth_m.shape
@@ -184,11 +193,58 @@ def detect_support_plane(
             f"only {n_valid} of {n_pix} pixels have depth; a support plane needs at least {int(np.ceil(need))} "
             f"(min_inlier_fraction={min_inlier_fraction})",
         )
+    samples = _sample_grid(depth_m, valid, K)
+    candidates = _ransac_candidates(samples, up, rng, max_angle_deg, inlier_threshold_m, int(iterations),
+                                    min_inlier_fraction)
+    n, d = _choose_candidate(candidates)
+    pixels = _Pixels(depth_m, valid, K)
+    n, d, mask = _refine(pixels, n, d, inlier_threshold_m)
+    angle = np.degrees(np.arccos(np.clip(n @ up, -1, 1)))
+    if angle > max_angle_deg:
+        raise NoSupportPlaneError(
+            "no_plane_within_prior",
+            f"the refined plane is {angle:.0f} deg from the up prior; max_angle_deg={max_angle_deg}",
+        )
+    n_in = int(np.count_nonzero(mask))
+    if n_in < min_inlier_fraction * n_pix:
+        raise NoSupportPlaneError(
+            "too_few_inliers",
+            f"the support plane's largest connected region covers {n_in / n_pix:.1%} of the image; "
+            f"min_inlier_fraction={min_inlier_fraction}",
+        )
+    origin, axes = _plane_frame(pixels.points(mask, 2), n, d)
+    polygon = _extent_polygon(mask, K, n, d, origin, axes)
+    return SupportPlane(normal=n, d=float(d), inlier_mask=mask, origin=origin, axes=axes, polygon=polygon)
 
-    # -- sequential RANSAC on a regular pixel grid -------------------------------------------
-    stride = max(1, int(round(np.sqrt(n_pix / _SAMPLE_POINTS))))
+
+# -- step 1: the sample grid --------------------------------------------------------------------
+
+@dataclass
+class _Samples:
+    """RANSAC's sample points: about _SAMPLE_POINTS pixels with depth on a regular grid.
+
+    pts: (M, 3) camera-frame points; pts_rows: the same (3, M) float32 (products run along
+    rows); cell: (M, 2) grid cell of each point; index: grid cell -> point index, -1 where
+    the cell has no depth; local_rows: (3, M) float32 local surface normals, ``unknown`` (M,)
+    where they cannot be estimated (next to holes); weight: (M,) Gaussian weight toward the
+    image centre; pixel_area: (M,) m^2 a point stands for, times the plane distance d.
+    """
+
+    pts: np.ndarray
+    pts_rows: np.ndarray
+    cell: np.ndarray
+    index: np.ndarray
+    local_rows: np.ndarray
+    unknown: np.ndarray
+    weight: np.ndarray
+    pixel_area: np.ndarray
+    n_grid: int
+
+
+def _sample_grid(depth_m: np.ndarray, valid: np.ndarray, K: np.ndarray) -> _Samples:
+    h, w = depth_m.shape
+    stride = max(1, int(round(np.sqrt(h * w / _SAMPLE_POINTS))))
     grid_r, grid_c = np.mgrid[stride // 2 : h : stride, stride // 2 : w : stride]
-    n_grid = grid_r.size
     keep = valid[grid_r, grid_c]
     index = np.full(keep.shape, -1, np.int64)  # grid cell -> sample point
     index[keep] = np.arange(int(keep.sum()))
@@ -198,7 +254,6 @@ def detect_support_plane(
     pts = np.stack([(cols - K[0, 2]) * z / K[0, 0], (rows - K[1, 2]) * z / K[1, 1], z], axis=1)
     if len(pts) < 3:
         raise NoSupportPlaneError("too_few_valid_pixels", f"only {len(pts)} sampled pixels have depth")
-    pts32 = pts.astype(np.float32)
     # Local surface normals of the sample points (central differences over two grid cells):
     # a point counts for a plane only where its surface is parallel to the plane, else a
     # plane slicing a wall collects the strip of wall it crosses. Unknown normals (next to
@@ -211,160 +266,206 @@ def detect_support_plane(
     dv[1:-1] = grid_pts[2:] - grid_pts[:-2]
     local_n = np.cross(du, dv)[keep]
     local_n /= np.linalg.norm(local_n, axis=1, keepdims=True)
-    unknown = ~np.isfinite(local_n).all(1)
-    local_rows = np.ascontiguousarray(np.nan_to_num(local_n).T.astype(np.float32))  # (3, M)
-    cos_normal = np.float32(np.cos(np.deg2rad(_NORMAL_TOL_DEG)))
     sigma_px = 0.25 * np.hypot(w, h)
     weight = np.exp(-((cols - (w - 1) / 2) ** 2 + (rows - (h - 1) / 2) ** 2) / (2 * sigma_px**2)).astype(np.float32)
-    pixel_area = (stride * stride * z**3 / (K[0, 0] * K[1, 1])).astype(np.float32)  # m^2, times 1/d
-    min_count = min_inlier_fraction * n_grid
-    cos_max = np.cos(np.deg2rad(max_angle_deg))
+    return _Samples(
+        pts=pts,
+        pts_rows=np.ascontiguousarray(pts.astype(np.float32).T),
+        cell=cell,
+        index=index,
+        local_rows=np.ascontiguousarray(np.nan_to_num(local_n).T.astype(np.float32)),
+        unknown=~np.isfinite(local_n).all(1),
+        weight=weight,
+        pixel_area=(stride * stride * z**3 / (K[0, 0] * K[1, 1])).astype(np.float32),  # m^2, times 1/d
+        n_grid=grid_r.size,
+    )
 
-    def hypotheses(member: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Planes ``(normals (k, 3), d (k,))`` through ``iterations`` triplets of the points
-        flagged in ``member``: half uniform, half local (the other two points within
-        _LOCAL_CELLS grid cells of the first, as NAPSAC does: Myatt et al., BMVC 2002), so a
-        plane filling a small part of the image is proposed too. Normals face the camera."""
-        pool = np.flatnonzero(member)
-        n_h, n_local = int(iterations), int(iterations) // 2
-        first = pool[rng.integers(0, len(pool), n_h)]
-        other = pool[rng.integers(0, len(pool), (n_h, 2))]
-        off = rng.integers(-_LOCAL_CELLS, _LOCAL_CELLS + 1, (n_local, 2, 2))
-        gr = np.clip(cell[first[:n_local], 0][:, None] + off[..., 0], 0, keep.shape[0] - 1)
-        gc = np.clip(cell[first[:n_local], 1][:, None] + off[..., 1], 0, keep.shape[1] - 1)
-        near = index[gr, gc]
-        usable = (near >= 0) & member[np.maximum(near, 0)]
-        other[:n_local] = np.where(usable, near, other[:n_local])
-        a, b, c = pts[first], pts[other[:, 0]], pts[other[:, 1]]
-        nrm = np.cross(b - a, c - a)
-        norm = np.linalg.norm(nrm, axis=1)
-        ok = norm > 1e-12
-        nrm = nrm[ok] / norm[ok, None]
-        dd = -np.einsum("ij,ij->i", nrm, a[ok])
-        flip = dd < 0
-        nrm[flip] *= -1
-        dd[flip] *= -1
-        return nrm, dd
 
-    pts_rows = np.ascontiguousarray(pts32.T)  # (3, M): the products below run along rows
+# -- step 2: sequential RANSAC ------------------------------------------------------------------
+
+def _hypotheses(s: _Samples, member: np.ndarray, iterations: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Planes ``(normals (k, 3), d (k,))`` through ``iterations`` triplets of the points
+    flagged in ``member``: half uniform, half local (the other two points within
+    _LOCAL_CELLS grid cells of the first, as NAPSAC does: Myatt et al., BMVC 2002), so a
+    plane filling a small part of the image is proposed too. Normals face the camera."""
+    pool = np.flatnonzero(member)
+    n_h, n_local = iterations, iterations // 2
+    first = pool[rng.integers(0, len(pool), n_h)]
+    other = pool[rng.integers(0, len(pool), (n_h, 2))]
+    off = rng.integers(-_LOCAL_CELLS, _LOCAL_CELLS + 1, (n_local, 2, 2))
+    gr = np.clip(s.cell[first[:n_local], 0][:, None] + off[..., 0], 0, s.index.shape[0] - 1)
+    gc = np.clip(s.cell[first[:n_local], 1][:, None] + off[..., 1], 0, s.index.shape[1] - 1)
+    near = s.index[gr, gc]
+    usable = (near >= 0) & member[np.maximum(near, 0)]
+    other[:n_local] = np.where(usable, near, other[:n_local])
+    a, b, c = s.pts[first], s.pts[other[:, 0]], s.pts[other[:, 1]]
+    nrm = np.cross(b - a, c - a)
+    norm = np.linalg.norm(nrm, axis=1)
+    ok = norm > 1e-12
+    nrm = nrm[ok] / norm[ok, None]
+    dd = -np.einsum("ij,ij->i", nrm, a[ok])
+    flip = dd < 0
+    nrm[flip] *= -1
+    dd[flip] *= -1
+    return nrm, dd
+
+
+def _inlier_matrix(s: _Samples, nrm: np.ndarray, dd: np.ndarray, threshold: np.float32) -> np.ndarray:
+    """(M, k) float32 0/1: sample point i lies within ``threshold`` of plane j and its local
+    surface is parallel to it (within _NORMAL_TOL_DEG, or unknown)."""
+    cos_normal = np.float32(np.cos(np.deg2rad(_NORMAL_TOL_DEG)))
+    nrm = nrm.astype(np.float32)
+    res = nrm[:, 0:1] * s.pts_rows[0]
+    res += nrm[:, 1:2] * s.pts_rows[1]
+    res += nrm[:, 2:3] * s.pts_rows[2]
+    res += dd.astype(np.float32)[:, None]
+    along = nrm[:, 0:1] * s.local_rows[0]
+    along += nrm[:, 1:2] * s.local_rows[1]
+    along += nrm[:, 2:3] * s.local_rows[2]
+    parallel = (np.abs(along) >= cos_normal) | s.unknown
+    return ((res < threshold) & (res > -threshold) & parallel).T.astype(np.float32)
+
+
+def _ransac_candidates(s: _Samples, up: np.ndarray, rng: np.random.Generator, max_angle_deg: float,
+                       inlier_threshold_m: float, iterations: int,
+                       min_inlier_fraction: float) -> list[tuple[np.ndarray, float, float, float]]:
+    """Up to _MAX_CANDIDATES planes ``(normal, d, area m^2, score)``, each the best-scoring
+    plane within the prior of the points the previous ones left. Raises when even the first
+    round finds no plane of ``min_inlier_fraction`` within the prior (naming the reason)."""
     thr = np.float32(inlier_threshold_m)
-
-    def inlier_matrix(nrm: np.ndarray, dd: np.ndarray) -> np.ndarray:  # (M, k) float32 0/1
-        nrm = nrm.astype(np.float32)
-        res = nrm[:, 0:1] * pts_rows[0]
-        res += nrm[:, 1:2] * pts_rows[1]
-        res += nrm[:, 2:3] * pts_rows[2]
-        res += dd.astype(np.float32)[:, None]
-        along = nrm[:, 0:1] * local_rows[0]
-        along += nrm[:, 1:2] * local_rows[1]
-        along += nrm[:, 2:3] * local_rows[2]
-        parallel = (np.abs(along) >= cos_normal) | unknown
-        return ((res < thr) & (res > -thr) & parallel).T.astype(np.float32)
-
-    remaining = np.ones(len(pts), np.float32)
-    candidates: list[tuple[np.ndarray, float, float, float]] = []  # (normal, d, area m^2, score)
+    min_count = min_inlier_fraction * s.n_grid
+    cos_max = np.cos(np.deg2rad(max_angle_deg))
+    remaining = np.ones(len(s.pts), np.float32)
+    candidates: list[tuple[np.ndarray, float, float, float]] = []
     for round_ in range(_MAX_CANDIDATES):
         member = remaining > 0
         if member.sum() < max(min_count, 3):
             break
-        nrm, dd = hypotheses(member)
+        nrm, dd = _hypotheses(s, member, iterations, rng)
         prior = nrm @ up >= cos_max
-        inl = inlier_matrix(nrm[prior], dd[prior])  # only the planes the prior allows are scored
+        inl = _inlier_matrix(s, nrm[prior], dd[prior], thr)  # only the planes the prior allows are scored
         if round_ == 0:
-            best_in_prior = float(inl.sum(0).max()) if prior.any() else 0.0
-            if best_in_prior < min_count:
-                counts = inlier_matrix(nrm[~prior], dd[~prior]).sum(0) if (~prior).any() else np.zeros(0)
-                if counts.size and counts.max() >= min_count:
-                    best_any = np.flatnonzero(~prior)[int(np.argmax(counts))]
-                    angle = np.degrees(np.arccos(np.clip(nrm[best_any] @ up, -1, 1)))
-                    raise NoSupportPlaneError(
-                        "no_plane_within_prior",
-                        f"the largest plane ({counts.max() / n_grid:.0%} of the image) is {angle:.0f} deg from "
-                        f"the up prior {np.round(up, 3).tolist()}; max_angle_deg={max_angle_deg}",
-                    )
-                raise NoSupportPlaneError(
-                    "too_few_inliers",
-                    f"the best plane within {max_angle_deg} deg of up covers {best_in_prior / n_grid:.1%} of the "
-                    f"image; min_inlier_fraction={min_inlier_fraction}",
-                )
+            _check_first_round(s, nrm, dd, prior, inl, up, thr, min_count, max_angle_deg, min_inlier_fraction)
         if not prior.any():
             break
         big_enough = np.einsum("i,ij->j", remaining, inl) >= min_count
         if not big_enough.any():
             break
-        j = int(np.argmax(np.where(big_enough, np.einsum("i,ij->j", weight * remaining, inl), -1.0)))
+        j = int(np.argmax(np.where(big_enough, np.einsum("i,ij->j", s.weight * remaining, inl), -1.0)))
         live = remaining * inl[:, j]
         n_j, d_j = nrm[prior][j], float(dd[prior][j])
-        area = float(np.einsum("i,i->", live, pixel_area)) / d_j
-        candidates.append((n_j, d_j, area, float(np.einsum("i,i->", live, weight))))
+        area = float(np.einsum("i,i->", live, s.pixel_area)) / d_j
+        candidates.append((n_j, d_j, area, float(np.einsum("i,i->", live, s.weight))))
         # also clear a band around it, so a slightly tilted copy of it is not found again
-        remaining *= np.abs(np.einsum("ij,j->i", pts, n_j) + d_j) >= 2 * inlier_threshold_m
-    # (round 0 always adds one: its best plane in the prior passed the size check above)
-    # the horizontal planes: the family of parallel candidates with the highest total score
+        remaining *= np.abs(np.einsum("ij,j->i", s.pts, n_j) + d_j) >= 2 * inlier_threshold_m
+    # (round 0 always adds one: its best plane in the prior passed the size check)
+    return candidates
+
+
+def _check_first_round(s: _Samples, nrm, dd, prior, inl, up, thr, min_count, max_angle_deg, min_inlier_fraction) -> None:
+    """The first round's best plane within the prior must be large enough; else say whether a
+    large plane exists outside the prior (a wall, or too tight a prior) or none at all."""
+    best_in_prior = float(inl.sum(0).max()) if prior.any() else 0.0
+    if best_in_prior >= min_count:
+        return
+    counts = _inlier_matrix(s, nrm[~prior], dd[~prior], thr).sum(0) if (~prior).any() else np.zeros(0)
+    if counts.size and counts.max() >= min_count:
+        best_any = np.flatnonzero(~prior)[int(np.argmax(counts))]
+        angle = np.degrees(np.arccos(np.clip(nrm[best_any] @ up, -1, 1)))
+        raise NoSupportPlaneError(
+            "no_plane_within_prior",
+            f"the largest plane ({counts.max() / s.n_grid:.0%} of the image) is {angle:.0f} deg from "
+            f"the up prior {np.round(up, 3).tolist()}; max_angle_deg={max_angle_deg}",
+        )
+    raise NoSupportPlaneError(
+        "too_few_inliers",
+        f"the best plane within {max_angle_deg} deg of up covers {best_in_prior / s.n_grid:.1%} of the "
+        f"image; min_inlier_fraction={min_inlier_fraction}",
+    )
+
+
+# -- step 3: the choice among the candidates ----------------------------------------------------
+
+def _choose_candidate(candidates: list[tuple[np.ndarray, float, float, float]]) -> tuple[np.ndarray, float]:
+    """The rule of the module docstring: the family of parallel candidates with the highest
+    total score is the horizontal one; its nearest large-enough member wins, else its best."""
     families = [[c for c in candidates if c[0] @ ref[0] >= np.cos(np.deg2rad(_PARALLEL_DEG))] for ref in candidates]
     level = max(families, key=lambda fam: sum(c[3] for c in fam))
     large = [c for c in level if c[2] >= _MIN_SUPPORT_AREA_M2]
     n, d, _, _ = min(large, key=lambda c: c[1]) if large else max(level, key=lambda c: c[3])
+    return n, d
 
-    # -- refine on all pixels, keep the largest connected inlier region ----------------------
-    rx = ((np.arange(w) - K[0, 2]) / K[0, 0]).astype(np.float32)[None, :]
-    ry = ((np.arange(h) - K[1, 2]) / K[1, 1]).astype(np.float32)[:, None]
-    zf = np.where(valid, depth_m, 0).astype(np.float32)
 
-    def inliers_of(n: np.ndarray, d: float) -> np.ndarray:
-        res = zf * (np.float32(n[0]) * rx + np.float32(n[1]) * ry + np.float32(n[2])) + np.float32(d)
-        return valid & (np.abs(res) < inlier_threshold_m)
+# -- step 4: refinement on all pixels -----------------------------------------------------------
 
-    def points_of(mask: np.ndarray, step: int = 1) -> np.ndarray:
-        # the least-squares fits use every ``step``-th row and column: the fit is as good
-        # and four times cheaper with step 2
+class _Pixels:
+    """Every pixel of the depth image, for residuals and least-squares fits."""
+
+    def __init__(self, depth_m: np.ndarray, valid: np.ndarray, K: np.ndarray):
+        h, w = depth_m.shape
+        self.K, self.valid = K, valid
+        self.rx = ((np.arange(w) - K[0, 2]) / K[0, 0]).astype(np.float32)[None, :]
+        self.ry = ((np.arange(h) - K[1, 2]) / K[1, 1]).astype(np.float32)[:, None]
+        self.zf = np.where(valid, depth_m, 0).astype(np.float32)
+
+    def inliers(self, n: np.ndarray, d: float, threshold: float) -> np.ndarray:
+        res = self.zf * (np.float32(n[0]) * self.rx + np.float32(n[1]) * self.ry + np.float32(n[2])) + np.float32(d)
+        return self.valid & (np.abs(res) < threshold)
+
+    def points(self, mask: np.ndarray, step: int = 1) -> np.ndarray:
+        """Camera-frame points of ``mask``'s pixels, every ``step``-th row and column: the
+        least-squares fits are as good and four times cheaper with step 2."""
+        K = self.K
         r, c = np.nonzero(mask[::step, ::step])
         r, c = r * step, c * step
-        zz = zf[r, c].astype(np.float64)
+        zz = self.zf[r, c].astype(np.float64)
         return np.stack([(c - K[0, 2]) * zz / K[0, 0], (r - K[1, 2]) * zz / K[1, 1], zz], axis=1)
 
-    def largest_region(mask: np.ndarray) -> np.ndarray:
-        # Sensor speckle (dropout, noise beyond the threshold; dense at grazing angles) must
-        # not split one plane into pieces: regions closer than _BRIDGE_PX count as connected.
-        bridged = cv2.dilate(mask.view(np.uint8), np.ones((_BRIDGE_PX, _BRIDGE_PX), np.uint8))
-        n_lab, labels, stats, _ = cv2.connectedComponentsWithStats(bridged, connectivity=8)
-        if n_lab <= 1:
-            return bridged.astype(bool)
-        return labels == 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
 
-    # fit to the RANSAC inliers; keep the largest region; refit to it. The region barely
-    # moves with the refit, so it is found once (connected components are the costly step).
-    n, d = _fit_plane(points_of(inliers_of(n, d), 2))
-    region = largest_region(inliers_of(n, d))
-    n, d = _fit_plane(points_of(inliers_of(n, d) & region, 2))
-    mask = inliers_of(n, d) & region
-    if np.degrees(np.arccos(np.clip(n @ up, -1, 1))) > max_angle_deg:
-        raise NoSupportPlaneError(
-            "no_plane_within_prior",
-            f"the refined plane is {np.degrees(np.arccos(np.clip(n @ up, -1, 1))):.0f} deg from the up prior; "
-            f"max_angle_deg={max_angle_deg}",
-        )
-    n_in = int(np.count_nonzero(mask))
-    if n_in < min_inlier_fraction * n_pix:
-        raise NoSupportPlaneError(
-            "too_few_inliers",
-            f"the support plane's largest connected region covers {n_in / n_pix:.1%} of the image; "
-            f"min_inlier_fraction={min_inlier_fraction}",
-        )
+def _largest_region(mask: np.ndarray) -> np.ndarray:
+    """The largest connected region of ``mask``. Sensor speckle (dropout, noise beyond the
+    threshold; dense at grazing angles) must not split one plane into pieces: regions closer
+    than _BRIDGE_PX count as connected."""
+    bridged = cv2.dilate(mask.view(np.uint8), np.ones((_BRIDGE_PX, _BRIDGE_PX), np.uint8))
+    n_lab, labels, stats, _ = cv2.connectedComponentsWithStats(bridged, connectivity=8)
+    if n_lab <= 1:
+        return bridged.astype(bool)
+    return labels == 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
 
-    # -- plane frame and polygon --------------------------------------------------------------
-    centroid = points_of(mask, 2).mean(0)
+
+def _refine(pixels: _Pixels, n: np.ndarray, d: float, threshold: float) -> tuple[np.ndarray, float, np.ndarray]:
+    """Fit to the RANSAC plane's inliers; keep the largest region; refit to it. The region
+    barely moves with the refit, so it is found once (connected components are the costly
+    step). Returns the plane and its inlier mask within the region."""
+    n, d = _fit_plane(pixels.points(pixels.inliers(n, d, threshold), 2))
+    region = _largest_region(pixels.inliers(n, d, threshold))
+    n, d = _fit_plane(pixels.points(pixels.inliers(n, d, threshold) & region, 2))
+    return n, d, pixels.inliers(n, d, threshold) & region
+
+
+# -- step 5: the plane's frame and extent -------------------------------------------------------
+
+def _plane_frame(inlier_points: np.ndarray, n: np.ndarray, d: float) -> tuple[np.ndarray, np.ndarray]:
+    """Origin (the plane point nearest the inliers' centroid) and in-plane axes (2, 3): u the
+    camera x axis projected onto the plane, v = n x u."""
+    centroid = inlier_points.mean(0)
     origin = centroid - (centroid @ n + d) * n
     u_axis = np.array([1.0, 0.0, 0.0]) - n[0] * n
     if np.linalg.norm(u_axis) < 1e-6:  # plane normal along camera x: use z instead
         u_axis = np.array([0.0, 0.0, 1.0]) - n[2] * n
     u_axis /= np.linalg.norm(u_axis)
     v_axis = np.cross(n, u_axis)  # u x v = u x (n x u) = n
-    axes = np.stack([u_axis, v_axis])
-    # The image of a plane is a homography of it, and a homography maps the convex hull of
-    # points in front of the camera to their convex hull: take the hull in pixels and
-    # intersect its rays with the plane. Cheap: the outer contour of the one connected
-    # region holds every hull vertex.
+    return origin, np.stack([u_axis, v_axis])
+
+
+def _extent_polygon(mask: np.ndarray, K: np.ndarray, n: np.ndarray, d: float, origin: np.ndarray,
+                    axes: np.ndarray) -> np.ndarray:
+    """Convex hull (P, 2) of the inliers in plane coordinates, counter-clockwise.
+
+    The image of a plane is a homography of it, and a homography maps the convex hull of
+    points in front of the camera to their convex hull: take the hull in pixels and intersect
+    its rays with the plane. Cheap: the outer contour of the one connected region holds every
+    hull vertex."""
     contours, _ = cv2.findContours(mask.view(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
     hull_px = cv2.convexHull(np.concatenate(contours)).reshape(-1, 2).astype(np.float64)
     rays = np.stack([(hull_px[:, 0] - K[0, 2]) / K[0, 0], (hull_px[:, 1] - K[1, 2]) / K[1, 1], np.ones(len(hull_px))], 1)
@@ -374,4 +475,4 @@ def detect_support_plane(
     area2 = np.sum(hull_uv[:, 0] * np.roll(hull_uv[:, 1], -1) - np.roll(hull_uv[:, 0], -1) * hull_uv[:, 1])
     if area2 < 0:
         hull_uv = hull_uv[::-1].copy()
-    return SupportPlane(normal=n, d=float(d), inlier_mask=mask, origin=origin, axes=axes, polygon=hull_uv)
+    return hull_uv

@@ -2,20 +2,20 @@
 
 Per frame one row: colour, NOCS map, colour-mapped depth, and the masks with each label's
 projected 3D box and axes (x red, y green, z blue). Drawn with OpenCV, so the sheet's bytes
-are deterministic.
+are deterministic. Frames are read through :mod:`nocsforge.camera25`.
 """
 from __future__ import annotations
 
 import json
-import pickle
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-from nocsforge.geometry import box_corners, project
-from nocsforge.camera25 import frame_prefix
+from nocsforge.camera25 import (frame_done, frame_label_path, frame_prefix, read_color, read_depth_mm,
+                                read_label_dict, read_mask)
 from nocsforge.files import atomic_write_bytes
+from nocsforge.geometry import box_corners, project
 
 _EDGES = [(i, j) for i in range(8) for j in range(i + 1, 8) if bin(i ^ j).count("1") == 1]
 
@@ -46,14 +46,17 @@ def draw_labels(img_bgr: np.ndarray, labels: dict, K: np.ndarray, thickness: int
     return out
 
 
+def _bgr(rgb: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(rgb[:, :, ::-1])
+
+
 def frame_panels(prefix: Path, K: np.ndarray) -> list[np.ndarray]:
     """The four BGR panels of one frame."""
-    color = cv2.imread(f"{prefix}_color.png", cv2.IMREAD_COLOR)
-    coord = cv2.imread(f"{prefix}_coord.png", cv2.IMREAD_COLOR)
-    depth = cv2.imread(f"{prefix}_depth.png", cv2.IMREAD_UNCHANGED).astype(np.float32)
-    mask = cv2.imread(f"{prefix}_mask.png", cv2.IMREAD_UNCHANGED)
-    with open(f"{prefix}_label.pkl", "rb") as f:
-        labels = pickle.load(f)
+    color = _bgr(read_color(Path(f"{prefix}_color.png")))
+    coord = _bgr(read_color(Path(f"{prefix}_coord.png")))  # the stored encoding, as an image
+    depth = read_depth_mm(Path(f"{prefix}_depth.png")).astype(np.float32)
+    mask = read_mask(Path(f"{prefix}_mask.png"))
+    labels = read_label_dict(frame_label_path(prefix))
     valid = depth > 0
     lo, hi = (np.percentile(depth[valid], [1, 99]) if valid.any() else (0.0, 1.0))
     d8 = np.clip((depth - lo) / max(hi - lo, 1.0) * 255, 0, 255).astype(np.uint8)
@@ -78,9 +81,8 @@ def write_preview(root: Path, path: Path, n_frames: int = 4, panel_width: int = 
         for i in range(manifest["splits"][split]["frames_requested"]):
             if len(rows) >= n_frames:
                 break
-            prefix = frame_prefix(root, split, i)
-            if Path(f"{prefix}_meta.txt").is_file():
-                panels = frame_panels(prefix, K)
+            if frame_done(root, split, i):
+                panels = frame_panels(frame_prefix(root, split, i), K)
                 scale = panel_width / panels[0].shape[1]
                 size = (panel_width, int(round(panels[0].shape[0] * scale)))
                 rows.append(np.hstack([cv2.resize(p, size, interpolation=cv2.INTER_AREA) for p in panels]))

@@ -1,13 +1,13 @@
 """Rendering: a FrameSpec's objects with pyrender, headless (EGL on Mesa llvmpipe).
 
-This is the only module that touches OpenGL. Two passes per frame
-(see ../shared/reference/rendering.md for why):
+This is the only module that touches OpenGL. Two passes per frame:
 
 - a lit colour pass with 4x MSAA and an alpha channel: anti-aliased object colour and
   coverage, used only for the RGB composite;
 - a SEG pass (no MSAA): exact per-pixel instance ids and a handle flag, and the depth of
   the very same pixels. Label maps and depth come from this pass only, so mask, depth and
-  NOCS agree pixel for pixel.
+  NOCS agree pixel for pixel (multisampled depth and ids would blend at object edges into
+  values that belong to no surface).
 
 Frames: the scene's world frame is the OpenCV camera frame (metres); pyrender's camera
 looks down -z, so its node pose is ``diag(1, -1, -1, 1)``.
@@ -16,8 +16,8 @@ from __future__ import annotations
 
 import os
 import time
-from collections import OrderedDict
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 
@@ -82,29 +82,23 @@ def _to_pyrender(mesh: trimesh.Trimesh) -> pyrender.Mesh:
     return pm
 
 
+def _pyrender_parts(model: ObjectModel) -> list[tuple[pyrender.Mesh, bool]]:
+    return [(_to_pyrender(m), is_handle) for m, is_handle in _split_handle(model)]
+
+
 class Renderer:
-    """One OpenGL context and a cache of uploaded meshes; create one per worker process
-    (never fork a process that holds one: see rendering.md)."""
+    """One OpenGL context and a cache of converted meshes (the last ``mesh_cache_size`` models,
+    by identity: the asset library hands out one object per model id); create one per worker
+    process, and never fork a process that holds one (EGL contexts do not survive a fork: the
+    child hangs in its first GL call)."""
 
     def __init__(self, width: int, height: int, mesh_cache_size: int = 256):
         self.width, self.height = int(width), int(height)
         self._gl = pyrender.OffscreenRenderer(self.width, self.height)
-        self._meshes: OrderedDict[str, list[tuple[pyrender.Mesh, bool]]] = OrderedDict()
-        self._cache_size = mesh_cache_size
+        self._parts = lru_cache(maxsize=mesh_cache_size)(_pyrender_parts)
 
     def close(self) -> None:
         self._gl.delete()
-
-    def _parts(self, model: ObjectModel) -> list[tuple[pyrender.Mesh, bool]]:
-        key = model.model_id
-        if key in self._meshes:
-            self._meshes.move_to_end(key)
-            return self._meshes[key]
-        parts = [(_to_pyrender(m), is_handle) for m, is_handle in _split_handle(model)]
-        self._meshes[key] = parts
-        if len(self._meshes) > self._cache_size:
-            self._meshes.popitem(last=False)
-        return parts
 
     def render(self, spec: FrameSpec, models: dict[str, ObjectModel], K: np.ndarray) -> RenderOut:
         """Render the objects of ``spec`` seen through intrinsics ``K`` (OpenCV)."""

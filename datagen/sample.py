@@ -10,25 +10,18 @@ Frames: poses map NOCS to the OpenCV camera frame, ``X_cam = s R X_nocs + t`` (m
 from __future__ import annotations
 
 import hashlib
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
-from nocsforge.categories import BY_NAME, CATEGORY_NAMES, DISTRACTOR_NAME
 from datagen.config import SceneConfig
+from datagen.skips import FrameSkipped
+from nocsforge.categories import BY_NAME, CATEGORY_NAMES, DISTRACTOR_NAME
 from nocsforge.geometry import rotation_y
 
+__all__ = ["FrameSkipped", "FrameSpec", "LightSpec", "ObjectSpec", "frame_rng", "sample_frame"]
+
 SPLIT_CODES = {"train": 0, "val": 1}
-
-
-class FrameSkipped(Exception):
-    """A frame that cannot be made (e.g. its background has no usable plane). ``reason``
-    is a short key counted in the run's summary."""
-
-    def __init__(self, reason: str, detail: str = ""):
-        super().__init__(f"{reason}: {detail}" if detail else reason)
-        self.reason = reason
-        self.detail = detail
 
 
 @dataclass
@@ -63,21 +56,6 @@ class FrameSpec:
     objects: list[ObjectSpec]
     lights: list[LightSpec]
     ambient: float
-    notes: dict = field(default_factory=dict)
-
-    def to_dict(self) -> dict:
-        """JSON-ready record (arrays as lists)."""
-        def conv(v):
-            if isinstance(v, np.ndarray):
-                return v.tolist()
-            if isinstance(v, dict):
-                return {k: conv(x) for k, x in v.items()}
-            if isinstance(v, list):
-                return [conv(x) for x in v]
-            if isinstance(v, (np.floating, np.integer)):
-                return v.item()
-            return v
-        return conv(asdict(self))
 
 
 def frame_rng(seed: int, split: str, index: int, attempt: int = 0, stream: str = "scene") -> np.random.Generator:

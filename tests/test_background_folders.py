@@ -18,7 +18,7 @@ from datagen.assets.background_folders import (
     BackgroundLibrary,
     BackgroundSkipped,
     IntrinsicsError,
-    detect_layout,
+    detect_background_layout,
     read_depth,
 )
 from nocsforge.geometry import back_project
@@ -105,10 +105,19 @@ def lib_of(path, **kw):
 
 
 def test_layouts_are_detected(folders):
-    assert detect_layout(folders / "real_train") == "real275"
-    assert detect_layout(folders / "real_train" / "scene_1") == "real275"
-    assert detect_layout(folders / "paired rec") == "paired"
-    assert detect_layout(folders / "dirs") == "rgb_depth_dirs"
+    assert detect_background_layout(folders / "real_train") == "real275"
+    assert detect_background_layout(folders / "real_train" / "scene_1") == "real275"
+    assert detect_background_layout(folders / "paired rec") == "paired"
+    assert detect_background_layout(folders / "dirs") == "rgb_depth_dirs"
+
+
+def test_folders_and_builtin_backgrounds_are_background_sources(folders):
+    from datagen.assets.sources import BackgroundSource, BuiltinBackgrounds
+
+    assert isinstance(lib_of(folders / "paired rec"), BackgroundSource)
+    builtin = BuiltinBackgrounds(64, 48, K)
+    assert isinstance(builtin, BackgroundSource) and builtin.ids("val")[0] == "nf-bg-val-0000"
+    assert builtin.content_key("nf-bg-val-0000") != BuiltinBackgrounds(64, 48, 2 * K).content_key("nf-bg-val-0000")
 
 
 def test_real275_frames_pair_colour_depth_and_intrinsics(folders):

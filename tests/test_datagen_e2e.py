@@ -16,6 +16,9 @@ from nocsforge.geometry import umeyama
 from datagen.inspect import inspect_dataset
 from nocsforge.camera25 import frame_prefix
 
+# Every test here runs `generate` or reads the module's dataset (about 7 s to make).
+pytestmark = [pytest.mark.slow, pytest.mark.integration]
+
 N_FRAMES, N_VAL = 6, 2
 
 

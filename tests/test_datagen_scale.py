@@ -18,6 +18,9 @@ from datagen.generate import generate
 from datagen.inspect import inspect_dataset
 from test_datagen_e2e import assert_same_bytes
 
+# Every test here runs `generate` (several times, or in subprocesses, or on Ray).
+pytestmark = [pytest.mark.slow, pytest.mark.integration]
+
 FRAMES, VAL = 8, 2
 QUIET = dict(progress=False, log=lambda s: None)
 

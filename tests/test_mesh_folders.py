@@ -17,7 +17,7 @@ from datagen.assets.mesh_folders import (
     MeshFolderConfig,
     MeshLibrary,
     NoUsableMeshError,
-    detect_layout,
+    detect_mesh_layout,
     seeded_val_ids,
 )
 from nocsforge.categories import MUG_ID
@@ -141,10 +141,18 @@ def shapenet_lib(trees, **kw):
 
 
 def test_layouts_are_detected(trees):
-    assert detect_layout(trees / "shapenet") == "shapenet"
-    assert detect_layout(trees / "nocs") == "nocs"
-    assert detect_layout(trees / "nocs" / "obj_models") == "nocs"
-    assert detect_layout(trees / "plain") == "plain"
+    assert detect_mesh_layout(trees / "shapenet") == "shapenet"
+    assert detect_mesh_layout(trees / "nocs") == "nocs"
+    assert detect_mesh_layout(trees / "nocs" / "obj_models") == "nocs"
+    assert detect_mesh_layout(trees / "plain") == "plain"
+
+
+def test_folders_and_builtin_meshes_are_mesh_sources(trees):
+    from datagen.assets.sources import BuiltinMeshes, MeshSource
+
+    assert isinstance(MeshLibrary([MeshFolderConfig(path=str(trees / "plain"))], None), MeshSource)
+    assert isinstance(BuiltinMeshes(), MeshSource)
+    assert BuiltinMeshes().load("nf-mug-val-0003").model_id == "nf-mug-val-0003"
 
 
 def test_shapenet_mesh_is_nocs_normalised_and_keeps_its_texture(trees):

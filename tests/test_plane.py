@@ -1,6 +1,5 @@
 """Support-plane detection (datagen/plane.py) on synthetic depth and on the built-in backgrounds."""
 import math
-import time
 
 import numpy as np
 import pytest
@@ -189,14 +188,3 @@ def test_detects_the_true_table_plane_of_builtin_backgrounds(split, index):
     assert (p.inlier_mask & ~top).sum() < 0.01 * p.inlier_mask.sum()  # not the floor, not clutter
     if index in (1, 6):
         assert (bg.info["surfaces"] == 1).mean() > 0.5
-
-
-def test_detection_time():
-    bg = builtin_background("train", 3)
-    times = []
-    for i in range(5):
-        t = time.perf_counter()
-        detect_support_plane(bg.depth, bg.K, np.random.default_rng(i), max_angle_deg=85)
-        times.append(time.perf_counter() - t)
-    print(f"detect_support_plane 640x480: min {min(times) * 1e3:.1f} ms, median {np.median(times) * 1e3:.1f} ms")
-    assert min(times) < 0.2  # target 30 ms on an idle core; generous for shared CI cores

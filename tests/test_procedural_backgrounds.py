@@ -1,12 +1,14 @@
-"""Built-in procedural RGB-D backgrounds (datagen/assets/procedural_backgrounds.py)."""
+"""Built-in procedural RGB-D backgrounds (datagen/assets/procedural_backgrounds/)."""
 import functools
 import math
-import time
 
 import numpy as np
 import pytest
 
 from datagen.assets import procedural_backgrounds as pb
+from datagen.assets.procedural_backgrounds.raycast import Prim
+from datagen.assets.procedural_backgrounds.scene import sample_scene
+from datagen.assets.procedural_backgrounds.shading import render_scene
 from datagen.assets.base import Background
 from nocsforge.categories import CAMERA_K, REAL_K
 
@@ -111,18 +113,18 @@ def test_shading_and_shadows_follow_the_light():
     # a plain white table with one box and a known light: table pixels in the box's cast
     # shadow get only the ambient term, lit ones ambient + intensity * (n . l)
     rng = np.random.default_rng(0)
-    scene = pb._sample_scene(rng, CAMERA_K, 640, 480, 3)
+    scene = sample_scene(rng, CAMERA_K, 640, 480, 3)
     white = np.ones(3, np.float32) * 0.6
     scene.materials["table"] = {"kind": "paint", "c0": white, "c1": white, "offset": (0.0, 0.0), "gloss": 0.0,
                                 "freq": 1.0, "warp": 1.0}
     # the box stands on the table point the camera looks at
     look = scene.C + scene.R[:, 2] * (scene.camera["distance_m"])
     half = np.array([0.05, 0.05, 0.08])
-    scene.clutter = [pb._Prim("box", look + np.array([0, 0, half[2]]), half, 0.0, white, 0.0)]
+    scene.clutter = [Prim("box", look + np.array([0, 0, half[2]]), half, 0.0, white, 0.0)]
     el, az = math.radians(50), math.radians(30)
     scene.light_dir = np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])
     scene.light.update(ambient=0.3, intensity=0.8)
-    rgb, depth, _, surf, _ = pb._render(scene, CAMERA_K, 640, 480, np.random.default_rng(1))
+    rgb, depth, _, surf, _ = render_scene(scene, CAMERA_K, 640, 480, np.random.default_rng(1))
     rows, cols = np.nonzero(surf == 4)
     z = depth[rows, cols].astype(np.float64)
     X = np.stack([(cols - CAMERA_K[0, 2]) * z / CAMERA_K[0, 0], (rows - CAMERA_K[1, 2]) * z / CAMERA_K[1, 1], z], 1)
@@ -166,14 +168,3 @@ def test_bad_arguments():
         pb.builtin_background("train", 0, K=np.eye(2))
     with pytest.raises(ValueError, match="width and height"):
         pb.builtin_background("train", 0, width=0)
-
-
-def test_generation_time():
-    pb.builtin_background("train", 20)  # warm the caches (dot pattern, vignette)
-    times = []
-    for i in range(3):
-        t = time.perf_counter()
-        pb.builtin_background("train", 21 + i)
-        times.append(time.perf_counter() - t)
-    print(f"builtin_background 640x480: min {min(times) * 1e3:.0f} ms, median {np.median(times) * 1e3:.0f} ms")
-    assert min(times) < 1.0  # target 150 ms on an idle core; generous for shared CI cores

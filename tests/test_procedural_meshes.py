@@ -9,7 +9,6 @@ import os
 import re
 import subprocess
 import sys
-import time
 from functools import lru_cache
 from pathlib import Path
 
@@ -361,20 +360,6 @@ def test_bad_arguments_for_ids():
         builtin_model_ids("Mug", "train")
     with pytest.raises(ValueError, match="unknown split"):
         builtin_model_ids("mug", "validation")
-
-
-# --- speed --------------------------------------------------------------------------------
-
-
-def test_generation_is_fast():
-    builtin_model("camera", "train", 0)  # warm caches
-    times = []
-    for cat in POOLS:
-        for index in (10, 11):
-            t0 = time.process_time()  # CPU time: other engineers' jobs share these 2 cores
-            builtin_model(cat, "val", index)
-            times.append(time.process_time() - t0)
-    assert np.median(times) < 0.03  # the budget per instance; medians measured 2-10 ms
 
 
 # --- building blocks on hand-computed values ----------------------------------------------

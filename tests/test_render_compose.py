@@ -1,5 +1,7 @@
 """Rendering and composition on hand-made assets: geometry, occlusion, anti-aliasing,
 NOCS and handle visibility, checked against independent geometry."""
+import dataclasses
+
 import cv2
 import numpy as np
 import pytest
@@ -146,11 +148,13 @@ def test_noise_estimator_and_harmonized_layer_stay_inside_the_objects(renderer):
     R, t, s = rotation_y(0.2), np.array([0.0, 0.0, 0.7]), 0.25
     spec = spec_of(model, R, t, s)
     out = renderer.render(spec, {"box": model}, CAMERA_K)
-    bg = plane_background()
-    bg.rgb = np.clip(smooth + rng.normal(0, 4.0, smooth.shape), 0, 255).astype(np.uint8)
+    bg = dataclasses.replace(plane_background(), rgb=np.clip(smooth + rng.normal(0, 4.0, smooth.shape), 0, 255).astype(np.uint8))
     a = compose(bg, out, spec, SceneConfig())
     b = compose(bg, out, spec, SceneConfig())
     assert np.array_equal(a.rgb, b.rgb)  # seeded per frame
+    assert bg.info == {}  # the (cached, shared) background is only read
+    sigma = image_noise_sigma(bg.rgb)
+    assert np.array_equal(compose(bg, out, spec, SceneConfig(), noise_sigma=sigma).rgb, a.rgb)  # a kept sigma
     exact = compose(bg, out, spec, EXACT)
     near = cv2.dilate((out.rgba[:, :, 3] > 0).astype(np.uint8), np.ones((9, 9), np.uint8)).astype(bool)
     assert np.array_equal(a.rgb[~near], exact.rgb[~near])  # the background is untouched

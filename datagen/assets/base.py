@@ -1,4 +1,10 @@
-"""The two asset types every source produces: :class:`ObjectModel` and :class:`Background`."""
+"""The two asset types every source produces: :class:`ObjectModel` and :class:`Background`.
+
+Both are frozen records compared and hashed by identity: a library caches one instance per id
+and hands the same object to every frame, so nothing downstream may rebind their fields
+(statistics derived from them, such as a background's brightness or noise level, are cached
+beside them, not written into them).
+"""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -7,7 +13,7 @@ import numpy as np
 import trimesh
 
 
-@dataclass
+@dataclass(frozen=True, eq=False)
 class ObjectModel:
     """One object instance, ready to place.
 
@@ -32,7 +38,7 @@ class ObjectModel:
         return np.asarray(self.mesh.extents, dtype=np.float64)
 
 
-@dataclass
+@dataclass(frozen=True, eq=False)
 class Background:
     """One real or simulated RGB-D view of a table top.
 
@@ -46,7 +52,7 @@ class Background:
     depth: np.ndarray
     K: np.ndarray
     source: str = ""
-    info: dict = field(default_factory=dict)  # free-form facts (e.g. the simulated light)
+    info: dict = field(default_factory=dict)  # free-form facts (e.g. the simulated light); read only
 
     @property
     def size(self) -> tuple[int, int]:

@@ -1,5 +1,6 @@
-"""Content-keyed on-disk cache helpers: file digests, keys, atomic writes, an npz store.
+"""Content-keyed on-disk caches: an npz / JSON store and a manifest of stamped records.
 
+Keys and atomic writes are :mod:`nocsforge.files` (``content_key``, ``atomic_write_bytes``).
 A key is the sha256 of everything a cached result depends on (the bytes of the source files
 and the settings that change the result), so an entry never goes stale: an edited file or a
 changed setting gives a new key, and an old entry is simply never asked for again. Writes go
@@ -13,6 +14,7 @@ import io
 import json
 import logging
 import os
+import types
 import zipfile
 from collections.abc import Iterable, Mapping
 from pathlib import Path
@@ -20,9 +22,19 @@ from typing import Any
 
 import numpy as np
 
-from nocsforge.files import atomic_write_bytes, content_key, file_stamp, sha256_bytes, sha256_file  # noqa: F401
+from nocsforge.files import atomic_write_bytes, content_key
 
 log = logging.getLogger(__name__)
+
+
+def code_digest(*modules: types.ModuleType) -> str:
+    """Digest of the source of ``modules`` (every ``.py`` file of a package): part of the keys
+    of cached results that code computes, so editing the code never serves stale entries."""
+    files: list[Path] = []
+    for m in modules:
+        path = Path(m.__file__).resolve()
+        files += sorted(path.parent.rglob("*.py")) if path.name == "__init__.py" else [path]
+    return content_key(*[f.read_bytes() for f in files])
 
 
 def npz_bytes(arrays: Mapping[str, np.ndarray]) -> bytes:
@@ -103,9 +115,9 @@ class StampedManifest:
     """A JSON file of ``key -> record`` whose records hold while their files are unchanged.
 
     Used for verdicts that are costly to find and cheap to reuse (which files a validation
-    found unusable): each record carries the :func:`file_stamp` of its files, and a record
-    whose files changed since is ignored. Updates are read-modify-write with an atomic
-    replace; two concurrent writers may lose one another's update, which only costs a
+    found unusable): each record carries the :func:`nocsforge.files.file_stamp` of its files,
+    and a record whose files changed since is ignored. Updates are read-modify-write with an
+    atomic replace; two concurrent writers may lose one another's update, which only costs a
     re-check later.
     """
 

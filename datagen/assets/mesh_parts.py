@@ -9,6 +9,10 @@ watertight on its own, so no boolean union is needed.
 
 Revolution angle ``theta`` (radians) puts a profile point of radius r at
 ``(r cos theta, y, r sin theta)``: theta = 0 faces +x, theta = 3 pi / 2 faces the front (-z).
+
+Why one module of about 500 lines: it is a toolbox of some thirty small functions (colours,
+profiles, shells, label designs) that every family calls as ``mp.<name>``, in the order a
+part is built; split, each family would import from three modules instead of one.
 """
 from __future__ import annotations
 

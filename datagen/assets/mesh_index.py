@@ -1,0 +1,222 @@
+"""Indexing users' mesh folders: layouts, model ids and splits (nothing is loaded here).
+
+Layouts read (one :class:`MeshFolderConfig` each, the ``objects.folders`` entries of a scene):
+
+- ``shapenet``: ShapeNetCore v2, ``<root>/<synset>/<id>/models/model_normalized.obj`` with
+  its ``.mtl`` and ``../images`` textures (Chang et al., "ShapeNet", arXiv:1512.03012).
+- ``nocs``: the NOCS release's ``obj_models/{train,val}/<synset>/<id>/model.obj`` (Wang et
+  al., CVPR 2019); ``<root>`` may be ``obj_models`` or the folder holding it. These meshes
+  are read as they are: like ShapeNet they are +y up, front -z (the z-flip of the CAMERA
+  release concerns its poses, not ours).
+- ``plain``: ``<root>/<category>/**/*.{obj,ply,stl,off,glb,gltf}``; the folder name is a
+  category name or ``distractor`` unless ``categories`` maps it.
+- ``auto``: ``nocs`` when ``<root>`` (or ``<root>/obj_models``) has ``train`` / ``val``
+  folders of synset folders, ``shapenet`` when synset folders hold
+  ``*/models/model_normalized.obj``, ``plain`` otherwise.
+
+Model ids: the ShapeNet id for ``shapenet`` / ``nocs`` (the same id found again in a later
+folder is the same model: the first one is kept, with a warning); for ``plain``
+``<category-folder>-<relative path without suffix>`` sanitised to ``[A-Za-z0-9._-]``, with a
+short hash appended where two files would get one id.
+
+Splits: ``seeded`` ranks a folder's models of one category by ``sha256(split_seed, id)`` and
+sends the first ``round(val_fraction * n)`` to val (at least one and at most n - 1 when
+0 < val_fraction < 1 and n >= 2). A hash rank rather than a shuffle: listing order does not
+matter, and adding a model to a folder moves at most one other model across the split.
+"""
+from __future__ import annotations
+
+import hashlib
+import logging
+import re
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from datagen.assets.mesh_clean import canonical_rotation
+from nocsforge.categories import BY_NAME, BY_SYNSET, CATEGORY_NAMES, DISTRACTOR_ID, DISTRACTOR_NAME
+
+log = logging.getLogger(__name__)
+
+MESH_SUFFIXES = (".obj", ".ply", ".stl", ".off", ".glb", ".gltf")
+SPLITS = ("train", "val")
+PLAIN_DISTRACTOR_SYNSET = "00000000"  # _meta.txt needs a synset; plain files have none
+_SYNSET = re.compile(r"^\d{8}$")
+Axis = Literal["+x", "-x", "+y", "-y", "+z", "-z"]
+
+
+class MeshFolderConfig(BaseModel):
+    """One entry of the scene YAML's ``objects.folders`` list."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    path: str
+    layout: Literal["shapenet", "nocs", "plain", "auto"] = "auto"
+    # synset ids (shapenet / nocs) or sub-folder names (plain) -> category name or
+    # "distractor"; None: the six NOCS synsets / folders named like a category.
+    categories: dict[str, str] | None = None
+    up: Axis = "+y"  # the source's canonical up axis, mapped to NOCS +y
+    front: Axis = "-z"  # the source's canonical front axis, mapped to NOCS -z
+    split: Literal["auto", "train", "val", "seeded"] = "auto"
+    val_fraction: float = Field(0.15, ge=0.0, le=1.0)
+    split_seed: int = 0
+    max_faces: int = Field(200_000, gt=0)  # more faces: skipped ("too_many_faces"), not simplified
+
+    @field_validator("categories")
+    @classmethod
+    def _check_categories(cls, v):
+        if v is not None:
+            allowed = (*CATEGORY_NAMES, DISTRACTOR_NAME)
+            bad = {k: c for k, c in v.items() if c not in allowed}
+            if bad:
+                raise ValueError(f"categories maps {bad} to unknown names; allowed: {list(allowed)}")
+        return v
+
+    @model_validator(mode="after")
+    def _check_axes(self):
+        canonical_rotation(self.up, self.front)  # raises for parallel axes
+        return self
+
+
+@dataclass(frozen=True)
+class MeshEntry:
+    """One indexed mesh file (nothing loaded yet)."""
+
+    model_id: str
+    category: str
+    cls_id: int
+    synset: str
+    split: str
+    path: Path
+    folder: int  # index into the library's folders
+
+
+
+def sanitise(text: str) -> str:
+    """Filesystem-safe id text: runs of characters outside ``[A-Za-z0-9._-]`` become ``_``."""
+    return re.sub(r"[^A-Za-z0-9._-]+", "_", text).strip("._") or "model"
+
+
+def _nocs_root(root: Path) -> Path:
+    return root / "obj_models" if (root / "obj_models").is_dir() else root
+
+
+def _synset_dirs(root: Path) -> list[Path]:
+    return sorted(p for p in root.iterdir() if p.is_dir() and _SYNSET.match(p.name))
+
+
+def detect_mesh_layout(root: Path) -> str:
+    """``nocs``, ``shapenet`` or ``plain`` for a folder (see the module docstring)."""
+    nroot = _nocs_root(root)
+    if any((nroot / s).is_dir() and _synset_dirs(nroot / s) for s in SPLITS):
+        return "nocs"
+    for synset in _synset_dirs(root):
+        if next(synset.glob("*/models/model_normalized.obj"), None) is not None:
+            return "shapenet"
+    return "plain"
+
+
+def _rank_key(seed: int, model_id: str) -> bytes:
+    return hashlib.sha256(f"{seed}/{model_id}".encode()).digest()
+
+
+def seeded_val_ids(ids: list[str], val_fraction: float, seed: int) -> set[str]:
+    """The ids sent to val by the seeded rule (module docstring)."""
+    n = len(ids)
+    k = int(round(val_fraction * n))
+    if 0.0 < val_fraction < 1.0 and n >= 2:
+        k = min(max(k, 1), n - 1)
+    return set(sorted(ids, key=lambda i: _rank_key(seed, i))[:k])
+
+
+
+def index_folder(index: int, cfg: MeshFolderConfig, taken: set[str]) -> list[MeshEntry]:
+    """The meshes of folder ``index`` of a library, with their splits (nothing loaded).
+    ``taken``: ids of earlier folders (a plain file whose id is taken gets a hash suffix)."""
+    root = Path(cfg.path).expanduser()
+    if not root.is_dir():
+        raise FileNotFoundError(f"objects.folders[{index}].path: mesh folder {root} does not exist")
+    layout = detect_mesh_layout(root) if cfg.layout == "auto" else cfg.layout
+    if layout == "plain":
+        found = _scan_plain(root, cfg, taken)
+    else:
+        found = _scan_synsets(root, cfg, layout)
+    if not found:
+        log.warning("mesh folder %s (layout %s) holds no mesh of a mapped category", root, layout)
+    by_cat: dict[str, list[tuple[str, str | None, Path, str]]] = {}
+    for model_id, folder_split, path, category, synset in found:
+        by_cat.setdefault(category, []).append((model_id, folder_split, path, synset))
+    entries = []
+    for category, items in sorted(by_cat.items()):
+        if cfg.split in ("train", "val"):
+            val = {m for m, *_ in items} if cfg.split == "val" else set()
+        elif cfg.split == "auto" and layout == "nocs":
+            val = {m for m, s, *_ in items if s == "val"}
+        else:
+            val = seeded_val_ids([m for m, *_ in items], cfg.val_fraction, cfg.split_seed)
+        for model_id, _, path, synset in items:
+            entries.append(MeshEntry(model_id, category, BY_NAME[category].cls_id if category in BY_NAME
+                                     else DISTRACTOR_ID, synset, "val" if model_id in val else "train",
+                                     path, index))
+    return entries
+
+
+def _mapping(cfg: MeshFolderConfig, available: list[str], default: dict[str, str], root: Path,
+             what: str) -> dict[str, str]:
+    if cfg.categories is None:
+        return {k: v for k, v in default.items() if k in available}
+    missing = sorted(set(cfg.categories) - set(available))
+    if missing:
+        raise ValueError(f"mesh folder {root}: categories names {what} {missing} that are not there; "
+                         f"found {sorted(available)[:20]}")
+    return dict(cfg.categories)
+
+
+def _scan_synsets(root: Path, cfg: MeshFolderConfig, layout: str):
+    found = []
+    if layout == "nocs":
+        nroot = _nocs_root(root)
+        bases = [(nroot / s, s) for s in SPLITS if (nroot / s).is_dir()]
+        if not bases:
+            raise ValueError(f"mesh folder {root}: layout 'nocs' needs obj_models/train or "
+                             f"obj_models/val folders of <synset>/<id>/model.obj")
+        pattern = "model.obj"
+    else:
+        bases, pattern = [(root, None)], "models/model_normalized.obj"
+    synsets = sorted({d.name for base, _ in bases for d in _synset_dirs(base)})
+    default = {s: c.name for s, c in BY_SYNSET.items()}
+    mapping = _mapping(cfg, synsets, default, root, "synsets")
+    for base, folder_split in bases:
+        for synset, category in sorted(mapping.items()):
+            sdir = base / synset
+            if not sdir.is_dir():
+                continue
+            for model_dir in sorted(p for p in sdir.iterdir() if p.is_dir()):
+                f = model_dir / pattern
+                if f.is_file():
+                    found.append((sanitise(model_dir.name), folder_split, f, category, synset))
+                else:
+                    log.info("no %s in %s; not indexed", pattern, model_dir)
+    return found
+
+
+def _scan_plain(root: Path, cfg: MeshFolderConfig, taken: set[str]):
+    subdirs = sorted(p.name for p in root.iterdir() if p.is_dir())
+    default = {n: n for n in subdirs if n in (*CATEGORY_NAMES, DISTRACTOR_NAME)}
+    mapping = _mapping(cfg, subdirs, default, root, "folders")
+    found, taken = [], set(taken)
+    for folder, category in sorted(mapping.items()):
+        files = sorted(p for p in (root / folder).rglob("*")
+                       if p.suffix.lower() in MESH_SUFFIXES and p.is_file())
+        for f in files:
+            rel = f.relative_to(root).with_suffix("").as_posix()
+            model_id = sanitise(rel.replace("/", "-"))
+            if model_id in taken:
+                digest = hashlib.sha1(f"{root.resolve()}/{f.relative_to(root).as_posix()}".encode()).hexdigest()
+                model_id = f"{model_id}-{digest[:8]}"
+            taken.add(model_id)
+            synset = BY_NAME[category].synset if category in BY_NAME else PLAIN_DISTRACTOR_SYNSET
+            found.append((model_id, None, f, category, synset))
+    return found
