@@ -5,9 +5,10 @@ optimiser step, per device (CPU, and CUDA when there is a GPU).
                                          [--steps 60] [--devices cpu,cuda] [--batch-size 32]
                                          [--num-workers 1] [--threads 1]
 
-It runs the real loop (training.train.train) for ``--steps`` optimiser steps on the config's
+It runs the real loop (training.loop.train) for ``--steps`` optimiser steps on the config's
 training data (``--data`` replaces its sources' root; without a generated dataset it writes a
-small fixture dataset with training.testing), without validation, in a temporary out dir.
+small fixture dataset with the tests' writer, tests/synthetic_data.py), without validation, in
+a temporary out dir.
 Shares are of the time inside the loop: waiting for the DataLoader ("data"), moving the batch
 to the device plus the augment pipeline ("augment"), forward/backward/optimiser ("step").
 The first steps (DataLoader start, allocator warm-up) are part of the measurement; use enough
@@ -16,6 +17,7 @@ steps (default 60) for them to matter little.
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import sys
 import tempfile
 import time
@@ -23,16 +25,19 @@ from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from training.config import load_config
+from training.loop import train
 
-from training.config import load_config  # noqa: E402
-from training.train import train  # noqa: E402
+SYNTHETIC_DATA = Path(__file__).resolve().parents[1] / "tests" / "synthetic_data.py"
 
 
 def fixture_dataset(root: Path, frames: int = 40) -> Path:
-    from training.testing import demo_objects, render_frame, write_nocsforge_dataset
-
-    return write_nocsforge_dataset(root, {"train": [render_frame(demo_objects(v)) for v in range(frames)]})
+    # The tests' fixture writer is a file of the repository, not of the installed package.
+    spec = importlib.util.spec_from_file_location("synthetic_data", SYNTHETIC_DATA)
+    data = sys.modules[spec.name] = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(data)
+    return data.write_nocsforge_dataset(root, {"train": [data.render_frame(data.demo_objects(v))
+                                                         for v in range(frames)]})
 
 
 def main(argv: list[str] | None = None) -> int:

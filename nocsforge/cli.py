@@ -36,18 +36,18 @@ def _evaluate() -> ModuleType:
 
 
 def _audit() -> ModuleType:
-    from training import audit
+    from training.studies import audit
     return audit
 
 
 def _transfer() -> ModuleType:
-    from training import transfer
+    from training.studies import transfer
     return transfer
 
 
 def _gap() -> ModuleType:
-    from training import gap
-    return gap
+    from training.gap import command
+    return command
 
 
 # name -> (module loader, one-line help)

@@ -16,15 +16,15 @@ import numpy as np
 import pytest
 import yaml
 
-from training.audit import (AuditError, DataSpec, GenerateSpec, deep_merge, ensure_data, execute_audit,
-                            generated_complete, load_audit_config, paired_stats, prepare_target, predict_prepared,
-                            spread, validate_study, AuditConfig)
+from conftest import REPO, TINY_MODEL
+from synthetic_data import demo_objects, render_frame, write_nocsforge_dataset
 from training.config import ConfigError
 from training.metrics import METRICS
-from training.testing import demo_objects, render_frame, write_nocsforge_dataset
-
-REPO = Path(__file__).resolve().parents[1]
-TINY_MODEL = {"n_sample": 32, "width": 8, "centres": [8, 4], "neighbours": [8, 4], "embed_dim": 4}
+from training.studies.audit import execute_audit
+from training.studies.config import (AuditConfig, AuditError, DataSpec, GenerateSpec, deep_merge, load_audit_config,
+                                     validate_study)
+from training.studies.data import ensure_data, generated_complete, predict_prepared, prepare_target
+from training.studies.statistics import paired_stats, spread
 
 
 @pytest.fixture(scope="module")
@@ -192,8 +192,10 @@ def audited(tmp_path_factory, data) -> dict:
     return {"cfg": cfg, "out": out, "results": results, "logs": logs}
 
 
+@pytest.mark.slow
+@pytest.mark.integration
 def test_audit_runs_end_to_end(audited):
-    out, results, cfg = audited["out"], audited["results"], audited["cfg"]
+    out, results = audited["out"], audited["results"]
     runs = results["runs"]
     assert sorted((r["variant"], r["seed"]) for r in runs) == [("linear", 0), ("linear", 1), ("none", 0), ("none", 1)]
     assert all(r["status"] == "trained" and set(r["targets"]) == {"val", "shifted"} for r in runs)
@@ -234,6 +236,7 @@ def test_audit_runs_end_to_end(audited):
     assert len(read_csv(out / "curves.csv")) == 4 * 2 * 2 * 7 * (101 + 61 + 21)
 
 
+@pytest.mark.slow
 def test_second_run_resumes_without_training(audited):
     out, cfg = audited["out"], audited["cfg"]
     ckpts = sorted(out.glob("runs/*/seed*/checkpoint.pt"))
@@ -253,9 +256,10 @@ def test_second_run_resumes_without_training(audited):
         execute_audit(changed, log=logs.append)
 
 
+@pytest.mark.slow
 def test_prepared_prediction_equals_nocsforge_predict(audited, data, tmp_path):
+    from training.inference import load_checkpoint_model
     from training.predict import predict_split
-    from training.train import load_checkpoint_model
 
     run = audited["out"] / "runs" / "linear" / "seed1"
     model, _ = load_checkpoint_model(run / "checkpoint.pt")
@@ -277,6 +281,8 @@ def test_prepared_prediction_equals_nocsforge_predict(audited, data, tmp_path):
 
 
 # -- datagen-made data -------------------------------------------------------------------------
+@pytest.mark.slow
+@pytest.mark.integration
 def test_generate_blocks_make_paired_data_and_skip_when_complete(tmp_path):
     scene = str(REPO / "scenes" / "default.yaml")
     # As in the default study: the clean set also has a val split, the sensor copy only the
@@ -305,7 +311,7 @@ def test_generate_blocks_make_paired_data_and_skip_when_complete(tmp_path):
 
 
 def test_cli(tmp_path, data, capsys):
-    from training.audit import main
+    from training.studies.audit import main
 
     path = tmp_path / "audit.yaml"
     path.write_text(yaml.safe_dump(tiny_audit(data, tmp_path / "out")))

@@ -13,7 +13,7 @@ from torch.utils.data import DataLoader
 from nocsforge.geometry import rotation_y
 from training.datasets import InstanceDataset, SourceConfig, build_dataset, collate
 from training.readers import DatasetIndex, open_dataset
-from training.testing import (FixtureObject, demo_objects, render_frame, write_camera25_dataset,
+from synthetic_data import (FixtureObject, demo_objects, render_frame, write_camera25_dataset,
                               write_nocsforge_dataset)
 
 R0 = rotation_y(0.4)

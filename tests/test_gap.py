@@ -13,20 +13,20 @@ import torch
 from scipy import ndimage
 from scipy.spatial.transform import Rotation
 
+from conftest import TINY_MODEL
 from nocsforge.categories import CAMERA_K, REAL_K
-from training.gap import (GapConfig, box_visible_fraction, compare_features, depth_edges, elevation_deg,
+from training.gap import (DatasetSpec, GapConfig, box_visible_fraction, compare_features, depth_edges, elevation_deg,
                           encode_samples, frechet_distance, gap_report, gap_sentence, gaussian_frechet, hole_windows,
                           image_statistics, inplane_deg, main, measure_set, open_spec, parse_dataset_spec,
                           plane_fit_residuals, sample_frames)
-from training.model import build_model
-from training.testing import (FixtureObject, demo_objects, render_frame, write_nocsforge_dataset,
+from training.models import build_model
+from synthetic_data import (FixtureObject, demo_objects, render_frame, write_nocsforge_dataset,
                               write_real275_dataset)
 
 SIGMA_M = 0.003  # depth noise added to B
 RANDOM_HOLES = 0.10  # share of B's pixels punched at random
 BAND_HOLES = 0.5  # and of the rest within 3 px of a mask border
 FARTHER = 1.25  # B's objects: t scaled (same rays, so same elevation and in-plane angle)
-TINY_MODEL = {"n_sample": 32, "width": 8, "centres": [8, 4], "neighbours": [4, 4], "embed_dim": 2}
 N_FRAMES = 4
 
 
@@ -208,9 +208,8 @@ def test_frame_sampling_is_seeded():
 
 
 def test_dataset_spec_syntax_and_default_split(tmp_path):
-    assert parse_dataset_spec("/d") == parse_dataset_spec("/d")
     s = parse_dataset_spec("/d")
-    assert (s.path, s.layout, s.split) == (Path("/d"), "auto", None)
+    assert s == DatasetSpec(Path("/d"), "auto", None, "/d")  # the text is kept for error messages
     s = parse_dataset_spec("/d:real275")
     assert (s.path, s.layout, s.split) == (Path("/d"), "real275", None)
     s = parse_dataset_spec("/d:camera25:train")
@@ -231,6 +230,7 @@ def test_dataset_spec_syntax_and_default_split(tmp_path):
 
 
 # -- the report between A and B ----------------------------------------------------------------
+@pytest.mark.slow
 def test_depth_noise_is_found_with_its_sigma(report):
     res, _ = report
     dn = res["depth_noise"]
@@ -244,6 +244,7 @@ def test_depth_noise_is_found_with_its_sigma(report):
     assert dn["sentence"].startswith("B's depth is noisier than A's")
 
 
+@pytest.mark.slow
 def test_hole_rates_match_the_punched_pixels(report, data):
     res, _ = report
     ho = res["holes"]
@@ -258,6 +259,7 @@ def test_hole_rates_match_the_punched_pixels(report, data):
     assert ho["sentence"].startswith("B's depth has more holes than A's")
 
 
+@pytest.mark.slow
 def test_instance_distributions(report, data):
     res, _ = report
     inst = res["instances"]
@@ -280,6 +282,7 @@ def test_instance_distributions(report, data):
     assert 0.3 < vf["p5"] and vf["p95"] < 1.05
 
 
+@pytest.mark.slow
 def test_image_statistics_find_the_darker_set(report):
     res, _ = report
     im = res["images"]
@@ -288,13 +291,14 @@ def test_image_statistics_find_the_darker_set(report):
     assert im["sharpness"]["B"]["mean"] < im["sharpness"]["A"]["mean"]  # half the contrast
 
 
+@pytest.mark.slow
 def test_frechet_section_with_a_checkpoint(report, data):
     res, out = report
     fe = res["features"]
     assert fe["instances"] == {"A": len(data["objs_a"]), "B": len(data["objs_b"])}
     assert fe["n_points"] == 64 and fe["feature_dim"] == 8 * TINY_MODEL["width"]
     # identical inputs give identical features: distance ~0, far below A vs B
-    from training.train import load_checkpoint_model
+    from training.inference import load_checkpoint_model
 
     model, _ = load_checkpoint_model(data["ckpt"])
     sets = []
@@ -310,6 +314,7 @@ def test_frechet_section_with_a_checkpoint(report, data):
     assert "Learned-feature distance" in (out / "report.md").read_text()
 
 
+@pytest.mark.slow
 def test_report_files(report):
     res, out = report
     md, page = (out / "report.md").read_text(), (out / "report.html").read_text()
@@ -321,6 +326,8 @@ def test_report_files(report):
     assert on_disk["config"]["plane_min_valid"] == 0.8
 
 
+@pytest.mark.slow
+@pytest.mark.integration
 def test_cli_writes_md_html_json_deterministically(data, capsys):
     outs = [data["root"] / f"cli{k}" for k in range(2)]
     for out in outs:

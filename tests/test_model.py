@@ -6,9 +6,10 @@ import pytest
 import torch
 from pydantic import ValidationError
 
+from conftest import SMALL_MODEL
 from nocsforge.categories import BY_NAME, MUG_ID
 from nocsforge.geometry import rotation_y
-from training.model import (
+from training.models import (
     MODELS,
     BaselineModel,
     PoseModel,
@@ -30,7 +31,6 @@ def one_thread():
     torch.set_num_threads(n)
 
 
-TINY = dict(n_sample=64, width=16, centres=(16, 8), neighbours=(8, 4), embed_dim=4)
 
 
 def random_rotations(n: int, gen: np.random.Generator) -> np.ndarray:
@@ -74,7 +74,7 @@ def make_batch(cls_ids: list[int], n: int = 96, seed: int = 0, handle_visible=No
 
 def tiny_model(seed: int = 0, **extra) -> BaselineModel:
     torch.manual_seed(seed)
-    return build_model("baseline", {**TINY, **extra})
+    return build_model("baseline", {**SMALL_MODEL, **extra})
 
 
 def test_registry_and_interface():
@@ -194,6 +194,7 @@ def test_deterministic_for_a_seed_and_point_order_robust():
     assert not torch.equal(tiny_model(seed=8)(batch)["R"], a["R"])
 
 
+@pytest.mark.slow
 def test_overfits_a_fixed_tiny_batch():
     batch = make_batch([1, 2, 3, 4, 5, 6, 3, 5], n=96, seed=6)
     model = tiny_model(seed=0, nocs_head=True)

@@ -15,8 +15,8 @@ from nocsforge.geometry import make_RT
 from training.evaluate import evaluate, load_results
 from training.predict import main, predict_split, results_name
 from training.readers import open_dataset
-from training.testing import demo_objects, render_frame, write_nocsforge_dataset
-from training.trivial import TrivialPredictor, category_means
+from synthetic_data import demo_objects, render_frame, write_nocsforge_dataset
+from training.models import TrivialPredictor, category_means
 
 
 @pytest.fixture(scope="module")
@@ -127,9 +127,10 @@ def test_cli_errors(tmp_path, dataset, capsys):
     assert "not a nocsforge training checkpoint" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_cli_predicts_with_a_trained_checkpoint(tmp_path, dataset):
     from training.config import parse_config
-    from training.train import train
+    from training.loop import train
 
     cfg = parse_config({
         "seed": 0, "device": "cpu", "threads": 1, "out_dir": str(tmp_path / "run"),

@@ -1,5 +1,5 @@
 """Readers of the nocsforge, CAMERA25 and REAL275 layouts against analytic fixture frames
-whose depth, NOCS and poses are known exactly (training.testing)."""
+whose depth, NOCS and poses are known exactly (synthetic_data)."""
 from __future__ import annotations
 
 import json
@@ -15,10 +15,10 @@ from scipy.spatial.transform import Rotation
 
 from nocsforge.categories import CAMERA_K, REAL_K
 from nocsforge.geometry import umeyama
-import training.readers as readers
+import training.readers.pose_recovery as pose_recovery
 from training.instances import extract_instances
 from training.readers import open_dataset, ransac_umeyama
-from training.testing import (demo_objects, render_frame, to_mm, write_camera25_dataset, write_nocsforge_dataset,
+from synthetic_data import (demo_objects, render_frame, to_mm, write_camera25_dataset, write_nocsforge_dataset,
                               write_real275_dataset)
 
 
@@ -192,7 +192,7 @@ def test_recovered_poses_are_cached_and_invalidated(tmp_path, frames, monkeypatc
     def boom(*a, **k):
         raise AssertionError("RANSAC ran although the poses are cached")
 
-    monkeypatch.setattr(readers, "ransac_umeyama", boom)
+    monkeypatch.setattr(pose_recovery, "ransac_umeyama", boom)
     cached = open_dataset(tmp_path / "d", cache_dir=cache).read(0)  # a new index: disk cache
     for a, b in zip(first.instances, cached.instances):
         np.testing.assert_array_equal(a.R, b.R)

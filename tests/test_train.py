@@ -14,13 +14,14 @@ import pytest
 import torch
 import yaml
 
+from conftest import REPO, SMALL_MODEL
+from synthetic_data import demo_objects, render_frame, write_nocsforge_dataset
 from training.config import ConfigError, load_config, parse_config
-from training.testing import demo_objects, render_frame, write_nocsforge_dataset
-from training.train import CHECKPOINT, label_arrays, load_checkpoint_model, main, train, weights_digest
 from training.datasets import build_dataset
-
-REPO = Path(__file__).resolve().parents[1]
-TINY_MODEL = {"n_sample": 64, "width": 16, "centres": [16, 8], "neighbours": [8, 4], "embed_dim": 4}
+from training.distributed import weights_digest
+from training.inference import label_arrays, load_checkpoint_model
+from training.loop import CHECKPOINT, make_model, make_scheduler, train
+from training.train import main
 
 
 @pytest.fixture(scope="module")
@@ -39,7 +40,7 @@ def tiny_config(dataset: Path, out: Path, **over) -> dict:
                  "n_points": 128, "n_model_points": 0, "batch_size": 4},
         "augment": [{"name": "jitter", "p": 1.0, "sigma_m": 0.001, "clip_m": 0.005},
                     {"name": "pose", "p": 0.5, "max_angle_deg": 15, "max_shift_m": 0.05}],
-        "model": {"name": "baseline", "params": dict(TINY_MODEL)},
+        "model": {"name": "baseline", "params": dict(SMALL_MODEL)},
         "schedule": {"epochs": 3},
         "log": {"every_steps": 1, "progress": False, "tensorboard": False},
         "val": {"every_epochs": 3},
@@ -103,6 +104,7 @@ def test_shipped_configs_validate():
 
 
 # -- the loop ----------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_trains_logs_and_checkpoints(tmp_path, dataset):
     cfg = parse_config(tiny_config(dataset, tmp_path / "run", augment=[], schedule={"epochs": 12, "kind": "constant"},
                                    optim={"lr": 3e-3}, val={"every_epochs": 5}))
@@ -128,7 +130,7 @@ def test_trains_logs_and_checkpoints(tmp_path, dataset):
     state = torch.load(out / CHECKPOINT, map_location="cpu", weights_only=False)
     assert {"model", "optimizer", "scheduler", "augment_generator", "epoch", "step", "config"} <= set(state)
     model, config = load_checkpoint_model(out / CHECKPOINT)
-    assert config["model"]["params"]["width"] == 16
+    assert config["model"]["params"]["width"] == SMALL_MODEL["width"]
     train_set, _ = build_dataset(cfg.data.train, n_points=8, n_model_points=0)
     cls_ids, sizes, _ = label_arrays(train_set)
     for c in np.unique(cls_ids):
@@ -136,6 +138,7 @@ def test_trains_logs_and_checkpoints(tmp_path, dataset):
     assert not (out / (CHECKPOINT + ".tmp")).exists()
 
 
+@pytest.mark.slow
 def test_resume_is_bit_exact_and_checks_the_config(tmp_path, dataset):
     full = parse_config(tiny_config(dataset, tmp_path / "full"))
     a = train(full)
@@ -170,6 +173,8 @@ def test_cli_runs_and_reports_config_errors(tmp_path, dataset, capsys):
     assert "schedule.epochs" in capsys.readouterr().err
 
 
+@pytest.mark.slow
+@pytest.mark.integration
 def test_torchrun_two_processes_keep_identical_weights(tmp_path, dataset):
     cfg = tiny_config(dataset, tmp_path / "ddp", schedule={"epochs": 2})
     path = write_yaml(tmp_path / "ddp.yaml", cfg)
@@ -187,8 +192,6 @@ def test_torchrun_two_processes_keep_identical_weights(tmp_path, dataset):
     assert [int(r["step"]) for r in read_csv(tmp_path / "ddp" / "train_log.csv")] == list(range(1, 7))
     # The weights moved away from the initialisation.
     model, _ = load_checkpoint_model(tmp_path / "ddp" / CHECKPOINT)
-    from training.train import make_model
-
     assert weights_digest(model) == summary["weights_sha256"][0]
     init = make_model(parse_config(cfg))
     init.load_state_dict({**init.state_dict(), "mean_size": model.mean_size})
@@ -196,8 +199,6 @@ def test_torchrun_two_processes_keep_identical_weights(tmp_path, dataset):
 
 
 def test_schedule_hand_computed(tmp_path, dataset):
-    from training.train import make_scheduler
-
     cfg = parse_config(tiny_config(dataset, tmp_path, optim={"lr": 1.0},
                                    schedule={"epochs": 1, "warmup_steps": 2, "min_lr_ratio": 0.1}))
     opt = torch.optim.SGD([torch.zeros(1, requires_grad=True)], lr=1.0)

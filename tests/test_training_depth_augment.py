@@ -4,7 +4,7 @@ import pytest
 
 from training.data_config import SourceConfig
 from training.datasets import build_dataset
-from training.testing import demo_objects, render_frame, write_nocsforge_dataset
+from synthetic_data import demo_objects, render_frame, write_nocsforge_dataset
 
 
 @pytest.fixture(scope="module")

@@ -11,13 +11,12 @@ from pathlib import Path
 import pytest
 import yaml
 
-from training.audit import AuditError
+from conftest import TINY_MODEL
+from synthetic_data import demo_objects, render_frame, write_nocsforge_dataset
 from training.config import ConfigError
 from training.metrics import METRICS
-from training.testing import demo_objects, render_frame, write_nocsforge_dataset
-from training.transfer import execute_transfer, load_transfer_config, main
-
-TINY_MODEL = {"n_sample": 32, "width": 8, "centres": [8, 4], "neighbours": [8, 4], "embed_dim": 4}
+from training.studies.config import AuditError
+from training.studies.transfer import execute_transfer, load_transfer_config, main
 
 
 @pytest.fixture(scope="module")
@@ -67,6 +66,8 @@ def gap(results: dict, target: str, metric: str, cls: str = "mean", method: str 
     return row
 
 
+@pytest.mark.slow
+@pytest.mark.integration
 def test_transfer_reports_the_gap(transferred):
     results, out = transferred["results"], transferred["cfg"].out
     assert [r["status"] for r in results["runs"]] == ["trained", "trained"]
@@ -97,6 +98,7 @@ def test_transfer_reports_the_gap(transferred):
     assert json.loads((out / "results.json").read_text())["gaps"] == results["gaps"]
 
 
+@pytest.mark.slow
 def test_checkpoints_are_evaluated_without_training(transferred, data, tmp_path):
     first = transferred["cfg"].out / "runs" / "seed0" / "checkpoint.pt"
     cfg = load(transfer_cfg(data, tmp_path / "out", checkpoints=[str(first)]), tmp_path / "given.yaml")
@@ -111,6 +113,7 @@ def test_checkpoints_are_evaluated_without_training(transferred, data, tmp_path)
 
 
 @pytest.mark.filterwarnings("ignore::UserWarning")
+@pytest.mark.slow
 def test_cli_resumes_and_prints_the_gap(transferred, capsys):
     assert main(["--config", str(transferred["path"])]) == 0
     out = capsys.readouterr().out
@@ -140,7 +143,7 @@ def test_config_errors_name_the_key(tmp_path, data, mutate, key):
 def test_shipped_transfer_configs_validate():
     """The default transfer report evaluates the default audit's baseline models and reads
     the same data (so it is generated once)."""
-    from training.audit import load_audit_config
+    from training.studies.config import load_audit_config
 
     repo = Path(__file__).resolve().parents[1] / "configs" / "studies"
     with warnings.catch_warnings():

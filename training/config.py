@@ -19,7 +19,7 @@ data:
   extract_workers: 0         # processes for the one-off frame extraction
   cache_dir: null            # extracted frames on disk (training.datasets), reused across runs
 augment: []                  # the augment.pipeline block (list of dicts); [] = none
-model: {name: baseline, params: {}}   # a key of training.model.MODELS and its Config
+model: {name: baseline, params: {}}   # a key of training.models.MODELS and its Config
 optim: {lr: 1.0e-3, weight_decay: 1.0e-4, grad_clip: 5.0}
 schedule: {epochs: 10, kind: cosine, warmup_steps: 0}           # cosine | onecycle | constant
 log: {every_steps: 20, tensorboard: true, progress: true}
@@ -34,8 +34,8 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from nocsforge.errors import ConfigError, format_validation_error, read_yaml
-from training.model import MODELS
 from training.data_config import SourceConfig
+from training.models import MODELS
 
 
 class _Strict(BaseModel):
@@ -141,3 +141,15 @@ def load_config(path: str | Path) -> TrainConfig:
     """Read and validate a YAML training config."""
     data = read_yaml(path, "training config")
     return parse_config(data, str(path))
+
+
+def first_difference(a, b, prefix: str = "") -> str | None:
+    """Dotted key of the first difference between two JSON-like values (e.g. two
+    :meth:`TrainConfig.identity` dicts), or None."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        for k in sorted(set(a) | set(b)):
+            d = first_difference(a.get(k), b.get(k), f"{prefix}{k}.")
+            if d:
+                return d
+        return None
+    return None if a == b else prefix.rstrip(".") or "<config>"

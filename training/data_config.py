@@ -1,11 +1,11 @@
 """Validated description of the data a training run reads.
 
 A :class:`SourceConfig` names one set of frames (a layout, a root folder, a split) and how
-much of the training mix it should make up; :class:`DataSourcesConfig` bundles the sources
-with the instance-extraction parameters. Unknown keys are refused (``extra="forbid"``) so a
-typo fails at load time, naming the key.
+much of the training mix it should make up (the ``data.train`` / ``data.val`` entries of a
+training config). Unknown keys are refused (``extra="forbid"``) so a typo fails at load time,
+naming the key.
 
-Layouts (see ../shared/reference/nocs-format.md):
+Layouts (the readers are in :mod:`training.readers`):
 - ``nocsforge``: what ``nocsforge generate --out DIR`` writes (``DIR/manifest.json``).
 - ``camera25``: ``ROOT/CAMERA/{train,val}`` (+ ``camera_full_depths``, ``obj_models``,
   ``gts/val``), NOCS (Wang et al., CVPR 2019) with SPD's labels (Tian et al., ECCV 2020).
@@ -46,7 +46,7 @@ class SourceConfig(BaseModel):
     max_frames: int | None = Field(None, ge=1)
     depth: DepthMode = "auto"
     # Depth-sensor augmentation of this source's depth images before back-projection: an
-    # augment block of depth steps (augment/depth.py models), drawn once per frame from a
+    # augment block of depth steps (augment/depth/ models), drawn once per frame from a
     # seed of the frame id and cached with the extracted instances (a sensor-like copy of the
     # source, e.g. clean synthetic depth made to look like a structured-light camera's).
     depth_augment: list[dict[str, Any]] = Field(default_factory=list)
@@ -75,19 +75,3 @@ class SourceConfig(BaseModel):
         if not s or "/" in s or s.startswith("."):
             raise ValueError(f"split must be a plain folder name such as 'train', got {s!r}")
         return s
-
-
-class DataSourcesConfig(BaseModel):
-    """Sources plus the instance-extraction parameters of :func:`training.datasets.build_dataset`."""
-
-    model_config = ConfigDict(extra="forbid")
-
-    sources: list[SourceConfig] = Field(min_length=1)
-    n_points: int = Field(1024, ge=1)
-    n_model_points: int = Field(1024, ge=0)
-    seed: int = 0
-    cache_dir: Path | None = None
-    with_rgb: bool = False
-    crop_size: int = Field(192, ge=8)
-    min_pixels: int = Field(64, ge=1)
-    max_cached_points: int | None = Field(4096, ge=1)

@@ -21,9 +21,6 @@ import bisect
 import json
 import logging
 import multiprocessing as mp
-import os
-import shutil
-import tempfile
 from collections import Counter, OrderedDict
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -32,74 +29,18 @@ import numpy as np
 import torch
 from torch.utils.data import ConcatDataset, Dataset, WeightedRandomSampler
 
-from training.data_config import DataSourcesConfig, SourceConfig
-from training.instances import (MAX_BOX_HEIGHT, MAX_BOX_WIDTH, MIN_PIXELS, extract_instances, make_sample,
-                                pack_frames, packed_instance, unpack_frame)
-from nocsforge.files import atomic_write, content_key, file_stamp, stable_seed
+from nocsforge.files import atomic_write_bytes, content_key, file_stamp
+from training.data_config import SourceConfig
+from training.instances import MAX_BOX_HEIGHT, MAX_BOX_WIDTH, MIN_PIXELS, make_sample, packed_instance, unpack_frame
 from training.readers import CACHE_VERSION, DatasetIndex, open_dataset
+from training.shards import extract_shard, read_shard
 
-__all__ = ["SourceConfig", "DataSourcesConfig", "InstanceDataset", "MixedDataset", "MixSamplerFactory",
-           "MixSampler", "build_dataset", "build_from_config", "collate", "to_device", "format_stats"]
+__all__ = ["SourceConfig", "InstanceDataset", "MixedDataset", "MixSamplerFactory", "MixSampler", "build_dataset",
+           "collate", "to_device", "format_stats"]
 
 log = logging.getLogger(__name__)
 FRAMES_PER_SHARD = 64
 _OPEN_SHARDS = 16  # shards kept open (memory-mapped) per process
-_MAPPED = ("pn", "pix", "rgb", "mask")  # big arrays: memory-mapped; the small ones are read
-
-
-def write_shard(path: Path, arrays: dict[str, np.ndarray], header: dict) -> None:
-    """Write a shard folder atomically: fill a temporary folder, then rename it. If another
-    process finished the same shard first, its (identical) folder is kept."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
-    try:
-        for name, a in arrays.items():
-            np.save(tmp / f"{name}.npy", np.ascontiguousarray(a))
-        (tmp / "header.json").write_text(json.dumps(header))
-        try:
-            os.replace(tmp, path)
-        except OSError:
-            if not (path / "header.json").is_file():
-                raise
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
-
-
-def read_shard(path: Path) -> tuple[dict[str, np.ndarray], dict]:
-    header = json.loads((Path(path) / "header.json").read_text())
-    arrays = {}
-    for f in Path(path).glob("*.npy"):
-        big = f.stem in _MAPPED and f.stat().st_size > (1 << 16)
-        arrays[f.stem] = np.load(f, mmap_mode="r" if big else None)
-    return arrays, header
-
-
-def _shard_job(args):
-    """Extract frames ``start:stop`` of ``index`` into one pack; write it to ``path`` (and
-    return only its header) or return (arrays, header) when path is None."""
-    index, (start, stop), params, path = args
-    params = dict(params)
-    block = params.pop("depth_augment", None)
-    frames = [extract_instances(_augment_depth(index.read(i, rgb=params["with_rgb"]), block), **params)
-              for i in range(start, stop)]
-    arrays, header = pack_frames(frames)
-    if path is None:
-        return arrays, header
-    write_shard(Path(path), arrays, header)
-    return None, header
-
-
-def _augment_depth(frame, block):
-    """The frame with its depth passed through the depth steps of ``block`` (seeded by the
-    frame id, so every extraction of a frame gives the same depth)."""
-    if not block:
-        return frame
-    from augment.pipeline import build_pipeline
-
-    rng = np.random.default_rng(stable_seed("depth_augment", frame.frame_id))
-    frame.depth_m = build_pipeline(block, where="depth_augment").apply_depth(frame.depth_m, frame.K, rng)
-    return frame
 
 
 class InstanceDataset(Dataset):
@@ -134,6 +75,10 @@ class InstanceDataset(Dataset):
         if depth_augment:  # only when set, so the cache keys of plain sources stay as they were
             self.params["depth_augment"] = list(depth_augment)
         self._mem: dict[int, tuple[dict, dict]] = {}
+        # The shards open (memory-mapped) in this process, least recently used first, at most
+        # _OPEN_SHARDS. Not functools.lru_cache: it would be shared by every dataset of the
+        # process, keep the datasets alive, and be copied into DataLoader workers, while this
+        # one is per dataset and dropped on pickling (__getstate__).
         self._open: OrderedDict[int, tuple[dict, dict]] = OrderedDict()
         self._scan(workers, progress)
 
@@ -166,16 +111,15 @@ class InstanceDataset(Dataset):
                 for s in todo]
         if workers > 1 and len(jobs) > 1:
             with ProcessPoolExecutor(min(workers, len(jobs)), mp_context=mp.get_context("spawn")) as ex:
-                results = list(_progress(ex.map(_shard_job, jobs), len(jobs), progress, self.name))
+                results = list(_progress(ex.map(extract_shard, jobs), len(jobs), progress, self.name))
         else:
-            results = [_shard_job(j) for j in _progress(jobs, len(jobs), progress, self.name)]
+            results = [extract_shard(j) for j in _progress(jobs, len(jobs), progress, self.name)]
         for s, (arrays, header) in zip(todo, results):
             if arrays is not None:
                 self._mem[s] = (arrays, header)
             heads[s] = _summary(header)
         if summary_path is not None and (todo or not summary_path.is_file()):
-            blob = json.dumps({"name": self.name, "shards": heads}).encode()
-            atomic_write(summary_path, lambda fh: fh.write(blob))
+            atomic_write_bytes(summary_path, json.dumps({"name": self.name, "shards": heads}).encode())
         self._heads = heads
         # item -> (shard, instance row) and (frame position, slot in its frame)
         rows = [(s, f["first"] + j) for s, h in enumerate(heads) for f in h["frames"] for j in range(f["n"])]
@@ -205,7 +149,7 @@ class InstanceDataset(Dataset):
             return self._open[s]
         path = self._shard_dir(s)
         if not (path / "header.json").is_file():  # removed since the scan: rebuild it
-            _shard_job((self.index, self._ranges[s], self.params, path))
+            extract_shard((self.index, self._ranges[s], self.params, path))
         self._open[s] = read_shard(path)
         if len(self._open) > _OPEN_SHARDS:
             self._open.popitem(last=False)
@@ -367,12 +311,6 @@ def build_dataset(sources, n_points: int = 1024, seed: int = 0, cache_dir=None, 
         datasets.append(ds)
     mixed = MixedDataset(datasets, [c.weight for c in cfgs])
     return mixed, MixSamplerFactory(mixed.sample_weights(), seed)
-
-
-def build_from_config(cfg: DataSourcesConfig, **kw) -> tuple[MixedDataset, MixSamplerFactory]:
-    return build_dataset(cfg.sources, cfg.n_points, cfg.seed, cfg.cache_dir, cfg.with_rgb,
-                         n_model_points=cfg.n_model_points, crop_size=cfg.crop_size, min_pixels=cfg.min_pixels,
-                         max_cached_points=cfg.max_cached_points, **kw)
 
 
 def collate(samples: list[dict]) -> dict:

@@ -13,8 +13,8 @@ dict (or a list of such dicts, as SPD also accepts) with
 - ``pred_class_ids`` (P,), ``pred_RTs`` (P, 4, 4), ``pred_scales`` (P, 3), ``pred_scores`` (P,)
 
 Other keys (``gt_bboxes``, ``pred_bboxes``, ``image_path``, ...) are ignored. The published
-NOCS and SPD ``results_*.pkl`` files read as they are. Pickles can run code when loaded:
-evaluate only results you trust.
+NOCS and SPD ``results_*.pkl`` files read as they are (with
+:func:`nocsforge.camera25.load_pickle`, Python 2 pickles included).
 
 Outputs in ``--out``: ``metrics.json`` (every AP, per class and mean, curves included),
 ``metrics.md`` (the tables, one per IoU method, labelled) and ``ap_curves.png`` (AP against
@@ -24,8 +24,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
-import pickle
 import re
 import sys
 import time
@@ -34,7 +32,9 @@ from typing import Sequence
 
 import numpy as np
 
+from nocsforge.camera25 import load_pickle
 from nocsforge.categories import CATEGORY_NAMES
+from nocsforge.files import to_jsonable
 from training.metrics import (IOU_METHOD_LABELS, IOU_METHODS, METRICS, APResult, FrameResult,
                               compute_ap_tables)
 
@@ -91,11 +91,7 @@ def _result_files(paths: list[Path]) -> list[Path]:
 
 def _read_pickle(path: Path):
     try:
-        with open(path, "rb") as f:
-            return pickle.load(f)
-    except UnicodeDecodeError:  # pickles written by Python 2 (numpy arrays need latin1)
-        with open(path, "rb") as f:
-            return pickle.load(f, encoding="latin1")
+        return load_pickle(path)  # Python 2 pickles (NOCS era) included
     except Exception as e:  # noqa: BLE001 - any unpickling failure is a bad input file
         raise ResultsFormatError(f"{path}: not a readable pickle ({type(e).__name__}: {e})") from None
 
@@ -153,17 +149,13 @@ def parse_iou_methods(methods: str | Sequence[str]) -> list[str]:
     return list(dict.fromkeys(names))
 
 
-def _clean(x, digits: int = 6):
-    """JSON-safe copy: arrays to lists, floats rounded, NaN to None."""
+def _rounded(x, digits: int = 6):
+    """A copy of plain JSON data (nocsforge.files.to_jsonable) with every float rounded."""
     if isinstance(x, dict):
-        return {k: _clean(v, digits) for k, v in x.items()}
-    if isinstance(x, (list, tuple, np.ndarray)):
-        return [_clean(v, digits) for v in (x.tolist() if isinstance(x, np.ndarray) else x)]
-    if isinstance(x, (float, np.floating)):
-        return None if math.isnan(x) else round(float(x), digits)
-    if isinstance(x, np.integer):
-        return int(x)
-    return x
+        return {k: _rounded(v, digits) for k, v in x.items()}
+    if isinstance(x, list):
+        return [_rounded(v, digits) for v in x]
+    return round(x, digits) if isinstance(x, float) else x
 
 
 def _per_class(values: np.ndarray, mean) -> dict:
@@ -189,7 +181,7 @@ def _summary(frames: Sequence[FrameResult], results: dict[str, APResult]) -> dic
             "pose_grid": {"degree_thresholds": r.degree_thresholds, "shift_thresholds": r.shift_thresholds,
                           "ap": _per_class(r.pose_ap, r.mean_pose_ap)},
         }
-    return _clean({
+    return _rounded(to_jsonable({
         "protocol": "NOCS / SPD evaluation: IoU matching (strict >) by score, pose matching among pairs "
                     f"matched at IoU > {first.pose_iou_threshold}, VOC all-point AP per class, mean over "
                     "classes with ground truth",
@@ -201,7 +193,7 @@ def _summary(frames: Sequence[FrameResult], results: dict[str, APResult]) -> dic
         "pose_iou_threshold": first.pose_iou_threshold,
         "iou_methods": list(results),
         "methods": methods,
-    })
+    }))
 
 
 def markdown_report(summary: dict) -> str:

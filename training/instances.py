@@ -27,10 +27,10 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from nocsforge.geometry import back_project
 from nocsforge.camera25 import mask_bbox
 from nocsforge.files import stable_seed
-from training.readers import FrameRecord, InstanceLabel
+from nocsforge.geometry import back_project
+from training.readers import FrameRecord, GtInstance
 
 MAX_BOX_WIDTH = 600  # px, SPD
 MAX_BOX_HEIGHT = 440  # px, SPD
@@ -43,7 +43,7 @@ class InstanceData:
     when read back from a cache made without RGB); points (M, 3) float32 camera frame m;
     nocs (M, 3) float32; optional square crop."""
 
-    label: InstanceLabel
+    label: GtInstance
     pix: np.ndarray | None
     points: np.ndarray
     nocs: np.ndarray
@@ -207,9 +207,9 @@ def pack_frames(frames: list[FrameInstances]) -> tuple[dict[str, np.ndarray], di
     return arrays, header
 
 
-def packed_label(arrays, header, k: int) -> InstanceLabel:
+def packed_label(arrays, header, k: int) -> GtInstance:
     ids, p = arrays["ids"][k], np.asarray(arrays["pose"][k])
-    return InstanceLabel(int(ids[0]), int(ids[1]), header["model_ids"][k], p[:9].reshape(3, 3), p[9:12], float(p[12]),
+    return GtInstance(int(ids[0]), int(ids[1]), header["model_ids"][k], p[:9].reshape(3, 3), p[9:12], float(p[12]),
                          p[13:16], bool(ids[2]), np.asarray(ids[3:7]), header["sources"][k])
 
 

@@ -19,7 +19,7 @@ pixels gets no prediction (it stays in the ground truth and counts as missed); S
 
 Predictors: ``--checkpoint OUT/checkpoint.pt`` (a trained model; ``--pose-source nocs`` fits
 the pose to the model's NOCS head output with Umeyama, keeping the direct size head's aspect
-ratio), or ``--model trivial`` (training.trivial, fitted on the labels of ``--fit-split``).
+ratio), or ``--model trivial`` (training.models.trivial, fitted on the labels of ``--fit-split``).
 Points per instance are drawn with ``np.random.default_rng([seed, frame index])``.
 """
 from __future__ import annotations
@@ -34,13 +34,13 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from nocsforge.geometry import make_RT, umeyama
+from nocsforge.files import atomic_write_bytes
+from nocsforge.geometry import make_RT
 from training.datasets import build_dataset, collate, to_device
+from training.inference import fit_poses_to_nocs, label_arrays, load_checkpoint_model, nocs_poses, resolve_device
 from training.instances import extract_instances, make_sample
-from nocsforge.files import atomic_write
+from training.models import TrivialPredictor
 from training.readers import FrameRecord, open_dataset
-from training.train import label_arrays, load_checkpoint_model, nocs_poses, resolve_device
-from training.trivial import TrivialPredictor
 
 PRED_MIN_PIXELS = 32  # instances with fewer valid depth pixels are not predicted
 NO_BOX_LIMIT = 10**6  # the extraction's box filter, switched off for evaluation
@@ -51,17 +51,22 @@ def results_name(frame_id: str) -> str:
     return "results_" + frame_id.strip("/").replace("/", "_") + ".pkl"
 
 
-def frame_results(frame: FrameRecord, predictor: torch.nn.Module, *, n_points: int, rng: np.random.Generator,
-                  device: torch.device, min_pixels: int = PRED_MIN_PIXELS, pose_source: str = "direct") -> dict:
-    """The NOCS results dict of one frame (see the module docstring)."""
+def ground_truth(frame: FrameRecord) -> dict:
+    """The ``gt_*`` arrays of a frame's results dict: every labelled category instance."""
     labels = frame.instances
-    gt = {
+    return {
         "gt_class_ids": np.array([lab.cls_id for lab in labels], np.int32),
         "gt_bboxes": np.array([lab.bbox for lab in labels], np.int32).reshape(-1, 4),
         "gt_RTs": np.array([make_RT(lab.R, lab.t, lab.s) for lab in labels], np.float64).reshape(-1, 4, 4),
         "gt_scales": np.array([lab.nocs_extents for lab in labels], np.float64).reshape(-1, 3),
         "gt_handle_visibility": np.array([int(lab.handle_visible) for lab in labels], np.int32),
     }
+
+
+def frame_results(frame: FrameRecord, predictor: torch.nn.Module, *, n_points: int, rng: np.random.Generator,
+                  device: torch.device, min_pixels: int = PRED_MIN_PIXELS, pose_source: str = "direct") -> dict:
+    """The NOCS results dict of one frame (see the module docstring)."""
+    gt = ground_truth(frame)
     kept = extract_instances(frame, min_pixels=min_pixels, max_box_width=NO_BOX_LIMIT, max_box_height=NO_BOX_LIMIT)
     pred = {"pred_class_ids": np.zeros(0, np.int32), "pred_bboxes": np.zeros((0, 4), np.int32),
             "pred_RTs": np.zeros((0, 4, 4)), "pred_scales": np.zeros((0, 3)), "pred_scores": np.zeros(0)}
@@ -74,11 +79,7 @@ def frame_results(frame: FrameRecord, predictor: torch.nn.Module, *, n_points: i
         if pose_source == "nocs":
             if "nocs" not in out:
                 raise ValueError("--pose-source nocs needs a model with a NOCS head (model.params.nocs_head: true)")
-            nocs = out["nocs"].double().cpu().numpy()
-            points = batch["points"].double().cpu().numpy()
-            for k in range(len(R)):
-                s_k, R[k], t[k] = umeyama(nocs[k], points[k])
-                size[k] *= s_k / np.linalg.norm(size[k])  # the fitted scale, the size head's aspect
+            fit_poses_to_nocs(out["nocs"].double().cpu().numpy(), batch["points"].double().cpu().numpy(), R, t, size)
         pred_RTs, pred_scales = nocs_poses(R, t, size)
         pred = {
             "pred_class_ids": np.array([i.label.cls_id for i in kept.instances], np.int32),
@@ -104,8 +105,7 @@ def predict_split(predictor: torch.nn.Module, root: str | Path, out_dir: str | P
         res = frame_results(frame, predictor, n_points=n_points, rng=np.random.default_rng([seed, i]), device=dev,
                             min_pixels=min_pixels, pose_source=pose_source)
         path = out / results_name(frame.frame_id)
-        blob = pickle.dumps(res, protocol=4)
-        atomic_write(path, lambda fh: fh.write(blob))
+        atomic_write_bytes(path, pickle.dumps(res, protocol=4))
         written.append(path)
     return written
 

@@ -1,11 +1,11 @@
-"""Report writers shared by ``nocsforge audit`` and ``nocsforge transfer``.
+"""Report writers shared by ``nocsforge audit``, ``nocsforge transfer`` and ``nocsforge gap``.
 
 A :class:`Report` is a list of blocks (headings, paragraphs, bullet lists, tables, figures)
 rendered two ways from the same content: Markdown (figures as PNG files in ``figures/``
 next to it) and one self-contained HTML page (the same PNGs embedded as base64, inline CSS,
 no scripts, nothing fetched). Figures are drawn with matplotlib's object API on the Agg
-canvas (no pyplot, no global state). :func:`write_csv` / :func:`write_json` store every
-number (JSON: NaN as null).
+canvas (no pyplot, no global state); :func:`png_bytes` turns one into the bytes a figure
+block holds. :func:`write_csv` / :func:`write_json` store every number (JSON: NaN as null).
 
 Numbers are AP in [0, 1] in the data files and percent in the tables and plots.
 """
@@ -25,6 +25,8 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+
+from nocsforge.files import to_jsonable
 
 _PALETTE = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink",
             "tab:gray", "tab:olive", "tab:cyan")
@@ -64,29 +66,11 @@ def signed_interval(stats: Mapping[str, Any]) -> str:
     return s
 
 
-def clean_json(x: Any) -> Any:
-    """A JSON-safe copy: numpy to Python, NaN / inf to None, paths to strings."""
-    if isinstance(x, Mapping):
-        return {str(k): clean_json(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [clean_json(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return clean_json(x.tolist())
-    if isinstance(x, (float, np.floating)):
-        return float(x) if math.isfinite(x) else None
-    if isinstance(x, (np.integer,)):
-        return int(x)
-    if isinstance(x, (np.bool_,)):
-        return bool(x)
-    if isinstance(x, Path):
-        return str(x)
-    return x
-
-
 def write_json(path: str | Path, obj: Any) -> Path:
+    """``obj`` as indented JSON (nocsforge.files.to_jsonable: numpy to Python, NaN as null)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(clean_json(obj), indent=1, allow_nan=False) + "\n")
+    path.write_text(json.dumps(to_jsonable(obj), indent=1, allow_nan=False) + "\n")
     return path
 
 
@@ -102,7 +86,7 @@ def write_csv(path: str | Path, rows: Sequence[Mapping[str, Any]]) -> Path:
         w.writeheader()
         for r in rows:
             w.writerow({k: ("" if v is None or (isinstance(v, float) and not math.isfinite(v)) else v)
-                        for k, v in clean_json(dict(r)).items()})
+                        for k, v in to_jsonable(dict(r)).items()})
     return path
 
 
@@ -128,13 +112,17 @@ class Report:
     def table(self, header: Sequence[str], rows: Sequence[Sequence[Any]], caption: str = "") -> None:
         self.blocks.append(("table", [str(h) for h in header], [[str(c) for c in r] for r in rows], caption))
 
-    def figure(self, name: str, png: bytes, caption: str = "") -> None:
-        """A PNG (bytes); ``name`` becomes ``figures/<name>.png`` next to the Markdown."""
+    def figure(self, name: str, png: bytes, caption: str = "", alt: str = "") -> None:
+        """A PNG (bytes); ``name`` becomes ``figures/<name>.png`` next to the Markdown.
+        ``alt``: the image's alternative text (default: the caption, else the name)."""
         if not re.fullmatch(r"[A-Za-z0-9_.+-]+", name):
             raise ValueError(f"figure name {name!r}: use letters, digits and _ . + - only (it is a file name)")
-        self.blocks.append(("figure", name, png, caption))
+        self.blocks.append(("figure", name, png, caption, alt or caption or name))
 
     def markdown(self, figure_dir: str = "figures") -> str:
+        """The document as Markdown, figures linked as ``<figure_dir>/<name>.png`` (next to
+        the Markdown file when ``figure_dir`` is empty)."""
+        prefix = f"{figure_dir}/" if figure_dir else ""
         out = [f"# {self.title}", ""]
         for b in self.blocks:
             kind = b[0]
@@ -153,8 +141,8 @@ class Report:
                 out += ["| " + " | ".join(_md_cell(c) for c in r) + " |" for r in rows]
                 out.append("")
             elif kind == "figure":
-                _, name, _, caption = b
-                out += [f"![{caption or name}]({figure_dir}/{name}.png)", ""]
+                _, name, _, caption, alt = b
+                out += [f"![{alt}]({prefix}{name}.png)", ""]
                 if caption:
                     out += [f"*{caption}*", ""]
         return "\n".join(out)
@@ -177,17 +165,18 @@ class Report:
                 body = "".join("<tr>" + "".join(f"<td>{_inline(c)}</td>" for c in r) + "</tr>" for r in rows)
                 parts.append(f"<table>{cap}<thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>")
             elif kind == "figure":
-                _, name, png, caption = b
+                _, name, png, caption, alt = b
                 data = base64.b64encode(png).decode("ascii")
-                parts.append(f"<figure><img alt=\"{html.escape(caption or name)}\" src=\"data:image/png;base64,{data}\">"
+                parts.append(f"<figure><img alt=\"{html.escape(alt)}\" src=\"data:image/png;base64,{data}\">"
                              + (f"<figcaption>{_inline(caption)}</figcaption>" if caption else "") + "</figure>")
         parts.append("</body></html>\n")
         return "\n".join(parts)
 
-    def write(self, out_dir: str | Path, stem: str = "report") -> dict[str, Path]:
-        """Write ``<stem>.md``, ``<stem>.html`` and ``figures/*.png``; returns their paths."""
+    def write(self, out_dir: str | Path, stem: str = "report", figure_dir: str = "figures") -> dict[str, Path]:
+        """Write ``<stem>.md``, ``<stem>.html`` and ``<figure_dir>/*.png`` (``figure_dir`` ""
+        puts the PNGs next to the Markdown); returns their paths."""
         out = Path(out_dir)
-        fig_dir = out / "figures"
+        fig_dir = out / figure_dir if figure_dir else out
         fig_dir.mkdir(parents=True, exist_ok=True)
         paths = {}
         for b in self.blocks:
@@ -196,7 +185,7 @@ class Report:
                 p.write_bytes(b[2])
                 paths[f"figure:{b[1]}"] = p
         paths["markdown"] = out / f"{stem}.md"
-        paths["markdown"].write_text(self.markdown())
+        paths["markdown"].write_text(self.markdown(figure_dir))
         paths["html"] = out / f"{stem}.html"
         paths["html"].write_text(self.html())
         return paths
@@ -222,9 +211,10 @@ def _inline(s: str) -> str:
 
 # ----------------------------------------------------------------------------- figures
 
-def _png(fig: Figure) -> bytes:
+def png_bytes(fig: Figure, dpi: int = 90) -> bytes:
+    """A matplotlib figure as PNG bytes (what :meth:`Report.figure` takes)."""
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=90)
+    fig.savefig(buf, format="png", dpi=dpi)
     return buf.getvalue()
 
 
@@ -264,7 +254,7 @@ def seed_points_figure(panels: Mapping[str, Mapping[str, Sequence[float]]], titl
         ax.set_visible(False)
     if title:
         fig.suptitle(title)
-    return _png(fig)
+    return png_bytes(fig)
 
 
 def heatmap_figure(panels: Mapping[str, np.ndarray], row_labels: Sequence[str], col_labels: Sequence[str],
@@ -295,7 +285,7 @@ def heatmap_figure(panels: Mapping[str, np.ndarray], row_labels: Sequence[str], 
         fig.colorbar(image, ax=list(axes[:len(names)]), label=cbar_label, shrink=0.8)
     if title:
         fig.suptitle(title)
-    return _png(fig)
+    return png_bytes(fig)
 
 
 def curves_figure(panels: Sequence[tuple[str, np.ndarray, Mapping[str, tuple[np.ndarray, np.ndarray]]]],
@@ -320,4 +310,4 @@ def curves_figure(panels: Sequence[tuple[str, np.ndarray, Mapping[str, tuple[np.
     axes[-1].legend(loc="best", fontsize="x-small")
     if title:
         fig.suptitle(title)
-    return _png(fig)
+    return png_bytes(fig)

@@ -1,5 +1,5 @@
 """Tiny frames with exactly known labels, written in the nocsforge, CAMERA25 and REAL275
-layouts, for tests (``from training.testing import render_frame, write_nocsforge_dataset``).
+layouts, for tests (``from synthetic_data import render_frame, write_nocsforge_dataset``).
 
 No renderer: each object is a convex polytope in its NOCS frame (a box, a wedge, an n-gon
 prism; tight box centred at the origin, unit diagonal), ray-cast with numpy at a known pose
@@ -8,7 +8,8 @@ flat background plane ``z = plane_z``. Depth and NOCS at every pixel are exact b
 files quantise them (mm, 8 bit). Hand-written because it is the ground truth the readers are
 checked against: it must not share code with them.
 
-The writers follow ../shared/reference/nocs-format.md. ``write_camera25_dataset`` reproduces
+The writers follow the NOCS release (Wang et al., CVPR 2019) and SPD's preprocessed labels
+(Tian et al., ECCV 2020). ``write_camera25_dataset`` reproduces
 the released data's quirks on purpose (z-flipped ``model.obj``, SPD's re-centred mug labels,
 object-only ``_depth.png``) and ``write_real275_dataset`` optionally the legacy 3-channel depth,
 so the readers' handling of each is tested; nocsforge data must never contain those.

@@ -17,7 +17,7 @@ train: {...}; predict: {...}; iou_methods: [aligned, legacy]; metrics: [...]; co
 
 The keys shared with ``nocsforge audit`` (data and generate blocks, ``train``, ``predict``,
 metrics, resume rules, prediction with ground-truth masks) behave as documented in
-training.audit. Outputs in ``out``: ``report.md``, ``report.html`` (self-contained),
+training.studies.audit. Outputs in ``out``: ``report.md``, ``report.html`` (self-contained),
 ``gaps.csv`` (per target, IoU method, metric, class: source mean, target mean, the paired
 drop with its interval), ``runs.csv``, ``curves.csv``, ``summary.csv``, ``results.json``.
 """
@@ -32,14 +32,16 @@ from typing import Any, Sequence
 import numpy as np
 from pydantic import Field, field_validator, model_validator
 
-from training.audit import (_NAME, CLASSES, AuditError, DataSpec, Log, RunRecord, RunSpec, StudyConfig, Table,
-                            VariantConfig, _read_yaml, _stderr, curve_panels, curve_rows, describe_plan, ensure_data,
-                            evaluate_runs, mean_curves, metric_rows, paired_stats, spread, summary_rows, train_config,
-                            train_runs, validate_study)
 from training.config import ConfigError
 from training.metrics import METRICS
 from training.report import (Report, curves_figure, heatmap_figure, mean_std, seed_points_figure, signed_interval,
                              write_csv, write_json)
+from training.studies.config import (NAME_PATTERN, AuditError, DataSpec, Log, StudyConfig, VariantConfig, log_stderr,
+                                     read_study_yaml, train_config, validate_study)
+from training.studies.data import ensure_data
+from training.studies.runs import RunRecord, RunSpec, describe_plan, evaluate_runs, train_runs
+from training.studies.statistics import paired_stats, spread
+from training.studies.tables import CLASSES, Table, curve_panels, curve_rows, mean_curves, metric_rows, summary_rows
 
 SOURCE_VAL = "source_val"
 MODEL = "model"  # the one "variant" of a transfer study
@@ -59,7 +61,7 @@ class TransferConfig(StudyConfig):
     @model_validator(mode="after")
     def _target_names(self) -> "TransferConfig":
         for n in self.targets:
-            if n == SOURCE_VAL or not _NAME.match(n):
+            if n == SOURCE_VAL or not NAME_PATTERN.match(n):
                 raise ValueError(f"targets: name {n!r} is a folder name (letters, digits, _ . + -) and not "
                                  f"{SOURCE_VAL!r} (the source's validation split)")
         return self
@@ -70,7 +72,7 @@ class TransferConfig(StudyConfig):
 
 def load_transfer_config(path: str | Path) -> TransferConfig:
     """Read and validate a transfer YAML (see the module docstring)."""
-    return validate_study(TransferConfig, _read_yaml(path), str(path))
+    return validate_study(TransferConfig, read_study_yaml(path), str(path))
 
 
 def plan_transfer_runs(cfg: TransferConfig) -> list[RunSpec]:
@@ -167,7 +169,7 @@ def transfer_report(cfg: TransferConfig, records: Sequence[RunRecord], table: Ta
     return rep
 
 
-def execute_transfer(cfg: TransferConfig, log: Log = _stderr, config_path: str | None = None) -> dict:
+def execute_transfer(cfg: TransferConfig, log: Log = log_stderr, config_path: str | None = None) -> dict:
     """Generate data, train (or take the checkpoints), evaluate, write the report; returns
     the content of ``results.json``."""
     t0 = time.perf_counter()
@@ -203,7 +205,7 @@ def execute_transfer(cfg: TransferConfig, log: Log = _stderr, config_path: str |
 # ----------------------------------------------------------------------------- CLI
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--config", required=True, help="transfer config YAML (see training/transfer.py)")
+    parser.add_argument("--config", required=True, help="transfer config YAML (see training/studies/transfer.py)")
     parser.add_argument("--jobs", type=int, default=None, help="override jobs: training processes at once")
     parser.add_argument("--dry-run", action="store_true", help="validate, print the plan and exit")
 

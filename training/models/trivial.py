@@ -16,7 +16,7 @@ import torch
 from scipy.spatial.transform import Rotation
 from torch import nn
 
-from training.model import N_CLASSES, default_mean_sizes
+from training.models.base import N_CLASSES, default_mean_sizes
 
 
 def category_means(cls_ids: np.ndarray, sizes: np.ndarray, rotations: np.ndarray | None = None,
@@ -25,7 +25,7 @@ def category_means(cls_ids: np.ndarray, sizes: np.ndarray, rotations: np.ndarray
 
     cls_ids: (K,) 1-based; sizes: (K, 3) metric extents (m); rotations: (K, 3, 3) or None.
     Returns ``(mean_size (N_CLASSES + 1, 3) m, mean_R (N_CLASSES + 1, 3, 3))``; a category
-    without instances keeps ``fallback`` (default: training.model.default_mean_sizes) and
+    without instances keeps ``fallback`` (default: training.models.base.default_mean_sizes) and
     the identity.
     """
     cls_ids = np.asarray(cls_ids, dtype=np.int64).reshape(-1)

@@ -1,0 +1,69 @@
+"""What everything that runs a trained model shares (training, ``nocsforge predict``, the
+studies, ``nocsforge gap``): the device, loading a checkpoint, and the conversion of metric
+predictions to the NOCS results format; plus the labels of a dataset as arrays (the size
+prior of a training run, the trivial predictor's fit)."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from nocsforge.errors import ConfigError
+from nocsforge.geometry import make_RT, umeyama
+from training.models import PoseModel, build_model
+
+
+def resolve_device(name: str) -> torch.device:
+    """``auto`` -> cuda when available, else cpu; ``cuda`` without a GPU is an error."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise ConfigError("device: 'cuda' was asked for but torch sees no CUDA device")
+    return torch.device(name)
+
+
+def load_checkpoint_model(path: str | Path, device: str | torch.device = "cpu") -> tuple[PoseModel, dict]:
+    """(the model of a training checkpoint in eval mode on ``device``, its training config)."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such checkpoint")
+    state = torch.load(path, map_location="cpu", weights_only=False)
+    for key in ("model", "model_name", "model_params", "config"):
+        if key not in state:
+            raise ValueError(f"{path}: not a nocsforge training checkpoint (no {key!r})")
+    model = build_model(state["model_name"], state["model_params"])
+    model.load_state_dict(state["model"])
+    return model.to(device).eval(), state["config"]
+
+
+def nocs_poses(R, t, size) -> tuple[np.ndarray, np.ndarray]:
+    """NOCS-format poses of metric predictions or labels: R (B, 3, 3), t (B, 3) m, size (B, 3)
+    m (numpy or torch) -> (RTs (B, 4, 4) with s = ||size|| folded in, scales (B, 3) NOCS
+    extents size / ||size||)."""
+    R, t, size = (np.asarray(x.detach().cpu() if torch.is_tensor(x) else x, np.float64) for x in (R, t, size))
+    s = np.linalg.norm(size, axis=1)
+    RTs = np.stack([make_RT(R[k], t[k], s[k]) for k in range(len(s))]) if len(s) else np.zeros((0, 4, 4))
+    return RTs, size / s[:, None]
+
+
+def fit_poses_to_nocs(nocs: np.ndarray, points: np.ndarray, R: np.ndarray, t: np.ndarray, size: np.ndarray) -> None:
+    """``--pose-source nocs``: replace, in place, each instance's R (K, 3, 3) and t (K, 3) by the
+    Umeyama fit of its predicted NOCS coordinates (K, N, 3) to its points (K, N, 3), and scale
+    its size (K, 3) to the fitted scale (keeping the size head's aspect ratio)."""
+    for k in range(len(R)):
+        s_k, R[k], t[k] = umeyama(nocs[k], points[k])
+        size[k] *= s_k / np.linalg.norm(size[k])
+
+
+def label_arrays(dataset) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(cls_ids (K,), sizes (K, 3) m, rotations (K, 3, 3)) of every instance of a
+    training.datasets MixedDataset / InstanceDataset, read from the extracted labels (no
+    point sampling)."""
+    parts = getattr(dataset, "datasets", [dataset])
+    labels = [d.frame_instances(f).instances[j].label for d in parts for f, j in d.items]
+    if not labels:
+        raise ValueError("label_arrays: the dataset has no instances")
+    return (np.array([lab.cls_id for lab in labels], np.int64),
+            np.stack([lab.s * np.asarray(lab.nocs_extents, np.float64) for lab in labels]),
+            np.stack([np.asarray(lab.R, np.float64) for lab in labels]))

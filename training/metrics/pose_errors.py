@@ -1,0 +1,39 @@
+"""Rotation (degrees) and translation (cm) errors between predicted and ground-truth poses,
+the y axes only for symmetric instances (NOCS / SPD)."""
+from __future__ import annotations
+
+import numpy as np
+
+from nocsforge.categories import is_symmetric
+from training.metrics.frames import as_shape
+
+
+def rot_trans_error_batch(RT1: np.ndarray, RT2: np.ndarray, symmetric: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rotation error (N,) in degrees and translation error (N,) in cm.
+
+    RT1, RT2: (N, 4, 4) s R | t (metres). ``R = sR / cbrt(det(sR))``; symmetric pairs compare
+    the y axes ``R e_y``, others use ``arccos((trace(R1 R2^T) - 1) / 2)``; the cosine is
+    clipped to [-1, 1] (as SPD; NOCS did not clip and got NaN from rounding).
+    """
+    RT1, RT2 = np.asarray(RT1, np.float64), np.asarray(RT2, np.float64)
+    symmetric = np.asarray(symmetric, dtype=bool).reshape(-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        R1 = RT1[:, :3, :3] / np.cbrt(np.linalg.det(RT1[:, :3, :3]))[:, None, None]
+        R2 = RT2[:, :3, :3] / np.cbrt(np.linalg.det(RT2[:, :3, :3]))[:, None, None]
+        y1, y2 = R1[:, :, 1], R2[:, :, 1]
+        cos_sym = np.sum(y1 * y2, axis=1) / (np.linalg.norm(y1, axis=1) * np.linalg.norm(y2, axis=1))
+        cos_full = (np.einsum("nij,nij->n", R1, R2) - 1.0) / 2.0  # trace(R1 R2^T)
+    cos = np.where(symmetric, cos_sym, cos_full)
+    degrees = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+    cm = np.linalg.norm(RT1[:, :3, 3] - RT2[:, :3, 3], axis=1) * 100.0
+    return degrees, cm
+
+
+def rot_trans_error(RT1: np.ndarray, RT2: np.ndarray, cls_id: int,
+                    handle_visible: bool | int = True) -> tuple[float, float]:
+    """(degrees, cm) between prediction 1 and ground truth 2 of class ``cls_id`` (1-based);
+    RT: (4, 4) s R | t in metres; symmetric classes compare only the y axes."""
+    RT1, RT2 = as_shape(RT1, (4, 4), "RT1"), as_shape(RT2, (4, 4), "RT2")
+    sym = np.array([is_symmetric(int(cls_id), handle_visible)])
+    deg, cm = rot_trans_error_batch(RT1[None], RT2[None], sym)
+    return float(deg[0]), float(cm[0])

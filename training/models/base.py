@@ -1,0 +1,68 @@
+"""The interface every pose/size estimator implements (:class:`PoseModel`; the contract is
+in :mod:`training.models.registry`) and the per-category tables it starts from."""
+from __future__ import annotations
+
+from typing import ClassVar
+
+import numpy as np
+import torch
+from pydantic import BaseModel
+from torch import nn
+
+from nocsforge.categories import CATEGORIES, is_symmetric
+
+N_CLASSES = len(CATEGORIES)  # ids 1..6; index 0 of the per-class tables is unused
+
+
+def default_mean_sizes() -> torch.Tensor:
+    """(N_CLASSES + 1, 3) metres: a cube of the middle of each category's diagonal range.
+
+    Only a fallback: training replaces it with the mean sizes of its training data
+    (``PoseModel.set_size_prior``) and the checkpoint stores those.
+    """
+    table = torch.zeros(N_CLASSES + 1, 3)
+    table[0] = 0.1
+    for c in CATEGORIES:
+        diag = 0.5 * (c.diagonal_range_m[0] + c.diagonal_range_m[1])
+        table[c.cls_id] = diag / np.sqrt(3.0)
+    return table
+
+
+def symmetric_mask(cls_id: torch.Tensor, handle_visible: torch.Tensor | None) -> torch.Tensor:
+    """(B,) bool: rotation about NOCS y is unobservable (nocsforge.categories.is_symmetric)."""
+    ids = range(N_CLASSES + 1)
+    if_visible = torch.tensor([is_symmetric(c, True) for c in ids], device=cls_id.device)
+    if_hidden = torch.tensor([is_symmetric(c, False) for c in ids], device=cls_id.device)
+    if handle_visible is None:
+        return if_visible[cls_id]
+    return torch.where(handle_visible.bool(), if_visible[cls_id], if_hidden[cls_id])
+
+
+class PoseModel(nn.Module):
+    """The interface every estimator implements (see :mod:`training.models.registry`).
+
+    Holds the per-category mean size table ``mean_size`` (N_CLASSES + 1, 3) metres as a
+    buffer, so it travels in the state dict and so in checkpoints.
+    """
+
+    Config: ClassVar[type[BaseModel]]
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.register_buffer("mean_size", default_mean_sizes())
+
+    def set_size_prior(self, mean_size: torch.Tensor | np.ndarray) -> None:
+        """Replace the (N_CLASSES + 1, 3) metre table of category mean sizes."""
+        table = torch.as_tensor(np.asarray(mean_size), dtype=torch.float32)
+        if table.shape != (N_CLASSES + 1, 3) or not bool((table[1:] > 0).all()):
+            raise ValueError(f"mean_size must be a positive ({N_CLASSES + 1}, 3) table, got {tuple(table.shape)}")
+        self.mean_size.copy_(table.to(self.mean_size.device))
+
+    def forward(self, batch: dict) -> dict:  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def loss(self, pred: dict, batch: dict) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:  # pragma: no cover
+        raise NotImplementedError
+
+    def encode(self, batch: dict) -> torch.Tensor:  # pragma: no cover - interface
+        raise NotImplementedError

@@ -1,0 +1,42 @@
+"""The estimators training can build, by name, and the contract each one keeps.
+
+Contract (what :class:`~training.models.base.PoseModel` subclasses implement):
+
+- Input: the batch dict of the instance contract (:mod:`training.instances`, stacked by
+  :func:`training.datasets.collate` and moved to the device): ``points`` (B, N, 3) float32
+  metres in the OpenCV camera frame, ``cls_id`` (B,) int64 1-based, ``handle_visible`` (B,)
+  bool; during training also the labels ``R`` (B, 3, 3), ``t`` (B, 3) m, ``size`` (B, 3) m
+  and ``nocs`` (B, N, 3); optionally ``model_points`` (B, M, 3) NOCS, and with RGB ``rgb``
+  (B, 3, Hc, Wc) in [0, 1], ``mask`` (B, Hc, Wc), ``choose`` (B, N) and ``crop_box`` (B, 4).
+  Bookkeeping (``frame_id``, ``inst_id``) passes through. A model ignores what it does not use.
+- ``forward(batch)`` returns a dict with ``R`` (B, 3, 3) rotation NOCS -> camera, ``t``
+  (B, 3) metres and ``size`` (B, 3) metric box extents (metres); optionally ``nocs``
+  (B, N, 3), the NOCS coordinates of the input points (``nocsforge predict --pose-source
+  nocs`` fits the pose to them with Umeyama). Other keys are the model's own (e.g. the
+  residuals its loss reads).
+- ``loss(pred, batch) -> (total, {name: part})``: scalar tensors; the parts are logged as
+  ``loss_<name>`` (train_log.csv) and ``val_loss_<name>`` (val_log.csv).
+- ``encode(batch) -> (B, F)``: per-instance features (``nocsforge gap --checkpoint``
+  measures a Frechet distance on them).
+- ``Config``: a pydantic model of its hyper-parameters (the ``model.params`` block of a
+  training config, validated at load time); the constructor takes an instance of it.
+- The per-category mean size table ``mean_size`` (a buffer, so it is checkpointed) is set
+  from the training labels before training (``set_size_prior``).
+
+A new estimator (Query6DoF's learnable category queries, SGPA, ...) gets its own module in
+this package, subclasses ``PoseModel`` and is added to :data:`MODELS`.
+"""
+from __future__ import annotations
+
+from training.models.base import PoseModel
+from training.models.baseline import BaselineModel
+
+MODELS: dict[str, type[PoseModel]] = {"baseline": BaselineModel}
+
+
+def build_model(name: str, params: dict | None = None) -> PoseModel:
+    """A registered model from its name and its ``Config`` parameters (validated)."""
+    if name not in MODELS:
+        raise KeyError(f"model.name: unknown model {name!r}; expected one of {sorted(MODELS)}")
+    cls = MODELS[name]
+    return cls(cls.Config(**(params or {})))
