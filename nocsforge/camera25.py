@@ -31,6 +31,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from nocsforge import safe_pickle
 from nocsforge.files import to_jsonable
 from nocsforge.geometry import make_RT, split_RT
 
@@ -218,13 +219,10 @@ def label_files(label: dict) -> dict[str, bytes]:
 
 
 def load_pickle(path: Path):
-    """Unpickle a ground-truth or results file of the field's formats. Pickles run code when
-    loaded: open only files you trust (nocsforge's ``_label.json`` twin is read in preference)."""
-    data = Path(path).read_bytes()
-    try:
-        return pickle.loads(data)
-    except UnicodeDecodeError:  # Python 2 pickles (NOCS era) need latin1 for numpy buffers
-        return pickle.loads(data, encoding="latin1")
+    """Unpickle a ground-truth or results file of the field's formats through the data-only
+    unpickler (:mod:`nocsforge.safe_pickle`): a pickle naming anything but numpy data is
+    refused, never run."""
+    return safe_pickle.load(path)
 
 
 def _array(d: dict, key: str, path: Path, shape: tuple, dtype=np.float64) -> np.ndarray:

@@ -52,12 +52,47 @@ def format_validation_error(err: ValidationError, model: type[BaseModel], source
     return "\n".join(lines)
 
 
+def _unique_key_loader(source: str):
+    """A yaml SafeLoader that refuses a key repeated in one mapping (PyYAML keeps the last one
+    silently, so a second block with the same name would replace the first). Keys brought in
+    by a merge (``<<: *anchor``) may be overridden, as YAML intends."""
+    import yaml
+
+    class Loader(yaml.SafeLoader):
+        def construct_mapping(self, node, deep=False):
+            if isinstance(node, yaml.MappingNode):
+                seen = {}
+                for key_node, _ in node.value:
+                    if key_node.tag == "tag:yaml.org,2002:merge":
+                        continue
+                    key = self.construct_object(key_node, deep=True)
+                    line = key_node.start_mark.line + 1
+                    try:
+                        first = seen.setdefault(key, line)
+                    except TypeError:  # an unhashable key: PyYAML reports it below
+                        continue
+                    if first != line:
+                        raise ConfigError(f"{source}:{line}: duplicate key {key!r} (first at line {first})")
+            return super().construct_mapping(node, deep=deep)
+
+    return Loader
+
+
+def parse_yaml(text: str, source: str = "<text>"):
+    """The data of YAML ``text``; :class:`ConfigError` naming ``source`` for invalid YAML or a
+    duplicate key."""
+    import yaml
+
+    try:
+        return yaml.load(text, Loader=_unique_key_loader(source))  # noqa: S506 - a SafeLoader subclass
+    except yaml.YAMLError as err:
+        raise ConfigError(f"{source}: not valid YAML: {' '.join(str(err).split())}") from None
+
+
 def read_yaml(path, what: str = "config file"):
     """The data of a YAML file; a :class:`ConfigError` naming the file when it is missing, not
     text or not valid YAML. Relative ``scenes/...`` / ``configs/...`` paths fall back to the
     built-in files (:func:`nocsforge.resources.resolve_path`)."""
-    import yaml
-
     from nocsforge.resources import resolve_path
 
     p = resolve_path(path)
@@ -69,7 +104,4 @@ def read_yaml(path, what: str = "config file"):
         raise ConfigError(f"{p}: not a text file (expected YAML)") from None
     except OSError as err:
         raise ConfigError(f"{p}: cannot be read ({err.strerror})") from None
-    try:
-        return yaml.safe_load(text)
-    except yaml.YAMLError as err:
-        raise ConfigError(f"{p}: not valid YAML: {' '.join(str(err).split())}") from None
+    return parse_yaml(text, str(p))

@@ -7,7 +7,7 @@
 #   from the training pool) appears, and object sizes follow other box-diagonal ranges than
 #   the category defaults of datagen/categories.py (real objects are not drawn from the
 #   synthetic size prior). No shape augmentation (it would apply to train instances only).
-# - Depth: Kinect-v1-class structured-light depth on the objects (augment/depth.py,
+# - Depth: Kinect-v1-class structured-light depth on the objects (augment/depth/,
 #   simkinect of Handa et al. 2016 + Nguyen et al. 2012 axial noise, projector shadows and
 #   dot-window holes), as a real sensor would measure them; the training data has the clean
 #   rendered object depth over sensor-like background depth (as CAMERA25 does).

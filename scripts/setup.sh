@@ -28,5 +28,5 @@ if ! $VPY -c "import torch, sys; sys.exit(0 if torch.__version__.startswith('2.1
   $VPY -m pip install -q torch==2.13.0
 fi
 echo "[setup] installing nocsforge"
-$VPY -m pip install -q -e '.[test]'
+$VPY -m pip install -q -e '.[test,tensorboard]'
 echo "[setup] done: .venv/bin/nocsforge is ready"
