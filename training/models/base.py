@@ -46,6 +46,18 @@ class PoseModel(nn.Module):
     """
 
     Config: ClassVar[type[BaseModel]]
+    # What the model declares (checked against the training config at load time, listed by
+    # ``nocsforge models``):
+    needs_rgb: ClassVar[bool] = False          # batch["rgb"], ["choose"], ["mask"], ["crop_box"]
+    needs_prior: ClassVar[bool] = False        # batch["prior"] (B, P, 3): the category shape prior
+    needs_intrinsics: ClassVar[bool] = False   # batch["K"] (B, 3, 3)
+    needs_model_points: ClassVar[bool] = False  # batch["model_points"] (B, M, 3)
+    # Category ids whose rotation about NOCS y the model treats as unobservable; None keeps
+    # the nocsforge.categories rule (bottle, bowl, can; a mug when its handle is hidden).
+    symmetric_ids: ClassVar[frozenset[int] | None] = None
+    reference: ClassVar[str] = ""              # the paper (and public code) it follows
+    faithful: ClassVar[str] = "yes"            # "yes" | "partial" (then ``departures`` says where)
+    departures: ClassVar[tuple[str, ...]] = ()  # one line per place it departs from the paper/code
 
     def __init__(self) -> None:
         super().__init__()
@@ -57,6 +69,10 @@ class PoseModel(nn.Module):
         if table.shape != (N_CLASSES + 1, 3) or not bool((table[1:] > 0).all()):
             raise ValueError(f"mean_size must be a positive ({N_CLASSES + 1}, 3) table, got {tuple(table.shape)}")
         self.mean_size.copy_(table.to(self.mean_size.device))
+
+    def set_epoch(self, epoch: int) -> None:
+        """Told by the training loop at the start of each epoch (0-based); models whose loss
+        changes with the epoch (FAP-Net's two phases) override it."""
 
     def forward(self, batch: dict) -> dict:  # pragma: no cover - interface
         raise NotImplementedError

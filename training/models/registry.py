@@ -7,7 +7,9 @@ Contract (what :class:`~training.models.base.PoseModel` subclasses implement):
   metres in the OpenCV camera frame, ``cls_id`` (B,) int64 1-based, ``handle_visible`` (B,)
   bool; during training also the labels ``R`` (B, 3, 3), ``t`` (B, 3) m, ``size`` (B, 3) m
   and ``nocs`` (B, N, 3); optionally ``model_points`` (B, M, 3) NOCS, and with RGB ``rgb``
-  (B, 3, Hc, Wc) in [0, 1], ``mask`` (B, Hc, Wc), ``choose`` (B, N) and ``crop_box`` (B, 4).
+  (B, 3, Hc, Wc) in [0, 1], ``mask`` (B, Hc, Wc), ``choose`` (B, N) (index of each point's
+  pixel in the flattened Hc*Wc crop) and ``crop_box`` (B, 4); with intrinsics ``K`` (B, 3, 3);
+  with a category prior ``prior`` (B, P, 3) NOCS-frame points.
   Bookkeeping (``frame_id``, ``inst_id``) passes through. A model ignores what it does not use.
 - ``forward(batch)`` returns a dict with ``R`` (B, 3, 3) rotation NOCS -> camera, ``t``
   (B, 3) metres and ``size`` (B, 3) metric box extents (metres); optionally ``nocs``
@@ -20,6 +22,9 @@ Contract (what :class:`~training.models.base.PoseModel` subclasses implement):
   measures a Frechet distance on them).
 - ``Config``: a pydantic model of its hyper-parameters (the ``model.params`` block of a
   training config, validated at load time); the constructor takes an instance of it.
+- Declarations (class attributes of :class:`~training.models.base.PoseModel`): ``needs_rgb``,
+  ``needs_prior``, ``needs_intrinsics``, ``needs_model_points``, ``symmetric_ids``,
+  ``reference``, ``faithful``, ``departures``; ``set_epoch(epoch)`` is called each epoch.
 - The per-category mean size table ``mean_size`` (a buffer, so it is checkpointed) is set
   from the training labels before training (``set_size_prior``).
 
