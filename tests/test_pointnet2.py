@@ -1,13 +1,15 @@
 """The pure-torch PointNet++ ops against brute-force references and their defining properties."""
 from __future__ import annotations
 
+from itertools import pairwise
+
 import pytest
 import torch
 
 from training.models.pointnet2 import (
+    Pointnet2MSG,
     PointnetFPModule,
     PointnetSAModuleMSG,
-    Pointnet2MSG,
     ball_query,
     furthest_point_sample,
     gather_features,
@@ -147,7 +149,7 @@ def test_reference_backbone_parameter_count():
     """The reference layer sizes (SPD / SGPA FP widths): counted by hand from the widths,
     Conv (no bias) + BatchNorm (2 per channel)."""
     def shared(dims):
-        return sum(a * b + 2 * b for a, b in zip(dims[:-1], dims[1:]))
+        return sum(a * b + 2 * b for a, b in pairwise(dims))
     sa = [[[3, 16, 16, 32], [3, 32, 32, 64]], [[99, 64, 64, 128], [99, 64, 96, 128]],
           [[259, 128, 196, 256], [259, 128, 196, 256]], [[515, 256, 256, 512], [515, 256, 384, 512]]]
     fp = [[128, 128, 128], [256 + 96, 128, 128], [512 + 256, 256, 256], [1024 + 512, 512, 512]]

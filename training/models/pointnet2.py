@@ -29,6 +29,7 @@ API (stable: other estimators import it): :func:`furthest_point_sample`, :func:`
 from __future__ import annotations
 
 from collections.abc import Sequence
+from itertools import pairwise
 
 import torch
 from torch import nn
@@ -129,7 +130,7 @@ class SharedMLP(nn.Sequential):
 
     def __init__(self, dims: Sequence[int]) -> None:
         layers: list[nn.Module] = []
-        for a, b in zip(dims[:-1], dims[1:]):
+        for a, b in pairwise(dims):
             conv = nn.Conv2d(a, b, 1, bias=False)
             nn.init.kaiming_normal_(conv.weight)
             layers += [conv, nn.BatchNorm2d(b), nn.ReLU(inplace=True)]
@@ -229,6 +230,22 @@ class Pointnet2MSG(nn.Module):
         return feats[0]
 
 
-__all__ = ["NPOINTS", "RADII", "NSAMPLES", "SA_MLPS", "FP_MLPS", "furthest_point_sample", "index_points",
-           "gather_features", "ball_query", "query_and_group", "three_nn", "interpolation_weights",
-           "three_interpolate", "SharedMLP", "PointnetSAModuleMSG", "PointnetFPModule", "Pointnet2MSG"]
+__all__ = [
+    "FP_MLPS",
+    "NPOINTS",
+    "NSAMPLES",
+    "RADII",
+    "SA_MLPS",
+    "Pointnet2MSG",
+    "PointnetFPModule",
+    "PointnetSAModuleMSG",
+    "SharedMLP",
+    "ball_query",
+    "furthest_point_sample",
+    "gather_features",
+    "index_points",
+    "interpolation_weights",
+    "query_and_group",
+    "three_interpolate",
+    "three_nn",
+]
