@@ -177,6 +177,8 @@ class Query6DoFModel(PoseModel):
          "without the code's distributed all-reduce of that count"),
         ("queries: 0 (w/o Queries) reads nocsforge's category prior batch['prior'] and feeds it un-centred "
          "to a second PointNet++; the paper gives no more detail"),
+        ("the size residual is to the training data's category means (mean_size, set by training); "
+         "the code uses fixed per-category mean sizes"),
         ("prediction returns metric size and skips the code's test-time y-rotation of symmetric classes "
          "(a no-op for the NOCS metrics); the code returns a 4x4 with the scale split out"),
     )
