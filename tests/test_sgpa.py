@@ -168,6 +168,8 @@ def test_forward_shapes_and_block_outputs():
     assert [n for n, p in model.named_parameters() if p.grad is None] == []
     with pytest.raises(ValueError, match="n_prior"):
         model({**batch, "prior": batch["prior"][:, :32]})
+    with pytest.raises(ValueError, match="cls_id"):
+        model({**batch, "cls_id": torch.tensor([0, 3, 5])})
 
 
 def test_per_category_head_equals_full_layer_then_selection():
@@ -317,8 +319,8 @@ def test_overfits_32_instances():
     cls_ids = [1 + i % 6 for i in range(32)]
     batch = make_instances(cls_ids, seed=8)
     model = tiny(seed=3, psp_dropout=0.0).train()
-    opt = torch.optim.Adam(model.parameters(), lr=2e-3)
-    for _ in range(300):
+    opt = torch.optim.Adam(model.parameters(), lr=3e-3)
+    for _ in range(200):
         loss, _ = model.loss(model(batch), batch)
         opt.zero_grad()
         loss.backward()

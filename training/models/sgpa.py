@@ -220,6 +220,9 @@ class SGPAModel(PoseModel):
         if prior.ndim != 3 or prior.shape[1:] != (cfg.n_prior, 3):
             raise ValueError(f"batch['prior'] must be (B, {cfg.n_prior}, 3) (model.params.n_prior), "
                              f"got {tuple(prior.shape)}")
+        if len(cls) and (int(cls.min()) < 1 or int(cls.max()) > N_CLASSES):
+            raise ValueError(f"batch['cls_id'] must lie in 1..{N_CLASSES} (the heads are per category), "
+                             f"got {sorted(set(cls.tolist()))}")
         geo_o, col_o, g_o = self.instance_features(batch)
         f_o = torch.cat([geo_o, col_o], dim=1)  # (B, 2d, N)
         E = torch.softmax(self.keypoints(f_o), dim=2)  # (B, n, N): each key point a convex combination
