@@ -10,7 +10,12 @@ import torch
 from nocsforge.categories import BY_NAME
 from nocsforge.geometry import rotation_y
 from training.models.base import PoseModel
-from training.models.pose_fit import canonical_y_rotation, fit_poses, squared_chamfer, umeyama_batch
+from training.models.pose_fit import (
+    canonical_y_rotation,
+    fit_poses,
+    squared_chamfer,
+    umeyama_batch,
+)
 from training.models.pspnet import PSPNet
 from training.models.sgpa import PriorAdaptor, SGPAConfig, SGPAModel
 

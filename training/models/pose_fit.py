@@ -75,7 +75,7 @@ def fit_poses(nocs: torch.Tensor, points: torch.Tensor, *, robust: bool, choose:
         out_s.append(s)
         out_R.append(R)
         out_t.append(t)
-    as_t = lambda a: torch.as_tensor(np.asarray(a), dtype=nocs.dtype, device=nocs.device)  # noqa: E731
+    as_t = lambda a: torch.as_tensor(np.asarray(a), dtype=nocs.dtype, device=nocs.device)
     return as_t(out_s), as_t(np.stack(out_R)), as_t(np.stack(out_t))
 
 

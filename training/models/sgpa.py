@@ -26,6 +26,7 @@ s x the extents (2 max |x| per axis, as SPD's evaluation) of the reconstruction 
 from __future__ import annotations
 
 import math
+from itertools import pairwise
 
 import torch
 from pydantic import BaseModel, ConfigDict, Field, model_validator
@@ -93,7 +94,7 @@ class SGPAConfig(BaseModel):
 def conv_stack(dims: list[int], last_act: bool = True) -> nn.Sequential:
     """1x1 Conv1d layers with ReLU between (and after the last unless ``last_act`` is off)."""
     layers: list[nn.Module] = []
-    for i, (a, b) in enumerate(zip(dims[:-1], dims[1:])):
+    for i, (a, b) in enumerate(pairwise(dims)):
         layers.append(nn.Conv1d(a, b, 1))
         if i < len(dims) - 2 or last_act:
             layers.append(nn.ReLU())
@@ -159,10 +160,10 @@ class SGPAModel(PoseModel):
     departures = (
         "prior adaptor: no feed-forward network after the attention (as the public code; the paper says FFN)",
         "PointNet++: the reference module's unused classification layer (8.6 k parameters each) is left out",
-        "symmetric classes: the ground truth NOCS are canonicalised about y in the loss from the batch R "
-        "(SPD's data loader does it when reading), so augmented rotations stay consistent",
-        "deformation head: the last bias starts at 0 (the code keeps torch's U(+-1/16) default, a constant "
-        "shift of up to 0.06 NOCS at initialisation)",
+        ("symmetric classes: the ground truth NOCS are canonicalised about y in the loss from the batch R "
+         "(SPD's data loader does it when reading), so augmented rotations stay consistent"),
+        ("deformation head: the last bias starts at 0 (the code keeps torch's U(+-1/16) default, a constant "
+         "shift of up to 0.06 NOCS at initialisation)"),
         "prediction: a RANSAC failure falls back to a plain Umeyama fit (SPD writes an identity pose)",
         "RANSAC draws its 5-point samples without replacement (training.readers.pose_recovery)",
         "R, t, size are fitted in every forward (batched Umeyama while training); the code fits only at evaluation",
