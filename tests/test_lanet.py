@@ -51,7 +51,7 @@ def test_declarations():
 def test_parameter_count_against_hs_pose():
     """The paper gives no count. Deployed HS-Pose (encoder + 3 heads, without its
     training-only reconstruction heads) adds up to about 8.0 M from its code; LA-Net adds the
-    LS-Layer (0.39 M) and PSA (0.27 M): 8.60 M measured. The full HS-Pose repo count, training
+    LS-Layer (0.25 M) and PSA (0.30 M): 8.60 M measured. The full HS-Pose repo count, training
     heads included, is about 9.7 M: the measured total stays below it."""
     model = LANet()
     n = sum(p.numel() for p in model.parameters())
