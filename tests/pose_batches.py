@@ -65,7 +65,7 @@ def make_batch(cls_ids: list[int], n: int = 96, seed: int = 0, handle_visible=No
 
 def rgb_side(points: np.ndarray, nocs: np.ndarray, crop: int) -> dict:
     """The RGB keys of the batch contract for camera points (B, N, 3) and their NOCS."""
-    B, N, _ = points.shape
+    B, _N, _ = points.shape
     K = np.array([[577.5, 0.0, 319.5], [0.0, 577.5, 239.5], [0.0, 0.0, 1.0]])
     uv = np.einsum("ij,bnj->bni", K, points)
     uv = uv[..., :2] / uv[..., 2:]  # (B, N, 2) pixel (x, y)

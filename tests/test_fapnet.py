@@ -3,9 +3,14 @@ from __future__ import annotations
 
 import pytest
 import torch
-
 from pose_batches import make_batch
-from training.models.fapnet import FAPNet, FAPNetConfig, back_project, global_information
+
+from training.models.fapnet import (
+    FAPNet,
+    FAPNetConfig,
+    back_project,
+    global_information,
+)
 from training.models.resnet_psp import ResNetPSP
 
 TINY = {"feature_dim": 16, "cnn_base": 8, "psp_channels": 64, "gfa_neighbours": 8, "attn_heads": 2, "head_dim": 32,

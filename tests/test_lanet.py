@@ -3,10 +3,10 @@ from __future__ import annotations
 
 import pytest
 import torch
+from pose_batches import make_batch, rotation_error_deg
 
 from nocsforge.categories import BY_NAME
 from nocsforge.geometry import rotation_y
-from pose_batches import make_batch, rotation_error_deg
 from training.models import symmetric_mask
 from training.models.gcn3d import GraphConv, GraphPool, knn_index, local_max
 from training.models.lanet import LANet, LANetConfig, confident_orthogonal

@@ -41,6 +41,8 @@ weight sharing, i.e. one more PointNet++) reads as the full training model, teac
 """
 from __future__ import annotations
 
+import itertools
+
 import torch
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 from torch import nn
@@ -50,7 +52,14 @@ from nocsforge.categories import SYMMETRIC_IDS
 from training.models.base import PoseModel
 from training.models.gcn3d import gather_rows, knn_index
 from training.models.layers import rotation_from_6d
-from training.models.pointnet2 import FP_MLPS, NPOINTS, NSAMPLES, RADII, SA_MLPS, Pointnet2MSG
+from training.models.pointnet2 import (
+    FP_MLPS,
+    NPOINTS,
+    NSAMPLES,
+    RADII,
+    SA_MLPS,
+    Pointnet2MSG,
+)
 from training.models.resnet_psp import ResNetPSP
 
 
@@ -75,7 +84,7 @@ class FAPNetConfig(BaseModel):
     feature_weight: float = Field(10.0, ge=0, description="lambda of Eq. 9")
 
     @model_validator(mode="after")
-    def _teacher_width(self) -> "FAPNetConfig":
+    def _teacher_width(self) -> FAPNetConfig:
         if self.pn2_fp_mlps[0][-1] != self.feature_dim:
             raise ValueError(f"pn2_fp_mlps[0][-1] must equal feature_dim ({self.feature_dim}): the teachers' "
                              "features supervise the student's")
@@ -87,7 +96,7 @@ class FAPNetConfig(BaseModel):
 def pmlp(dims: list[int], last_act: bool = False) -> nn.Sequential:
     """Point-wise MLP on the last axis (Linear + ReLU)."""
     layers: list[nn.Module] = []
-    for i, (a, b) in enumerate(zip(dims[:-1], dims[1:])):
+    for i, (a, b) in enumerate(itertools.pairwise(dims)):
         layers.append(nn.Linear(a, b))
         if i < len(dims) - 2 or last_act:
             layers.append(nn.ReLU())
@@ -163,17 +172,17 @@ class FAPNet(PoseModel):
                 "Monocular RGB Image (no public code)"
     faithful = "partial"
     departures = (
-        "CNN: a dilated ResNet-18 + PSP head trained from scratch (the paper cites a multi-scale network [27] "
-        "without widths); PSP bottleneck 512",
-        "D-FAP cross-attention: GI embedded to one query token attending over the N pixel features (4 heads); "
-        "the offset MLP reads the attended token (the paper points to a video for the structure)",
-        "depth loss: L1 of depth + L1 of horizontal/vertical depth differences + (1 - cos) of normals from those "
-        "differences, all on crop pixels that hold a depth point (the paper's details are in a video)",
+        ("CNN: a dilated ResNet-18 + PSP head trained from scratch (the paper cites a multi-scale network [27] "
+        "without widths); PSP bottleneck 512"),
+        ("D-FAP cross-attention: GI embedded to one query token attending over the N pixel features (4 heads); "
+        "the offset MLP reads the attended token (the paper points to a video for the structure)"),
+        ("depth loss: L1 of depth + L1 of horizontal/vertical depth differences + (1 - cos) of normals from those "
+        "differences, all on crop pixels that hold a depth point (the paper's details are in a video)"),
         "GFA: one EdgeConv-style layer over 8 point + 8 feature neighbours, residual",
-        "teacher features are detached where they supervise the student (MSE terms); teachers learn from their "
-        "own terms (L_shape1 in phase 1, L_pose in phase 2)",
-        "P-FAP's object-frame points are the NOCS scaled by the ground-truth size diagonal (metric object frame) "
-        "so that one PointNet++ (radii in metres) serves both inputs",
+        ("teacher features are detached where they supervise the student (MSE terms); teachers learn from their "
+        "own terms (L_shape1 in phase 1, L_pose in phase 2)"),
+        ("P-FAP's object-frame points are the NOCS scaled by the ground-truth size diagonal (metric object frame) "
+        "so that one PointNet++ (radii in metres) serves both inputs"),
         "t is a residual to the mean of the back-projected points, size a residual to the category mean",
     )
 
@@ -194,8 +203,8 @@ class FAPNet(PoseModel):
         self.head = PoseHead(3 * d, cfg.head_dim)
         self.feature_dim = cfg.head_dim
         # Teachers (training only).
-        pn2 = dict(npoints=cfg.pn2_npoints, radii=cfg.pn2_radii, nsamples=cfg.pn2_nsamples, sa_mlps=cfg.pn2_sa_mlps,
-                   fp_mlps=cfg.pn2_fp_mlps)
+        pn2 = {"npoints": cfg.pn2_npoints, "radii": cfg.pn2_radii, "nsamples": cfg.pn2_nsamples, "sa_mlps": cfg.pn2_sa_mlps,
+                   "fp_mlps": cfg.pn2_fp_mlps}
         self.shape_ae = Pointnet2MSG(**pn2)
         self.shape_decoder = pmlp([d, d, 3])
         self.siamese_c = Pointnet2MSG(**pn2)

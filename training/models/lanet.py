@@ -43,7 +43,14 @@ from torch import nn
 from torch.nn import functional as F
 
 from training.models.base import N_CLASSES, PoseModel, symmetric_mask
-from training.models.gcn3d import GraphConv, GraphPool, SurfaceConv, conv_points, local_max, upsample_nearest
+from training.models.gcn3d import (
+    GraphConv,
+    GraphPool,
+    SurfaceConv,
+    conv_points,
+    local_max,
+    upsample_nearest,
+)
 
 
 class LANetConfig(BaseModel):
@@ -146,18 +153,18 @@ class LANet(PoseModel):
                  "github.com/Lynne-Zheng-Linfang/HS-Pose)")
     faithful = "partial"
     departures = (
-        "LS-Layer: a Conv1d(k=1, bias) on each graph conv's input summed with its output, added beside HS-Pose's "
-        "STE branch (the paper does not say whether it replaces it; both linear, so it mainly adds a bias)",
-        "PSA scales are point neighbourhoods (1x1 conv + max over 1/4/8/16 nearest vertices), not 2D kernels "
+        ("LS-Layer: a Conv1d(k=1, bias) on each graph conv's input summed with its output, added beside HS-Pose's "
+        "STE branch (the paper does not say whether it replaces it; both linear, so it mainly adds a bias)"),
+        ("PSA scales are point neighbourhoods (1x1 conv + max over 1/4/8/16 nearest vertices), not 2D kernels "
         "3/5/7/9; reduction 16; applied after the second pool without a residual; the spatial/channel attention "
-        "of the paper's Fig. 6 is not added (its Eqs. 7-10 are what is implemented)",
-        "Max-Pooling at the last graph conv: a max over each vertex's 4 nearest vertices before HS-Pose's global "
-        "max (the paper gives no window)",
-        "losses: HS-Pose's fs_net_loss terms only (rotation y/x, orthogonality, confidence, t, size); GPV-Pose's "
+        "of the paper's Fig. 6 is not added (its Eqs. 7-10 are what is implemented)"),
+        ("Max-Pooling at the last graph conv: a max over each vertex's 4 nearest vertices before HS-Pose's global "
+        "max (the paper gives no window)"),
+        ("losses: HS-Pose's fs_net_loss terms only (rotation y/x, orthogonality, confidence, t, size); GPV-Pose's "
         "geometric losses (face reconstruction, point matching, symmetry, box) and their training-only heads "
-        "(recon_head, face_head) are left out",
-        "graph pooling keeps every 4th vertex at evaluation (HS-Pose: random also at test) for deterministic "
-        "predictions",
+        "(recon_head, face_head) are left out"),
+        ("graph pooling keeps every 4th vertex at evaluation (HS-Pose: random also at test) for deterministic "
+        "predictions"),
     )
 
     def __init__(self, config: LANetConfig | None = None, **params) -> None:

@@ -9,6 +9,8 @@ Input (B, 3, H, W) in [0, 1] (H, W multiples of 8); output (B, out_channels, H, 
 """
 from __future__ import annotations
 
+import itertools
+
 import torch
 from torch import nn
 from torch.nn import functional as F
@@ -50,7 +52,7 @@ class ResNetPSP(nn.Module):
         self.stages = nn.ModuleList(nn.Conv2d(w[3], w[3], 1, bias=False) for _ in bins)
         self.bottleneck = nn.Sequential(nn.Conv2d(w[3] * (len(bins) + 1), psp_channels, 1), nn.ReLU())
         up = [psp_channels, psp_channels // 4, psp_channels // 16, psp_channels // 16]
-        self.up = nn.ModuleList(nn.Sequential(nn.Conv2d(a, b, 3, padding=1), nn.PReLU()) for a, b in zip(up[:-1], up[1:]))
+        self.up = nn.ModuleList(nn.Sequential(nn.Conv2d(a, b, 3, padding=1), nn.PReLU()) for a, b in itertools.pairwise(up))
         self.out = nn.Conv2d(up[-1], out_channels, 1)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
