@@ -1,0 +1,124 @@
+"""GSNet (training.models.gsnet): NOCS = A M, the Eq. 5 loss, the RANSAC-Umeyama pose."""
+from __future__ import annotations
+
+import pytest
+import torch
+from pose_batches import make_batch
+
+from nocsforge.categories import BY_NAME
+from nocsforge.geometry import rotation_y
+from training.models.gsnet import (
+    GSNet,
+    GSNetConfig,
+    PriorAutoencoder,
+    SphericalGridConv,
+    chamfer,
+)
+
+TINY = {"n_prior": 32, "rgb_dim": 8, "cnn_base": 8, "psp_channels": 32, "gcn_dims": (8, 16), "supports": 3,
+        "neighbours": 6, "sph_dim": 8, "sph_grid": (4, 8), "local_dim": 32, "global_dim": 64, "head_dims": (64, 32)}
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def tiny(seed: int = 0, **extra) -> GSNet:
+    torch.manual_seed(seed)
+    return GSNet(GSNetConfig(**{**TINY, **extra}))
+
+
+def with_prior(batch: dict, n_prior: int = 32) -> dict:
+    """The prior: the mean of the batch's model points, subsampled (any NOCS point set works)."""
+    prior = batch["model_points"][:, :n_prior].mean(0, keepdim=True).expand(len(batch["cls_id"]), -1, -1)
+    return dict(batch, prior=prior.contiguous())
+
+
+def test_shapes_nocs_is_A_times_M():
+    batch = with_prior(make_batch([1, 3, 5, 6], n=48, rgb=True))
+    model = tiny()
+    pred = model(batch)
+    assert pred["A"].shape == (4, 48, 32) and pred["M"].shape == (4, 32, 3) and pred["nocs"].shape == (4, 48, 3)
+    assert torch.allclose(pred["A"].sum(-1), torch.ones(4, 48), atol=1e-5) and bool((pred["A"] >= 0).all())
+    assert torch.allclose(pred["nocs"], pred["A"] @ pred["M"], atol=1e-6)
+    # Deformation starts near zero (SPD's init): M starts at the prior.
+    assert float((pred["M"] - batch["prior"]).detach().abs().max()) < 0.05
+    assert pred["R"].shape == (4, 3, 3) and pred["t"].shape == (4, 3) and pred["size"].shape == (4, 3)
+    assert not pred["R"].requires_grad and model.encode(batch).shape == (4, 64)
+    total, parts = model.loss(pred, batch)
+    assert set(parts) == {"chamfer", "corr"}
+    assert torch.allclose(total, 5 * parts["chamfer"] + parts["corr"])
+    assert GSNet.needs_rgb and GSNet.needs_prior and GSNet.needs_model_points and GSNet.faithful == "partial"
+    with pytest.raises(ValueError, match="n_prior"):
+        model(dict(batch, prior=batch["prior"][:, :10]))
+
+
+def test_umeyama_pose_recovers_the_ground_truth():
+    batch = make_batch([1, 4, 6], n=48, seed=1)
+    model = tiny()
+    R, t, size = model.fit_pose(batch["nocs"], batch["points"], batch["model_points"])
+    assert torch.allclose(R, batch["R"], atol=1e-4) and torch.allclose(t, batch["t"], atol=1e-5)
+    # size = s * 2 max|M|: the model points cover the box's faces, so 2 max|M| = NOCS extents.
+    assert torch.allclose(size, batch["size"], atol=2e-3)
+
+
+def test_losses_hand_checked_and_symmetric():
+    a = torch.tensor([[[0.0, 0, 0], [1, 0, 0]]])
+    b = torch.tensor([[[0.0, 0, 0], [0, 2, 0], [1, 0, 0]]])
+    # a -> b: 0, 0; b -> a: 0, min(4, 5) = 4, 0 -> mean 4/3.
+    assert torch.allclose(chamfer(a, b), torch.tensor([4.0 / 3.0]))
+    batch = with_prior(make_batch([BY_NAME["bottle"].cls_id, BY_NAME["camera"].cls_id], n=48, rgb=True, seed=2))
+    model = tiny()
+    pred = dict(model(batch), nocs=batch["nocs"])
+    assert float(model.loss(pred, batch)[1]["corr"]) < 1e-9
+    spun = batch["nocs"] @ torch.tensor(rotation_y(0.9), dtype=torch.float32).T
+    per = [float(model.loss({k: v[i:i + 1] for k, v in pred.items()},
+                            {k: v[i:i + 1] for k, v in dict(batch, nocs=spun).items()})[1]["corr"]) for i in (0, 1)]
+    assert per[0] < 1e-6 and per[1] > 1e-3  # the bottle is symmetric, the camera is not
+
+
+def test_spherical_grid_wraps_in_longitude():
+    torch.manual_seed(0)
+    sph = SphericalGridConv(4, (4, 8))
+    pts = torch.randn(1, 40, 3)
+    out = sph(pts)
+    # A rotation about y by exactly one longitude cell shifts the grid cyclically: same features.
+    R = torch.tensor(rotation_y(-2 * torch.pi / 8), dtype=torch.float32)
+    moved = pts @ R.T
+    assert torch.equal(sph.cells(moved) // 8, sph.cells(pts) // 8)
+    assert torch.allclose(sph(moved), out, atol=1e-4)
+
+
+def test_prior_autoencoder_reconstructs_shapes():
+    torch.manual_seed(0)
+    ae = PriorAutoencoder(n_points=16, latent=8, gcn_dims=(8, 8), supports=2, neighbours=4)
+    pts = make_batch([1, 2], n=16, n_model=32)["model_points"]
+    assert ae.decode(ae.encode(pts)).shape == (2, 16, 3) and torch.isfinite(ae.loss(pts))
+
+
+@pytest.mark.slow
+def test_overfits_8_instances():
+    """8 instances, 48 points, prior of 32: 150 Adam steps of the tiny config; the
+    correspondence loss falls below 40 % of its start (measured 0.387 -> 0.120). The Umeyama
+    pose is not yet accurate at that point (measured 26 deg, 4.0 cm): fitting NOCS well enough
+    for Umeyama takes longer than a test can run on the shared CPU."""
+    batch = with_prior(make_batch([1, 2, 3, 4, 5, 6, 4, 5], n=48, rgb=True, seed=6))
+    model = tiny(seed=0, ransac=False)
+    opt = torch.optim.Adam(model.parameters(), lr=2e-3)
+    first = None
+    for _ in range(150):
+        total, parts = model.loss(model(batch), batch)
+        first = float(parts["corr"].detach()) if first is None else first
+        opt.zero_grad()
+        total.backward()
+        opt.step()
+    model.eval()
+    with torch.no_grad():
+        pred = model(batch)
+        _, last = model.loss(pred, batch)
+    assert float(last["corr"]) < 0.4 * first, (first, float(last["corr"]))
+    assert torch.allclose(pred["nocs"], pred["A"] @ pred["M"], atol=1e-6)

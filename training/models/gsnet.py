@@ -1,0 +1,276 @@
+"""GSNet ("GSNet: Model Reconstruction Network for Category-level 6D Object Pose and Size
+Estimation"): RGB + points + a category prior; reconstructs the instance model M (NOCS) and a
+correspondence matrix A so that the NOCS of the observed points is ``P = A M`` (Eq. 2); the
+pose comes from RANSAC + Umeyama on (P, points). No public code and no widths: a documented
+re-design on SPD's skeleton (Tian et al., ECCV 2020), which the paper follows for the
+symmetric loss; every choice is listed in ``GSNet.departures``.
+
+- Instance branch: a CNN (dilated ResNet-18 + PSP, 32-d per pixel) at the chosen pixels; on
+  the centred points a 3D graph conv pair (HS-Pose's surface conv + graph conv,
+  :mod:`training.models.gcn3d`) and the spherical substitute :class:`SphericalGridConv`; a
+  DenseFusion-style fusion (per-point concat -> 1x1 convs -> average-pooled global feature).
+- Prior branch: the same graph and spherical convs on the prior points ``prior`` (B, P, 3)
+  NOCS; 1x1 convs -> global feature.
+- Heads (SPD): A = softmax over the prior points of an MLP on [instance local, instance
+  global, prior global]; deformation D = MLP on [prior local, prior global, instance global];
+  ``M = prior + D``; ``P = A M``.
+- Loss (Eq. 5): 5 x Chamfer(M, model points) (Eq. 3, squared distances, both directions
+  averaged) + 1 x correspondence smooth-L1 with threshold 0.1 (Eq. 4); for y-symmetric
+  instances the correspondence term compares (radius about y, y), so any y rotation of the
+  ground-truth NOCS costs the same.
+- ``forward`` also returns R, t, size fitted (no grad) by RANSAC + Umeyama on (P, points):
+  ``X_cam = s R X_nocs + t``, size = s * 2 max |M| per axis (as SPD).
+- :class:`PriorAutoencoder`: the paper's prior network (3D graph conv + point network encoder,
+  MLP decoder, Chamfer loss); ``decode`` of a category's mean latent gives its prior.
+"""
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+import torch
+from pydantic import BaseModel, ConfigDict, Field
+from torch import nn
+from torch.nn import functional as F
+
+from nocsforge.categories import SYMMETRIC_IDS
+from nocsforge.geometry import umeyama
+from training.models.base import PoseModel, symmetric_mask
+from training.models.gcn3d import GraphConv, SurfaceConv, conv_points
+from training.models.resnet_psp import ResNetPSP
+from training.readers.pose_recovery import RANSAC, ransac_umeyama
+
+
+class GSNetConfig(BaseModel):
+    """Hyper-parameters of :class:`GSNet` (the paper gives none: SPD-sized defaults)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    n_prior: int = Field(1024, ge=8, description="prior / reconstructed model points")
+    rgb_dim: int = Field(32, ge=4)
+    cnn_base: int = Field(64, ge=4)
+    psp_channels: int = Field(512, ge=16)
+    gcn_dims: tuple[int, int] = (64, 128)
+    supports: int = Field(7, ge=1)
+    neighbours: int = Field(20, ge=2)
+    sph_dim: int = Field(64, ge=4)
+    sph_grid: tuple[int, int] = Field((16, 32), description="latitude x longitude cells")
+    local_dim: int = Field(256, ge=8)
+    global_dim: int = Field(1024, ge=8)
+    head_dims: tuple[int, int] = (512, 256)
+    w_chamfer: float = Field(5.0, ge=0)
+    w_corr: float = Field(1.0, ge=0)
+    corr_beta: float = Field(0.1, gt=0)
+    ransac: bool = Field(True, description="RANSAC around Umeyama (False: plain Umeyama on all points)")
+
+
+def chamfer(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """(B,) Chamfer distance of Eq. 3 between point sets a (B, n, 3) and b (B, m, 3): squared
+    nearest distances, each direction averaged (as SPD's implementation)."""
+    d = torch.cdist(a, b).square()
+    return d.min(dim=2).values.mean(dim=1) + d.min(dim=1).values.mean(dim=1)
+
+
+class SphericalGridConv(nn.Module):
+    """Stand-in for the paper's (unspecified) spherical convolution.
+
+    Centred points are binned by direction on a latitude x longitude grid; a point MLP of
+    (cos latitude, radius) is max-pooled into the cells; two 3x3 convs run on the grid with
+    circular padding in longitude and edge padding in latitude; each point reads its cell back
+    and concatenates its own feature. So the features are invariant to rotations about y by
+    whole longitude cells (the rotation invariance the paper asks of its spherical branch, on a
+    discrete grid). Input (B, N, 3) (centred, any scale), output (B, N, c_out).
+    """
+
+    def __init__(self, c_out: int, grid: tuple[int, int], hidden: int | None = None) -> None:
+        super().__init__()
+        self.lat, self.lon = grid
+        h = hidden or c_out
+        self.point = nn.Sequential(nn.Linear(2, h), nn.ReLU(), nn.Linear(h, h), nn.ReLU())
+        self.convs = nn.ModuleList([nn.Conv2d(h, h, 3), nn.Conv2d(h, h, 3)])
+        self.out = nn.Linear(2 * h, c_out)
+
+    def cells(self, pts: torch.Tensor) -> torch.Tensor:
+        r = pts.norm(dim=-1).clamp_min(1e-9)
+        lat = torch.acos((pts[..., 1] / r).clamp(-1, 1))  # from +y (NOCS up)
+        lon = torch.atan2(pts[..., 2], pts[..., 0]) + math.pi
+        i = (lat / math.pi * self.lat).long().clamp(0, self.lat - 1)
+        j = (lon / (2 * math.pi) * self.lon).long().clamp(0, self.lon - 1)
+        return i * self.lon + j
+
+    def forward(self, pts: torch.Tensor) -> torch.Tensor:
+        B, _N, _ = pts.shape
+        r = pts.norm(dim=-1, keepdim=True)
+        f = self.point(torch.cat([pts[..., 1:2] / r.clamp_min(1e-9), r], dim=-1))  # (B, N, h) >= 0
+        cell = self.cells(pts)
+        grid = torch.zeros(B, self.lat * self.lon, f.shape[-1], device=f.device, dtype=f.dtype)
+        grid = grid.scatter_reduce(1, cell[..., None].expand_as(f), f, reduce="amax", include_self=True)
+        g = grid.transpose(1, 2).reshape(B, -1, self.lat, self.lon)
+        for conv in self.convs:
+            g = F.pad(g, (1, 1, 0, 0), mode="circular")
+            g = torch.relu(conv(F.pad(g, (0, 0, 1, 1), mode="replicate")))
+        back = torch.gather(g.flatten(2), 2, cell[:, None].expand(-1, g.shape[1], -1)).transpose(1, 2)
+        return self.out(torch.cat([f, back], dim=-1))
+
+
+class GeometryBranch(nn.Module):
+    """Graph convs + spherical substitute on centred points -> (B, N, gcn_dims[1] + sph_dim)."""
+
+    def __init__(self, cfg: GSNetConfig) -> None:
+        super().__init__()
+        self.k = cfg.neighbours
+        self.surface = SurfaceConv(cfg.gcn_dims[0], cfg.supports)
+        self.conv = GraphConv(cfg.gcn_dims[0], cfg.gcn_dims[1], cfg.supports)
+        self.bn = nn.BatchNorm1d(cfg.gcn_dims[1])
+        self.sph = SphericalGridConv(cfg.sph_dim, cfg.sph_grid)
+
+    def forward(self, pts: torch.Tensor) -> torch.Tensor:
+        f0 = torch.relu(self.surface(pts, self.k))
+        f1 = torch.relu(conv_points(self.bn, self.conv(pts, f0, self.k)))
+        return torch.cat([f1, self.sph(pts)], dim=-1)
+
+
+def conv_mlp(dims: list[int], last_act: bool = True) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for i, (a, b) in enumerate(itertools.pairwise(dims)):
+        layers.append(nn.Conv1d(a, b, 1))
+        if i < len(dims) - 2 or last_act:
+            layers.append(nn.ReLU())
+    return nn.Sequential(*layers)
+
+
+class GSNet(PoseModel):
+    """GSNet: instance (RGB + points) and prior features -> A, M; NOCS = A M; RANSAC-Umeyama pose."""
+
+    Config = GSNetConfig
+    needs_rgb = True
+    needs_prior = True
+    needs_model_points = True
+    symmetric_ids = SYMMETRIC_IDS
+    reference = "GSNet: Model Reconstruction Network for Category-level 6D Object Pose and Size Estimation " \
+                "(no public code); skeleton of SPD (Tian et al., ECCV 2020)"
+    faithful = "partial"
+    departures = (
+        ("spherical convolution (unspecified in the paper) replaced by SphericalGridConv: points binned on a "
+        "16x32 latitude/longitude grid, 2D convs with circular longitude padding; invariant to y rotations by whole "
+        "cells only, not a true SO(3) spherical convolution"),
+        "no spherical convolution on the RGB patch: RGB features are the CNN's only",
+        ("all widths are SPD's where SPD has the part (32-d colour, 1024-d globals, heads 512-256), chosen "
+        "elsewhere (graph convs 64/128, spherical 64); the paper gives none"),
+        ("fusion: per-point concat of colour and geometry, 1x1 convs to 256, average-pooled 1024-d global "
+        "(DenseFusion-style, as SPD)"),
+        ("symmetric instances: the correspondence term compares (radius about y, y) rather than SPD's "
+        "ground-truth NOCS re-alignment"),
+        ("the prior autoencoder (PriorAutoencoder) is a separate module trained on model points; the estimator "
+        "reads the decoded prior from the batch ('prior')"),
+        "size = s * 2 max|M| per axis of the reconstructed model (SPD's rule; the paper does not say)",
+    )
+
+    def __init__(self, config: GSNetConfig | None = None, **params) -> None:
+        super().__init__()
+        self.config = cfg = config if config is not None else GSNetConfig(**params)
+        geo = cfg.gcn_dims[1] + cfg.sph_dim
+        self.cnn = ResNetPSP(cfg.rgb_dim, cfg.cnn_base, cfg.psp_channels)
+        self.inst_geo = GeometryBranch(cfg)
+        self.prior_geo = GeometryBranch(cfg)
+        self.inst_local = conv_mlp([geo + cfg.rgb_dim, cfg.local_dim])
+        self.inst_global = conv_mlp([cfg.local_dim, 512, cfg.global_dim])
+        self.prior_local = conv_mlp([geo, cfg.local_dim])
+        self.prior_global = conv_mlp([cfg.local_dim, 512, cfg.global_dim])
+        h = cfg.head_dims
+        self.assign = conv_mlp([cfg.local_dim + 2 * cfg.global_dim, h[0], h[1], cfg.n_prior], last_act=False)
+        self.deform = conv_mlp([cfg.local_dim + 2 * cfg.global_dim, h[0], h[1], 3], last_act=False)
+        nn.init.normal_(self.deform[-1].weight, 0.0, 1e-4)  # start at the prior (as SPD)
+        nn.init.zeros_(self.deform[-1].bias)
+        self.feature_dim = cfg.global_dim
+
+    def _features(self, batch: dict) -> tuple[torch.Tensor, ...]:
+        points, prior = batch["points"], batch["prior"]
+        if prior.shape[1] != self.config.n_prior:
+            raise ValueError(f"batch['prior'] must have n_prior={self.config.n_prior} points, got {prior.shape[1]}")
+        centred = points - points.mean(dim=1, keepdim=True)
+        fmap = self.cnn(batch["rgb"]).flatten(2)
+        rgb = torch.gather(fmap, 2, batch["choose"][:, None].expand(-1, fmap.shape[1], -1))  # (B, C, N)
+        inst = self.inst_local(torch.cat([self.inst_geo(centred).transpose(1, 2), rgb], dim=1))
+        inst_g = self.inst_global(inst).mean(dim=2, keepdim=True)
+        pri = self.prior_local(self.prior_geo(prior).transpose(1, 2))
+        pri_g = self.prior_global(pri).mean(dim=2, keepdim=True)
+        return inst, inst_g, pri, pri_g
+
+    def encode(self, batch: dict) -> torch.Tensor:
+        """(B, global_dim): the instance's average-pooled global feature."""
+        return self._features(batch)[1][..., 0]
+
+    def forward(self, batch: dict) -> dict:
+        inst, inst_g, pri, pri_g = self._features(batch)
+        N, P = inst.shape[2], pri.shape[2]
+        a_in = torch.cat([inst, inst_g.expand(-1, -1, N), pri_g.expand(-1, -1, N)], dim=1)
+        A = torch.softmax(self.assign(a_in).transpose(1, 2), dim=-1)  # (B, N, P), rows sum to 1
+        d_in = torch.cat([pri, pri_g.expand(-1, -1, P), inst_g.expand(-1, -1, P)], dim=1)
+        M = batch["prior"] + self.deform(d_in).transpose(1, 2)
+        nocs = A @ M
+        R, t, size = self.fit_pose(nocs.detach(), batch["points"], M.detach())
+        return {"R": R, "t": t, "size": size, "nocs": nocs, "A": A, "M": M}
+
+    def fit_pose(self, nocs: torch.Tensor, points: torch.Tensor, model: torch.Tensor):
+        """RANSAC + Umeyama per instance (no grad): ``points ~ s R nocs + t``; size = s * 2 max|M|.
+        Seeded per batch position, so a prediction does not depend on the global RNG."""
+        B = nocs.shape[0]
+        R = np.tile(np.eye(3), (B, 1, 1))
+        t = points.detach().mean(dim=1).cpu().numpy().astype(np.float64)
+        s = np.ones(B)
+        src, dst = nocs.cpu().double().numpy(), points.detach().cpu().double().numpy()
+        for b in range(B):
+            fit = ransac_umeyama(src[b], dst[b], np.random.default_rng(b), **RANSAC) if self.config.ransac else None
+            if fit is not None:
+                s[b], R[b], t[b] = fit[0], fit[1], fit[2]
+            else:
+                s[b], R[b], t[b] = umeyama(src[b], dst[b])
+        size = torch.as_tensor(s, dtype=nocs.dtype)[:, None] * 2 * model.abs().amax(dim=1).cpu()
+        dev = nocs.device
+        return (torch.as_tensor(R, dtype=nocs.dtype, device=dev), torch.as_tensor(t, dtype=nocs.dtype, device=dev),
+                size.to(dev))
+
+    def loss(self, pred: dict, batch: dict) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """Eq. 5: 5 x Chamfer(M, model points) + 1 x correspondence smooth-L1 (threshold 0.1)."""
+        cfg = self.config
+        sym = symmetric_mask(batch["cls_id"], batch.get("handle_visible"))
+        full = F.smooth_l1_loss(pred["nocs"], batch["nocs"], beta=cfg.corr_beta, reduction="none").sum(-1).mean(-1)
+
+        def about_y(n: torch.Tensor) -> torch.Tensor:
+            return torch.stack([torch.sqrt(n[..., 0] ** 2 + n[..., 2] ** 2 + 1e-12), n[..., 1]], dim=-1)
+
+        symm = F.smooth_l1_loss(about_y(pred["nocs"]), about_y(batch["nocs"]), beta=cfg.corr_beta,
+                                reduction="none").sum(-1).mean(-1)
+        parts = {"chamfer": chamfer(pred["M"], batch["model_points"]).mean(),
+                 "corr": torch.where(sym, symm, full).mean()}
+        return cfg.w_chamfer * parts["chamfer"] + cfg.w_corr * parts["corr"], parts
+
+
+class PriorAutoencoder(nn.Module):
+    """GSNet's prior network (its Sec. III-B): a 3D graph-conv + point-network encoder of a
+    model's NOCS points (B, M, 3) to a latent z, an MLP decoder to (B, n_points, 3), trained
+    with the Chamfer distance; a category's prior is the decoding of its mean latent."""
+
+    def __init__(self, n_points: int = 1024, latent: int = 512, gcn_dims: tuple[int, int] = (64, 128),
+                 supports: int = 7, neighbours: int = 20) -> None:
+        super().__init__()
+        self.n_points, self.k = n_points, neighbours
+        self.surface = SurfaceConv(gcn_dims[0], supports)
+        self.conv = GraphConv(gcn_dims[0], gcn_dims[1], supports)
+        self.pointnet = conv_mlp([3, 64, 128, 256])
+        self.to_latent = nn.Linear(gcn_dims[1] + 256, latent)
+        self.decoder = nn.Sequential(nn.Linear(latent, 512), nn.ReLU(), nn.Linear(512, 1024), nn.ReLU(),
+                                     nn.Linear(1024, 3 * n_points))
+
+    def encode(self, model_points: torch.Tensor) -> torch.Tensor:
+        f = self.conv(model_points, torch.relu(self.surface(model_points, self.k)), self.k).amax(dim=1)
+        g = self.pointnet(model_points.transpose(1, 2)).amax(dim=2)
+        return self.to_latent(torch.cat([f, g], dim=-1))
+
+    def decode(self, z: torch.Tensor) -> torch.Tensor:
+        return self.decoder(z).view(-1, self.n_points, 3)
+
+    def loss(self, model_points: torch.Tensor) -> torch.Tensor:
+        return chamfer(self.decode(self.encode(model_points)), model_points).mean()
