@@ -138,7 +138,7 @@ def test_overfits_8_instances():
         pred = model(batch)
         total, parts = model.loss(pred, batch)
         if first is None:
-            first, t_first = float(parts["main"]), float((pred["t"] - batch["t"]).norm(dim=-1).mean())
+            first, t_first = float(parts["main"].detach()), float((pred["t"] - batch["t"]).detach().norm(dim=-1).mean())
         opt.zero_grad()
         total.backward()
         opt.step()
