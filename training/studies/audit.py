@@ -72,7 +72,8 @@ import numpy as np
 from training.config import ConfigError
 from training.report import (Report, curves_figure, heatmap_figure, mean_std, pct, seed_points_figure,
                              signed_interval, write_csv, write_json)
-from training.studies.config import AuditConfig, AuditError, Log, load_audit_config, log_stderr, train_config
+from training.studies.config import (AuditConfig, AuditError, Log, load_audit_config, log_stderr, model_audit,
+                                     train_config)
 from training.studies.data import ensure_data
 from training.studies.runs import RunRecord, RunSpec, describe_plan, evaluate_runs, train_runs
 from training.studies.statistics import spread
@@ -92,13 +93,18 @@ def plan_audit_runs(cfg: AuditConfig) -> list[RunSpec]:
 
 def execute_audit(cfg: AuditConfig, log: Log = log_stderr, config_path: str | None = None) -> dict:
     """Generate data, train every variant x seed, evaluate every target, write the report.
-    Returns the content of ``results.json``."""
+    Returns the content of ``results.json``. With ``models``, every model runs this audit
+    (:mod:`training.studies.estimators`) and a models x variants report is added."""
+    if cfg.models:
+        from training.studies.estimators import execute_model_audits
+
+        return execute_model_audits(cfg, execute_audit, log, config_path)
     t0 = time.perf_counter()
     cfg.out.mkdir(parents=True, exist_ok=True)
     write_json(cfg.out / "audit_config.json", cfg.model_dump(mode="json"))
     ensure_data(cfg, log)
     runs = plan_audit_runs(cfg)
-    status = train_runs(runs, cfg.jobs, log)
+    status = train_runs(runs, cfg.jobs, log, cfg.executor, cfg.address)
     records = evaluate_runs(cfg, runs, cfg.targets, status, log)
     results = write_audit_outputs(cfg, records, time.perf_counter() - t0, config_path)
     log(f"[audit] wrote {cfg.out / 'report.md'} and {cfg.out / 'report.html'}")
@@ -273,6 +279,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", required=True, help="audit config YAML (see training/studies/audit.py)")
     parser.add_argument("--jobs", type=int, default=None, help="override jobs: training processes at once")
     parser.add_argument("--dry-run", action="store_true", help="validate, print the plan and exit")
+    parser.add_argument("--executor", choices=["local", "ray"], default=None,
+                        help="override executor: local processes (default) or one Ray task per training")
+    parser.add_argument("--address", default=None, help="Ray cluster address (with --executor ray; e.g. auto)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -280,8 +289,11 @@ def run(args: argparse.Namespace) -> int:
         cfg = load_audit_config(args.config)
         if args.jobs is not None:
             cfg = cfg.model_copy(update={"jobs": max(1, args.jobs)})
+        if getattr(args, "executor", None) is not None:
+            cfg = cfg.model_copy(update={"executor": args.executor, "address": args.address})
         if args.dry_run:
-            print(describe_plan(cfg, plan_audit_runs(cfg)))
+            subs = [model_audit(cfg, k) for k in cfg.models] or [cfg]
+            print("\n".join(describe_plan(c, plan_audit_runs(c)) for c in subs))
             return 0
         execute_audit(cfg, config_path=args.config)
     except (ConfigError, AuditError) as err:

@@ -15,10 +15,11 @@ from typing import Any, Callable, Literal, Sequence
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from nocsforge.errors import format_validation_error
+from nocsforge.errors import format_validation_error, read_yaml
 from training.config import ConfigError, LogConfig, ModelConfig, OptimConfig, ScheduleConfig, TrainConfig, parse_config
 from training.data_config import DepthMode, Layout, SourceConfig
 from training.metrics import IOU_METHODS, METRICS
+from training.models import MODELS
 
 DEFAULT_METRICS = ("IoU50", "IoU75", "legacy/IoU50", "legacy/IoU75", "5deg2cm", "5deg5cm", "10deg5cm")
 TRAIN_DATA_KEYS = ("n_points", "n_model_points", "batch_size", "num_workers", "extract_workers")
@@ -245,15 +246,33 @@ class VariantConfig(_Strict):
         return block
 
 
+class ModelEntry(_Strict):
+    """One estimator of a models x variants audit: the study's ``train`` block, then the
+    ``recipe_block`` (``cpu`` or ``published``) of its ``recipe`` file (keys of the train block:
+    model, optim, schedule, data, threads, device), then ``train`` merged on top. Without a
+    ``model.name`` in the recipe or ``train``, a key that is a registered model names it (else
+    the study's ``train.model`` is used)."""
+
+    label: str | None = None
+    recipe: Path | None = None
+    recipe_block: Literal["cpu", "published"] = "cpu"
+    train: dict[str, Any] = Field(default_factory=dict)
+
+
 class AuditConfig(StudyConfig):
     targets: dict[str, DataSpec] = Field(min_length=1)
     variants: dict[str, VariantConfig] = Field(min_length=1)
     baseline: str | None = None
     gap_reference: str | None = None
+    # Estimators compared (models x variants x seeds): each key trains every variant and seed
+    # with its own recipe; empty = the one model of ``train``.
+    models: dict[str, ModelEntry] = Field(default_factory=dict)
+    executor: Literal["local", "ray"] = "local"
+    address: str | None = Field(None, description="Ray cluster address (executor: ray); None starts a local Ray")
 
     @model_validator(mode="after")
     def _names(self) -> "AuditConfig":
-        for what, names in (("variants", self.variants), ("targets", self.targets)):
+        for what, names in (("variants", self.variants), ("targets", self.targets), ("models", self.models)):
             for n in names:
                 if not NAME_PATTERN.match(n):
                     raise ValueError(f"{what}: name {n!r} is used as a folder name: letters, digits and _ . + - only")
@@ -270,6 +289,33 @@ class AuditConfig(StudyConfig):
     def label(self, variant: str) -> str:
         return self.variants[variant].label or variant
 
+    def model_label(self, key: str) -> str:
+        return self.models[key].label or key
+
+
+def model_audit(cfg: AuditConfig, key: str) -> AuditConfig:
+    """The single-model audit of ``cfg.models[key]``: the same data, targets, variants and
+    seeds, its own train block, written to ``OUT/models/<key>/``, sharing ``cfg``'s cache."""
+    entry = cfg.models[key]
+    train = cfg.train.model_dump(mode="json")
+    recipe: dict = {}
+    if entry.recipe is not None:
+        data = read_yaml(entry.recipe, "model recipe")
+        if not isinstance(data, dict) or not isinstance(data.get(entry.recipe_block), dict):
+            raise ConfigError(f"{entry.recipe}: expected a mapping with a '{entry.recipe_block}' block of training "
+                              f"keys (model, optim, schedule, data) (models.{key}.recipe)")
+        recipe = {k: v for k, v in data[entry.recipe_block].items() if k in TrainBlock.model_fields}
+    named = any("name" in (blk.get("model") or {}) for blk in (recipe, entry.train))
+    train = deep_merge(deep_merge(train, recipe), entry.train)
+    if not named and key in MODELS and train["model"]["name"] != key:
+        train["model"] = {"name": key, "params": {}}  # the key names a registered model
+    d = cfg.model_dump(mode="json", exclude={"models"})
+    d.update(name=f"{cfg.name}/{key}", out=str(cfg.out / "models" / key), cache_dir=str(cfg.cache), train=train)
+    try:
+        return AuditConfig.model_validate(d)
+    except ValidationError as err:
+        raise ConfigError(format_validation_error(err, AuditConfig, f"models.{key}", "model entry")) from None
+
 
 def validate_study(model: type[StudyConfig], data: Any, source: str) -> StudyConfig:
     """Validate a loaded mapping as ``model`` and every run's training config; errors name
@@ -282,6 +328,10 @@ def validate_study(model: type[StudyConfig], data: Any, source: str) -> StudyCon
         raise ConfigError(format_validation_error(err, model, source, f"{model.__name__}")) from None
     for name, sources, augment in training_setups(cfg):
         train_config(cfg, sources, augment, cfg.seeds[0], cfg.out / "check", f"{source}: {name}")
+    for key in getattr(cfg, "models", {}):
+        sub = model_audit(cfg, key)
+        for name, sources, augment in training_setups(sub):
+            train_config(sub, sources, augment, cfg.seeds[0], cfg.out / "check", f"{source}: models.{key}: {name}")
     check_generate_outs(cfg, source)
     if len(cfg.seeds) < 3:
         warnings.warn(f"{source}: seeds {cfg.seeds}: fewer than 3 seeds give no usable spread "

@@ -64,10 +64,13 @@ def _train_job(cfg_json: str) -> dict:
     return train(TrainConfig.model_validate_json(cfg_json))
 
 
-def train_runs(runs: Sequence[RunSpec], jobs: int = 1, log: Log = log_stderr) -> dict[tuple[str, int], str]:
+def train_runs(runs: Sequence[RunSpec], jobs: int = 1, log: Log = log_stderr, executor: str = "local",
+               address: str | None = None) -> dict[tuple[str, int], str]:
     """Train every run that has not finished (``run.json`` with the same config identity);
     returns (variant, seed) -> trained | reused | given. A run dir holding another config is
-    an error. ``jobs`` > 1 trains in that many spawned processes."""
+    an error. ``jobs`` > 1 trains in that many spawned processes; ``executor="ray"`` runs one
+    Ray task per training instead (on the cluster at ``address``, or a local Ray), each task
+    declaring the CPU threads its config asks for."""
     status: dict[tuple[str, int], str] = {}
     todo = []
     for r in runs:
@@ -108,7 +111,10 @@ def train_runs(runs: Sequence[RunSpec], jobs: int = 1, log: Log = log_stderr) ->
         log(f"[study] trained {r.variant} seed {r.seed} ({k + 1}/{len(todo)}) in {summary.get('wall_s', 0):.0f} s; "
             f"about {left / 60:.0f} min of training left")
 
-    if jobs <= 1:
+    if executor == "ray":
+        for k, (r, summary) in enumerate(_train_on_ray(todo, address, log)):
+            finished(k, r, summary)
+    elif jobs <= 1:
         for k, r in enumerate(todo):
             log(f"[study] training {r.variant} seed {r.seed} -> {r.run_dir}")
             finished(k, r, train(r.train_config))
@@ -118,6 +124,30 @@ def train_runs(runs: Sequence[RunSpec], jobs: int = 1, log: Log = log_stderr) ->
             for k, (r, fut) in enumerate(futures):
                 finished(k, r, fut.result())
     return status
+
+
+def _train_on_ray(todo: Sequence[RunSpec], address: str | None, log: Log):
+    """(run, summary) of each training, run as Ray tasks; yields in submission order, so the
+    bookkeeping (and what a rerun reuses) does not depend on which task finishes first."""
+    try:
+        import ray
+    except ImportError:
+        raise AuditError("executor 'ray' needs the ray package: pip install 'nocsforge[ray]'") from None
+    started = not ray.is_initialized()
+    if started:
+        ray.init(address=address, include_dashboard=False, log_to_driver=False, ignore_reinit_error=True)
+    try:
+        tasks = []
+        for r in todo:
+            cpus = r.train_config.threads or 1
+            task = ray.remote(num_cpus=cpus)(_train_job)
+            log(f"[study] ray task: {r.variant} seed {r.seed} ({cpus} CPU) -> {r.run_dir}")
+            tasks.append((r, task.remote(r.train_config.model_dump_json())))
+        for r, ref in tasks:
+            yield r, ray.get(ref)
+    finally:
+        if started:
+            ray.shutdown()
 
 
 def evaluate_runs(cfg: StudyConfig, runs: Sequence[RunSpec], targets: dict[str, DataSpec],
