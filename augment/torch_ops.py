@@ -147,7 +147,10 @@ def batch_device_dtype(batch: Mapping[str, Any]) -> tuple[torch.device, torch.dt
 
 
 def symmetric_mask_numpy(sample: Mapping[str, Any]) -> bool:
-    """Whether the instance is rotationally symmetric about NOCS +y (mug: handle hidden)."""
+    """Whether the instance is rotationally symmetric about NOCS +y (mug: handle hidden);
+    a ``symmetric`` key (set by training from the model's own symmetric set) overrides the rule."""
+    if "symmetric" in sample:
+        return bool(sample["symmetric"])
     cls_id = int(sample["cls_id"])
     if cls_id == MUG_ID:
         return not bool(sample.get("handle_visible", True))
@@ -156,6 +159,8 @@ def symmetric_mask_numpy(sample: Mapping[str, Any]) -> bool:
 
 def symmetric_mask_torch(batch: Mapping[str, Any]) -> torch.Tensor:
     """(B,) bool: :func:`symmetric_mask_numpy` for each sample of a batch."""
+    if "symmetric" in batch:
+        return batch["symmetric"].to(dtype=torch.bool)
     cls_id = batch["cls_id"]
     sym = torch.zeros_like(cls_id, dtype=torch.bool)
     for c in SYMMETRIC_IDS:

@@ -45,6 +45,16 @@ def _transfer() -> ModuleType:
     return transfer
 
 
+def _prior() -> ModuleType:
+    from training.priors import command
+    return command
+
+
+def _models() -> ModuleType:
+    from training.models import listing
+    return listing
+
+
 def _gap() -> ModuleType:
     from training.gap import command
     return command
@@ -60,6 +70,8 @@ COMMANDS: dict[str, tuple[Callable[[], ModuleType], str]] = {
     "audit": (_audit, "augmentation audit: variants x seeds, trained and evaluated, with a report"),
     "transfer": (_transfer, "synthetic-to-real transfer: train on sources, report the gap on targets"),
     "gap": (_gap, "domain-gap report between two datasets"),
+    "prior": (_prior, "category shape priors from a dataset's training models (.npz)"),
+    "models": (_models, "list the registered estimators: inputs, parameters, symmetry, faithfulness"),
 }
 
 

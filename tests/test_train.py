@@ -69,7 +69,7 @@ def read_csv(path: Path) -> list[dict]:
     (lambda c: c["optim"].update(lrr=1e-3), "optim.lrr"),
     (lambda c: c["schedule"].update(kind="linear"), "schedule.kind"),
     (lambda c: c["model"]["params"].update(widht=8), "model: baseline params.widht"),
-    (lambda c: c["model"].update(name="query6dof"), "model"),
+    (lambda c: c["model"].update(name="no_such_model"), "model"),
     (lambda c: c["data"].pop("train"), "data.train"),
     (lambda c: c["data"]["train"][0].update(weight=-1), "data.train.0.weight"),
     (lambda c: c.update(augment=[{"name": "spin"}]), "augment"),

@@ -2,7 +2,10 @@
 
 A YAML file with the blocks below; every key is checked (unknown keys are refused, so a typo
 fails loudly) and an error names the file and the dotted key. Paths are relative to the
-working directory. Example: ``configs/quick.yaml``.
+working directory. Example: ``configs/quick.yaml``; per-model recipes ``configs/models/``.
+The config is also checked against what the model declares it needs
+(:class:`~training.models.base.PoseModel`): e.g. a model with ``needs_rgb`` refuses a config
+without ``data.with_rgb: true``.
 
 ```yaml
 seed: 0                      # model init, sampler order, augmentation draws
@@ -18,10 +21,16 @@ data:
   num_workers: 0             # DataLoader workers
   extract_workers: 0         # processes for the one-off frame extraction
   cache_dir: null            # extracted frames on disk (training.datasets), reused across runs
+  with_rgb: false            # batch rgb (B, 3, C, C) in [0, 1], mask (B, C, C), choose (B, N), crop_box (B, 4)
+  crop_size: 192             # C: side of the square RGB crop around the instance's mask box, pixels
+  with_intrinsics: false     # batch K (B, 3, 3) float32: the source's OpenCV intrinsics
+  prior: null                # {kind: mean_embedding | medoid | random, points: 1024, seed: 0}:
+                             # batch prior (B, P, 3) NOCS points of the category (training.priors)
 augment: []                  # the augment.pipeline block (list of dicts); [] = none
 model: {name: baseline, params: {}}   # a key of training.models.MODELS and its Config
-optim: {lr: 1.0e-3, weight_decay: 1.0e-4, grad_clip: 5.0}
-schedule: {epochs: 10, kind: cosine, warmup_steps: 0}           # cosine | onecycle | constant
+optim: {kind: adamw, lr: 1.0e-3, weight_decay: 1.0e-4, grad_clip: 5.0}   # adamw | adam | ranger
+schedule: {epochs: 10, kind: cosine, warmup_steps: 0}   # cosine | constant | step | flat_anneal | onecycle
+                             # (training.optim: step takes milestones + factors, flat_anneal anneal_start)
 log: {every_steps: 20, tensorboard: true, progress: true}
 val: {every_epochs: 1}
 ```
@@ -36,6 +45,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from nocsforge.errors import ConfigError, format_validation_error, read_yaml
 from training.data_config import SourceConfig
 from training.models import MODELS
+from training.priors.build import PriorConfig
 
 
 class _Strict(BaseModel):
@@ -51,6 +61,10 @@ class DataConfig(_Strict):
     num_workers: int = Field(0, ge=0, description="DataLoader worker processes")
     extract_workers: int = Field(0, ge=0, description="processes for the one-off frame extraction")
     cache_dir: Path | None = None
+    with_rgb: bool = False
+    crop_size: int = Field(192, ge=8, description="side of the square RGB crop, pixels")
+    with_intrinsics: bool = False
+    prior: PriorConfig | None = None
 
 
 class ModelConfig(_Strict):
@@ -71,17 +85,42 @@ class ModelConfig(_Strict):
 
 
 class OptimConfig(_Strict):
+    """The optimiser (training.optim.make_optimizer)."""
+
+    kind: Literal["adamw", "adam", "ranger"] = "adamw"
     lr: float = Field(1e-3, gt=0)
     weight_decay: float = Field(1e-4, ge=0)
     betas: tuple[float, float] = (0.9, 0.999)
+    eps: float = Field(1e-8, gt=0)
     grad_clip: float | None = Field(5.0, gt=0)
+    lookahead_k: int = Field(6, ge=1, description="ranger: inner steps between Lookahead syncs")
+    lookahead_alpha: float = Field(0.5, gt=0, le=1, description="ranger: step of the slow weights")
 
 
 class ScheduleConfig(_Strict):
+    """The per-step LR schedule (training.optim.lr_factor)."""
+
     epochs: int = Field(10, ge=1)
-    kind: Literal["cosine", "onecycle", "constant"] = "cosine"
+    kind: Literal["cosine", "onecycle", "constant", "step", "flat_anneal"] = "cosine"
     warmup_steps: int = Field(0, ge=0)
     min_lr_ratio: float = Field(0.01, ge=0, le=1)
+    milestones: list[int] = Field(default_factory=list, description="step: epochs done before each factor")
+    factors: list[float] = Field(default_factory=list, description="step: LR factors of the base LR")
+    anneal_start: float = Field(0.72, ge=0, le=1, description="flat_anneal: fraction of the steps where cosine starts")
+
+    @model_validator(mode="after")
+    def _step_lists(self) -> "ScheduleConfig":
+        if self.kind == "step":
+            if not self.milestones or len(self.milestones) != len(self.factors):
+                raise ValueError("schedule.milestones and schedule.factors: kind 'step' needs two lists of one "
+                                 f"length >= 1, got {self.milestones} and {self.factors}")
+            if any(b <= a for a, b in zip(self.milestones, self.milestones[1:])) or self.milestones[0] < 1:
+                raise ValueError(f"schedule.milestones: expected increasing epochs >= 1, got {self.milestones}")
+            if any(f <= 0 for f in self.factors):
+                raise ValueError(f"schedule.factors: expected positive factors, got {self.factors}")
+        elif self.milestones or self.factors:
+            raise ValueError(f"schedule.milestones / schedule.factors: only for kind 'step', not {self.kind!r}")
+        return self
 
 
 class LogConfig(_Strict):
@@ -116,6 +155,18 @@ class TrainConfig(_Strict):
         build_pipeline(block)
         return block
 
+    @model_validator(mode="after")
+    def _data_fits_the_model(self) -> "TrainConfig":
+        cls = MODELS[self.model.name]  # the name was checked by ModelConfig
+        need = [(cls.needs_rgb and not self.data.with_rgb, "data.with_rgb: true"),
+                (cls.needs_intrinsics and not self.data.with_intrinsics, "data.with_intrinsics: true"),
+                (cls.needs_prior and self.data.prior is None, "data.prior: {kind: ..., points: ...}"),
+                (cls.needs_model_points and self.data.n_model_points == 0, "data.n_model_points > 0")]
+        missing = [what for bad, what in need if bad]
+        if missing:
+            raise ValueError(f"model.name: {self.model.name} needs {', '.join(missing)}")
+        return self
+
     def identity(self) -> dict:
         """The parts that must match for a run to resume: everything but where and how
         fast it runs (device, threads, out_dir, workers, cache, logging)."""
@@ -137,10 +188,51 @@ def parse_config(data: Any, source: str = "<config>") -> TrainConfig:
         raise ConfigError(format_validation_error(err, TrainConfig, source, "training config")) from None
 
 
-def load_config(path: str | Path) -> TrainConfig:
-    """Read and validate a YAML training config."""
+def select_recipe(data: Any, recipe: str | None, source: str) -> Any:
+    """A config file may hold several recipes of one model (``configs/models/``)::
+
+        default_recipe: cpu          # optional; else "cpu"
+        <shared blocks>              # optional, e.g. data: ..., merged under every recipe
+        recipes:
+          gpu: {...}                 # the published recipe
+          cpu: {...}                 # a recipe that trains on a CPU
+
+    Returns the chosen recipe's mapping: the shared blocks deep-merged with it (the recipe
+    wins). A file without ``recipes`` is returned as it is (and takes no ``recipe``)."""
+    if not isinstance(data, dict) or "recipes" not in data:
+        if recipe is not None:
+            raise ConfigError(f"{source}: --recipe {recipe}: this config has no 'recipes' block")
+        return data
+    shared = {k: v for k, v in data.items() if k not in ("recipes", "default_recipe")}
+    recipes = data["recipes"]
+    if not isinstance(recipes, dict) or not recipes:
+        raise ConfigError(f"{source}: recipes: expected a mapping of recipe name -> config blocks")
+    name = recipe or data.get("default_recipe", "cpu")
+    if name not in recipes:
+        raise ConfigError(f"{source}: recipes.{name}: unknown recipe; expected one of {sorted(recipes)}")
+    return _deep_merge(shared, recipes[name] or {})
+
+
+def _deep_merge(base: dict, over: dict) -> dict:
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _deep_merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def recipe_names(path: str | Path) -> list[str]:
+    """The recipe names of a config file (``[]`` for a plain config)."""
     data = read_yaml(path, "training config")
-    return parse_config(data, str(path))
+    return sorted(data["recipes"]) if isinstance(data, dict) and isinstance(data.get("recipes"), dict) else []
+
+
+def load_config(path: str | Path, recipe: str | None = None) -> TrainConfig:
+    """Read and validate a YAML training config (``recipe``: which of its recipes, see
+    :func:`select_recipe`)."""
+    data = read_yaml(path, "training config")
+    source = str(path) if recipe is None and not (isinstance(data, dict) and "recipes" in data) else \
+        f"{path} (recipe {recipe or data.get('default_recipe', 'cpu')})"
+    return parse_config(select_recipe(data, recipe, str(path)), source)
 
 
 def first_difference(a, b, prefix: str = "") -> str | None:

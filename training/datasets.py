@@ -12,6 +12,11 @@ variants on the same data -- open in the time it takes to stat the files. Withou
 ``cache_dir`` the shards are kept in memory. Each instance keeps at most
 ``max_cached_points`` pixels (~28 B each), a seeded subset.
 
+Extra sample keys on request: ``K`` (3, 3) float32, the source's OpenCV intrinsics
+(``with_intrinsics``); ``prior`` (P, 3) float32, the NOCS-frame shape prior of the instance's
+category, once a table is set (``set_prior``, :mod:`training.priors`); the RGB keys of
+:mod:`training.instances` (``with_rgb``).
+
 Points are re-drawn per (seed, source, epoch, index): call ``dataset.set_epoch(e)`` before
 each epoch (DataLoader workers see it when they are started per epoch, the default).
 """
@@ -58,7 +63,7 @@ class InstanceDataset(Dataset):
                  stream: int = 0, cache_dir=None, with_rgb: bool = False, crop_size: int = 192,
                  min_pixels: int = MIN_PIXELS, max_cached_points: int | None = 4096,
                  frames_per_shard: int = FRAMES_PER_SHARD, workers: int = 0, progress: bool = False,
-                 name: str | None = None, depth_augment: list | None = None):
+                 name: str | None = None, depth_augment: list | None = None, with_intrinsics: bool = False):
         if n_points < 1 or n_model_points < 0 or seed < 0 or stream < 0 or frames_per_shard < 1:
             raise ValueError(f"need n_points >= 1, n_model_points >= 0, seed >= 0, stream >= 0, frames_per_shard "
                              f">= 1; got {n_points}, {n_model_points}, {seed}, {stream}, {frames_per_shard}")
@@ -68,6 +73,8 @@ class InstanceDataset(Dataset):
         self.cache_dir = Path(cache_dir) if cache_dir is not None else None
         self.frames_per_shard = int(frames_per_shard)
         self.name = name or f"{index.layout}:{index.root}:{index.split}"
+        self.with_intrinsics = bool(with_intrinsics)
+        self.prior_table: np.ndarray | None = None  # (6, P, 3) float32, row cls_id - 1
         # Stored pixels per instance: at least n_points, so that no draw repeats needlessly.
         cap = None if max_cached_points is None else max(int(max_cached_points), self.n_points)
         self.params = {"min_pixels": int(min_pixels), "max_box_width": MAX_BOX_WIDTH, "max_box_height": MAX_BOX_HEIGHT,
@@ -141,6 +148,18 @@ class InstanceDataset(Dataset):
     def set_epoch(self, epoch: int) -> None:
         self.epoch = int(epoch)
 
+    def set_prior(self, table: np.ndarray | None) -> None:
+        """Give every sample ``prior`` = ``table[cls_id - 1]`` ((6, P, 3) NOCS points), or none."""
+        self.prior_table = None if table is None else np.asarray(table, np.float32)
+
+    def model_table(self) -> list[tuple[int, str]]:
+        """Sorted distinct (cls_id, model_id) of the kept instances."""
+        seen = set()
+        for s in range(len(self._ranges)):
+            _, header = self._shard(s)
+            seen.update(zip(header["cls_ids"], header["model_ids"]))
+        return sorted((int(c), str(m)) for c, m in seen)
+
     def _shard(self, s: int) -> tuple[dict, dict]:
         if s in self._mem:
             return self._mem[s]
@@ -186,7 +205,12 @@ class InstanceDataset(Dataset):
         frame_id = header["frames"][int(arrays["frame_of"][k])]["frame_id"]
         rng = np.random.default_rng([self.seed, self.stream, self.epoch, i])
         mp_ = self.index.model_points(inst.label.model_id, self.n_model_points) if self.n_model_points else None
-        return make_sample(inst, frame_id, self.n_points, rng, mp_)
+        sample = make_sample(inst, frame_id, self.n_points, rng, mp_)
+        if self.with_intrinsics:
+            sample["K"] = np.asarray(self.index.K, np.float32)
+        if self.prior_table is not None:
+            sample["prior"] = self.prior_table[int(inst.label.cls_id) - 1]
+        return sample
 
     def stats(self) -> dict:
         """Counts: frames listed / kept / dropped by reason (``missing_files``, ``broken_box``,
@@ -248,6 +272,10 @@ class MixedDataset(ConcatDataset):
         for d in self.datasets:
             d.set_epoch(epoch)
 
+    def set_prior(self, table) -> None:
+        for d in self.datasets:
+            d.set_prior(table)
+
     def stats(self) -> dict:
         per = [dict(d.stats(), weight=w) for d, w in zip(self.datasets, self.weights)]
         return {"sources": per, "instances": sum(p["instances"]["kept"] for p in per)}
@@ -288,8 +316,8 @@ class MixSamplerFactory:
 
 def build_dataset(sources, n_points: int = 1024, seed: int = 0, cache_dir=None, with_rgb: bool = False, *,
                   n_model_points: int = 1024, crop_size: int = 192, min_pixels: int = MIN_PIXELS,
-                  max_cached_points: int | None = 4096, workers: int = 0,
-                  progress: bool = False) -> tuple[MixedDataset, MixSamplerFactory]:
+                  max_cached_points: int | None = 4096, workers: int = 0, progress: bool = False,
+                  with_intrinsics: bool = False) -> tuple[MixedDataset, MixSamplerFactory]:
     """Open every source (``SourceConfig`` or a dict of its fields), extract its instances
     and mix them: returns the dataset and a sampler factory drawing sources in the ratio of
     their weights. Logs each source's kept / dropped counts."""
@@ -303,7 +331,8 @@ def build_dataset(sources, n_points: int = 1024, seed: int = 0, cache_dir=None, 
         ds = InstanceDataset(index, n_points=n_points, n_model_points=n_model_points, seed=seed, stream=k,
                              cache_dir=cache_dir, with_rgb=with_rgb, crop_size=crop_size, min_pixels=min_pixels,
                              max_cached_points=max_cached_points, workers=workers, progress=progress,
-                             name=f"{index.layout}:{src.root}:{src.split}", depth_augment=src.depth_augment)
+                             name=f"{index.layout}:{src.root}:{src.split}", depth_augment=src.depth_augment,
+                             with_intrinsics=with_intrinsics)
         log.info("%s", format_stats(ds.stats()))
         if len(ds) == 0:
             raise ValueError(f"source {k} ({src.root}, split {src.split!r}) has no usable instances: "

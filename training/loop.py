@@ -22,7 +22,14 @@
   gradients, ``batch_size`` is per process; only rank 0 writes files and validates; at the
   end the ranks compare SHA-256 digests of their weights in ``summary.json``).
 - Augmentation: the config's ``augment`` block (augment.pipeline.build_pipeline) is applied
-  per batch on the training device after the batch is moved there.
+  per batch on the training device after the batch is moved there. A model that declares its
+  own ``symmetric_ids`` gets ``batch["symmetric"]`` (B,) bool from it first, which the
+  augmentation's symmetric steps follow; otherwise they use the nocsforge.categories rule.
+- Optimiser and LR schedule: :mod:`training.optim` (``optim.kind``, ``schedule.kind``);
+  ``model.set_epoch(epoch)`` is called at the start of every epoch (0-based, also on resume).
+- Inputs the model declares (``data.with_rgb``, ``with_intrinsics``, ``prior``) are added to
+  the samples by :func:`build_datasets`; the prior is built once from the training models and
+  cached (:mod:`training.priors`).
 
 :func:`train` runs the steps in order: prepare the out dir, read the checkpoint to resume,
 build the data, build the model and optimiser (restoring their state), then per epoch train,
@@ -51,6 +58,9 @@ from training.distributed import Dist, weights_digest
 from training.inference import label_arrays
 from training.logs import Logs
 from training.models import PoseModel, build_model, category_means
+from training.optim import make_optimizer
+from training.optim import make_scheduler as make_lr_scheduler
+from training.priors.build import cached_priors
 from training.validation import validate
 
 CHECKPOINT = "checkpoint.pt"
@@ -66,22 +76,12 @@ def make_model(cfg: TrainConfig) -> PoseModel:
         return build_model(cfg.model.name, cfg.model.params)
 
 
-def make_scheduler(opt: torch.optim.Optimizer, cfg: TrainConfig, total_steps: int):
-    """Per-step LR schedule: linear warm-up, then cosine to ``min_lr_ratio`` (or constant);
-    ``onecycle`` is torch's OneCycleLR over the whole run."""
-    s = cfg.schedule
-    if s.kind == "onecycle":
-        return torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=cfg.optim.lr, total_steps=max(total_steps, 2))
-
-    def factor(step: int) -> float:
-        if step < s.warmup_steps:
-            return (step + 1) / s.warmup_steps
-        if s.kind == "constant":
-            return 1.0
-        progress = min(1.0, (step - s.warmup_steps) / max(1, total_steps - s.warmup_steps))
-        return s.min_lr_ratio + (1 - s.min_lr_ratio) * 0.5 * (1 + math.cos(math.pi * progress))
-
-    return torch.optim.lr_scheduler.LambdaLR(opt, factor)
+def make_scheduler(opt: torch.optim.Optimizer, cfg: TrainConfig, total_steps: int,
+                   steps_per_epoch: int | None = None):
+    """Per-step LR schedule of ``cfg.schedule`` (training.optim: warm-up, then cosine,
+    constant, step, flat_anneal; or onecycle)."""
+    per_epoch = steps_per_epoch or max(1, total_steps // cfg.schedule.epochs)
+    return make_lr_scheduler(opt, cfg.schedule, cfg.optim.lr, total_steps, per_epoch)
 
 
 def stream_seed(seed: int, *parts: int) -> int:
@@ -96,12 +96,20 @@ def save_checkpoint(state: dict, path: Path) -> None:
 
 def build_datasets(cfg: TrainConfig, progress: bool = False, with_val: bool = True):
     """(train dataset, its sampler factory, val dataset or None) from the config's sources
-    (training.datasets.build_dataset; the val split is read in order, unaugmented)."""
+    (training.datasets.build_dataset; the val split is read in order, unaugmented). With
+    ``data.prior`` both carry the prior built from the training models (training.priors,
+    cached in ``data.cache_dir``, else in ``out_dir``)."""
     d = cfg.data
     kw = dict(n_points=d.n_points, seed=cfg.seed, cache_dir=d.cache_dir, n_model_points=d.n_model_points,
-              workers=d.extract_workers, progress=progress)
+              workers=d.extract_workers, progress=progress, with_rgb=d.with_rgb, crop_size=d.crop_size,
+              with_intrinsics=d.with_intrinsics)
     train_set, factory = build_dataset(d.train, **kw)
     val_set = build_dataset(d.val, **kw)[0] if d.val and with_val else None
+    if d.prior is not None:
+        table = cached_priors(train_set, d.prior, d.cache_dir if d.cache_dir is not None else cfg.out_dir)
+        for ds in (train_set, val_set):
+            if ds is not None:
+                ds.set_prior(table["priors"])
     return train_set, factory, val_set
 
 
@@ -229,9 +237,8 @@ def _build_run(cfg: TrainConfig, ctx: Dist, data: _Data, state: dict | None) -> 
     model = core
     if ctx.world > 1:
         model = torch.nn.parallel.DistributedDataParallel(core, device_ids=[device.index] if device.type == "cuda" else None)
-    opt = torch.optim.AdamW(core.parameters(), lr=cfg.optim.lr, weight_decay=cfg.optim.weight_decay,
-                            betas=cfg.optim.betas)
-    sched = make_scheduler(opt, cfg, data.steps_per_epoch * cfg.schedule.epochs)
+    opt = make_optimizer(core.parameters(), cfg.optim)
+    sched = make_scheduler(opt, cfg, data.steps_per_epoch * cfg.schedule.epochs, data.steps_per_epoch)
     run = _Run(model, core, opt, sched, build_pipeline(cfg.augment), torch.Generator(device=device))
     if state is not None:
         opt.load_state_dict(state["optimizer"])
@@ -250,6 +257,7 @@ def _train_epoch(cfg: TrainConfig, ctx: Dist, run: _Run, data: _Data, logs: Logs
     # rank): resuming inside an epoch skips the draws already used.
     sampler = data.sampler_factory(num_samples=data.per_rank, epoch=run.epoch, rank=ctx.rank, world_size=ctx.world)
     data.train_set.set_epoch(run.epoch)
+    run.core.set_epoch(run.epoch)
     order = list(sampler)[run.step_in_epoch * bs: data.steps_per_epoch * bs]
     if run.step_in_epoch == 0 or state is None or "augment_generator" not in state:
         run.aug_gen.manual_seed(stream_seed(cfg.seed, run.epoch, ctx.rank))
@@ -274,6 +282,8 @@ def _train_epoch(cfg: TrainConfig, ctx: Dist, run: _Run, data: _Data, logs: Logs
     for batch in loader:
         t1 = time.perf_counter()
         batch = to_device(batch, device, non_blocking=True)
+        if run.core.symmetric_ids is not None:  # the model's own symmetric set, for augmentation
+            batch["symmetric"] = run.core.symmetric(batch)
         batch = run.pipeline.apply_torch(batch, run.aug_gen)
         sync()
         t2 = time.perf_counter()

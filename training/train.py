@@ -19,6 +19,8 @@ from training.loop import train
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", required=True, help="training config YAML (see training/config.py)")
+    parser.add_argument("--recipe", default=None,
+                        help="which recipe of a multi-recipe config (configs/models/*.yaml: gpu, cpu)")
     parser.add_argument("--out", default=None, help="override out_dir")
     parser.add_argument("--device", choices=["auto", "cpu", "cuda"], default=None, help="override device")
     parser.add_argument("--epochs", type=int, default=None, help="override schedule.epochs")
@@ -32,7 +34,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     try:
-        cfg = load_config(args.config)
+        cfg = load_config(args.config, args.recipe)
         overrides = {}
         if args.out:
             overrides["out_dir"] = Path(args.out)

@@ -70,6 +70,16 @@ class PoseModel(nn.Module):
             raise ValueError(f"mean_size must be a positive ({N_CLASSES + 1}, 3) table, got {tuple(table.shape)}")
         self.mean_size.copy_(table.to(self.mean_size.device))
 
+    def symmetric(self, batch: dict) -> torch.Tensor:
+        """(B,) bool: the instances whose rotation about NOCS y this model treats as
+        unobservable: ``cls_id`` in ``symmetric_ids``, or the nocsforge.categories rule
+        (:func:`symmetric_mask`, mugs by ``handle_visible``) when that is None."""
+        cls_id = batch["cls_id"]
+        if self.symmetric_ids is None:
+            return symmetric_mask(cls_id, batch.get("handle_visible"))
+        ids = torch.tensor(sorted(self.symmetric_ids), dtype=cls_id.dtype, device=cls_id.device)
+        return torch.isin(cls_id, ids)
+
     def set_epoch(self, epoch: int) -> None:
         """Told by the training loop at the start of each epoch (0-based); models whose loss
         changes with the epoch (FAP-Net's two phases) override it."""

@@ -1,0 +1,57 @@
+# SGPA (Chen & Dou, ICCV 2021; code github ck-kai/SGPA): structure-guided prior adaptation from
+# depth points, an RGB crop and a category shape prior (training/models/sgpa.py).
+#   nocsforge train --config configs/models/sgpa.yaml --recipe gpu   # the published recipe
+#   nocsforge train --config configs/models/sgpa.yaml                # cpu (default)
+# Published recipe (code): Adam lr 1e-4, batch 24, 15 epochs x 8000 iterations, lr x0.6 from
+# epoch 6 and x0.3 from epoch 11; CAMERA:Real 3:1; colour jitter, +-1 cm shift, 1 mm point
+# jitter; 192 x 192 crops; the prior is SPD's decoded mean embedding (1024 points).
+# Left out here: colour jitter (the augment pipeline has no colour step yet).
+# Here an epoch is one draw per training instance; the schedule's milestones count epochs
+# done (5 and 10: x0.6 in the 6th to 10th epoch, x0.3 from the 11th). 15 x 8000 x 24 = 2.88 M
+# draws: scale epochs and milestones to your instance count to match the iterations.
+default_recipe: cpu
+seed: 0
+device: auto
+augment:
+  - {name: pose, p: 1.0, max_angle_deg: 0, max_shift_m: 0.01}
+  - {name: jitter, p: 1.0, sigma_m: 0.001, clip_m: 0.005}
+  - {name: canonicalize_symmetric}
+log: {every_steps: 25, tensorboard: true, progress: true}
+recipes:
+  gpu:
+    out_dir: out/runs/sgpa_gpu
+    data:
+      train:
+        - {layout: camera25, root: data/NOCS, split: train, weight: 3}
+        - {layout: real275, root: data/NOCS, split: train, weight: 1}
+      val: [{layout: real275, root: data/NOCS, split: test, max_frames: 500}]
+      n_points: 1024
+      n_model_points: 1024
+      batch_size: 24
+      num_workers: 8
+      cache_dir: out/cache
+      with_rgb: true
+      crop_size: 192
+      prior: {kind: mean_embedding, points: 1024}
+    model: {name: sgpa}
+    optim: {kind: adam, lr: 1.0e-4, weight_decay: 0.0, grad_clip: null}
+    schedule: {epochs: 15, kind: step, milestones: [5, 10], factors: [0.6, 0.3]}
+    val: {every_epochs: 1, max_batches: 50}
+  cpu:
+    threads: 1
+    out_dir: out/runs/sgpa_cpu
+    data:
+      train: [{layout: nocsforge, root: out/quick, split: train}]
+      val: [{layout: nocsforge, root: out/quick, split: val}]
+      n_points: 1024
+      n_model_points: 1024
+      batch_size: 8
+      num_workers: 1
+      cache_dir: out/cache
+      with_rgb: true
+      crop_size: 96
+      prior: {kind: mean_embedding, points: 1024, autoencoder: {epochs: 100, width: 2}}
+    model: {name: sgpa, params: {psp_width: 16}}
+    optim: {kind: adam, lr: 1.0e-4, weight_decay: 0.0, grad_clip: null}
+    schedule: {epochs: 15, kind: step, milestones: [5, 10], factors: [0.6, 0.3]}
+    val: {every_epochs: 5}

@@ -1,0 +1,66 @@
+"""``nocsforge models``: the registered estimators, what each one needs and how faithful it is.
+
+    nocsforge models [--json]
+
+One block per entry of :data:`training.models.registry.MODELS`: inputs (points, and rgb /
+prior / K / model_points when declared), the parameter count at the default ``Config``, the
+symmetric category set, the faithful flag with its departures, and the reference. ``--json``
+prints a list of objects with the same fields for scripts.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+import torch
+
+from nocsforge.categories import BY_ID, MUG_ID, SYMMETRIC_IDS
+from training.models.registry import MODELS
+
+
+def describe(name: str) -> dict:
+    """The listing entry of one registered model (builds it at its default config)."""
+    cls = MODELS[name]
+    with torch.random.fork_rng(devices=[]):
+        model = cls(cls.Config())
+    inputs = ["points"] + [k for k, on in (("rgb", cls.needs_rgb), ("prior", cls.needs_prior),
+                                            ("K", cls.needs_intrinsics), ("model_points", cls.needs_model_points)) if on]
+    if cls.symmetric_ids is None:
+        sym = sorted(BY_ID[i].name for i in SYMMETRIC_IDS) + [f"{BY_ID[MUG_ID].name} (handle hidden)"]
+    else:
+        sym = [BY_ID[i].name for i in sorted(cls.symmetric_ids)]
+    return {"name": name, "inputs": inputs, "parameters": int(sum(p.numel() for p in model.parameters())),
+            "symmetric": sym, "faithful": cls.faithful, "departures": list(cls.departures),
+            "reference": cls.reference, "class": f"{cls.__module__}.{cls.__qualname__}"}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--json", action="store_true", help="print a JSON list instead of text")
+
+
+def run(args: argparse.Namespace) -> int:
+    rows = [describe(name) for name in MODELS]
+    if args.json:
+        print(json.dumps(rows, indent=2))
+        return 0
+    for r in rows:
+        print(f"{r['name']}  ({r['class']})")
+        print(f"  inputs:     {', '.join(r['inputs'])}")
+        print(f"  parameters: {r['parameters']:,} (default config)")
+        print(f"  symmetric:  {', '.join(r['symmetric']) or 'none'}")
+        print(f"  faithful:   {r['faithful']}")
+        for d in r["departures"]:
+            print(f"    - {d}")
+        print(f"  reference:  {r['reference'] or '-'}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="nocsforge models", description=__doc__.split("\n")[0])
+    add_arguments(parser)
+    return run(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
