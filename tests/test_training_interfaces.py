@@ -304,3 +304,36 @@ def test_models_listing_json(capsys):
     assert "mug (handle hidden)" in base["symmetric"]
     assert describe("baseline") == base
     assert main(["models"]) == 0 and f"{n:,}" in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_declared_inputs_reach_the_model_in_training_and_predict(tmp_path, dataset, monkeypatch):
+    from training.inference import checkpoint_prior, load_checkpoint_model
+    from training.predict import model_inputs, predict_split
+
+    seen = []
+
+    class NeedsAll(BaselineModel):
+        needs_rgb = needs_prior = needs_intrinsics = True
+
+        def forward(self, batch):
+            B = len(batch["cls_id"])
+            assert batch["rgb"].shape == (B, 3, 32, 32) and batch["K"].shape == (B, 3, 3)
+            assert batch["prior"].shape == (B, 40, 3) and batch["choose"].shape == batch["points"].shape[:2]
+            seen.append(B)
+            return super().forward(batch)
+
+    monkeypatch.setitem(MODELS, "needs_all", NeedsAll)
+    cfg = parse_config(config(dataset, tmp_path / "run", model={"name": "needs_all", "params": dict(TINY_MODEL)},
+                              data={"with_rgb": True, "crop_size": 32, "with_intrinsics": True,
+                                    "prior": {"kind": "medoid", "points": 40}}))
+    train(cfg, max_steps=2)
+    assert seen == [4, 4]
+    ckpt = tmp_path / "run" / "checkpoint.pt"
+    model, saved = load_checkpoint_model(ckpt)
+    prior = checkpoint_prior(ckpt)
+    assert prior.shape == (6, 40, 3)
+    assert list((tmp_path / "run" / "priors").glob("*.npz"))  # no cache_dir: cached in out_dir
+    paths = predict_split(model, dataset, tmp_path / "pred", split="val", n_points=64,
+                          inputs=model_inputs(model, saved, prior), progress=False)
+    assert len(paths) == 1 and len(seen) == 3

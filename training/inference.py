@@ -28,13 +28,19 @@ def load_checkpoint_model(path: str | Path, device: str | torch.device = "cpu") 
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such checkpoint")
-    state = torch.load(path, map_location="cpu", weights_only=False)
+    state = torch.load(path, map_location="cpu", weights_only=True)
     for key in ("model", "model_name", "model_params", "config"):
         if key not in state:
             raise ValueError(f"{path}: not a nocsforge training checkpoint (no {key!r})")
     model = build_model(state["model_name"], state["model_params"])
     model.load_state_dict(state["model"])
     return model.to(device).eval(), state["config"]
+
+
+def checkpoint_prior(path: str | Path) -> np.ndarray | None:
+    """The (6, P, 3) category priors a checkpoint's model trained with (None: no prior)."""
+    prior = torch.load(Path(path), map_location="cpu", weights_only=True).get("prior")
+    return None if prior is None else prior.numpy()
 
 
 def nocs_poses(R, t, size) -> tuple[np.ndarray, np.ndarray]:

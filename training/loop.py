@@ -138,6 +138,7 @@ class _Run:
     last_val: dict = field(default_factory=dict)
     timing: dict = field(default_factory=lambda: {k: 0.0 for k in TIMED})
     samples_seen: int = 0
+    prior: torch.Tensor | None = None  # (6, P, 3) the category priors the samples carry (checkpointed)
 
 
 # -- the loop ----------------------------------------------------------------------------
@@ -194,7 +195,7 @@ def _prepare_out_dir(cfg: TrainConfig, ctx: Dist, fresh: bool) -> Path:
 def _resume_state(ckpt_path: Path, cfg: TrainConfig, resume: bool | None) -> dict | None:
     """The checkpoint to continue (None: start afresh); its config must match ``cfg``."""
     if ckpt_path.exists():
-        state = torch.load(ckpt_path, map_location="cpu", weights_only=False)
+        state = torch.load(ckpt_path, map_location="cpu", weights_only=True)
         diff = first_difference(state["identity"], cfg.identity())
         if diff:
             raise ConfigError(f"{ckpt_path} was written with another config (first difference at {diff!r}); "
@@ -240,6 +241,8 @@ def _build_run(cfg: TrainConfig, ctx: Dist, data: _Data, state: dict | None) -> 
     opt = make_optimizer(core.parameters(), cfg.optim)
     sched = make_scheduler(opt, cfg, data.steps_per_epoch * cfg.schedule.epochs, data.steps_per_epoch)
     run = _Run(model, core, opt, sched, build_pipeline(cfg.augment), torch.Generator(device=device))
+    table = data.train_set.datasets[0].prior_table
+    run.prior = None if table is None else torch.from_numpy(np.array(table))
     if state is not None:
         opt.load_state_dict(state["optimizer"])
         sched.load_state_dict(state["scheduler"])
@@ -351,7 +354,7 @@ def _checkpoint(cfg: TrainConfig, ctx: Dist, run: _Run, path: Path) -> None:
             "augment_generator": run.aug_gen.get_state(), "epoch": run.epoch, "step_in_epoch": run.step_in_epoch,
             "step": run.step, "config": cfg.model_dump(mode="json"), "identity": cfg.identity(),
             "model_name": cfg.model.name, "model_params": cfg.model.params, "world_size": ctx.world,
-            "last_val": run.last_val,
+            "last_val": run.last_val, "prior": run.prior,
         }, path)
     ctx.barrier()
 

@@ -20,7 +20,10 @@ pixels gets no prediction (it stays in the ground truth and counts as missed); S
 Predictors: ``--checkpoint OUT/checkpoint.pt`` (a trained model; ``--pose-source nocs`` fits
 the pose to the model's NOCS head output with Umeyama, keeping the direct size head's aspect
 ratio), or ``--model trivial`` (training.models.trivial, fitted on the labels of ``--fit-split``).
-Points per instance are drawn with ``np.random.default_rng([seed, frame index])``.
+Points per instance are drawn with ``np.random.default_rng([seed, frame index])``. A
+checkpoint's model gets the inputs it declares, as in training: the RGB crop (the training
+config's ``data.crop_size``), the frame's intrinsics ``K`` and the category prior the
+checkpoint saved.
 """
 from __future__ import annotations
 
@@ -37,7 +40,7 @@ from tqdm import tqdm
 from nocsforge.files import atomic_write_bytes
 from nocsforge.geometry import make_RT
 from training.datasets import build_dataset, collate, to_device
-from training.inference import fit_poses_to_nocs, label_arrays, load_checkpoint_model, nocs_poses, resolve_device
+from training.inference import checkpoint_prior, fit_poses_to_nocs, label_arrays, load_checkpoint_model, nocs_poses, resolve_device
 from training.instances import extract_instances, make_sample
 from training.models import TrivialPredictor
 from training.readers import FrameRecord, open_dataset
@@ -63,15 +66,35 @@ def ground_truth(frame: FrameRecord) -> dict:
     }
 
 
+def model_inputs(predictor: torch.nn.Module, cfg: dict | None, prior: np.ndarray | None) -> dict:
+    """What the samples of ``predictor`` must carry besides points (its declarations):
+    ``with_rgb``, ``crop_size``, ``with_intrinsics``, ``prior`` (6, P, 3) or None."""
+    data = (cfg or {}).get("data", {})
+    if getattr(predictor, "needs_prior", False) and prior is None:
+        raise ValueError("the checkpoint's model needs a category prior but the checkpoint holds none")
+    return {"with_rgb": bool(getattr(predictor, "needs_rgb", False)), "crop_size": int(data.get("crop_size", 192)),
+            "with_intrinsics": bool(getattr(predictor, "needs_intrinsics", False)),
+            "prior": prior if getattr(predictor, "needs_prior", False) else None}
+
+
 def frame_results(frame: FrameRecord, predictor: torch.nn.Module, *, n_points: int, rng: np.random.Generator,
-                  device: torch.device, min_pixels: int = PRED_MIN_PIXELS, pose_source: str = "direct") -> dict:
-    """The NOCS results dict of one frame (see the module docstring)."""
+                  device: torch.device, min_pixels: int = PRED_MIN_PIXELS, pose_source: str = "direct",
+                  inputs: dict | None = None) -> dict:
+    """The NOCS results dict of one frame (see the module docstring); ``inputs`` as from
+    :func:`model_inputs` (default: points only)."""
+    inputs = inputs or {}
     gt = ground_truth(frame)
-    kept = extract_instances(frame, min_pixels=min_pixels, max_box_width=NO_BOX_LIMIT, max_box_height=NO_BOX_LIMIT)
+    kept = extract_instances(frame, min_pixels=min_pixels, max_box_width=NO_BOX_LIMIT, max_box_height=NO_BOX_LIMIT,
+                             with_rgb=inputs.get("with_rgb", False), crop_size=inputs.get("crop_size", 192))
     pred = {"pred_class_ids": np.zeros(0, np.int32), "pred_bboxes": np.zeros((0, 4), np.int32),
             "pred_RTs": np.zeros((0, 4, 4)), "pred_scales": np.zeros((0, 3)), "pred_scores": np.zeros(0)}
     if kept.instances:
         samples = [make_sample(inst, frame.frame_id, n_points, rng) for inst in kept.instances]
+        for sample in samples:
+            if inputs.get("with_intrinsics"):
+                sample["K"] = np.asarray(frame.K, np.float32)
+            if inputs.get("prior") is not None:
+                sample["prior"] = np.asarray(inputs["prior"][int(sample["cls_id"]) - 1], np.float32)
         batch = to_device(collate(samples), device)
         with torch.no_grad():
             out = predictor(batch)
@@ -92,7 +115,7 @@ def frame_results(frame: FrameRecord, predictor: torch.nn.Module, *, n_points: i
 def predict_split(predictor: torch.nn.Module, root: str | Path, out_dir: str | Path, *, layout: str = "auto",
                   split: str = "val", n_points: int = 1024, seed: int = 0, device: str = "cpu",
                   min_pixels: int = PRED_MIN_PIXELS, pose_source: str = "direct", max_frames: int | None = None,
-                  progress: bool = True) -> list[Path]:
+                  progress: bool = True, inputs: dict | None = None) -> list[Path]:
     """Write one results pickle per frame of ``root``'s ``split``; returns their paths."""
     dev = resolve_device(device)
     predictor = predictor.to(dev).eval()
@@ -101,9 +124,9 @@ def predict_split(predictor: torch.nn.Module, root: str | Path, out_dir: str | P
     out.mkdir(parents=True, exist_ok=True)
     written = []
     for i in tqdm(range(len(index)), desc=f"predict {split}", disable=not progress):
-        frame = index.read(i, rgb=False)
+        frame = index.read(i, rgb=bool((inputs or {}).get("with_rgb")))
         res = frame_results(frame, predictor, n_points=n_points, rng=np.random.default_rng([seed, i]), device=dev,
-                            min_pixels=min_pixels, pose_source=pose_source)
+                            min_pixels=min_pixels, pose_source=pose_source, inputs=inputs)
         path = out / results_name(frame.frame_id)
         atomic_write_bytes(path, pickle.dumps(res, protocol=4))
         written.append(path)
@@ -145,14 +168,16 @@ def run(args: argparse.Namespace) -> int:
             predictor = fit_trivial(args.data, args.layout, args.fit_split, args.cache_dir, args.trivial_rotation)
             n_points = args.n_points or 1024
             source = {"model": "trivial", "rotation": args.trivial_rotation, "fit_split": args.fit_split}
+            inputs = None
         else:
             predictor, cfg = load_checkpoint_model(args.checkpoint)
+            inputs = model_inputs(predictor, cfg, checkpoint_prior(args.checkpoint))
             n_points = args.n_points or int(cfg["data"]["n_points"])
             source = {"checkpoint": str(args.checkpoint), "model": cfg["model"]}
         paths = predict_split(predictor, args.data, args.out, layout=args.layout, split=args.split,
                               n_points=n_points, seed=args.seed, device=args.device, min_pixels=args.min_pixels,
                               pose_source=args.pose_source, max_frames=args.max_frames,
-                              progress=not args.no_progress)
+                              progress=not args.no_progress, inputs=inputs)
     except (FileNotFoundError, ValueError) as err:
         print(f"nocsforge predict: {err}", file=sys.stderr)
         return 2
