@@ -3,14 +3,29 @@
 Contract (what :class:`~training.models.base.PoseModel` subclasses implement):
 
 - Input: the batch dict of the instance contract (:mod:`training.instances`, stacked by
-  :func:`training.datasets.collate` and moved to the device): ``points`` (B, N, 3) float32
-  metres in the OpenCV camera frame, ``cls_id`` (B,) int64 1-based, ``handle_visible`` (B,)
-  bool; during training also the labels ``R`` (B, 3, 3), ``t`` (B, 3) m, ``size`` (B, 3) m
-  and ``nocs`` (B, N, 3); optionally ``model_points`` (B, M, 3) NOCS, and with RGB ``rgb``
-  (B, 3, Hc, Wc) in [0, 1], ``mask`` (B, Hc, Wc), ``choose`` (B, N) (index of each point's
-  pixel in the flattened Hc*Wc crop) and ``crop_box`` (B, 4); with intrinsics ``K`` (B, 3, 3);
-  with a category prior ``prior`` (B, P, 3) NOCS-frame points.
-  Bookkeeping (``frame_id``, ``inst_id``) passes through. A model ignores what it does not use.
+  :func:`training.datasets.collate` and moved to the device). Always: ``points`` (B, N, 3)
+  float32 metres in the OpenCV camera frame, ``cls_id`` (B,) int64 1-based, ``handle_visible``
+  (B,) bool; during training also the labels ``R`` (B, 3, 3), ``t`` (B, 3) m, ``size`` (B, 3) m
+  and ``nocs`` (B, N, 3). On request of the training config's ``data`` block (which is checked
+  against the declarations below when it loads):
+
+  ==================  =========================================================  ===================
+  key                 shape, dtype, meaning                                      asked by
+  ==================  =========================================================  ===================
+  ``model_points``    (B, M, 3) float32, the object model's surface, NOCS frame  ``n_model_points: M``
+  ``rgb``             (B, 3, C, C) float32 in [0, 1], the square crop            ``with_rgb: true``
+  ``mask``            (B, C, C) bool, the instance's mask in the crop            ``with_rgb: true``
+  ``choose``          (B, N) int64, flat index ``row * C + col`` in the crop of   ``with_rgb: true``
+                      each point's pixel
+  ``crop_box``        (B, 4) float32, y1 x1 y2 x2 of the crop in image pixels     ``with_rgb: true``
+  ``K``               (B, 3, 3) float32, OpenCV intrinsics of the source         ``with_intrinsics: true``
+  ``prior``           (B, P, 3) float32, the category's shape prior, NOCS frame   ``prior: {kind, points: P}``
+                      (:mod:`training.priors`; the same rows for one category)
+  ``symmetric``       (B,) bool, the model's own symmetric set (training only)   ``symmetric_ids`` set
+  ==================  =========================================================  ===================
+
+  (C = ``data.crop_size``.) Bookkeeping (``frame_id``, ``inst_id``) passes through. A model
+  ignores what it does not use; ``nocsforge predict`` gives a checkpoint's model the same keys.
 - ``forward(batch)`` returns a dict with ``R`` (B, 3, 3) rotation NOCS -> camera, ``t``
   (B, 3) metres and ``size`` (B, 3) metric box extents (metres); optionally ``nocs``
   (B, N, 3), the NOCS coordinates of the input points (``nocsforge predict --pose-source
@@ -24,7 +39,9 @@ Contract (what :class:`~training.models.base.PoseModel` subclasses implement):
   training config, validated at load time); the constructor takes an instance of it.
 - Declarations (class attributes of :class:`~training.models.base.PoseModel`): ``needs_rgb``,
   ``needs_prior``, ``needs_intrinsics``, ``needs_model_points``, ``symmetric_ids``,
-  ``reference``, ``faithful``, ``departures``; ``set_epoch(epoch)`` is called each epoch.
+  ``reference``, ``faithful``, ``departures``; ``set_epoch(epoch)`` is called at the start of
+  each epoch; ``symmetric(batch)`` gives the (B,) symmetric mask a loss should use.
+  ``nocsforge models`` lists them for every entry of :data:`MODELS`.
 - The per-category mean size table ``mean_size`` (a buffer, so it is checkpointed) is set
   from the training labels before training (``set_size_prior``).
 
