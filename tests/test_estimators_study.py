@@ -53,8 +53,9 @@ def validate(cfg: dict) -> AuditConfig:
 
 def test_model_entries_merge_study_recipe_and_overrides(tmp_path, data):
     recipe = tmp_path / "recipe.yaml"
-    recipe.write_text(yaml.safe_dump({"cpu": {"optim": {"lr": 0.002}, "schedule": {"epochs": 2}},
-                                      "published": {"schedule": {"epochs": 150}}}))
+    recipe.write_text(yaml.safe_dump({"augment": [{"name": "jitter"}], "recipes": {
+        "cpu": {"optim": {"lr": 0.002}, "schedule": {"epochs": 2}, "data": {"train": [], "batch_size": 4}},
+        "gpu": {"schedule": {"epochs": 150}}}}))
     cfg = validate(models_audit(data, tmp_path / "out", recipe))
     tiny, wider = model_audit(cfg, "tiny"), model_audit(cfg, "wider")
     # 'tiny' names no model and is no registered model name: the study's train.model applies.
@@ -73,8 +74,8 @@ def test_bad_model_entries_name_the_key(tmp_path, data):
     bad = models_audit(data, tmp_path / "o", recipe=tmp_path / "missing.yaml")
     with pytest.raises(ConfigError, match="missing.yaml"):
         validate(bad)
-    (tmp_path / "r.yaml").write_text("published: {}\n")
-    with pytest.raises(ConfigError, match="'cpu' block"):
+    (tmp_path / "r.yaml").write_text("recipes: {gpu: {}}\n")
+    with pytest.raises(ConfigError, match="recipes.cpu"):
         validate(models_audit(data, tmp_path / "o", recipe=tmp_path / "r.yaml"))
     bad = models_audit(data, tmp_path / "o")
     bad["models"]["bad name!"] = {}

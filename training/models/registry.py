@@ -52,8 +52,20 @@ from __future__ import annotations
 
 from training.models.base import PoseModel
 from training.models.baseline import BaselineModel
+from training.models.fapnet import FAPNet
+from training.models.gsnet import GSNet
+from training.models.lanet import LANet
+from training.models.query6dof import Query6DoFModel
+from training.models.sgpa import SGPAModel
 
-MODELS: dict[str, type[PoseModel]] = {"baseline": BaselineModel}
+MODELS: dict[str, type[PoseModel]] = {
+    "baseline": BaselineModel,
+    "query6dof": Query6DoFModel,  # Wang et al., ICCV 2023
+    "sgpa": SGPAModel,            # Chen et al., ICCV 2021
+    "lanet": LANet,               # LA-Net, Electronics 2024
+    "gsnet": GSNet,
+    "fapnet": FAPNet,
+}
 
 
 def build_model(name: str, params: dict | None = None) -> PoseModel:

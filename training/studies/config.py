@@ -22,7 +22,8 @@ from training.metrics import IOU_METHODS, METRICS
 from training.models import MODELS
 
 DEFAULT_METRICS = ("IoU50", "IoU75", "legacy/IoU50", "legacy/IoU75", "5deg2cm", "5deg5cm", "10deg5cm")
-TRAIN_DATA_KEYS = ("n_points", "n_model_points", "batch_size", "num_workers", "extract_workers")
+TRAIN_DATA_KEYS = ("n_points", "n_model_points", "batch_size", "num_workers", "extract_workers", "with_rgb", "crop_size",
+                   "with_intrinsics", "prior")
 NAME_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+-]*$")  # variant / target names are folder names
 Log = Callable[[str], None]
 
@@ -248,14 +249,15 @@ class VariantConfig(_Strict):
 
 class ModelEntry(_Strict):
     """One estimator of a models x variants audit: the study's ``train`` block, then the
-    ``recipe_block`` (``cpu`` or ``published``) of its ``recipe`` file (keys of the train block:
-    model, optim, schedule, data, threads, device), then ``train`` merged on top. Without a
+    ``recipe_block`` (``cpu`` or ``gpu``) of its ``recipe`` file (``configs/models/<name>.yaml``;
+    its model, optim, schedule, threads, device and the data keys a study lets runs set), then
+    ``train`` merged on top. The study's sources and variants give the data and augmentation. Without a
     ``model.name`` in the recipe or ``train``, a key that is a registered model names it (else
     the study's ``train.model`` is used)."""
 
     label: str | None = None
     recipe: Path | None = None
-    recipe_block: Literal["cpu", "published"] = "cpu"
+    recipe_block: Literal["cpu", "gpu"] = "cpu"
     train: dict[str, Any] = Field(default_factory=dict)
 
 
@@ -300,11 +302,13 @@ def model_audit(cfg: AuditConfig, key: str) -> AuditConfig:
     train = cfg.train.model_dump(mode="json")
     recipe: dict = {}
     if entry.recipe is not None:
-        data = read_yaml(entry.recipe, "model recipe")
-        if not isinstance(data, dict) or not isinstance(data.get(entry.recipe_block), dict):
-            raise ConfigError(f"{entry.recipe}: expected a mapping with a '{entry.recipe_block}' block of training "
-                              f"keys (model, optim, schedule, data) (models.{key}.recipe)")
-        recipe = {k: v for k, v in data[entry.recipe_block].items() if k in TrainBlock.model_fields}
+        from training.config import select_recipe
+
+        chosen = select_recipe(read_yaml(entry.recipe, "model recipe"), entry.recipe_block,
+                               f"{entry.recipe} (models.{key}.recipe)")
+        recipe = {k: v for k, v in chosen.items() if k in TrainBlock.model_fields}
+        # The study owns the training data (sources, variants) and the augment block.
+        recipe["data"] = {k: v for k, v in (recipe.get("data") or {}).items() if k in TRAIN_DATA_KEYS}
     named = any("name" in (blk.get("model") or {}) for blk in (recipe, entry.train))
     train = deep_merge(deep_merge(train, recipe), entry.train)
     if not named and key in MODELS and train["model"]["name"] != key:

@@ -1,0 +1,54 @@
+# GSNet (training/models/gsnet.py): RGB + points + a category prior; reconstructs the instance
+# model M and a correspondence matrix A (NOCS = A M); pose by RANSAC + Umeyama. No public code
+# and no published widths or recipe: an SPD-sized re-design, its choices listed by
+# `nocsforge models`. The gpu recipe follows SPD's (Tian et al., ECCV 2020), which GSNet's
+# losses (Chamfer x5 + correspondence smooth-L1 x1) come from.
+#   nocsforge train --config configs/models/gsnet.yaml                 # cpu (default)
+#   nocsforge train --config configs/models/gsnet.yaml --recipe gpu
+default_recipe: cpu
+seed: 0
+device: auto
+augment:
+  - {name: pose, p: 1.0, max_angle_deg: 0, max_shift_m: 0.01}
+  - {name: jitter, p: 1.0, sigma_m: 0.001, clip_m: 0.005}
+  - {name: canonicalize_symmetric}
+log: {every_steps: 25, tensorboard: true, progress: true}
+recipes:
+  gpu:
+    out_dir: out/runs/gsnet_gpu
+    data:
+      train:
+        - {layout: camera25, root: data/NOCS, split: train, weight: 3}
+        - {layout: real275, root: data/NOCS, split: train, weight: 1}
+      val: [{layout: real275, root: data/NOCS, split: test, max_frames: 500}]
+      n_points: 1024
+      n_model_points: 1024
+      batch_size: 24
+      num_workers: 8
+      cache_dir: out/cache
+      with_rgb: true
+      crop_size: 192
+      prior: {kind: mean_embedding, points: 1024}
+    model: {name: gsnet}
+    optim: {kind: adam, lr: 1.0e-4, weight_decay: 0.0, grad_clip: null}
+    schedule: {epochs: 50, kind: step, milestones: [20, 40], factors: [0.6, 0.3]}
+    val: {every_epochs: 1, max_batches: 50}
+  cpu:
+    threads: 1
+    out_dir: out/runs/gsnet_cpu
+    data:
+      train: [{layout: nocsforge, root: out/quick, split: train}]
+      val: [{layout: nocsforge, root: out/quick, split: val}]
+      n_points: 512
+      n_model_points: 512
+      batch_size: 8
+      num_workers: 1
+      cache_dir: out/cache
+      with_rgb: true
+      crop_size: 96
+      prior: {kind: medoid, points: 256}
+    model: {name: gsnet, params: {n_prior: 256, rgb_dim: 16, cnn_base: 16, psp_channels: 64, gcn_dims: [32, 64],
+                                  sph_dim: 32, local_dim: 128, global_dim: 256, head_dims: [256, 128]}}
+    optim: {kind: adam, lr: 1.0e-3, weight_decay: 0.0, grad_clip: 5.0}
+    schedule: {epochs: 20, kind: step, milestones: [10, 15], factors: [0.6, 0.3]}
+    val: {every_epochs: 5}

@@ -1,0 +1,51 @@
+# FAP-Net (training/models/fapnet.py): pose and size from RGB only at test time (a 256 x 256
+# crop, its box and the intrinsics); depth and NOCS supervise training through PointNet++
+# teachers, with a two-phase loss switched at epoch 10. No public code: the choices where the
+# paper is silent are listed by `nocsforge models`. Its metrics are the paper's: IoU25/50/75,
+# 10 cm, 10 deg, 10deg10cm (nocsforge evaluate computes them).
+#   nocsforge train --config configs/models/fapnet.yaml                 # cpu (default)
+#   nocsforge train --config configs/models/fapnet.yaml --recipe gpu   # the published recipe
+# Published recipe: batch 24, 20 epochs (phase two from epoch 10).
+default_recipe: cpu
+seed: 0
+device: auto
+augment: []
+log: {every_steps: 25, tensorboard: true, progress: true}
+recipes:
+  gpu:
+    out_dir: out/runs/fapnet_gpu
+    data:
+      train:
+        - {layout: camera25, root: data/NOCS, split: train, weight: 3}
+        - {layout: real275, root: data/NOCS, split: train, weight: 1}
+      val: [{layout: real275, root: data/NOCS, split: test, max_frames: 500}]
+      n_points: 1024
+      n_model_points: 1024
+      batch_size: 24
+      num_workers: 8
+      cache_dir: out/cache
+      with_rgb: true
+      crop_size: 256
+      with_intrinsics: true
+    model: {name: fapnet}
+    optim: {kind: adam, lr: 1.0e-4, weight_decay: 0.0, grad_clip: null}
+    schedule: {epochs: 20, kind: cosine, warmup_steps: 0}
+    val: {every_epochs: 1, max_batches: 50}
+  cpu:
+    threads: 1
+    out_dir: out/runs/fapnet_cpu
+    data:
+      train: [{layout: nocsforge, root: out/quick, split: train}]
+      val: [{layout: nocsforge, root: out/quick, split: val}]
+      n_points: 512
+      n_model_points: 512
+      batch_size: 8
+      num_workers: 1
+      cache_dir: out/cache
+      with_rgb: true
+      crop_size: 128
+      with_intrinsics: true
+    model: {name: fapnet, params: {cnn_base: 16, psp_channels: 64, head_dim: 64, switch_epoch: 5}}
+    optim: {kind: adam, lr: 1.0e-3, weight_decay: 0.0, grad_clip: 5.0}
+    schedule: {epochs: 10, kind: cosine, warmup_steps: 50}
+    val: {every_epochs: 5}
