@@ -11,6 +11,11 @@ published probabilities. Times are the median of ``--reps`` runs after a warm-up
 brackets), so a busy shared machine shows as a gap between the two.
 
     .venv/bin/python benchmarks/augment_throughput.py [--batch 64] [--points 1024] [--reps 20] [--threads 2]
+    .venv/bin/python benchmarks/augment_throughput.py --compare-hspose [--reps 40]
+
+``--compare-hspose``: only the full default pipeline against the HS-Pose-style batched recipe
+of ``benchmarks/hspose_augment.py``, in this process, interleaved rep by rep, with 1 and 2
+torch threads: median ms per batch and instances/s of each.
 
 On a shared machine, torch's OpenMP threads stall whenever another process holds a core (the
 median then runs far above the best); ``--threads 1`` gives steadier numbers there.
@@ -98,6 +103,46 @@ def bench_points(B: int, N: int, M: int, reps: int) -> None:
         print(row(name, B, numpy_s, cpu_s, cuda_s), flush=True)
 
 
+def compare_hspose(B: int, N: int, M: int, reps: int, threads: tuple[int, ...] = (1, 2)) -> None:
+    """The default pipeline and the HS-Pose-style recipe on the same batch, interleaved."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from hspose_augment import data_augment
+
+    rng = np.random.default_rng(0)
+    samples = [synthetic_sample(rng, 1 + i % 6, N, M, handle_visible=bool(i % 4 < 2)) for i in range(B)]
+    batch = to_batch(samples, dtype=torch.float32)
+    pipe = build_pipeline(list(DEFAULT_PIPELINE))
+    gen = torch.Generator().manual_seed(1)
+    runs = {
+        "HS-Pose data_augment (reference)": lambda: data_augment(batch["points"], batch["R"], batch["t"], batch["size"],
+                                                                  batch["model_points"], batch["cls_id"], gen),
+        "nocsforge FULL default pipeline": lambda: pipe.apply_torch(batch, gen),
+    }
+    times = {(n, th): [] for n in runs for th in threads}
+    for _ in range(2):  # warm-up
+        for fn in runs.values():
+            fn()
+    for _ in range(reps):
+        for th in threads:
+            torch.set_num_threads(th)
+            for name, fn in runs.items():
+                t0 = time.perf_counter()
+                fn()
+                times[name, th].append(time.perf_counter() - t0)
+    print(f"\nHS-Pose comparison: B={B} N={N} M={M} float32, torch CPU, {reps} interleaved reps; "
+          "median ms per batch, instances/s [best ms]")
+    for th in threads:
+        for name in runs:
+            ts = times[name, th]
+            med = statistics.median(ts)
+            print(f"  threads={th} {name:34s} {med * 1e3:7.2f} ms {B / med:9.0f} /s [{min(ts) * 1e3:6.2f}]")
+        ratio = statistics.median(times[list(runs)[0], th]) / statistics.median(times[list(runs)[1], th])
+        print(f"  threads={th} nocsforge speed relative to the reference: {ratio:.2f}x")
+
+
 def bench_depth(reps: int) -> None:
     h, w = 480, 640
     yy, xx = np.mgrid[:h, :w]
@@ -122,6 +167,8 @@ def main() -> None:
     ap.add_argument("--reps", type=int, default=20)
     ap.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's own)")
     ap.add_argument("--no-depth", action="store_true")
+    ap.add_argument("--compare-hspose", action="store_true",
+                    help="only the default pipeline against the HS-Pose-style reference, 1 and 2 threads")
     args = ap.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -136,6 +183,10 @@ def main() -> None:
         print(f"load average: {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} (other work on the machine skews the medians)")
     except OSError:
         pass
+    if args.compare_hspose:
+        with torch.no_grad():
+            compare_hspose(args.batch, args.points, args.model_points, args.reps)
+        return
     with torch.no_grad():
         bench_points(args.batch, args.points, args.model_points, args.reps)
     if not args.no_depth:

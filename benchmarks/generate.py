@@ -1,15 +1,21 @@
 """Benchmark of ``nocsforge generate``: frames/s, per-stage milliseconds, asset loading.
 
-Usage: ``.venv/bin/python benchmarks/generate.py [--frames 40] [--workers 1 2] [--folders]``
+Usage: ``.venv/bin/python benchmarks/generate.py [--frames 40] [--workers 1 2] [--folders]
+[--cache DIR] [--profile FILE]``
 
 Prints the machine, then for each asset source (built-in; with ``--folders`` also the same
 assets exported to a plain mesh folder and a paired RGB-D folder) and worker count:
-- asset loading: the time to make / read and cache every background with its support plane
-  and the meshes of the run, cold (empty cache) and warm (from the disk cache);
+- asset preparation (:mod:`datagen.assets.prepare`, on the largest worker count): every
+  background with its support plane and every built-in mesh, cold (empty cache, or what
+  ``--cache DIR`` lacks) and warm (checking a full cache);
 - frames/s of a run with a warm asset cache, the mean ms per frame of each stage (sampling,
   each render pass, composition, encoding, writing) and the share of the in-worker frame time
   spent in the render passes. Encoding and writing overlap the next frame's rendering (a
   writer thread), so with one worker the stage times add up to more than the wall time.
+
+``--profile FILE``: also run the frames once more in this process, one thread (sample,
+render, compose, encode and write in turn), under cProfile; the stats go to FILE (read them
+with ``python -m pstats FILE``) and the 25 costliest functions are printed.
 """
 from __future__ import annotations
 
@@ -42,26 +48,37 @@ def machine() -> str:
     return f"{cpu} | {os.cpu_count()} CPUs | Python {platform.python_version()} | {platform.platform()}"
 
 
-def load_assets(cfg, cache: Path, frames: int) -> float:
-    """Seconds to load every background + plane and the models of ``frames`` frames."""
+def prepare(cfg, cache: Path, workers: int) -> tuple[float, str]:
+    """Seconds to prepare the scene's asset cache ahead of frames, and the report."""
     from datagen.assets.library import AssetLibrary
-    from datagen.sample import FrameSkipped, sample_frame
+    from datagen.assets.prepare import prepare_assets
 
     t0 = time.perf_counter()
-    lib = AssetLibrary(cfg, cache_dir=cache)
-    for split in ("train", "val"):
-        for bg in lib.background_ids(split):
-            try:
-                lib.plane(bg)
-            except FrameSkipped:
-                pass
-    for i in range(frames):
-        try:
-            for o in sample_frame(cfg, 0, "train", i, lib).objects:
-                lib.model(o.model_id)
-        except FrameSkipped:
-            pass
-    return time.perf_counter() - t0
+    rep = prepare_assets(AssetLibrary(cfg, cache_dir=cache), workers=workers, progress=False, log=lambda s: None)
+    return time.perf_counter() - t0, rep.summary()
+
+
+def profile_worker(cfg, cache: Path, frames: int, out: Path, path: Path, top: int = 25) -> None:
+    """cProfile of one FrameWorker making ``frames`` frames in this thread, to ``path``."""
+    import cProfile
+    import pstats
+
+    from datagen.generate import plan_frames
+    from datagen.worker import FrameWorker
+
+    w = FrameWorker(cfg, 0, out, cache_dir=cache)
+    prof = cProfile.Profile()
+    try:
+        prof.enable()
+        for split, index in plan_frames(cfg, frames).frames():
+            w.run(split, index)
+        prof.disable()
+    finally:
+        w.close()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    prof.dump_stats(str(path))
+    print(f"\nprofile of one worker, {frames} frames, written to {path}:")
+    pstats.Stats(str(path)).sort_stats("cumulative").print_stats(top)
 
 
 def export_folders(root: Path, n_meshes: int = 12, n_backgrounds: int = 16) -> dict:
@@ -92,17 +109,18 @@ def export_folders(root: Path, n_meshes: int = 12, n_backgrounds: int = 16) -> d
             "backgrounds": {"source": "folders", "folders": [{"path": str(rgbd), "layout": "paired"}]}}
 
 
-def bench(cfg, label: str, frames: int, workers_list: list[int], tmp: Path) -> None:
-    cache = tmp / f"cache-{label}"
-    cold = load_assets(cfg, cache, frames)
-    warm = load_assets(cfg, cache, frames)
-    print(f"\n[{label}] asset loading (all backgrounds + planes, models of {frames} frames): "
-          f"cold {cold:.1f} s, from the disk cache {warm:.2f} s")
+def bench(cfg, label: str, frames: int, workers_list: list[int], tmp: Path, cache: Path | None = None,
+          profile: Path | None = None) -> None:
+    cache = cache if cache is not None else tmp / f"cache-{label}"
+    cold, rep = prepare(cfg, cache, max(workers_list))
+    warm, _ = prepare(cfg, cache, max(workers_list))
+    print(f"\n[{label}] asset preparation on {max(workers_list)} processes (backgrounds, planes, meshes): "
+          f"{cold:.1f} s ({rep}); checking the full cache {warm:.2f} s")
     for workers in workers_list:
         out = tmp / f"run-{label}-{workers}"
         t0 = time.perf_counter()
         summary = generate(cfg, out, frames=frames, seed=0, workers=workers, progress=False, preview=False,
-                           cache_dir=cache, log=lambda s: None)
+                           cache_dir=cache, log=lambda s: None, prepare=False)
         wall = time.perf_counter() - t0
         n = max(summary.frames_timed, 1)
         per = {k: v / n for k, v in summary.timings_ms.items()}
@@ -114,6 +132,8 @@ def bench(cfg, label: str, frames: int, workers_list: list[int], tmp: Path) -> N
         for k, v in per.items():
             print(f"    {k:<14} {v:8.1f} ms")
         print(f"    {'total':<14} {total:8.1f} ms per frame in-worker; render passes {100 * render / max(total, 1e-9):.0f} %")
+    if profile is not None:
+        profile_worker(cfg, cache, frames, tmp / f"profile-{label}", profile)
 
 
 def main() -> None:
@@ -122,12 +142,14 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=40)
     ap.add_argument("--workers", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--folders", action="store_true", help="also benchmark folder-loaded assets")
+    ap.add_argument("--cache", type=Path, default=None, help="asset cache to use and keep (default: a temporary one)")
+    ap.add_argument("--profile", type=Path, default=None, help="write a cProfile of one worker to this file")
     args = ap.parse_args()
     print("machine:", machine())
     print(f"scene: {args.scene}, {args.frames} frames at 640x480")
     tmp = Path(tempfile.mkdtemp(prefix="nf-bench-"))
     try:
-        bench(load_scene(args.scene), "built-in", args.frames, args.workers, tmp)
+        bench(load_scene(args.scene), "built-in", args.frames, args.workers, tmp, args.cache, args.profile)
         if args.folders:
             scene = export_folders(tmp / "assets")
             bench(scene_from_dict(scene, "folders"), "folders", args.frames, args.workers, tmp)

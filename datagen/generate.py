@@ -176,13 +176,16 @@ def parse_shard(text: str | None) -> tuple[int, int]:
 def generate(cfg: SceneConfig, out: Path, frames: int = 100, seed: int = 0, workers: int = 1,
              val_frames: int | None = None, progress: bool = True, preview: bool = True,
              cache_dir=None, log=print, layout: str = "nocsforge", float_maps: bool = False,
-             shard: str | None = None, executor: str = "local", address: str | None = None) -> RunSummary:
+             shard: str | None = None, executor: str = "local", address: str | None = None,
+             prepare: bool | None = None) -> RunSummary:
     """Make (or complete) the dataset ``out``. Returns the run's summary.
 
     shard ``"i/n"``: make only the frames at positions ``i, i + n, i + 2n, ...`` of the plan
     (for array jobs on a cluster scheduler; all shards write into the same ``out``).
     executor ``local`` (processes on this machine) or ``ray`` (``address`` of a running
     cluster, or a local Ray instance when None).
+    prepare: make the asset cache's missing entries ahead of the frames
+    (:mod:`datagen.assets.prepare`); None: when the run makes at least ``PREPARE_MIN_FRAMES``.
     """
     from datagen.assets.library import scene_intrinsics
 
@@ -200,6 +203,10 @@ def generate(cfg: SceneConfig, out: Path, frames: int = 100, seed: int = 0, work
     all_frames = plan.frames()[shard_i::shard_n]
     tasks = [f for f in all_frames if not frame_done(out, *f)]
     summary = RunSummary(already_done=len(all_frames) - len(tasks))
+    from datagen.assets.prepare import PREPARE_MIN_FRAMES, prepare_assets  # ahead of frames, once per cache
+
+    if prepare if prepare is not None else len(tasks) >= PREPARE_MIN_FRAMES:
+        prepare_assets(assets, workers if executor == "local" else 1, progress, log)
     write_manifest(out, cfg, seed, plan, None, K, layout, float_maps)
     t0 = time.perf_counter()
     bar = None

@@ -103,7 +103,7 @@ class FrameWorker:
     def _write(self, frame: Frame, result: FrameOutcome, models: list) -> FrameOutcome:
         t0 = time.perf_counter()
         for model in models:
-            write_model(self.out_dir, frame.split, model)
+            write_model(self.out_dir, frame.split, model, self.assets.model_obj(model.model_id))
         t1 = time.perf_counter()
         w = write_frame(self.out_dir, frame, self.cfg.output.png_compression, self.layout, self.float_maps)
         w["write"] += 1e3 * (t1 - t0)

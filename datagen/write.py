@@ -36,6 +36,27 @@ def label_dict(frame: Frame) -> dict:
         handle_visibility=[int(i.handle_visible) for i in inst])
 
 
+def png_params(level: int) -> list[int]:
+    """OpenCV PNG settings: zlib ``level`` and the SUB row filter where OpenCV offers the
+    choice. Its default tries every filter on every row (libpng's adaptive heuristic), which
+    costs 2-9x more encoding time on these images for files within a few % of the size; PNG is
+    lossless, so the decoded arrays are the same whatever the filter."""
+    params = [cv2.IMWRITE_PNG_COMPRESSION, int(level)]
+    if hasattr(cv2, "IMWRITE_PNG_FILTER"):
+        params += [cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_SUB]
+    return params
+
+
+def coord_image(nocs: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """:func:`nocsforge.camera25.encode_coord` computed on the valid pixels only (objects
+    cover a small part of a frame): the same uint8 image, ~10x faster on a typical frame."""
+    out = np.zeros(nocs.shape, dtype=np.uint8)
+    rows, cols = np.nonzero(valid)
+    if rows.size:
+        out[rows, cols] = encode_coord(nocs[rows, cols][None], np.ones((1, rows.size), bool))[0]
+    return out
+
+
 def encode_exr(channels: dict[str, np.ndarray]) -> bytes:
     """float32 EXR bytes of named (H, W) channels (OpenEXR 3.x API, ZIP compression)."""
     import OpenEXR
@@ -64,8 +85,8 @@ def write_frame(root: Path, frame: Frame, png_compression: int = 3, layout: str 
     if layout not in LAYOUTS:
         raise ValueError(f"layout must be one of {LAYOUTS}, got {layout!r}")
     t0 = time.perf_counter()
-    params = [cv2.IMWRITE_PNG_COMPRESSION, int(png_compression)]
-    coord = encode_coord(frame.nocs, frame.nocs_valid)
+    params = png_params(png_compression)
+    coord = coord_image(frame.nocs, frame.nocs_valid)
     depth_png = frame.depth_mm if layout == "nocsforge" else frame.object_depth_mm
     blobs = {
         "color.png": cv2.imencode(".png", frame.rgb[:, :, ::-1], params)[1].tobytes(),
@@ -93,15 +114,19 @@ def write_frame(root: Path, frame: Frame, png_compression: int = 3, layout: str 
     return {"encode": 1e3 * (t1 - t0), "write": 1e3 * (t2 - t1)}
 
 
-def write_model(root: Path, split: str, model: ObjectModel) -> bool:
+def write_model(root: Path, split: str, model: ObjectModel, obj_text: str | None = None) -> bool:
     """Write ``model.obj`` (NOCS frame) and ``bbox.txt`` (max corner row, min corner row)
-    once; returns True when written now. Concurrent writers race harmlessly: same bytes."""
+    once; returns True when written now. Concurrent writers race harmlessly: same bytes.
+    ``obj_text``: the mesh's OBJ export made ahead (the asset cache keeps it; exporting
+    costs ~30 ms a model), else exported here."""
     d = model_dir(root, split, model.synset, model.model_id)
     if (d / "bbox.txt").is_file():
         return False
-    obj = model.mesh.export(file_type="obj", include_normals=False, include_texture=False)
-    if isinstance(obj, bytes):
-        obj = obj.decode()
+    obj = obj_text
+    if obj is None:
+        obj = model.mesh.export(file_type="obj", include_normals=False, include_texture=False)
+        if isinstance(obj, bytes):
+            obj = obj.decode()
     atomic_write_text(d / "model.obj", obj)
     lo, hi = model.mesh.bounds
     atomic_write_text(d / "bbox.txt", format_bbox_txt(lo, hi))

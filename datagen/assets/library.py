@@ -47,7 +47,7 @@ def scene_intrinsics(cfg: SceneConfig) -> np.ndarray:
 def mesh_source(cfg: SceneConfig, cache_dir=None) -> MeshSource:
     """The scene's ``objects.source``."""
     if cfg.objects.source == "builtin":
-        return BuiltinMeshes()
+        return BuiltinMeshes(DiskCache(cache_dir, "meshes") if cache_dir is not None else None)
     return MeshLibrary(list(cfg.objects.folders), cache_dir=cache_dir)
 
 
@@ -107,6 +107,12 @@ class AssetLibrary:
             return self.meshes.load(model_id)
         except MeshSkipped as err:
             raise FrameSkipped(f"mesh_{err.reason}", f"{err.path}: {err.detail}") from None
+
+    def model_obj(self, model_id: str) -> str | None:
+        """The ``model.obj`` text of a model when its source keeps one ready (built-in meshes
+        with a disk cache), else None: the writer exports the mesh itself."""
+        obj_text = getattr(self.meshes, "obj_text", None)
+        return None if obj_text is None or AUG_SEP in model_id else obj_text(model_id)
 
     def validate(self, categories: list[str], log=print) -> None:
         """Check every asset once before rendering (skips counted and reported; a category

@@ -20,6 +20,7 @@ background statistics, the size check, counted skips).
 """
 from __future__ import annotations
 
+import gzip
 import json
 from collections.abc import Sequence
 from functools import lru_cache
@@ -32,7 +33,7 @@ from datagen.assets import procedural_backgrounds, procedural_meshes
 from datagen.assets.base import Background, ObjectModel
 from datagen.assets.cache import DiskCache, code_digest
 from nocsforge.categories import CATEGORY_NAMES, DISTRACTOR_NAME
-from nocsforge.files import content_key, to_jsonable
+from nocsforge.files import atomic_write_bytes, content_key, to_jsonable
 
 __all__ = ["MeshSource", "BackgroundSource", "Report", "BuiltinMeshes", "BuiltinBackgrounds",
            "parse_builtin_model_id", "parse_builtin_background_id"]
@@ -80,17 +81,92 @@ def parse_builtin_model_id(model_id: str) -> tuple[str, str, int]:
     return parts[1], parts[2], int(parts[3])
 
 
+@lru_cache(maxsize=1)
+def _mesh_generator_digest() -> str:
+    """The code that makes built-in meshes, and the trimesh that exports their OBJ text."""
+    import trimesh
+
+    from datagen.assets import mesh_parts
+
+    return content_key(code_digest(procedural_meshes, mesh_parts), trimesh.__version__)
+
+
 class BuiltinMeshes:
-    """The procedural pools of :mod:`datagen.assets.procedural_meshes` (nothing to validate)."""
+    """The procedural pools of :mod:`datagen.assets.procedural_meshes` (nothing to validate).
+
+    With a ``cache`` (namespace ``meshes``) a model is built once per machine: its arrays go
+    to ``<key>.npz`` and its ``model.obj`` text (trimesh's export, as :func:`datagen.write.write_model`
+    writes it) to ``<key>.obj``; a cached and a fresh model have the same vertices, faces,
+    colours and handle faces, so frames render the same pixels."""
+
+    def __init__(self, cache: DiskCache | None = None):
+        self.cache = cache
 
     def model_ids(self, category: str, split: str) -> tuple[str, ...]:
         return tuple(procedural_meshes.builtin_model_ids(category, split))
 
+    def content_key(self, model_id: str) -> str:
+        return content_key(_mesh_generator_digest(), model_id)
+
+    def is_cached(self, model_id: str) -> bool:
+        """Whether both cache entries of ``model_id`` exist (no cache: False)."""
+        if self.cache is None:
+            return False
+        key = self.content_key(model_id)
+        return self.cache.path(key, ".npz").is_file() and self.cache.path(key, _OBJ).is_file()
+
     def load(self, model_id: str) -> ObjectModel:
-        return procedural_meshes.builtin_model(*parse_builtin_model_id(model_id))
+        category, split, index = parse_builtin_model_id(model_id)
+        if self.cache is None:
+            return procedural_meshes.builtin_model(category, split, index)
+        key = self.content_key(model_id)
+        hit = self.cache.load_npz(key)
+        if hit is not None and self.cache.path(key, _OBJ).is_file():
+            return _model_from_arrays(model_id, category, hit)
+        model = procedural_meshes.builtin_model(category, split, index)
+        faces = model.mesh.faces  # int32 on disk (half the bytes), int64 again on load
+        arrays = {"vertices": model.mesh.vertices,
+                  "faces": faces.astype(np.int32) if faces.size and faces.max() < 2**31 else faces,
+                  "vertex_colors": model.mesh.visual.vertex_colors, "cls_id": np.int64(model.cls_id),
+                  "synset": np.frombuffer(model.synset.encode(), np.uint8),
+                  "source": np.frombuffer(model.source.encode(), np.uint8)}
+        if model.handle_faces is not None:
+            arrays["handle_faces"] = np.asarray(model.handle_faces, dtype=bool)
+        # The OBJ first: the npz entry is the one ``load`` looks for.
+        atomic_write_bytes(self.cache.path(key, _OBJ), gzip.compress(_export_obj(model).encode(), 6))
+        self.cache.save_npz(key, arrays)
+        return model
+
+    def obj_text(self, model_id: str) -> str | None:
+        """The cached ``model.obj`` text of ``model_id``, or None (no cache, not cached)."""
+        if self.cache is None or AUG_SEP_CHAR in model_id:
+            return None
+        try:
+            return gzip.decompress(self.cache.path(self.content_key(model_id), _OBJ).read_bytes()).decode()
+        except (OSError, KeyError, EOFError):
+            return None
 
     def validate(self, categories: list[str]) -> None:
         return None
+
+
+_OBJ = ".obj.gz"
+AUG_SEP_CHAR = "~"  # deformed-instance ids (datagen.assets.library.AUG_SEP) are never cached
+
+
+def _export_obj(model: ObjectModel) -> str:
+    """``model.obj`` text of a model: trimesh's OBJ export, no normals or texture."""
+    obj = model.mesh.export(file_type="obj", include_normals=False, include_texture=False)
+    return obj.decode() if isinstance(obj, bytes) else obj
+
+
+def _model_from_arrays(model_id: str, category: str, a: dict) -> ObjectModel:
+    import trimesh
+
+    mesh = trimesh.Trimesh(vertices=a["vertices"], faces=a["faces"].astype(np.int64), vertex_colors=a["vertex_colors"], process=False)
+    return ObjectModel(model_id=model_id, category=category, cls_id=int(a["cls_id"]),
+                       synset=bytes(a["synset"]).decode(), mesh=mesh, handle_faces=a.get("handle_faces"),
+                       source=bytes(a["source"]).decode())
 
 
 # -- built-in backgrounds -----------------------------------------------------------------------
