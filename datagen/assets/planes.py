@@ -48,6 +48,13 @@ class PlaneCache:
         self._planes: dict[str, SupportPlane] = {}
         self._errors: dict[str, str] = {}
 
+    def is_cached(self, bg_id: str) -> bool:
+        """Whether the disk cache holds the plane (or the no-plane verdict) of ``bg_id``."""
+        if self.cache is None:
+            return False
+        key = content_key(_detector_digest(), self.source.content_key(bg_id), self.params)
+        return self.cache.path(key, ".npz").is_file()
+
     def get(self, bg_id: str, background: Callable[[str], Background]) -> SupportPlane:
         """The plane of ``bg_id``; ``background(bg_id)`` gives its pixels when they are needed
         (a miss). Raises FrameSkipped("no_plane") for a background without one."""

@@ -17,12 +17,10 @@ import multiprocessing as mp
 import sys
 from dataclasses import dataclass
 
-from datagen.assets.planes import _detector_digest
 from datagen.assets.sources import BuiltinBackgrounds, BuiltinMeshes
 from datagen.config import SceneConfig
 from datagen.skips import FrameSkipped
 from nocsforge.categories import CATEGORY_NAMES, DISTRACTOR_NAME
-from nocsforge.files import content_key
 
 _LIB = None  # the AssetLibrary of a preparation process
 # Runs this long prepare by default: a full pool costs ~1 min of CPU once per machine, which a
@@ -52,10 +50,9 @@ def pending_jobs(lib) -> tuple[list[tuple[str, str]], int]:
     planes = lib.planes
     for split in ("train", "val"):
         for bg_id in lib.background_ids(split):
-            key = content_key(_detector_digest(), planes.source.content_key(bg_id), planes.params)
-            done = planes.cache.path(key, ".npz").is_file()
+            done = planes.is_cached(bg_id)
             if done and isinstance(lib.backgrounds, BuiltinBackgrounds):
-                done = lib.backgrounds.cache.path(lib.backgrounds.content_key(bg_id), ".npz").is_file()
+                done = lib.backgrounds.is_cached(bg_id)
             present += done
             if not done:
                 jobs.append(("plane", bg_id))

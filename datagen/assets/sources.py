@@ -208,6 +208,10 @@ class BuiltinBackgrounds:
         the decoded pixels would cost more)."""
         return content_key(_generator_digest(), bg_id, self.width, self.height, self.K.tolist())
 
+    def is_cached(self, bg_id: str) -> bool:
+        """Whether the disk cache holds ``bg_id`` (no cache: False)."""
+        return self.cache is not None and self.cache.path(self.content_key(bg_id), ".npz").is_file()
+
     def load(self, bg_id: str) -> Background:
         split, index = parse_builtin_background_id(bg_id)
         key = None
