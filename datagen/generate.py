@@ -135,8 +135,10 @@ def _init_worker(cfg_json: str, seed: int, out: str, cache_dir, lp_threads: int,
                           layout=layout, float_maps=float_maps)
 
 
-def _run_task(task: tuple[str, int]):
-    return _WORKER.run(*task)
+def _run_chunk(chunk: list[tuple[str, int]]):
+    """A few frames in a row, each encoded and written while the next renders (the write is
+    mostly fsync wait, which would otherwise leave the worker's core idle)."""
+    return list(_WORKER.run_pipelined(chunk))
 
 
 def run_local(cfg: SceneConfig, seed: int, out: Path, tasks: list[tuple[str, int]], workers: int, cache_dir=None,
@@ -157,7 +159,10 @@ def run_local(cfg: SceneConfig, seed: int, out: Path, tasks: list[tuple[str, int
     ctx = mp.get_context("spawn")
     with ctx.Pool(workers, initializer=_init_worker,
                   initargs=(cfg.model_dump_json(), seed, str(out), cache_dir, lp, layout, float_maps)) as pool:
-        yield from pool.imap_unordered(_run_task, tasks, chunksize=1)
+        size = max(1, min(4, len(tasks) // (2 * workers)))  # small enough to keep the workers balanced
+        chunks = [tasks[i:i + size] for i in range(0, len(tasks), size)]
+        for outcomes in pool.imap_unordered(_run_chunk, chunks):
+            yield from outcomes
 
 
 def parse_shard(text: str | None) -> tuple[int, int]:
