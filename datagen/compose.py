@@ -110,10 +110,13 @@ def sensor_depth(depth_mm: np.ndarray, visible: np.ndarray, K: np.ndarray, spec:
     """Sensor-like depth on the rendered objects: the scene's ``output.depth_sensor`` depth
     models run on the whole composed depth (they need the surroundings: shadows, edges), and
     their output is kept on the objects and a 2-pixel band around them; the background is a
-    real sensor's depth already. The NOCS map stays the exact one (as in real data)."""
+    real sensor's depth already. With ``output.depth_sensor_on_background`` (built-in
+    backgrounds) the output is kept everywhere. The NOCS map stays the exact one (as in real data)."""
     pipe = _depth_pipeline(json.dumps(cfg.output.depth_sensor, sort_keys=True))
     rng = frame_rng(spec.seed, spec.split, spec.index, spec.attempt, stream="depth_sensor")
     noisy = pipe.apply_depth(depth_mm.astype(np.float32) / 1000.0, K, rng)
+    if cfg.output.depth_sensor_on_background:
+        return to_mm(noisy).astype(np.uint16)
     near = cv2.dilate(visible.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
     return np.where(near, to_mm(noisy), depth_mm).astype(np.uint16)
 
@@ -183,6 +186,10 @@ def compose(background: Background, render: RenderOut, spec: FrameSpec, cfg: Sce
             bbox=mask_bbox(m), visible_pixels=n_vis, handle_visible=handle_visible,
         ))
     if cfg.output.depth_sensor:
-        depth_mm = sensor_depth(depth_mm, visible, K, spec, cfg)
+        sensed = depth_mm
+        clean_bg = background.info.get("depth_clean") if cfg.output.depth_sensor_on_background else None
+        if clean_bg is not None:  # the sensor sees the exact scene, not the built-in one's sensor depth
+            sensed = np.where(visible, object_depth_mm, to_mm(clean_bg)).astype(np.uint16)
+        depth_mm = sensor_depth(sensed, visible, K, spec, cfg)
     return Frame(split=spec.split, index=spec.index, rgb=rgb, depth_mm=depth_mm, object_depth_mm=object_depth_mm,
                  mask=mask, nocs=nocs, nocs_valid=nocs_valid, instances=instances, K=K, spec=spec)

@@ -186,6 +186,10 @@ class OutputConfig(_Strict):
     val_fraction: float = Field(0.2, ge=0.0, le=1.0)
     png_compression: int = Field(1, ge=0, le=9)  # zlib level: 1 is ~2x faster than 3, ~3 % larger
     depth_sensor: list[dict[str, Any]] = Field(default_factory=list)
+    # Built-in backgrounds only: run depth_sensor on the background depth too (whole frame
+    # like the target camera, as `nocsforge fit` writes it); off keeps the simulated
+    # background depth as the background source made it.
+    depth_sensor_on_background: bool = False
 
 
 class SceneConfig(_Strict):
@@ -208,6 +212,9 @@ class SceneConfig(_Strict):
 
     @model_validator(mode="after")
     def _check_blocks(self):
+        if self.output.depth_sensor_on_background and self.backgrounds.source != "builtin":
+            raise ValueError("output.depth_sensor_on_background needs backgrounds.source 'builtin' (folder "
+                             "backgrounds hold a real sensor's depth already)")
         if self.shape_augment or self.output.depth_sensor:
             from augment.pipeline import build_pipeline
 

@@ -50,6 +50,11 @@ def _gap() -> ModuleType:
     return command
 
 
+def _fit() -> ModuleType:
+    from training.fit import command
+    return command
+
+
 # name -> (module loader, one-line help)
 COMMANDS: dict[str, tuple[Callable[[], ModuleType], str]] = {
     "generate": (_generate, "generate a CAMERA25-style dataset"),
@@ -60,6 +65,7 @@ COMMANDS: dict[str, tuple[Callable[[], ModuleType], str]] = {
     "audit": (_audit, "augmentation audit: variants x seeds, trained and evaluated, with a report"),
     "transfer": (_transfer, "synthetic-to-real transfer: train on sources, report the gap on targets"),
     "gap": (_gap, "domain-gap report between two datasets"),
+    "fit": (_fit, "fit a scene's depth sensor and harmonisation to a target's RGB-D frames"),
 }
 
 

@@ -103,12 +103,15 @@ def structured_light(
     shift_sigma_px: float = 0.5,
     normals: np.ndarray | None = None,
     shadow: bool = True,
+    noise_scale: float = 1.0,
 ) -> np.ndarray:
     """Kinect-v1-class structured-light depth (simkinect pipeline + Nguyen axial noise).
 
     depth_m: (H, W) clean depth, metres. K: (3, 3). normals: optional (H, W, 3) camera-frame
     unit normals (from the renderer; their sign does not matter); estimated from depth when
     None. shift_sigma_px: lateral noise. shadow: apply :func:`projector_shadow` first.
+    noise_scale: factor on Nguyen et al.'s axial std (1 = their Kinect v1; a fitted sensor
+    may be noisier or cleaner).
 
     Steps (Handa et al. 2016, simkinect):
     1. projector shadow (``shadow=True``): pixels the projector, ``baseline_m`` to the
@@ -142,6 +145,7 @@ def structured_light(
     f = float(K[0, 0]) if focal_px is None else check_range(focal_px, "focal_px", who, 1e-6)
     step = check_range(disparity_step_px, "disparity_step_px", who, 1e-6)
     shift_sigma_px = check_range(shift_sigma_px, "shift_sigma_px", who)
+    noise_scale = check_range(noise_scale, "noise_scale", who)
     if int(window) != window or window < 3 or window % 2 == 0:
         raise ValueError(f"{who}: window must be an odd integer >= 3, got {window}")
     window = int(window)
@@ -165,6 +169,8 @@ def structured_light(
     z_safe = np.where(valid, z, np.float32(1))
     disp = fb / z_safe
     sigma_d = fb * nguyen_axial_sigma_m(z_safe, theta) / (z_safe * z_safe)
+    if noise_scale != 1.0:  # skipped at 1 so that default outputs keep their exact bytes
+        sigma_d = sigma_d * np.float32(noise_scale)
     noise_sd = np.sqrt(np.maximum(sigma_d * sigma_d - np.float32(step * step / 12.0), 0))
     disp += rng.standard_normal((h, w), dtype=np.float32) * noise_sd
     k = np.round(disp * np.float32(1 / step))

@@ -32,7 +32,7 @@ def depth_edges(depth_m: np.ndarray, mask: np.ndarray | None, rel_jump: float) -
 
 
 def plane_fit_residuals(depth_m: np.ndarray, window: int = 7, min_valid: float = 1.0,
-                        exclude: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                        exclude: np.ndarray | None = None, extra: np.ndarray | None = None) -> tuple[np.ndarray, ...]:
     """Local plane fits in non-overlapping ``window`` x ``window`` windows.
 
     depth_m: (H, W) metres, 0 = none; exclude: optional (H, W) bool, windows touching it are
@@ -44,6 +44,8 @@ def plane_fit_residuals(depth_m: np.ndarray, window: int = 7, min_valid: float =
     ``z - 1 / fit``. Returns ``(distance (W,), residual_std (W,))`` in metres: the window's mean
     depth and the residual std with n - 3 degrees of freedom. Batched closed form of the 2 x 2
     normal equations on centred coordinates (a lstsq per window would be ~100x slower).
+    extra: optional (H, W) per-pixel map (e.g. the incidence angle); when given, a third array
+    holds its mean over each returned window's valid pixels.
     """
     n = int(window)
     h, w = depth_m.shape[0] // n * n, depth_m.shape[1] // n * n
@@ -72,7 +74,10 @@ def plane_fit_residuals(depth_m: np.ndarray, window: int = 7, min_valid: float =
     ok &= np.all((fit > 0) | ~m, axis=1)
     r = np.where(m, Z - 1.0 / np.where(fit > 0, fit, 1.0), 0.0)
     std = np.sqrt((r**2).sum(1) / (cnt - 3))
-    return mean(Z)[ok], std[ok]
+    if extra is None:
+        return mean(Z)[ok], std[ok]
+    E = _blocks(np.asarray(extra, np.float64)[:h, :w], n)[keep]
+    return mean(Z)[ok], std[ok], mean(E)[ok]
 
 
 def hole_windows(depth_m: np.ndarray, window: int = 16) -> tuple[np.ndarray, np.ndarray, int]:
