@@ -153,3 +153,22 @@ def test_fit_recovers_known_sensor_parameters(cache, tmp_path):
     scene = load_scene(runs[0] / "scene.yaml")  # nocsforge generate --scene takes it
     assert scene.output.depth_sensor_on_background and scene.output.depth_sensor[0]["model"] == "structured_light"
     assert (runs[0] / "report.html").read_text().count("<img") >= 5
+
+
+def test_study_generate_block_takes_a_fitted_scene(tmp_path):
+    from training.studies.config import GenerateSpec
+    from training.studies.data import generated_complete
+
+    (tmp_path / "scene.yaml").write_text(yaml.safe_dump(small_scene()))
+    g = GenerateSpec(scene=tmp_path / "scene.yaml", out=tmp_path / "data" / "src", frames=4,
+                     fit={"target": str(tmp_path / "target:nocsforge:val"), "budget": 5})
+    assert g.generated_scene() is None and not generated_complete(g)  # the fit has not run
+    assert g.fit_dir == tmp_path / "data" / "src_fit"
+    fitted = fitted_scene(g.scene_config(), "structured_light", {"noise_scale": 1.5}, on_background=True)
+    g.fit_dir.mkdir(parents=True)
+    (g.fit_dir / "scene.yaml").write_text(yaml.safe_dump(scene_to_dict(fitted)))
+    assert g.generated_scene() == fitted
+    plain = GenerateSpec(scene=tmp_path / "scene.yaml", out=tmp_path / "data" / "plain", frames=4)
+    assert plain.generated_scene() == plain.scene_config()
+    with pytest.raises(ValueError, match="budget"):
+        GenerateSpec(scene=tmp_path / "scene.yaml", out=tmp_path / "x", frames=4, fit={"target": "t", "budget": 0})

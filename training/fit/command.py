@@ -92,13 +92,14 @@ def _target_frames(text: str) -> _Frames:
 def fit_command(target: str, scene_path: str, out: Path, *, model: str = "structured_light", frames: int = 24,
                 max_frames: int = 200, seed: int = 0, budget: int = 60, harmonize: bool = True,
                 only: list[str] | None = None, background: bool | None = None, cache_dir=None,
-                progress: bool = False, log=print) -> dict:
-    """Run the fit and write FIT_DIR; returns the ``fit.json`` dict."""
+                progress: bool = False, base=None, log=print) -> dict:
+    """Run the fit and write FIT_DIR; returns the ``fit.json`` dict. ``base``: the scene
+    config to tune when it is not ``scene_path`` as is (e.g. with a study's overrides)."""
     from datagen.config import load_scene, scene_to_dict
     from training.fit.report import fit_json, write_fit_report
     from training.fit.search import fit, render_frames
 
-    cfg = load_scene(scene_path)
+    cfg = load_scene(scene_path) if base is None else base
     gap_cfg = GapConfig(max_frames=max_frames, seed=seed)
     t0 = time.perf_counter()
     tgt = measure_target(target, max_frames, seed, gap_cfg, progress)
@@ -111,8 +112,6 @@ def fit_command(target: str, scene_path: str, out: Path, *, model: str = "struct
               on_background=background, gap_cfg=gap_cfg, log=log)
     out.mkdir(parents=True, exist_ok=True)
     data = scene_to_dict(res.scene)
-    atomic_write_text(out / "scene.yaml", f"# fitted by nocsforge fit to {target} from {scene_path} (seed {seed})\n"
-                      + yaml.safe_dump(data, sort_keys=False))
     doc = fit_json(res, tgt, gap_cfg, target_spec=target, scene=str(scene_path), frames=len(cache), seed=seed, budget=budget)
     write_json(out / "fit.json", doc)
     write_fit_report(out, res, tgt, gap_cfg, doc)
@@ -120,6 +119,9 @@ def fit_command(target: str, scene_path: str, out: Path, *, model: str = "struct
                "total_s": time.perf_counter() - t0, "target_frames": tgt.frames, "source_frames": len(cache),
                "evaluations": res.evaluations}
     write_json(out / "timings.json", timings)
+    # last: a scene.yaml marks a finished fit (a study step skips the fit when it is there)
+    atomic_write_text(out / "scene.yaml", f"# fitted by nocsforge fit to {target} from {scene_path} (seed {seed})\n"
+                      + yaml.safe_dump(data, sort_keys=False))
     log(f"fit: {res.evaluations} evaluations, total {timings['total_s']:.1f} s; wrote {out}/scene.yaml, fit.json, "
         "report.html")
     return doc

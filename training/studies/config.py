@@ -47,9 +47,24 @@ def deep_merge(base: dict, over: dict) -> dict:
     return out
 
 
+class FitBlock(_Strict):
+    """``nocsforge fit TARGET --scene SCENE`` before generating: the scene's depth sensor and
+    harmonize blocks are fitted to the target's frames (depth, colour and K only, never its
+    labels) and the dataset is generated from the fitted scene, kept in ``OUT_fit/``."""
+
+    target: str = Field(description="the target's frames, PATH[:LAYOUT[:SPLIT]] as nocsforge fit takes them")
+    model: Literal["structured_light", "tof"] = "structured_light"
+    frames: int = Field(24, ge=1, description="scene frames rendered once and re-composed per candidate")
+    max_frames: int = Field(200, ge=1)
+    budget: int = Field(60, ge=1)
+    seed: int = Field(0, ge=0)
+    harmonize: bool = True
+
+
 class GenerateSpec(_Strict):
     """A dataset made by datagen: ``nocsforge generate --scene SCENE --out OUT --frames N
-    --val-frames V --seed S`` with ``overrides`` merged into the scene file."""
+    --val-frames V --seed S`` with ``overrides`` merged into the scene file (and, with a
+    ``fit`` block, the fitted scene of ``nocsforge fit`` in its place)."""
 
     scene: Path
     out: Path
@@ -58,6 +73,7 @@ class GenerateSpec(_Strict):
     seed: int = Field(0, ge=0)
     overrides: dict[str, Any] = Field(default_factory=dict)
     workers: int = Field(1, ge=1, description="generation processes (not part of the data's identity)")
+    fit: FitBlock | None = None
 
     @model_validator(mode="after")
     def _scene_validates(self) -> "GenerateSpec":
@@ -79,6 +95,20 @@ class GenerateSpec(_Strict):
             return scene_from_dict(deep_merge(data, self.overrides), f"{self.scene} + overrides")
         except SceneError as err:
             raise ValueError(str(err)) from None
+
+    @property
+    def fit_dir(self) -> Path:
+        return self.out.parent / f"{self.out.name}_fit"
+
+    def generated_scene(self):
+        """The scene the dataset is generated from: the fitted one (``fit_dir/scene.yaml``) with
+        a fit block, else :meth:`scene_config`. A fit block before its fit ran: None."""
+        if self.fit is None:
+            return self.scene_config()
+        from datagen.config import load_scene
+
+        path = self.fit_dir / "scene.yaml"
+        return load_scene(path) if path.is_file() else None
 
     def identity(self) -> dict:
         return self.model_dump(mode="json", exclude={"workers"})

@@ -25,7 +25,8 @@ def ensure_data(cfg: StudyConfig, log: Log = log_stderr) -> None:
     from datagen.generate import generate
 
     done: set[Path] = set()
-    for key, spec in all_data(cfg):
+    # blocks with a fit run last: their target may be another block's dataset
+    for key, spec in sorted(all_data(cfg), key=lambda kv: kv[1].generate is not None and kv[1].generate.fit is not None):
         if spec.generate is None:
             if not Path(spec.root).exists():
                 raise AuditError(f"{key}.root: {spec.root} does not exist")
@@ -36,11 +37,19 @@ def ensure_data(cfg: StudyConfig, log: Log = log_stderr) -> None:
         done.add(g.out.resolve())
         if generated_complete(g):
             continue
-        log(f"[study] generating {g.out} ({g.frames} frames, scene {g.scene}, seed {g.seed}) for {key}")
         t0 = time.perf_counter()
+        if g.generated_scene() is None:
+            from training.fit.command import fit_command
+
+            log(f"[study] fitting {g.scene} to {g.fit.target} into {g.fit_dir} for {key}")
+            f = g.fit
+            fit_command(f.target, str(g.scene), g.fit_dir, model=f.model, frames=f.frames, max_frames=f.max_frames,
+                        seed=f.seed, budget=f.budget, harmonize=f.harmonize, cache_dir=str(cfg.cache / "datagen"),
+                        base=g.scene_config(), log=log)
+        log(f"[study] generating {g.out} ({g.frames} frames, scene {g.scene}, seed {g.seed}) for {key}")
         # One asset cache for all of a study's datasets (keyed by content): the sensor-depth copy
         # of a training set does not rebuild its backgrounds.
-        summary = generate(g.scene_config(), g.out, frames=g.frames, seed=g.seed, workers=g.workers,
+        summary = generate(g.generated_scene(), g.out, frames=g.frames, seed=g.seed, workers=g.workers,
                            val_frames=g.val_frames, progress=False, preview=False, cache_dir=str(cfg.cache / "datagen"),
                            log=log)
         if summary.written == 0 and summary.already_done == 0:
@@ -59,11 +68,14 @@ def generated_complete(g: GenerateSpec) -> bool:
         m = json.loads(path.read_text())
     except json.JSONDecodeError:
         return False
-    n_val = g.val_frames if g.val_frames is not None else int(round(g.frames * g.scene_config().output.val_fraction))
+    scene = g.generated_scene()
+    if scene is None:  # its fit has not run
+        return False
+    n_val = g.val_frames if g.val_frames is not None else int(round(g.frames * scene.output.val_fraction))
     want = {"train": g.frames - n_val, "val": n_val}
     from datagen.config import scene_to_dict
 
-    return (m.get("status") == "complete" and m.get("seed") == g.seed and m.get("scene") == scene_to_dict(g.scene_config())
+    return (m.get("status") == "complete" and m.get("seed") == g.seed and m.get("scene") == scene_to_dict(scene)
             and all(m.get("splits", {}).get(s, {}).get("frames_requested") == n for s, n in want.items()))
 
 

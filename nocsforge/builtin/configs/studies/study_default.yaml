@@ -19,7 +19,9 @@
 #   augment block to point batches, after back-projection, so a depth-sensor model cannot run
 #   there: the "+depth sensor" variants train on the same train frames rendered with
 #   structured-light object depth (same scene and seed; only output.depth_sensor differs, so
-#   poses, masks, NOCS maps and colour are identical and only the depth changes).
+#   poses, masks, NOCS maps and colour are identical and only the depth changes). "+fitted
+#   sensor" trains on the same frames generated from the scene `nocsforge fit` tuned to the
+#   target's frames (depth sensor on the whole frame and harmonize; the target's labels unused).
 name: study_default
 out: out/study_default
 
@@ -54,6 +56,15 @@ variants:
       - {split: train, generate: {scene: scenes/default.yaml, out: out/study_default/data/source_sensor,
                                   frames: 300, val_frames: 0, seed: 0, workers: 2,
                                   overrides: {output: {depth_sensor: [{name: depth, model: structured_light, p: 1.0}]}}}}
+  fitted:
+    label: +fitted sensor
+    description: the same train frames from the scene that nocsforge fit tuned to the target's depth and colour (its labels unused)
+    augment: []
+    sources:
+      - {split: train, generate: {scene: scenes/default.yaml, out: out/study_default/data/source_fitted,
+                                  frames: 300, val_frames: 0, seed: 0, workers: 2,
+                                  fit: {target: "out/study_default/data/target:nocsforge:val", frames: 24,
+                                        max_frames: 120, budget: 60, seed: 0}}}
   all:
     label: all
     description: linear + non-linear shape augmentation on the structured-light copy of the train frames

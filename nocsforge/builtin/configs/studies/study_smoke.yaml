@@ -24,6 +24,12 @@ variants:
     sources:
       - {generate: {scene: scenes/default.yaml, out: out/study_smoke/data/source_sensor, frames: 24, val_frames: 0, seed: 0, workers: 2,
                     overrides: {output: {depth_sensor: [{name: depth, model: structured_light, p: 1.0}]}}}, split: train}
+  fitted:
+    label: +fitted sensor
+    augment: []
+    sources:
+      - {generate: {scene: scenes/default.yaml, out: out/study_smoke/data/source_fitted, frames: 24, val_frames: 0, seed: 0, workers: 2,
+                    fit: {target: "out/study_smoke/data/target:nocsforge:val", frames: 3, max_frames: 12, budget: 12}}, split: train}
   all:
     label: all
     augment: [{name: box_scale, p: 0.3, range: [0.8, 1.2]}, {name: box_cage, p: 0.3}, {name: nonlinear, p: 0.3, skip_if: box_cage}]
