@@ -144,6 +144,7 @@ def test_fit_recovers_known_sensor_parameters(cache, tmp_path):
                     harmonize=False, only=list(TRUE), log=lambda s: None)
         runs.append(out)
     doc = json.loads((runs[0] / "fit.json").read_text())
+    assert doc["improved"]
     assert (runs[0] / "fit.json").read_bytes() == (runs[1] / "fit.json").read_bytes()  # same seed, same fit
     for name, value in TRUE.items():
         assert doc["params_fitted"][name] == pytest.approx(value, rel=TOL[name]), name

@@ -26,7 +26,7 @@ import yaml
 from nocsforge.errors import ConfigError
 from nocsforge.files import atomic_write_text
 from training.fit.measures import FitStats, measure_frame
-from training.fit.space import MODELS
+from training.fit.space import MODELS, space
 from training.gap.measure import GapConfig, open_spec, parse_dataset_spec, sample_frames
 from training.report import write_json
 
@@ -100,6 +100,7 @@ def fit_command(target: str, scene_path: str, out: Path, *, model: str = "struct
     from training.fit.search import fit, render_frames
 
     cfg = load_scene(scene_path) if base is None else base
+    space(model, harmonize, only)  # a bad parameter name fails before any work
     gap_cfg = GapConfig(max_frames=max_frames, seed=seed)
     t0 = time.perf_counter()
     tgt = measure_target(target, max_frames, seed, gap_cfg, progress)

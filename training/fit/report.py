@@ -36,7 +36,7 @@ def fit_json(res, target: FitStats, gap_cfg: GapConfig, **meta) -> dict:
         "scalars": {"target": scalars(target), "before": scalars(res.stats_before), "after": scalars(res.stats_after)},
         "bins_m": gap_cfg.bin_edges().tolist(), "angle_bins_deg": ANGLE_EDGES_DEG.tolist(),
         "frames": {"target": target.frames, "source": res.stats_before.frames},
-        "evaluations": res.evaluations, "trace": res.trace,
+        "improved": res.improved, "evaluations": res.evaluations, "trace": res.trace,
     }
 
 
@@ -77,6 +77,9 @@ def write_fit_report(out: Path, res, target: FitStats, gap_cfg: GapConfig, doc: 
     rep.text(f"Model `{res.model}`, {doc['frames']['source']} scene frames re-composed per candidate, "
              f"{doc['frames']['target']} target frames measured, {res.evaluations} evaluations of "
              f"`scipy.optimize.differential_evolution` (seed {doc.get('seed')}).")
+    if not res.improved:
+        rep.text("**No candidate matched the target better than the scene as given; the scene is kept "
+                 "unchanged** (raise `--budget` or `--frames`).")
     rep.heading("Parameters")
     rep.table(["parameter", "scene", "fitted"],
               [[p.name, f"{res.start[p.name]:.4g}", f"{res.fitted[p.name]:.4g}"] for p in res.params])

@@ -126,6 +126,7 @@ class FitResult:
     trace: list = field(default_factory=list)
     evaluations: int = 0
     seconds: dict = field(default_factory=dict)
+    improved: bool = True  # False: no candidate beat the scene as given, which is kept
 
 
 def fit(target: FitStats, cfg: SceneConfig, cache: list[CachedFrame], *, model: str = "structured_light",
@@ -158,7 +159,8 @@ def fit(target: FitStats, cfg: SceneConfig, cache: list[CachedFrame], *, model: 
         return obj
 
     dim = len(params)
-    global_budget = budget - budget // 3  # the last third refines the best point locally
+    # the last third refines the best point locally, when it affords Nelder-Mead's first simplex
+    global_budget = budget - budget // 3 if budget // 3 > dim + 1 else budget
     pop = int(max(5, min(4 * dim, global_budget // 3)))
     maxiter = max(global_budget // pop - 1, 0)
     init = qmc.LatinHypercube(d=dim, seed=np.random.default_rng(seed)).random(pop)
@@ -173,10 +175,14 @@ def fit(target: FitStats, cfg: SceneConfig, cache: list[CachedFrame], *, model: 
                  options={"maxfev": rest, "xatol": 1e-4, "fatol": 1e-6})
     t2 = time.perf_counter()
     best = min(trace, key=lambda t: t["objective"])
-    fitted = {**start, **best["params"]}
-    scene = fitted_scene(cfg, model, best["params"], on_background=on_background)
-    stats_after = measure_frames(cache, scene, gap_cfg)
+    improved = best["objective"] < objective(before, scale)
+    if improved:
+        fitted = {**start, **best["params"]}
+        scene = fitted_scene(cfg, model, best["params"], on_background=on_background)
+        stats_after = measure_frames(cache, scene, gap_cfg)
+    else:  # no candidate beat the scene as given (too small a budget): keep it
+        fitted, scene, stats_after = dict(start), cfg, stats_before
     after = distances(stats_after, target, gap_cfg)
     return FitResult(model, params, start, fitted, scene, before, after, stats_before, stats_after, trace,
                      len(trace), {"measure_before": t1 - t0, "search": t2 - t1,
-                                  "measure_after": time.perf_counter() - t2})
+                                  "measure_after": time.perf_counter() - t2}, improved)
