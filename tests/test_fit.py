@@ -164,7 +164,10 @@ def test_study_generate_block_takes_a_fitted_scene(tmp_path):
     g = GenerateSpec(scene=tmp_path / "scene.yaml", out=tmp_path / "data" / "src", frames=4,
                      fit={"target": str(tmp_path / "target:nocsforge:val"), "budget": 5})
     assert g.generated_scene() is None and not generated_complete(g)  # the fit has not run
-    assert g.fit_dir == tmp_path / "data" / "src_fit"
+    assert g.fit_dir.parent == tmp_path / "data" and g.fit_dir.name.startswith("src_fit-")
+    other = GenerateSpec(scene=tmp_path / "scene.yaml", out=tmp_path / "data" / "src", frames=4,
+                         fit={"target": str(tmp_path / "target:nocsforge:val"), "budget": 6})
+    assert other.fit_dir != g.fit_dir  # another fit block fits again
     fitted = fitted_scene(g.scene_config(), "structured_light", {"noise_scale": 1.5}, on_background=True)
     g.fit_dir.mkdir(parents=True)
     (g.fit_dir / "scene.yaml").write_text(yaml.safe_dump(scene_to_dict(fitted)))

@@ -29,7 +29,7 @@ variants:
     augment: []
     sources:
       - {generate: {scene: scenes/default.yaml, out: out/study_smoke/data/source_fitted, frames: 24, val_frames: 0, seed: 0, workers: 2,
-                    fit: {target: "out/study_smoke/data/target:nocsforge:val", frames: 3, max_frames: 12, budget: 12}}, split: train}
+                    fit: {target: "out/study_smoke/data/target:nocsforge:val", frames: 3, max_frames: 12, budget: 12, objects_only: true}}, split: train}
   all:
     label: all
     augment: [{name: box_scale, p: 0.3, range: [0.8, 1.2]}, {name: box_cage, p: 0.3}, {name: nonlinear, p: 0.3, skip_if: box_cage}]

@@ -59,6 +59,8 @@ class FitBlock(_Strict):
     budget: int = Field(60, ge=1)
     seed: int = Field(0, ge=0)
     harmonize: bool = True
+    objects_only: bool = Field(False, description="sensor on the objects only (a target whose background depth is "
+                                                  "the built-in backgrounds' own sensor depth)")
 
 
 class GenerateSpec(_Strict):
@@ -98,7 +100,13 @@ class GenerateSpec(_Strict):
 
     @property
     def fit_dir(self) -> Path:
-        return self.out.parent / f"{self.out.name}_fit"
+        """``OUT_fit-<digest>``: the digest names the fit block, scene and overrides, so that a
+        changed block fits again instead of reusing an older fit."""
+        import hashlib
+
+        ident = json.dumps({"scene": str(self.scene), "overrides": self.overrides,
+                            "fit": self.fit.model_dump(mode="json") if self.fit else None}, sort_keys=True)
+        return self.out.parent / f"{self.out.name}_fit-{hashlib.sha256(ident.encode()).hexdigest()[:8]}"
 
     def generated_scene(self):
         """The scene the dataset is generated from: the fitted one (``fit_dir/scene.yaml``) with

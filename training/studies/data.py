@@ -45,6 +45,7 @@ def ensure_data(cfg: StudyConfig, log: Log = log_stderr) -> None:
             f = g.fit
             fit_command(f.target, str(g.scene), g.fit_dir, model=f.model, frames=f.frames, max_frames=f.max_frames,
                         seed=f.seed, budget=f.budget, harmonize=f.harmonize, cache_dir=str(cfg.cache / "datagen"),
+                        background=False if f.objects_only else None,
                         base=g.scene_config(), log=log)
         log(f"[study] generating {g.out} ({g.frames} frames, scene {g.scene}, seed {g.seed}) for {key}")
         # One asset cache for all of a study's datasets (keyed by content): the sensor-depth copy

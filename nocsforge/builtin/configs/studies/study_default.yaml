@@ -21,7 +21,8 @@
 #   structured-light object depth (same scene and seed; only output.depth_sensor differs, so
 #   poses, masks, NOCS maps and colour are identical and only the depth changes). "+fitted
 #   sensor" trains on the same frames generated from the scene `nocsforge fit` tuned to the
-#   target's frames (depth sensor on the whole frame and harmonize; the target's labels unused).
+#   target's frames (depth sensor and harmonize; the target's labels unused). objects_only: the
+#   target's background depth is the built-in backgrounds' own sensor depth, as the source's is.
 name: study_default
 out: out/study_default
 
@@ -64,7 +65,8 @@ variants:
       - {split: train, generate: {scene: scenes/default.yaml, out: out/study_default/data/source_fitted,
                                   frames: 300, val_frames: 0, seed: 0, workers: 2,
                                   fit: {target: "out/study_default/data/target:nocsforge:val", frames: 24,
-                                        max_frames: 120, budget: 60, seed: 0}}}
+                                        max_frames: 120, budget: 60, seed: 0,
+                                        objects_only: true}}}
   all:
     label: all
     description: linear + non-linear shape augmentation on the structured-light copy of the train frames
