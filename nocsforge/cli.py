@@ -60,6 +60,11 @@ def _gap() -> ModuleType:
     return command
 
 
+def _fit() -> ModuleType:
+    from training.fit import command
+    return command
+
+
 # name -> (module loader, one-line help)
 COMMANDS: dict[str, tuple[Callable[[], ModuleType], str]] = {
     "generate": (_generate, "generate a CAMERA25-style dataset"),
@@ -72,6 +77,7 @@ COMMANDS: dict[str, tuple[Callable[[], ModuleType], str]] = {
     "gap": (_gap, "domain-gap report between two datasets"),
     "prior": (_prior, "category shape priors from a dataset's training models (.npz)"),
     "models": (_models, "list the registered estimators: inputs, parameters, symmetry, faithfulness"),
+    "fit": (_fit, "fit a scene's depth sensor and harmonisation to a target's RGB-D frames"),
 }
 
 
