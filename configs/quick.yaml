@@ -6,9 +6,9 @@
 #   nocsforge evaluate out/runs/quick/pred ; nocsforge evaluate out/runs/quick/pred_trivial
 # The val split uses held-out object instances (obj_models/val): it measures category-level
 # generalisation. Predictions use ground-truth masks as detections (training/predict.py).
-# One run (seed 0, a shared 2-core CPU): 1611 training instances, 2000 steps, 10.4 min wall;
+# One run (seed 0, a shared 2-core CPU, an earlier generator: 1611 training instances), 2000 steps, 10.4 min;
 # val mAP (aligned IoU; 5deg/cm with it) IoU50 / IoU75 / 5deg5cm / 10deg5cm = 90.9 / 59.8 /
-# 38.2 / 55.2 against 51.4 / 1.2 / 4.6 / 14.1 for the trivial predictor.
+# 38.2 / 55.2 against 38.0 / 0.2 / 0.1 / 2.3 for the trivial predictor (on today's data, README).
 seed: 0
 device: auto
 threads: 1                    # one core for the model, one for the DataLoader worker (2-core CPU)
