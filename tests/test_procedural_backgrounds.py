@@ -168,3 +168,22 @@ def test_bad_arguments():
         pb.builtin_background("train", 0, K=np.eye(2))
     with pytest.raises(ValueError, match="width and height"):
         pb.builtin_background("train", 0, width=0)
+
+
+def test_room_exit_of_a_ray_with_a_zero_component_is_ahead():
+    """A ray with d_x == 0 exactly must leave through a floor / wall ahead of it; dividing
+    (lo - o) / +0 made t = -inf there, and then NaN depth (issue 12: REAL_K, train 49)."""
+    from datagen.assets.procedural_backgrounds.raycast import hit_room
+
+    o = np.array([[0.38], [0.04], [1.15]], np.float32)
+    d = np.array([[0.0], [0.1127], [-1.0695]], np.float32)
+    t, surf, normal = hit_room(o, d, np.array([-2.5, -0.9, 0.0]), np.array([2.8, 2.3, 2.8]))
+    assert np.isfinite(t).all() and (t > 0).all()
+    assert np.isclose(t[0], 1.15 / 1.0695, rtol=1e-5) and surf[0] == 1  # the floor
+
+
+@pytest.mark.slow
+def test_real_intrinsics_background_has_finite_depth():
+    """The background behind the skipped frame of issue 12 (REAL_K, train 49)."""
+    bg = pb.builtin_background("train", 49, K=REAL_K)
+    assert np.isfinite(bg.info["depth_clean"]).all() and np.isfinite(bg.depth).all()

@@ -120,8 +120,12 @@ def intersect(prim: Prim, o: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.
 def hit_room(o: np.ndarray, d: np.ndarray, lo: np.ndarray, hi: np.ndarray):
     """Where rays from inside the room box leave it: t (M,), surface id (M,) uint8 and the
     normal (3, M) facing into the room."""
-    with np.errstate(divide="ignore", invalid="ignore"):  # d = 0: t = inf, never the exit
-        ts = [(np.where(d[a] > 0, np.float32(hi[a]), np.float32(lo[a])) - o[a]) / d[a] for a in range(3)]
+    # A ray with d[a] == 0 (it happens: float32 rotations give exact zeros) never leaves
+    # through the a-walls: t = inf. Dividing would give -inf for (lo - o) / +0, i.e. an exit
+    # behind the camera, and then NaN hit points and NaN depth.
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ts = [np.where(d[a] != 0, (np.where(d[a] > 0, np.float32(hi[a]), np.float32(lo[a])) - o[a]) / d[a],
+                       np.float32(np.inf)) for a in range(3)]
     t = np.minimum(np.minimum(ts[0], ts[1]), ts[2])
     on_x = ts[0] <= t
     on_y = ~on_x & (ts[1] <= t)
