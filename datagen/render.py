@@ -16,8 +16,8 @@ from __future__ import annotations
 
 import os
 import time
+from collections import OrderedDict
 from dataclasses import dataclass, field
-from functools import lru_cache
 
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 
@@ -86,16 +86,93 @@ def _pyrender_parts(model: ObjectModel) -> list[tuple[pyrender.Mesh, bool]]:
     return [(_to_pyrender(m), is_handle) for m, is_handle in _split_handle(model)]
 
 
-class Renderer:
-    """One OpenGL context and a cache of converted meshes (the last ``mesh_cache_size`` models,
-    by identity: the asset library hands out one object per model id); create one per worker
-    process, and never fork a process that holds one (EGL contexts do not survive a fork: the
-    child hangs in its first GL call)."""
+def _gpu_bytes(parts: list[tuple[pyrender.Mesh, bool]]) -> int:
+    """What a model's parts hold in GL buffers and textures (an estimate for the budget)."""
+    n = 0
+    for pm, _ in parts:
+        for p in pm.primitives:
+            n += sum(a.nbytes for a in (p.positions, p.normals, p.texcoord_0, p.color_0, p.indices)
+                     if a is not None)
+            for tex in p.material.textures:
+                src = tex.source
+                n += int(getattr(src, "nbytes", 0)) * 4 // 3  # + mipmaps
+    return n
 
-    def __init__(self, width: int, height: int, mesh_cache_size: int = 256):
+
+class _ResidentMeshes:
+    """Converted meshes of the models seen last, by model identity, bounded by their GL size.
+
+    Models are keyed by ``id()`` with the model kept alive by the entry, so an id is never
+    reused while cached (the asset library hands out one object per model id).
+    """
+
+    def __init__(self, max_bytes: int, max_items: int):
+        self.max_bytes, self.max_items = int(max_bytes), int(max_items)
+        self._entries: OrderedDict[int, tuple[ObjectModel, list, int]] = OrderedDict()
+        self.bytes = 0
+        self.builds = 0
+
+    def get(self, model: ObjectModel) -> list[tuple[pyrender.Mesh, bool]]:
+        key = id(model)
+        hit = self._entries.get(key)
+        if hit is not None:
+            self._entries.move_to_end(key)
+            return hit[1]
+        parts = _pyrender_parts(model)
+        size = _gpu_bytes(parts)
+        self.builds += 1
+        self._entries[key] = (model, parts, size)
+        self.bytes += size
+        # Evict the least recent, never the entry just added (one model over budget still renders).
+        while len(self._entries) > 1 and (self.bytes > self.max_bytes or len(self._entries) > self.max_items):
+            _, (_, _, old) = self._entries.popitem(last=False)
+            self.bytes -= old
+        return parts
+
+    def meshes(self) -> set:
+        return {pm for _, parts, _ in self._entries.values() for pm, _ in parts}
+
+
+class _SceneWithResident:
+    """What pyrender's ``Renderer._update_context`` reads of a scene (its meshes and lights),
+    with the resident meshes added: pyrender deletes the GL buffers and textures of every mesh
+    missing from the scene it renders, so without this each frame would upload again every
+    mesh and texture the previous frame did not show."""
+
+    def __init__(self, scene: pyrender.Scene, resident: set):
+        self.meshes = scene.meshes | resident
+        self.lights = scene.lights
+
+
+class Renderer:
+    """One OpenGL context and the converted meshes of the models seen last, kept resident in
+    it: vertex buffers and textures are built and uploaded once per process, and a frame only
+    makes nodes and sets poses. Bounded by ``mesh_cache_bytes`` (estimated GL memory) and
+    ``mesh_cache_size`` models; by identity (the asset library hands out one object per model
+    id). Create one per worker process, and never fork a process that holds one (EGL contexts
+    do not survive a fork: the child hangs in its first GL call)."""
+
+    def __init__(self, width: int, height: int, mesh_cache_size: int = 256,
+                 mesh_cache_bytes: int = 1 << 30):
         self.width, self.height = int(width), int(height)
         self._gl = pyrender.OffscreenRenderer(self.width, self.height)
-        self._parts = lru_cache(maxsize=mesh_cache_size)(_pyrender_parts)
+        self._resident = _ResidentMeshes(mesh_cache_bytes, mesh_cache_size)
+        inner = self._gl._renderer  # pyrender.Renderer, made by OffscreenRenderer
+        update = inner._update_context
+        # One renderer per process: pyrender's EGL delete() terminates the display all contexts share.
+        inner._update_context = lambda scene, flags: update(_SceneWithResident(scene, self._resident.meshes()), flags)
+
+    @property
+    def mesh_builds(self) -> int:
+        """Models converted (and uploaded) so far: a model seen again costs nothing."""
+        return self._resident.builds
+
+    def _parts(self, model: ObjectModel) -> list[tuple[pyrender.Mesh, bool]]:
+        return self._resident.get(model)
+
+    def clear(self) -> None:
+        """Drop every resident mesh (their GL buffers and textures go at the next render)."""
+        self._resident = _ResidentMeshes(self._resident.max_bytes, self._resident.max_items)
 
     def close(self) -> None:
         self._gl.delete()

@@ -160,3 +160,60 @@ def test_noise_estimator_and_harmonized_layer_stay_inside_the_objects(renderer):
     assert np.array_equal(a.rgb[~near], exact.rgb[~near])  # the background is untouched
     assert np.any(a.rgb[near] != exact.rgb[near])
     assert np.array_equal(a.mask, exact.mask) and np.array_equal(a.depth_mm, exact.depth_mm)
+
+
+def _textured_model(model_id, seed):
+    """A textured sphere (a scan-like mesh: UVs + an image)."""
+    from PIL import Image
+    from trimesh.visual.material import PBRMaterial
+    from trimesh.visual.texture import TextureVisuals
+
+    m = trimesh.creation.uv_sphere(radius=0.5, count=[24, 24])
+    rng = np.random.default_rng(seed)
+    img = Image.fromarray(rng.integers(0, 255, (64, 64, 4), dtype=np.uint8), "RGBA")
+    uv = np.stack([np.arctan2(m.vertices[:, 2], m.vertices[:, 0]) / (2 * np.pi) + 0.5,
+                   m.vertices[:, 1] + 0.5], 1)
+    m.visual = TextureVisuals(uv=uv, material=PBRMaterial(baseColorTexture=img, baseColorFactor=[255] * 4))
+    m.apply_scale(1.0 / np.linalg.norm(m.extents))
+    return ObjectModel(model_id, "bowl", 2, "02880940", m)
+
+
+def test_resident_meshes_render_the_pixels_of_a_fresh_upload(renderer):
+    """Meshes and textures stay in the GL context across frames (uploaded once); a frame
+    rendered after others gives the bytes of a first upload into an emptied context (one
+    renderer per process: pyrender's EGL teardown ends every context of the process)."""
+    a, b, mug = _textured_model("a", 1), _textured_model("b", 2), mug_model()
+    models = {"a": a, "b": b, "mug": mug}
+    frames = [spec_of(a, rotation_y(0.3), [0.0, 0.0, 0.8], 0.25), spec_of(b, rotation_y(1.0), [0.05, 0.0, 0.7], 0.3),
+              spec_of(mug, rotation_y(2.0), [0.0, 0.05, 0.9], 0.3)]
+    renderer.clear()
+    for spec in frames:  # warm: every model uploaded
+        renderer.render(spec, models, CAMERA_K)
+    builds = renderer.mesh_builds
+    again = [renderer.render(spec, models, CAMERA_K) for spec in frames]
+    assert renderer.mesh_builds == builds  # nothing rebuilt
+    gl_meshes = renderer._gl._renderer._meshes
+    assert all(pm in gl_meshes for m in models.values() for pm, _ in renderer._parts(m))  # all resident
+    for spec, out in zip(frames, again):
+        renderer.clear()
+        ref = renderer.render(spec, models, CAMERA_K)
+        assert len(renderer._gl._renderer._meshes) == len(renderer._parts(models[spec.objects[0].model_id]))
+        assert (out.inst > 0).sum() > 1000
+        for k in ("rgba", "depth", "inst", "handle"):
+            assert np.array_equal(getattr(out, k), getattr(ref, k)), k
+
+
+def test_resident_meshes_are_bounded():
+    from datagen.render import _gpu_bytes, _pyrender_parts, _ResidentMeshes
+
+    models = [_textured_model(k, i) for i, k in enumerate("abc")]
+    res = _ResidentMeshes(max_bytes=1 << 40, max_items=2)
+    for m in (models[0], models[1], models[2], models[0]):
+        res.get(m)
+    assert res.builds == 4  # "a" was evicted by "c", then built again
+    assert len(res.meshes()) == 2
+    one = _gpu_bytes(_pyrender_parts(models[0]))
+    res = _ResidentMeshes(max_bytes=int(1.5 * one), max_items=100)
+    for m in models:
+        res.get(m)
+    assert len(res._entries) == 1 and res.bytes <= 1.5 * one
