@@ -23,7 +23,8 @@ def add_generate_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--shard", default=None, metavar="I/N", help="make only shard I of N (array jobs)")
     p.add_argument("--executor", choices=["local", "ray"], default="local")
     p.add_argument("--address", default=None, help="Ray cluster address (with --executor ray)")
-    p.add_argument("--cache", default=None, help="asset cache folder (default: OUT/.cache)")
+    p.add_argument("--cache", default=None, help="asset cache folder (default: $XDG_CACHE_HOME/nocsforge, "
+                   "else ~/.cache/nocsforge; shared by runs, keyed by content and code)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--no-preview", action="store_true", help="do not write preview.png")
 
@@ -39,7 +40,7 @@ def run_generate(args: argparse.Namespace) -> int:
     try:
         summary = generate(cfg, Path(args.out), frames=args.frames, seed=args.seed, workers=args.workers,
                  val_frames=args.val_frames, progress=not args.no_progress, preview=not args.no_preview,
-                 cache_dir=args.cache or str(Path(args.out) / ".cache"), layout=args.layout,
+                 cache_dir=args.cache, layout=args.layout,
                  float_maps=args.float_maps, shard=args.shard, executor=args.executor, address=args.address)
     except ValueError as err:
         print(f"error: {err}", file=sys.stderr)

@@ -190,7 +190,12 @@ def generate(cfg: SceneConfig, out: Path, frames: int = 100, seed: int = 0, work
     out.mkdir(parents=True, exist_ok=True)
     plan = plan_frames(cfg, frames, val_frames)
     K = scene_intrinsics(cfg)
-    assets = _checked_assets(cfg, cache_dir, log)
+    if cache_dir is None:  # shared by runs; every worker must read the same validated lists
+        from datagen.assets.cache import default_cache_dir
+
+        cache_dir = str(default_cache_dir())
+    assets = _checked_assets(cfg, cache_dir, log, tuple(s for s, n in (("train", plan.n_train),
+                                                                     ("val", plan.n_val)) if n > 0))
     if layout not in ("nocsforge", "camera25"):
         raise ValueError(f"--layout must be nocsforge or camera25, got {layout!r}")
     _check_compatible(out, cfg, seed, layout, float_maps)
@@ -265,16 +270,16 @@ def _check_compatible(out: Path, cfg: SceneConfig, seed: int, layout: str, float
                          f"use a new --out or the same settings to resume it")
 
 
-def _checked_assets(cfg: SceneConfig, cache_dir, log=print):
+def _checked_assets(cfg: SceneConfig, cache_dir, log=print, splits: tuple[str, ...] = ("train", "val")):
     """This process's AssetLibrary, validated: fail before any frame is rendered when a
-    requested category has no usable model or a split no background."""
+    requested category has no usable model or a split (of those the run renders) no background."""
     from datagen.assets.library import AssetLibrary
     from nocsforge.categories import CATEGORY_NAMES
 
     lib = AssetLibrary(cfg, cache_dir=cache_dir)
     wanted = [c for c in CATEGORY_NAMES if cfg.objects.categories.get(c, 0) > 0]
-    lib.validate(wanted, log)
-    for split in ("train", "val"):
+    lib.validate(wanted, log, splits)
+    for split in splits:
         missing = [c for c in wanted if not lib.model_ids(c, split)]
         if missing:
             raise ValueError(f"no usable {split} models for categories {missing}: check objects.folders "

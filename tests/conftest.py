@@ -19,3 +19,13 @@ TINY_MODEL = {"n_sample": 32, "width": 8, "centres": [8, 4], "neighbours": [8, 4
 # Twice as wide, for the tests that assert learning within a fixed number of steps
 # (test_train, test_model): their thresholds were set with this capacity.
 SMALL_MODEL = {**TINY_MODEL, "n_sample": 64, "width": 16, "centres": [16, 8]}
+
+
+import pytest  # noqa: E402
+
+
+@pytest.fixture(autouse=True)
+def _private_asset_cache(tmp_path_factory, monkeypatch):
+    """Runs default to the user's asset cache ($XDG_CACHE_HOME/nocsforge): each test gets its
+    own, so no test writes to the real home cache or sees another test's entries."""
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path_factory.mktemp("xdg-cache")))

@@ -134,7 +134,9 @@ def trees(tmp_path_factory):
 
 
 def shapenet_lib(trees, **kw):
-    return MeshLibrary([MeshFolderConfig(path=str(trees / "shapenet"), **kw)], cache_dir=None)
+    # The fixtures are boxes in every category (about textures, layouts and caches, not about
+    # orientation): the canonical-frame check is off for them (tested in test_mesh_orient.py).
+    return MeshLibrary([MeshFolderConfig(check_frame=False, path=str(trees / "shapenet"), **kw)], cache_dir=None)
 
 
 # --------------------------------------------------------------------------- layouts, frames
@@ -150,7 +152,7 @@ def test_layouts_are_detected(trees):
 def test_folders_and_builtin_meshes_are_mesh_sources(trees):
     from datagen.assets.sources import BuiltinMeshes, MeshSource
 
-    assert isinstance(MeshLibrary([MeshFolderConfig(path=str(trees / "plain"))], None), MeshSource)
+    assert isinstance(MeshLibrary([MeshFolderConfig(check_frame=False, up="+y", path=str(trees / "plain"))], None), MeshSource)
     assert isinstance(BuiltinMeshes(), MeshSource)
     assert BuiltinMeshes().load("nf-mug-val-0003").model_id == "nf-mug-val-0003"
 
@@ -183,7 +185,7 @@ def test_canonical_axes_map_to_nocs(trees, tmp_path):
     assert np.isclose(np.linalg.det(R), 1.0)
     np.testing.assert_allclose(canonical_rotation("+y", "-z"), np.eye(3))
     write_textured_box(tmp_path / "bottle" / "box.obj")
-    lib = MeshLibrary([MeshFolderConfig(path=str(tmp_path), up="+z", front="+x")], None)
+    lib = MeshLibrary([MeshFolderConfig(check_frame=False, path=str(tmp_path), up="+z", front="+x")], None)
     obj = lib.load(lib.model_ids("bottle", "train")[0])
     # Source extents (2, 4, 1): NOCS x = -src y, y = src z, z = -src x.
     np.testing.assert_allclose(obj.extents, np.array([4.0, 1.0, 2.0]) / np.sqrt(21.0), atol=1e-9)
@@ -193,7 +195,7 @@ def test_canonical_axes_map_to_nocs(trees, tmp_path):
 
 
 def test_plain_folder_reads_every_format_with_colours(trees):
-    lib = MeshLibrary([MeshFolderConfig(path=str(trees / "plain"), split="train")], None)
+    lib = MeshLibrary([MeshFolderConfig(check_frame=False, up="+y", path=str(trees / "plain"), split="train")], None)
     ids = {c: lib.model_ids(c, "train") for c in ("bowl", "can", "camera", "laptop", "distractor")}
     assert ids == {"bowl": ["bowl-green"], "can": ["can-sub_dir-tin"], "camera": ["camera-cam"],
                    "laptop": ["laptop-book"], "distractor": ["distractor-crate"]}
@@ -218,7 +220,7 @@ def test_plain_folder_reads_every_format_with_colours(trees):
 
 
 def test_nocs_layout_takes_train_and_val_from_its_folders(trees):
-    lib = MeshLibrary([MeshFolderConfig(path=str(trees / "nocs"))], None)
+    lib = MeshLibrary([MeshFolderConfig(check_frame=False, up="+y", path=str(trees / "nocs"))], None)
     assert lib.model_ids("can", "train") == ["n0", "n1"] and lib.model_ids("can", "val") == ["n2"]
     assert lib.load("n2").synset == "02946921"
 
@@ -308,7 +310,7 @@ def test_textured_glb_keeps_its_texture(tmp_path):
     box.visual = trimesh.visual.TextureVisuals(uv=uv, material=material)
     (tmp_path / "can").mkdir()
     box.export(tmp_path / "can" / "tex.glb")
-    obj = MeshLibrary([MeshFolderConfig(path=str(tmp_path), split="train")], None).load("can-tex")
+    obj = MeshLibrary([MeshFolderConfig(check_frame=False, up="+y", path=str(tmp_path), split="train")], None).load("can-tex")
     assert obj.mesh.visual.kind == "texture"
     colours = obj.mesh.visual.to_color().vertex_colors[:, :3]
     x = obj.mesh.vertices[:, 0]
@@ -319,7 +321,7 @@ def test_textured_glb_keeps_its_texture(tmp_path):
 
 
 def test_broken_meshes_are_skipped_counted_and_named(trees, caplog):
-    lib = MeshLibrary([MeshFolderConfig(path=str(trees / "plain"), split="train")], None)
+    lib = MeshLibrary([MeshFolderConfig(check_frame=False, up="+y", path=str(trees / "plain"), split="train")], None)
     assert len(lib.model_ids("mug", "train")) == 6
     with caplog.at_level(logging.WARNING):
         report = lib.validate(["mug"], ["train"])
@@ -337,7 +339,7 @@ def test_broken_meshes_are_skipped_counted_and_named(trees, caplog):
 def test_huge_mesh_is_skipped_by_face_limit(tmp_path):
     (tmp_path / "can").mkdir()
     trimesh.creation.icosphere(subdivisions=2).export(tmp_path / "can" / "ball.stl")  # 320 faces
-    lib = MeshLibrary([MeshFolderConfig(path=str(tmp_path), max_faces=100, split="train")], None)
+    lib = MeshLibrary([MeshFolderConfig(check_frame=False, up="+y", path=str(tmp_path), max_faces=100, split="train")], None)
     with pytest.raises(MeshSkipped) as e:
         lib.load("can-ball")
     assert e.value.reason == "too_many_faces" and "320" in str(e.value)
@@ -348,7 +350,7 @@ def test_category_without_usable_mesh_is_a_clear_error(tmp_path):
     (tmp_path / "can").mkdir()
     (tmp_path / "can" / "broken.obj").write_text("")
     write_textured_box(tmp_path / "bowl" / "ok.obj")
-    lib = MeshLibrary([MeshFolderConfig(path=str(tmp_path), split="train")], None)
+    lib = MeshLibrary([MeshFolderConfig(check_frame=False, up="+y", path=str(tmp_path), split="train")], None)
     with pytest.raises(NoUsableMeshError) as e:
         lib.validate(["bowl", "can", "mug"], ["train"])
     msg = str(e.value)
@@ -404,7 +406,7 @@ def test_shapenet_split_is_seeded_disjoint_and_mapped(trees):
 def test_second_load_comes_from_the_cache(trees, tmp_path, monkeypatch):
     src = trees / "shapenet" / "03797390" / "m0" / "models" / "model_normalized.obj"
     before = os.stat(src).st_mtime_ns
-    first = MeshLibrary([MeshFolderConfig(path=str(trees / "shapenet"))], cache_dir=tmp_path)
+    first = MeshLibrary([MeshFolderConfig(check_frame=False, up="+y", path=str(trees / "shapenet"))], cache_dir=tmp_path)
     a = first.load("m0")
     assert (first.cache_hits, first.cache_misses) == (0, 1)
 
@@ -412,7 +414,7 @@ def test_second_load_comes_from_the_cache(trees, tmp_path, monkeypatch):
         raise AssertionError("mesh processed again instead of read from the cache")
 
     monkeypatch.setattr(mesh_clean, "prepare_mesh", no_processing)
-    second = MeshLibrary([MeshFolderConfig(path=str(trees / "shapenet"))], cache_dir=tmp_path)
+    second = MeshLibrary([MeshFolderConfig(check_frame=False, up="+y", path=str(trees / "shapenet"))], cache_dir=tmp_path)
     b = second.load("m0")
     assert (second.cache_hits, second.cache_misses) == (1, 0)
     assert os.stat(src).st_mtime_ns == before  # the source was read, never written
@@ -423,7 +425,7 @@ def test_second_load_comes_from_the_cache(trees, tmp_path, monkeypatch):
                           np.asarray(b.mesh.visual.material.baseColorTexture))
     assert np.array_equal(a.handle_faces, b.handle_faces)
     # Other axes are another key, so a miss (and processing, which is patched out here).
-    rotated = MeshLibrary([MeshFolderConfig(path=str(trees / "shapenet"), up="+z", front="+x")], cache_dir=tmp_path)
+    rotated = MeshLibrary([MeshFolderConfig(check_frame=False, path=str(trees / "shapenet"), up="+z", front="+x")], cache_dir=tmp_path)
     with pytest.raises(AssertionError, match="processed again"):
         rotated.load("m0")
 
@@ -432,7 +434,7 @@ def test_cache_key_follows_the_texture_bytes_and_remembers_skips(tmp_path, monke
     root = tmp_path / "src"
     write_textured_box(root / "bowl" / "b.obj")
     (root / "bowl" / "empty.obj").write_text("")
-    cfg = MeshFolderConfig(path=str(root), split="train")
+    cfg = MeshFolderConfig(check_frame=False, up="+y", path=str(root), split="train")
     lib = MeshLibrary([cfg], cache_dir=tmp_path / "cache")
     lib.load("bowl-b")
     with pytest.raises(MeshSkipped):
@@ -452,7 +454,7 @@ def test_cache_key_follows_the_texture_bytes_and_remembers_skips(tmp_path, monke
 
 
 def test_validation_is_remembered_by_later_libraries(trees, tmp_path, monkeypatch):
-    cfg = MeshFolderConfig(path=str(trees / "plain"), split="train")
+    cfg = MeshFolderConfig(check_frame=False, up="+y", path=str(trees / "plain"), split="train")
     first = MeshLibrary([cfg], cache_dir=tmp_path)
     first.validate(["mug", "bowl"], ["train"])
     assert first.model_ids("mug", "train") == ["mug-cup"]
@@ -471,8 +473,8 @@ def test_validation_is_remembered_by_later_libraries(trees, tmp_path, monkeypatc
 
 
 def test_loading_is_deterministic(trees):
-    a = MeshLibrary([MeshFolderConfig(path=str(trees / "plain"))], None, rng_seed=5).load("mug-cup")
-    b = MeshLibrary([MeshFolderConfig(path=str(trees / "plain"))], None, rng_seed=5).load("mug-cup")
+    a = MeshLibrary([MeshFolderConfig(check_frame=False, up="+y", path=str(trees / "plain"))], None, rng_seed=5).load("mug-cup")
+    b = MeshLibrary([MeshFolderConfig(check_frame=False, up="+y", path=str(trees / "plain"))], None, rng_seed=5).load("mug-cup")
     assert a.mesh.vertices.tobytes() == b.mesh.vertices.tobytes()
     assert a.handle_faces.tobytes() == b.handle_faces.tobytes()
 
@@ -487,7 +489,7 @@ def _area_agreement(mesh, found, truth):
 
 
 def test_handle_of_a_separate_shell_is_found_whole(trees):
-    obj = MeshLibrary([MeshFolderConfig(path=str(trees / "plain"))], None).load("mug-cup")
+    obj = MeshLibrary([MeshFolderConfig(check_frame=False, up="+y", path=str(trees / "plain"))], None).load("mug-cup")
     _, truth = make_mug()
     # Cleaning reorders vertices but keeps the order of the faces it keeps (all, here).
     assert obj.mesh.metadata["handle_source"] == "geometry" and len(obj.mesh.faces) == len(truth)
@@ -526,7 +528,7 @@ def test_labelled_handle_parts_are_used(tmp_path):
     scene.add_geometry(handle, node_name="Handle_01", geom_name="Handle_01")
     (tmp_path / "mug").mkdir()
     scene.export(tmp_path / "mug" / "labelled.glb")
-    obj = MeshLibrary([MeshFolderConfig(path=str(tmp_path), split="train")], None).load("mug-labelled")
+    obj = MeshLibrary([MeshFolderConfig(check_frame=False, up="+y", path=str(tmp_path), split="train")], None).load("mug-labelled")
     assert obj.mesh.metadata["handle_source"] == "label"
     assert obj.handle_faces.sum() == len(handle.faces)
     assert (obj.mesh.triangles_center[obj.handle_faces][:, 0] > 0).all()  # the handle side

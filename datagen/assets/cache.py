@@ -27,6 +27,14 @@ from nocsforge.files import atomic_write_bytes, content_key
 log = logging.getLogger(__name__)
 
 
+def default_cache_dir() -> Path:
+    """The asset cache shared by every run of this user: ``$XDG_CACHE_HOME/nocsforge``, else
+    ``~/.cache/nocsforge`` (entries are keyed by content and code, so sharing is safe)."""
+    base = os.environ.get("XDG_CACHE_HOME") or ""
+    root = Path(base).expanduser() if base.strip() and Path(base).expanduser().is_absolute() else Path.home() / ".cache"
+    return root / "nocsforge"
+
+
 def code_digest(*modules: types.ModuleType) -> str:
     """Digest of the source of ``modules`` (every ``.py`` file of a package): part of the keys
     of cached results that code computes, so editing the code never serves stale entries."""

@@ -108,11 +108,14 @@ class AssetLibrary:
         except MeshSkipped as err:
             raise FrameSkipped(f"mesh_{err.reason}", f"{err.path}: {err.detail}") from None
 
-    def validate(self, categories: list[str], log=print) -> None:
+    def validate(self, categories: list[str], log=print, splits: tuple[str, ...] = ("train", "val")) -> None:
         """Check every asset once before rendering (skips counted and reported; a category
-        without usable meshes is an error). Built-in assets need no check."""
+        without usable meshes in one of ``splits``, the splits the run renders, is an error).
+        Built-in assets need no check."""
         wanted = list(categories) + [DISTRACTOR_NAME] if self.cfg.objects.distractors[1] > 0 else list(categories)
-        for report in (self.meshes.validate(wanted), self.backgrounds.validate()):
+        mesh_report = (self.meshes.validate(wanted, list(splits)) if isinstance(self.meshes, MeshLibrary)
+                       else self.meshes.validate(wanted))
+        for report in (mesh_report, self.backgrounds.validate()):
             if report is not None:
                 log(report.summary())
         self._model_ids.clear()

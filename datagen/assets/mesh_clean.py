@@ -4,20 +4,26 @@ The steps, in order (:func:`prepare_mesh`):
 
 1. load with trimesh; a scene (glTF / GLB, multi-material OBJ) becomes its parts with their
    node transforms baked in;
-2. check: unreadable, empty, too many faces, non-finite vertices -> :class:`MeshSkipped`;
+2. check: unreadable, empty, too many faces (``max_faces``), non-finite vertices, flat (the
+   smallest box extent below ``min_thickness`` of the largest: a sheet, one triangle) ->
+   :class:`MeshSkipped`;
 3. unify colour: every part becomes either UV + base-colour image or per-vertex RGBA; several
    textured parts are packed into one texture atlas (trimesh's ``material.pack``) so that
    the result is one ``trimesh.Trimesh`` with one material, as the renderer needs;
-4. rotate the source's canonical axes (``up``, ``front``) onto NOCS (+y up, front -z);
+4. rotate the source's canonical axes (``up``, ``front``, or found from the geometry with
+   ``up: auto``: :mod:`datagen.assets.mesh_orient`) onto NOCS (+y up, front -z);
 5. clean: merge duplicate vertices (not across UV / colour seams), drop degenerate and
    duplicate faces, make the winding consistent and outward (``trimesh.repair.fix_normals``);
+   more than ``face_budget`` faces: decimated (:mod:`datagen.assets.mesh_simplify`), cleaned again;
 6. normalise to NOCS (Wang et al., "Normalized Object Coordinate Space for Category-Level
    6D Object Pose and Size Estimation", CVPR 2019): tight axis-aligned box centred at the
-   origin, space diagonal 1;
+   origin, space diagonal 1; textures longer than ``max_texture_px`` downscaled;
 7. mark ``double_sided`` where the surface is not watertight (open shells, single walls:
    their back faces are visible and must not be culled);
 8. mugs: handle faces from part names containing "handle" when the file labels them,
-   otherwise from geometry (:func:`find_handle_faces`).
+   otherwise from geometry (:func:`find_handle_faces`);
+9. the canonical-frame check (:func:`datagen.assets.mesh_orient.check_canonical`): a bottle,
+   bowl, can or mug whose symmetry axis is not NOCS y is skipped ("orientation").
 
 The result is a dict of arrays (vertices, faces, uv + PNG texture bytes or vertex colours,
 handle faces, flags), the form the cache stores; the library always rebuilds the mesh from it
@@ -26,7 +32,6 @@ handle faces, flags), the form the cache stores; the library always rebuilds the
 Loading and merging (steps 1, 3) live in :mod:`datagen.assets.mesh_load`, the geometric handle
 fit in :mod:`datagen.assets.mesh_handles`; their public names are re-exported here.
 """
-from __future__ import annotations
 from __future__ import annotations
 
 import io
@@ -40,6 +45,7 @@ from PIL import Image
 from trimesh.visual.material import PBRMaterial
 from trimesh.visual.texture import TextureVisuals
 
+from datagen.assets import mesh_orient, mesh_simplify
 from datagen.assets.mesh_handles import find_handle_faces
 from datagen.assets.mesh_load import SKIP_REASONS, MeshSkipped, load_parts, merge_parts, referenced_files
 
@@ -152,15 +158,35 @@ def is_watertight(topo_faces: np.ndarray) -> bool:
 # --------------------------------------------------------------------------- pipeline
 
 
-def prepare_mesh(path: str | Path, up: str = "+y", front: str = "-z", max_faces: int = 200_000,
-                 detect_handle: bool = False, rng: np.random.Generator | None = None,
-                 sandbox: str | Path | None = None) -> dict:
-    """Load, check, orient, clean and normalise one mesh file; the array form of the result.
+def _unit_guess(diagonal: float) -> str:
+    """The length unit a source probably uses, from its box diagonal (objects of 5 cm to 1 m)."""
+    return "m" if diagonal < 3.0 else ("cm" if diagonal < 150.0 else "mm")
 
-    Raises :class:`MeshSkipped` for unusable files. ``detect_handle`` (mugs) adds
-    ``handle_faces``; ``rng`` seeds the surface sampling of the handle fit; ``sandbox`` as in
-    :func:`load_parts`. A texture the file names but that is missing is logged (the material's
-    flat colour is used instead).
+
+def _orientation(vertices, faces, up: str, front: str, category: str):
+    """The rotation to NOCS and what it records (``up`` / ``front``: axes or "auto")."""
+    if up != "auto":
+        f = "-z" if front == "auto" else front
+        R = canonical_rotation(up, f)
+        return mesh_orient.Orientation(R, list(AXES[up]), list(AXES[f]), "given")
+    if category in mesh_orient.SYMMETRIC:
+        return mesh_orient.auto_symmetric(vertices, faces, category)
+    return mesh_orient.auto_resting(vertices, faces, np.array(AXES["-z" if front == "auto" else front]))
+
+
+def prepare_mesh(path: str | Path, up: str = "+y", front: str = "-z", max_faces: int = 5_000_000,
+                 detect_handle: bool = False, rng: np.random.Generator | None = None,
+                 sandbox: str | Path | None = None, category: str = "distractor", face_budget: int = 100_000,
+                 max_texture_px: int = 2048, min_thickness: float = 0.01, check_frame: bool = True) -> dict:
+    """Load, check, orient, clean, simplify and normalise one mesh file; the array form of the result.
+
+    Raises :class:`MeshSkipped` for unusable files. ``up`` / ``front``: the source's axes, or
+    "auto" (:mod:`datagen.assets.mesh_orient`, by ``category``). ``detect_handle`` (mugs)
+    adds ``handle_faces``; ``rng`` seeds the surface sampling of the handle fit; ``sandbox``
+    as in :func:`load_parts`. More than ``face_budget`` faces: decimated; a texture longer than
+    ``max_texture_px``: downscaled; smallest / largest box extent below ``min_thickness``:
+    skipped ("flat"); ``check_frame``: the canonical-frame check (skipped "orientation"). A
+    texture the file names but that is missing is logged (the flat colour is used instead).
     """
     path = Path(path)
     if path.suffix.lower() in (".obj", ".gltf") and path.is_file():
@@ -191,39 +217,76 @@ def prepare_mesh(path: str | Path, up: str = "+y", front: str = "-z", max_faces:
     used = np.unique(faces)  # unreferenced vertices must not widen the box
     remap = np.zeros(len(vertices), np.int64)
     remap[used] = np.arange(len(used))
-    vertices, faces, attrs = vertices[used] @ canonical_rotation(up, front).T, remap[faces], attrs[used]
+    vertices, faces, attrs = vertices[used], remap[faces], attrs[used]
     with np.errstate(over="ignore", invalid="ignore"):
-        vertices, diag = _normalise(vertices)
-    if not np.isfinite(diag):
+        lo, hi = vertices.min(0), vertices.max(0)
+        source_diag = float(np.linalg.norm(hi - lo))
+    if not np.isfinite(source_diag):
         raise MeshSkipped("non_finite", path, "coordinates overflow")
-    if diag <= 1e-12:
+    if source_diag <= 1e-12:
         raise MeshSkipped("degenerate", path, "all vertices coincide")
+    tri = (vertices[faces] - lo) / source_diag
+    if not (np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1) > 1e-12).any():
+        raise MeshSkipped("degenerate", path, "no face with non-zero area")
+    extents = np.sort(hi - lo)
+    if extents[0] < min_thickness * extents[2]:
+        raise MeshSkipped("flat", path, f"box extents {np.round(hi - lo, 6).tolist()}: thinner than "
+                          f"min_thickness={min_thickness} of its largest extent (a single sheet)")
+    try:
+        orient = _orientation((vertices - (lo + hi) / 2) / source_diag, faces, up, front, category)
+    except Exception as e:  # e.g. a degenerate convex hull; the mesh cannot be oriented
+        raise MeshSkipped("orientation", path, f"up: auto failed: {type(e).__name__}: {e}") from None
+    vertices = vertices @ orient.R.T
+    vertices, diag = _normalise(vertices)
     handle_label = np.array([("handle" in p.name.lower()) for p in parts])[visual["part_of_face"]]
     vertices, faces, attrs, topo, keep = clean_geometry(vertices, faces, attrs, path)
     handle_label = handle_label[keep]
+    faces_cleaned = len(faces)
+    if len(faces) > face_budget:
+        vertices, faces, attrs, handle_label = mesh_simplify.simplify(vertices, faces, attrs, handle_label, face_budget)
+        vertices, _ = _normalise(vertices)
+        vertices, faces, attrs, topo, keep = clean_geometry(vertices, faces, attrs, path)
+        handle_label = handle_label[keep]
     vertices, diag = _normalise(vertices)
     if diag <= 1e-12:
         raise MeshSkipped("degenerate", path, "no extent left after cleaning")
 
     arrays = {"vertices": vertices, "faces": faces, "double_sided": np.bool_(not is_watertight(topo))}
+    texture_size = None
     if textured:
         arrays["uv"] = attrs
+        image = visual["image"]
+        texture_size = [list(image.size), None]
+        image = mesh_simplify.downscale_texture(image, max_texture_px)
+        texture_size[1] = list(image.size)
         buf = io.BytesIO()
-        visual["image"].save(buf, format="PNG")
+        image.save(buf, format="PNG")
         arrays["texture_png"] = np.frombuffer(buf.getvalue(), np.uint8)
     else:
         arrays["vertex_colors"] = attrs.astype(np.uint8)
-    info = {"source_faces": int(n_faces), "parts": len(parts)}
+    info = {"source_faces": int(n_faces), "faces_cleaned": int(faces_cleaned), "faces": int(len(faces)),
+            "parts": len(parts), "up": [round(float(x), 6) for x in orient.up],
+            "front": [round(float(x), 6) for x in orient.front], "orientation": orient.how,
+            "orientation_detail": orient.detail, "source_diagonal": source_diag,
+            "unit_guess": _unit_guess(source_diag), "texture_size": texture_size}
+    handle = None
     if detect_handle:
         if handle_label.any():
-            arrays["handle_faces"], info["handle_source"] = handle_label, "label"
+            handle, info["handle_source"] = handle_label, "label"
         else:
             rng = rng if rng is not None else np.random.default_rng(0)
-            arrays["handle_faces"] = find_handle_faces(vertices, faces, topo, rng)
+            handle = find_handle_faces(vertices, faces, topo, rng)
             info["handle_source"] = "geometry"
-            if not arrays["handle_faces"].any():
+            if not handle.any():
                 log.warning("mug mesh %s: no handle found (no part outside a round body); its handle "
                             "will count as hidden in every frame", path)
+        arrays["handle_faces"] = handle
+        info["handle_found"] = bool(handle.any())
+    if check_frame:
+        why = mesh_orient.check_canonical(vertices, faces, category, handle)
+        if why is not None:
+            raise MeshSkipped("orientation", path, f"{why}; up was {up!r}" + (
+                "" if up == "auto" else " (try up: auto, or a per-file override)"))
     arrays["info_json"] = np.frombuffer(json.dumps(info, sort_keys=True).encode(), np.uint8)
     return arrays
 

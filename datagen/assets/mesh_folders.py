@@ -22,20 +22,29 @@ import numpy as np
 
 from datagen.assets import mesh_clean
 from datagen.assets.base import ObjectModel
-from datagen.assets.cache import DiskCache, StampedManifest
+from datagen.assets.cache import DiskCache, StampedManifest, code_digest
 from datagen.assets.mesh_clean import SKIP_REASONS, MeshSkipped
 from datagen.assets.mesh_index import (MESH_SUFFIXES, PLAIN_DISTRACTOR_SYNSET, SPLITS, MeshEntry, MeshFolderConfig,
-                                       detect_mesh_layout, index_folder, sanitise, seeded_val_ids)
+                                       MeshOverride, assign_splits, detect_mesh_layout, index_folder, sanitise,
+                                       seeded_val_ids)
 from nocsforge.categories import CATEGORY_NAMES, DISTRACTOR_NAME, MUG_ID
 from nocsforge.files import content_key, file_stamp, sha256_bytes, sha256_file
 
-__all__ = ["MeshFolderConfig", "MeshLibrary", "MeshEntry", "MeshSkipped", "SkipReport", "NoUsableMeshError",
+__all__ = ["MeshFolderConfig", "MeshOverride", "MeshLibrary", "MeshEntry", "MeshSkipped", "SkipReport", "NoUsableMeshError",
            "MESH_SUFFIXES", "PLAIN_DISTRACTOR_SYNSET", "detect_mesh_layout", "sanitise", "seeded_val_ids",
            "SKIP_REASONS"]
 
 log = logging.getLogger(__name__)
 
-CACHE_VERSION = "nocsforge-mesh-1"  # bump when mesh_clean's output changes
+CACHE_VERSION = "nocsforge-mesh-2"  # with the code digest below: an edit never serves stale meshes
+
+
+@lru_cache(maxsize=1)
+def _code_version() -> str:
+    """The code that prepares meshes (its digest is part of every mesh cache key)."""
+    from datagen.assets import mesh_handles, mesh_load, mesh_orient, mesh_simplify
+
+    return content_key(CACHE_VERSION, code_digest(mesh_clean, mesh_load, mesh_handles, mesh_orient, mesh_simplify))
 
 
 @dataclass
@@ -95,15 +104,28 @@ class MeshLibrary:
         self._manifest = None if self.cache is None else StampedManifest(self.cache.root / "skips.json")
         # the last ``memory_items`` prepared meshes, by id (a miss: the disk cache or processing)
         self._in_memory = lru_cache(maxsize=max(int(memory_items), 0))(self._read_prepared)
+        self._layouts = []
         for i, cfg in enumerate(self.folders):
+            root = Path(cfg.path).expanduser()
+            self._layouts.append(cfg.layout if cfg.layout != "auto" or not root.is_dir() else detect_mesh_layout(root))
             for entry in index_folder(i, cfg, set(self._entries)):
                 self._add(entry)
         self._by_key: dict[tuple[str, str], list[str]] = {}
+        self._apply_skip_manifest()
+        self._split()
+
+    def _split(self) -> None:
+        """Seeded splits over the meshes not known to be unusable (re-run after a validation:
+        broken meshes never fill a split while good ones exist), then the sorted id lists."""
+        for i, cfg in enumerate(self.folders):
+            mine = [e for e in self._entries.values() if e.folder == i]
+            for e in assign_splits(mine, cfg, self._layouts[i], self._excluded):
+                self._entries[e.model_id] = e
+        self._by_key = {}
         for e in self._entries.values():
             self._by_key.setdefault((e.category, e.split), []).append(e.model_id)
         for ids in self._by_key.values():
             ids.sort()
-        self._apply_skip_manifest()
 
     def _add(self, entry: MeshEntry) -> None:
         old = self._entries.get(entry.model_id)
@@ -184,14 +206,19 @@ class MeshLibrary:
         data = entry.path.read_bytes()
         deps = [(os.path.relpath(d, entry.path.parent), sha256_file(d))
                 for d in mesh_clean.referenced_files(entry.path, data)[0]]
-        settings = {"up": cfg.up, "front": cfg.front, "handle": detect_handle,
-                    "seed": self.rng_seed if detect_handle else None}
-        key = self._keys[entry.model_id] = content_key(CACHE_VERSION, sha256_bytes(data), deps, settings)
+        settings = {"up": entry.up, "front": entry.front, "category": entry.category, "handle": detect_handle,
+                    "seed": self.rng_seed if detect_handle else None, "face_budget": cfg.face_budget,
+                    "max_texture_px": cfg.max_texture_px, "min_thickness": cfg.min_thickness,
+                    "check_frame": cfg.check_frame}
+        key = self._keys[entry.model_id] = content_key(_code_version(), sha256_bytes(data), deps, settings)
         return key
 
     def _arrays(self, entry: MeshEntry) -> dict:
         cfg = self.folders[entry.folder]
         detect_handle = entry.cls_id == MUG_ID
+        if entry.override is not None and entry.override.skip:
+            why = entry.override.skip if isinstance(entry.override.skip, str) else "skip: true"
+            raise MeshSkipped("override", entry.path, f"per-file override: {why}")
         key = None
         if self.cache is not None:
             try:
@@ -207,8 +234,10 @@ class MeshLibrary:
                 return arrays
         rng = np.random.default_rng(self.rng_seed)
         try:
-            arrays = mesh_clean.prepare_mesh(entry.path, cfg.up, cfg.front, cfg.max_faces, detect_handle, rng,
-                                             sandbox=Path(cfg.path).expanduser())
+            arrays = mesh_clean.prepare_mesh(entry.path, entry.up, entry.front, cfg.max_faces, detect_handle, rng,
+                                             sandbox=Path(cfg.path).expanduser(), category=entry.category,
+                                             face_budget=cfg.face_budget, max_texture_px=cfg.max_texture_px,
+                                             min_thickness=cfg.min_thickness, check_frame=cfg.check_frame)
         except MeshSkipped as err:
             # Remember verdicts that depend on the bytes alone; "unreadable" may also mean a
             # missing optional package or a passing I/O error, so it is retried next run.
@@ -276,26 +305,27 @@ class MeshLibrary:
             for s in splits:
                 self._check_query(c, s)
         report = SkipReport()
-        empty, checked = [], []
+        # Every mesh of the categories, whatever its split: the seeded split is drawn after.
+        checked = sorted(m for m, e in self._entries.items() if e.category in categories)
+        for model_id in checked:
+            try:
+                self._prepared(self._entries[model_id])
+                report.loaded += 1
+            except MeshSkipped as err:
+                report.add_skip(err)
+        self._excluded.update(m for m in checked if m in self._skipped)
+        self._split()
+        empty = []
         for c in categories:
             for s in splits:
                 ids = self._by_key.get((c, s), [])
-                checked += ids
-                skipped: Counter = Counter()
-                for model_id in ids:
-                    try:
-                        self._prepared(self._entries[model_id])
-                        report.loaded += 1
-                    except MeshSkipped as err:
-                        report.add_skip(err)
-                        skipped[err.reason] += 1
+                skipped = Counter(self._skipped[m].reason for m in ids if m in self._skipped)
                 usable = len(ids) - sum(skipped.values())
                 report.usable.setdefault(c, {})[s] = usable
                 if usable == 0:
                     reasons = ", ".join(f"{r}: {n}" for r, n in sorted(skipped.items()))
                     why = f"{len(ids)} indexed, all skipped ({reasons})" if ids else "none indexed"
                     empty.append(f"{c!r} ({s}: {why})")
-        self._excluded.update(m for m in checked if m in self._skipped)
         self._write_manifest(checked)
         if empty:
             folders = [f"{f.path} [{f.layout}]" for f in self.folders]

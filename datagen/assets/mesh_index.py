@@ -26,17 +26,20 @@ matter, and adding a model to a folder moves at most one other model across the 
 """
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import logging
+import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from datagen.assets.mesh_clean import canonical_rotation
 from nocsforge.categories import BY_NAME, BY_SYNSET, CATEGORY_NAMES, DISTRACTOR_ID, DISTRACTOR_NAME
+from nocsforge.errors import ConfigError, format_validation_error, read_yaml
 
 log = logging.getLogger(__name__)
 
@@ -57,12 +60,28 @@ class MeshFolderConfig(BaseModel):
     # synset ids (shapenet / nocs) or sub-folder names (plain) -> category name or
     # "distractor"; None: the six NOCS synsets / folders named like a category.
     categories: dict[str, str] | None = None
-    up: Axis = "+y"  # the source's canonical up axis, mapped to NOCS +y
-    front: Axis = "-z"  # the source's canonical front axis, mapped to NOCS -z
+    # The source's up axis (mapped to NOCS +y), or "auto": found per mesh from its geometry
+    # (datagen.assets.mesh_orient). None: "auto" for the plain layout, "+y" for shapenet / nocs.
+    up: Axis | Literal["auto"] | None = None
+    # The source's front axis (mapped to NOCS -z); "auto" = "-z" for the categories whose front
+    # comes from the folder (camera, laptop, distractors). Under up "auto" the symmetric
+    # categories ignore it (a mug's handle is turned to +x instead).
+    front: Axis | Literal["auto"] = "-z"
     split: Literal["auto", "train", "val", "seeded"] = "auto"
     val_fraction: float = Field(0.15, ge=0.0, le=1.0)
     split_seed: int = 0
-    max_faces: int = Field(200_000, gt=0)  # more faces: skipped ("too_many_faces"), not simplified
+    face_budget: int = Field(100_000, gt=0)  # more faces: decimated to this many
+    max_faces: int = Field(5_000_000, gt=0)  # more faces: skipped ("too_many_faces"), too big to read
+    max_texture_px: int = Field(2048, ge=16)  # larger textures: downscaled (once, into the cache)
+    # thinner meshes (smallest box extent / largest) are skipped ("flat"): one triangle, a plane
+    min_thickness: float = Field(0.01, ge=0.0, lt=1.0)
+    # the canonical-frame check (symmetry axis on NOCS y) of bottle / bowl / can / mug meshes;
+    # failures are skipped ("orientation"). Off only for folders known to be canonical.
+    check_frame: bool = True
+
+    def resolved_up(self, layout: str) -> str:
+        """``up`` with None resolved for the folder's (detected) layout."""
+        return self.up if self.up is not None else ("auto" if layout == "plain" else "+y")
 
     @field_validator("categories")
     @classmethod
@@ -76,8 +95,59 @@ class MeshFolderConfig(BaseModel):
 
     @model_validator(mode="after")
     def _check_axes(self):
-        canonical_rotation(self.up, self.front)  # raises for parallel axes
+        if self.up not in (None, "auto") and self.front != "auto":
+            canonical_rotation(self.up, self.front)  # raises for parallel axes
         return self
+
+
+class MeshOverride(BaseModel):
+    """Per-file settings: ``<mesh stem>.nocs.yaml`` next to the mesh, or an entry (keyed by
+    the mesh's file name) of ``orientation.yaml`` in its folder. The sidecar wins."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    up: Axis | Literal["auto"] | None = None
+    front: Axis | Literal["auto"] | None = None
+    unit: Literal["mm", "cm", "m", "in"] | None = None  # reported (NOCS normalises the size away)
+    category: str | None = None
+    skip: bool | str = False  # true or a reason: left out (counted as "override")
+
+    @field_validator("category")
+    @classmethod
+    def _known(cls, v):
+        if v is not None and v not in (*CATEGORY_NAMES, DISTRACTOR_NAME):
+            raise ValueError(f"unknown category {v!r}; allowed: {[*CATEGORY_NAMES, DISTRACTOR_NAME]}")
+        return v
+
+    @model_validator(mode="after")
+    def _check_axes(self):
+        if self.up not in (None, "auto") and self.front not in (None, "auto"):
+            canonical_rotation(self.up, self.front)
+        return self
+
+
+def read_override(mesh: Path) -> MeshOverride | None:
+    """The overrides of one mesh file (see :class:`MeshOverride`); ConfigError when invalid."""
+    found = {}
+    folder_file = mesh.parent / "orientation.yaml"
+    if folder_file.is_file():
+        data = read_yaml(folder_file) or {}
+        if not isinstance(data, dict):
+            raise ConfigError(f"{folder_file}: expected a mapping of mesh file names to settings")
+        if mesh.name in data:
+            found = data[mesh.name] or {}
+            where = f"{folder_file} [{mesh.name}]"
+    side = mesh.with_name(mesh.stem + ".nocs.yaml")
+    if side.is_file():
+        found, where = {**found, **(read_yaml(side) or {})}, str(side)
+    if not found:
+        return None
+    if not isinstance(found, dict):
+        raise ConfigError(f"{where}: expected a mapping of up / front / unit / category / skip")
+    try:
+        return MeshOverride.model_validate(found)
+    except ValidationError as err:
+        raise ConfigError(format_validation_error(err, MeshOverride, where, "mesh override")) from None
 
 
 @dataclass(frozen=True)
@@ -91,6 +161,11 @@ class MeshEntry:
     split: str
     path: Path
     folder: int  # index into the library's folders
+    up: str = "+y"  # resolved: an axis or "auto"
+    front: str = "-z"
+    how: str = "folder"  # where up / front come from: "folder" or "override"
+    override: MeshOverride | None = None
+    folder_split: str | None = None  # the split the layout gives (nocs train / val), if any
 
 
 
@@ -145,22 +220,40 @@ def index_folder(index: int, cfg: MeshFolderConfig, taken: set[str]) -> list[Mes
         found = _scan_synsets(root, cfg, layout)
     if not found:
         log.warning("mesh folder %s (layout %s) holds no mesh of a mapped category", root, layout)
-    by_cat: dict[str, list[tuple[str, str | None, Path, str]]] = {}
-    for model_id, folder_split, path, category, synset in found:
-        by_cat.setdefault(category, []).append((model_id, folder_split, path, synset))
+    up_default = cfg.resolved_up(layout)
     entries = []
+    for model_id, folder_split, path, category, synset in found:
+        ov = read_override(path)
+        if ov is not None and ov.category is not None and ov.category != category:
+            category = ov.category
+            synset = BY_NAME[category].synset if category in BY_NAME else PLAIN_DISTRACTOR_SYNSET
+        up, front, how = up_default, cfg.front, "folder"
+        if ov is not None and (ov.up is not None or ov.front is not None):
+            up, front, how = ov.up or up, ov.front or front, "override"
+        cls_id = BY_NAME[category].cls_id if category in BY_NAME else DISTRACTOR_ID
+        entries.append(MeshEntry(model_id, category, cls_id, synset, folder_split or "train", path, index,
+                                 up, front, how, ov, folder_split))
+    return assign_splits(entries, cfg, layout)
+
+
+def assign_splits(entries: list[MeshEntry], cfg: MeshFolderConfig, layout: str,
+                  exclude: set[str] = frozenset()) -> list[MeshEntry]:
+    """``entries`` (one folder's) with their splits; a seeded split ranks only the ids not in
+    ``exclude`` (the meshes a validation found unusable), so broken meshes never fill val."""
+    by_cat: dict[str, list[MeshEntry]] = {}
+    for e in entries:
+        by_cat.setdefault(e.category, []).append(e)
+    out = []
     for category, items in sorted(by_cat.items()):
         if cfg.split in ("train", "val"):
-            val = {m for m, *_ in items} if cfg.split == "val" else set()
+            val = {e.model_id for e in items} if cfg.split == "val" else set()
         elif cfg.split == "auto" and layout == "nocs":
-            val = {m for m, s, *_ in items if s == "val"}
+            val = {e.model_id for e in items if e.folder_split == "val"}
         else:
-            val = seeded_val_ids([m for m, *_ in items], cfg.val_fraction, cfg.split_seed)
-        for model_id, _, path, synset in items:
-            entries.append(MeshEntry(model_id, category, BY_NAME[category].cls_id if category in BY_NAME
-                                     else DISTRACTOR_ID, synset, "val" if model_id in val else "train",
-                                     path, index))
-    return entries
+            val = seeded_val_ids([e.model_id for e in items if e.model_id not in exclude],
+                                 cfg.val_fraction, cfg.split_seed)
+        out += [dataclasses.replace(e, split="val" if e.model_id in val else "train") for e in items]
+    return out
 
 
 def _mapping(cfg: MeshFolderConfig, available: list[str], default: dict[str, str], root: Path,
@@ -202,13 +295,29 @@ def _scan_synsets(root: Path, cfg: MeshFolderConfig, layout: str):
     return found
 
 
+def walk_files(top: Path) -> list[Path]:
+    """Every file under ``top``, following directory symlinks (datasets on shared storage are
+    often folders of links) but entering each real directory once (no symlink loops)."""
+    seen: set[str] = set()
+    out: list[Path] = []
+    for dirpath, dirnames, filenames in os.walk(top, followlinks=True):
+        real = os.path.realpath(dirpath)
+        if real in seen:
+            dirnames[:] = []
+            continue
+        seen.add(real)
+        dirnames.sort()
+        out += [Path(dirpath) / f for f in filenames]
+    return out
+
+
 def _scan_plain(root: Path, cfg: MeshFolderConfig, taken: set[str]):
     subdirs = sorted(p.name for p in root.iterdir() if p.is_dir())
     default = {n: n for n in subdirs if n in (*CATEGORY_NAMES, DISTRACTOR_NAME)}
     mapping = _mapping(cfg, subdirs, default, root, "folders")
     found, taken = [], set(taken)
     for folder, category in sorted(mapping.items()):
-        files = sorted(p for p in (root / folder).rglob("*")
+        files = sorted(p for p in walk_files(root / folder)
                        if p.suffix.lower() in MESH_SUFFIXES and p.is_file())
         for f in files:
             rel = f.relative_to(root).with_suffix("").as_posix()

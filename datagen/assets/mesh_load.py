@@ -18,7 +18,8 @@ from trimesh.visual.texture import TextureVisuals
 
 log = logging.getLogger(__name__)
 
-SKIP_REASONS = ("unreadable", "empty", "too_many_faces", "non_finite", "degenerate")
+SKIP_REASONS = ("unreadable", "empty", "too_many_faces", "non_finite", "degenerate", "flat", "orientation",
+                "override")
 DEFAULT_RGBA = np.array([180, 180, 180, 255], dtype=np.uint8)  # meshes with no colour at all
 _MAX_TILES = 16  # untile repeating UVs up to this many copies of a texture before packing
 _MAX_TILED_PIXELS = 4096 * 4096

@@ -1,0 +1,270 @@
+"""A mesh's canonical frame found from its geometry (``up: auto``), and the canonical-frame check.
+
+NOCS frame (Wang et al., CVPR 2019): +y up, front -z. For the rotationally symmetric categories
+(bottle, bowl, can, and a mug's body) up is the symmetry axis; bowls and mugs open upwards, a
+bottle's neck points up, and a mug's handle is turned to +x (the side of the built-in mugs and
+of the NOCS ``obj_models`` mugs). For the others (camera, laptop, distractors) up is the normal
+of trimesh's most probable stable resting pose and front comes from the folder's ``front``.
+
+No library finds a symmetry axis of a surface, so this is hand-written: the surface is sampled
+by area; for each candidate axis (the three principal axes of the samples and the three
+coordinate axes) the samples are binned by height along it and by angle about it, a circle
+centre shared by all heights is fitted to the outermost sample of every (height, angle) cell
+(a Kasa fit, trimmed of the cells far from their height's median radius, e.g. a handle), and
+the axis scores the median relative deviation of those outermost radii from their height's
+median. A solid of revolution scores about 0 about its axis; about any other axis its sections
+are not round. The best axis within ``SNAP_DEG`` of a coordinate axis is snapped to it (scans
+are mostly axis-aligned, in some convention).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import trimesh
+
+SYMMETRIC = ("bottle", "bowl", "can", "mug")  # mug: its body
+SNAP_DEG = 4.0
+ROUND_TOL = 0.04  # the canonical-frame check: median radial deviation about y, relative
+EXTENT_TOL = 0.08  # ... and |x extent - z extent| / max of the two (the body's, for mugs)
+_N_SAMPLES, _N_BINS, _N_SECTORS = 6000, 10, 24
+
+
+@dataclass
+class Orientation:
+    """A rotation (3, 3) taking source coordinates to the NOCS axes, and how it was found."""
+
+    R: np.ndarray
+    up: list[float]  # the source's up, in source coordinates (unit)
+    front: list[float]  # the source's front
+    how: str  # "auto" (geometry), "stable_pose", "folder", "override"
+    handle_found: bool | None = None
+    detail: str = ""
+
+
+def samples(vertices: np.ndarray, faces: np.ndarray, n: int = _N_SAMPLES) -> np.ndarray:
+    """Area-weighted surface samples, seeded (the result must be the same every run)."""
+    mesh = trimesh.Trimesh(vertices, faces, process=False)
+    pts, _ = trimesh.sample.sample_surface(mesh, n, seed=np.random.default_rng(0))
+    return np.asarray(pts, np.float64)
+
+
+def _basis(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    h = np.array([1.0, 0.0, 0.0]) if abs(a[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    u = np.cross(a, h)
+    u /= np.linalg.norm(u)
+    return u, np.cross(a, u)
+
+
+@dataclass
+class Profile:
+    """The samples about one axis: height, radius from the fitted axis line, angle, score."""
+
+    score: float
+    height: np.ndarray
+    radius: np.ndarray
+    xy: np.ndarray  # offsets from the axis line, in the axis' (u, v) basis
+    body_r: np.ndarray  # per sample: its height bin's median outermost radius
+
+
+def profile(pts: np.ndarray, a: np.ndarray) -> Profile:
+    """Roundness of the samples ``pts`` (N, 3) about the axis direction ``a`` (module docstring)."""
+    a = a / np.linalg.norm(a)
+    u, v = _basis(a)
+    h = pts @ a
+    xy = np.stack([pts @ u, pts @ v], 1)
+    lo, hi = h.min(), h.max()
+    b = np.clip(((h - lo) / max(hi - lo, 1e-12) * _N_BINS).astype(int), 0, _N_BINS - 1)
+    centre = (xy.min(0) + xy.max(0)) / 2
+    for _ in range(4):
+        d = xy - centre
+        r = np.hypot(d[:, 0], d[:, 1])
+        s = ((np.arctan2(d[:, 1], d[:, 0]) + np.pi) / (2 * np.pi) * _N_SECTORS).astype(int) % _N_SECTORS
+        cell = b * _N_SECTORS + s
+        order = np.lexsort((r, cell))
+        idx = order[np.r_[cell[order][1:] != cell[order][:-1], True]]  # outermost of each cell
+        med = np.full(_N_BINS, np.nan)
+        for k in range(_N_BINS):
+            rk = r[idx][b[idx] == k]
+            if len(rk) >= _N_SECTORS // 2:
+                med[k] = np.median(rk)
+        mb = med[b[idx]]
+        ok = np.isfinite(mb) & (np.abs(r[idx] - mb) <= 0.15 * mb)
+        if ok.sum() < 12:
+            break
+        p, col = xy[idx[ok]], np.unique(b[idx[ok]], return_inverse=True)[1]
+        A = np.zeros((len(p), 2 + col.max() + 1))
+        A[:, :2] = 2 * p
+        A[np.arange(len(p)), 2 + col] = 1.0
+        sol, *_ = np.linalg.lstsq(A, (p ** 2).sum(1), rcond=None)
+        if np.linalg.norm(sol[:2] - centre) < 1e-7:
+            centre = sol[:2]
+            break
+        centre = sol[:2]
+    d = xy - centre
+    r = np.hypot(d[:, 0], d[:, 1])
+    s = ((np.arctan2(d[:, 1], d[:, 0]) + np.pi) / (2 * np.pi) * _N_SECTORS).astype(int) % _N_SECTORS
+    cell = b * _N_SECTORS + s
+    order = np.lexsort((r, cell))
+    idx = order[np.r_[cell[order][1:] != cell[order][:-1], True]]
+    med = np.full(_N_BINS, np.nan)
+    for k in range(_N_BINS):
+        rk = r[idx][b[idx] == k]
+        if len(rk) >= _N_SECTORS // 2:
+            med[k] = np.median(rk)
+    mb = med[b[idx]]
+    good = np.isfinite(mb) & (mb > 1e-9)
+    # Bins with too few occupied sectors (an off-centre axis, a thin plate seen edge-on) count
+    # as not round at all.
+    dev = np.where(good, np.abs(r[idx] - mb) / np.where(good, mb, 1.0), 1.0)
+    score = float(np.median(dev)) if len(dev) else 1.0
+    return Profile(score, h, r, d, np.nan_to_num(med[b], nan=0.0))
+
+
+def symmetry_axis(pts: np.ndarray) -> tuple[np.ndarray, float]:
+    """The best symmetry axis of samples ``pts`` (unit, sign arbitrary) and its score."""
+    c = pts - pts.mean(0)
+    _, vecs = np.linalg.eigh(c.T @ c)
+    cands = [vecs[:, i] for i in range(3)] + [np.eye(3)[i] for i in range(3)]
+    scores = [profile(pts, a).score for a in cands]
+    best = int(np.argmin(scores))
+    a = cands[best] / np.linalg.norm(cands[best])
+    k = int(np.argmax(np.abs(a)))
+    if np.degrees(np.arccos(min(abs(a[k]), 1.0))) <= SNAP_DEG:
+        a = np.eye(3)[k] * np.sign(a[k])
+    return a, float(scores[best])
+
+
+def _end_fractions(p: Profile, slab: float = 0.06) -> tuple[float, float]:
+    """Fraction of samples near the axis (radius < 0.6 of the largest) in the bottom and top
+    slabs: a closed end (a floor) has many, an open rim none."""
+    lo, hi = p.height.min(), p.height.max()
+    rmax = float(p.body_r.max()) or p.radius.max()  # the body's, not a handle's
+    out = []
+    for sel in (p.height <= lo + slab * (hi - lo), p.height >= hi - slab * (hi - lo)):
+        out.append(float((p.radius[sel] < 0.6 * rmax).mean()) if sel.any() else 0.0)
+    return out[0], out[1]
+
+
+def _end_radii(p: Profile, slab: float = 0.15) -> tuple[float, float]:
+    lo, hi = p.height.min(), p.height.max()
+    bot, top = p.height <= lo + slab * (hi - lo), p.height >= hi - slab * (hi - lo)
+    return float(np.percentile(p.radius[bot], 90)), float(np.percentile(p.radius[top], 90))
+
+
+def _rotation_to_y(a: np.ndarray) -> np.ndarray:
+    """The smallest rotation taking unit ``a`` to +y (Rodrigues); a half turn about x for -y."""
+    y = np.array([0.0, 1.0, 0.0])
+    v, c = np.cross(a, y), float(a @ y)
+    if c < -1 + 1e-12:
+        return np.diag([1.0, -1.0, -1.0])
+    vx = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+    R = np.eye(3) + vx + vx @ vx / (1 + c)
+    return np.round(R, 12)
+
+
+def _rot_y(phi: float) -> np.ndarray:
+    c, s = np.cos(phi), np.sin(phi)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def frame_from_axes(up: np.ndarray, front: np.ndarray) -> np.ndarray:
+    """Rotation whose rows are the NOCS axes in source coordinates: y = up, z = -front."""
+    y = up / np.linalg.norm(up)
+    z = -(front - (front @ y) * y)
+    z /= np.linalg.norm(z)
+    return np.stack([np.cross(y, z), y, z])
+
+
+def _snap(a: np.ndarray, deg: float) -> np.ndarray:
+    k = int(np.argmax(np.abs(a)))
+    return np.eye(3)[k] * np.sign(a[k]) if np.degrees(np.arccos(min(abs(a[k]), 1.0))) <= deg else a
+
+
+def auto_symmetric(vertices: np.ndarray, faces: np.ndarray, category: str) -> Orientation:
+    """``up: auto`` for bottle / bowl / can / mug (module docstring)."""
+    pts = samples(vertices, faces)
+    a, score = symmetry_axis(pts)
+    p = profile(pts, a)
+    detail = f"axis score {score:.3f}"
+    if category in ("bowl", "mug"):
+        bottom, top = _end_fractions(p)
+        flip = top > bottom + 0.05  # the top end is the closed one: the opening is at -a
+        detail += f", closed-end fractions {bottom:.2f}/{top:.2f}"
+    elif category == "bottle":
+        rb, rt = _end_radii(p)
+        flip = rt > rb  # the neck (narrower end) goes up
+        detail += f", end radii {rb:.3f}/{rt:.3f}"
+    else:  # a can's ends look alike: the heavier half (labels, rims) goes down
+        mid = (p.height.min() + p.height.max()) / 2
+        flip = float((p.height > mid).mean()) > 0.55
+    a = -a if flip else a
+    R = _rotation_to_y(a)
+    handle = None
+    if category == "mug":
+        q = profile(pts @ R.T, np.array([0.0, 1.0, 0.0]))
+        out = q.radius > 1.12 * np.maximum(q.body_r, 1e-9)
+        handle = bool(out.sum() >= 0.01 * len(out))
+        if handle:
+            u, v = _basis(np.array([0.0, 1.0, 0.0]))  # q.xy is in this (u, v) basis
+            d = q.xy[out].mean(0)
+            direction = d[0] * u + d[1] * v  # NOCS x-z offset of the handle from the axis
+            phi = np.arctan2(direction[2], direction[0])  # angle from +x toward +z
+            R = _rot_y(phi) @ R  # turns the handle onto +x
+    up = a
+    front = -R[2]  # NOCS -z in source coordinates
+    return Orientation(R, up.tolist(), front.tolist(), "auto", handle, detail)
+
+
+def auto_resting(vertices: np.ndarray, faces: np.ndarray, front: np.ndarray) -> Orientation:
+    """``up: auto`` for the other categories: up from trimesh's most probable stable pose;
+    front: ``front`` made perpendicular to it (the first of -z, +x, -y, +z, -x, +y that is
+    not parallel when ``front`` is)."""
+    mesh = trimesh.Trimesh(vertices, faces, process=False)
+    hull = mesh.convex_hull
+    transforms, probs = trimesh.poses.compute_stable_poses(hull, n_samples=1, threshold=0.0)
+    # Of the likely poses, the one resting on the most real surface: the hull face an open
+    # laptop "rests" on (lid top edge to base front edge) touches the table along two lines.
+    tri = vertices[faces]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    tol = 0.005 * float(np.linalg.norm(np.ptp(vertices, 0)))
+    best, best_key = 0, None
+    for i in np.argsort(-np.asarray(probs))[:8]:
+        z = tri @ np.asarray(transforms[i])[:3, :3].T[:, 2] + transforms[i][2, 3]
+        contact = float(area[(z < z.min() + tol).all(1)].sum()) if len(z) else 0.0
+        key = (contact / max(area.sum(), 1e-30) * float(probs[i]), float(probs[i]))
+        if best_key is None or key > best_key:
+            best, best_key = int(i), key
+    T = transforms[best]
+    up = _snap(np.asarray(T[:3, :3]).T @ np.array([0.0, 0.0, 1.0]), 10.0)
+    how, f = "stable_pose", np.asarray(front, np.float64)
+    if abs(f @ up) > 0.9:
+        for cand in ((0, 0, -1), (1, 0, 0), (0, -1, 0), (0, 0, 1), (-1, 0, 0), (0, 1, 0)):
+            if abs(np.asarray(cand) @ up) < 0.5:
+                f = np.asarray(cand, np.float64)
+                break
+        how = "stable_pose (front fallback)"
+    R = frame_from_axes(up, f)
+    return Orientation(R, up.tolist(), (-R[2]).tolist(), how, None,
+                       f"pose probability {float(probs[best]):.2f}, contact x probability {best_key[0]:.3f}")
+
+
+def check_canonical(vertices: np.ndarray, faces: np.ndarray, category: str,
+                    handle_faces: np.ndarray | None = None) -> str | None:
+    """The canonical-frame check of a normalised mesh (NOCS frame): None when it passes, else
+    why not. Symmetric categories: the radial spread about y (median relative deviation of the
+    outermost radius, a fitted vertical axis) below ``ROUND_TOL`` and the x / z extents of the
+    body (a mug without its handle faces) equal within ``EXTENT_TOL``. Other categories: none."""
+    if category not in SYMMETRIC:
+        return None
+    body = faces if handle_faces is None or not np.any(handle_faces) else faces[~np.asarray(handle_faces, bool)]
+    pts = samples(vertices, body)
+    score = profile(pts, np.array([0.0, 1.0, 0.0])).score
+    if score > ROUND_TOL:
+        return f"not round about NOCS y: radial spread {score:.3f} > {ROUND_TOL} (symmetry axis elsewhere?)"
+    if category != "mug" or (handle_faces is not None and np.any(handle_faces)):
+        used = vertices[np.unique(body)]
+        ex, ez = np.ptp(used[:, 0]), np.ptp(used[:, 2])
+        if abs(ex - ez) > EXTENT_TOL * max(ex, ez):
+            return f"x / z extents {ex:.3f} / {ez:.3f} differ by more than {EXTENT_TOL:.0%}"
+    return None
