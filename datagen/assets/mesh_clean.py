@@ -167,6 +167,8 @@ def _orientation(vertices, faces, up: str, front: str, category: str):
     """The rotation to NOCS and what it records (``up`` / ``front``: axes or "auto")."""
     if up != "auto":
         f = "-z" if front == "auto" else front
+        if abs(np.dot(AXES[up], AXES[f])) > 0.5:  # e.g. an override's up along the folder's front
+            f = next(a for a in ("-z", "+x", "-y", "+z", "-x", "+y") if abs(np.dot(AXES[up], AXES[a])) < 0.5)
         R = canonical_rotation(up, f)
         return mesh_orient.Orientation(R, list(AXES[up]), list(AXES[f]), "given")
     if category in mesh_orient.SYMMETRIC:
