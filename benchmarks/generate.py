@@ -1,6 +1,6 @@
 """Benchmark of ``nocsforge generate``: frames/s, per-stage milliseconds, asset loading.
 
-Usage: ``.venv/bin/python benchmarks/generate.py [--frames 40] [--workers 1 2] [--folders]``
+Usage: ``.venv/bin/python benchmarks/generate.py [--frames 40] [--workers 1 2] [--folders] [--textured]``
 
 Prints the machine, then for each asset source (built-in; with ``--folders`` also the same
 assets exported to a plain mesh folder and a paired RGB-D folder) and worker count:
@@ -10,6 +10,12 @@ assets exported to a plain mesh folder and a paired RGB-D folder) and worker cou
   each render pass, composition, encoding, writing) and the share of the in-worker frame time
   spent in the render passes. Encoding and writing overlap the next frame's rendering (a
   writer thread), so with one worker the stage times add up to more than the wall time.
+
+``--textured``: also a generated textured-scan-like mesh folder (the built-in meshes of every
+category subdivided to about 40k faces, UV-mapped, with a 4096 x 4096 JPEG texture each, as
+OBJ + MTL), rendered over the built-in backgrounds, so that its per-frame times compare with
+the built-in run's in the same process (the textures are downscaled to 2048 px once, into the
+asset cache; meshes and textures stay resident in the renderer).
 """
 from __future__ import annotations
 
@@ -92,8 +98,46 @@ def export_folders(root: Path, n_meshes: int = 12, n_backgrounds: int = 16) -> d
             "backgrounds": {"source": "folders", "folders": [{"path": str(rgbd), "layout": "paired"}]}}
 
 
-def bench(cfg, label: str, frames: int, workers_list: list[int], tmp: Path) -> None:
-    cache = tmp / f"cache-{label}"
+def export_textured_scans(root: Path, per_category: int = 2, faces: int = 40_000, texture_px: int = 4096) -> dict:
+    """A plain folder of textured-scan-like OBJ meshes (see the module docstring); the scene dict."""
+    import trimesh
+    from PIL import Image
+    from trimesh.visual.material import SimpleMaterial
+    from trimesh.visual.texture import TextureVisuals
+
+    from datagen.assets.procedural_meshes import builtin_model
+    from nocsforge.categories import CATEGORY_NAMES
+
+    yy, xx = np.mgrid[0:texture_px, 0:texture_px].astype(np.float32) / texture_px
+    for c in CATEGORY_NAMES:
+        for i in range(per_category):
+            m = builtin_model(c, "train", i).mesh
+            m = trimesh.Trimesh(m.vertices, m.faces)
+            while len(m.faces) < faces:
+                m = m.subdivide()
+            v = m.vertices - m.vertices.mean(0)
+            uv = np.stack([np.arctan2(v[:, 2], v[:, 0]) / (2 * np.pi) + 0.5,
+                           (v[:, 1] - v[:, 1].min()) / max(np.ptp(v[:, 1]), 1e-9)], 1)
+            rng = np.random.default_rng(i)
+            img = np.stack([127 + 120 * np.sin(2 * np.pi * (f * xx + g * yy)) for f, g in rng.uniform(2, 40, (3, 2))], -1)
+            tex = Image.fromarray(img.astype(np.uint8), "RGB")
+            m.visual = TextureVisuals(uv=uv, material=SimpleMaterial(image=tex))
+            d = root / c / f"scan{i}"
+            d.mkdir(parents=True, exist_ok=True)
+            m.export(d / "model.obj")
+            tex.save(d / "material_0.jpg", quality=90)  # scans ship JPEG textures
+            mtl = next(d.glob("*.mtl"))
+            mtl.write_text("\n".join(("map_Kd material_0.jpg" if line.startswith("map_Kd") else line)
+                                    for line in mtl.read_text().splitlines()) + "\n")
+            for png in d.glob("*.png"):
+                png.unlink()
+    return {"name": "textured-scans-bench",
+            "objects": {"source": "folders", "distractors": [0, 0],
+                        "folders": [{"path": str(root), "layout": "plain", "split": "train"}]}}
+
+
+def bench(cfg, label: str, frames: int, workers_list: list[int], tmp: Path, cache_label: str | None = None) -> None:
+    cache = tmp / f"cache-{cache_label or label}"
     cold = load_assets(cfg, cache, frames)
     warm = load_assets(cfg, cache, frames)
     print(f"\n[{label}] asset loading (all backgrounds + planes, models of {frames} frames): "
@@ -102,7 +146,7 @@ def bench(cfg, label: str, frames: int, workers_list: list[int], tmp: Path) -> N
         out = tmp / f"run-{label}-{workers}"
         t0 = time.perf_counter()
         summary = generate(cfg, out, frames=frames, seed=0, workers=workers, progress=False, preview=False,
-                           cache_dir=cache, log=lambda s: None)
+                           cache_dir=cache, log=lambda s: None, val_frames=0)
         wall = time.perf_counter() - t0
         n = max(summary.frames_timed, 1)
         per = {k: v / n for k, v in summary.timings_ms.items()}
@@ -122,6 +166,8 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=40)
     ap.add_argument("--workers", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--folders", action="store_true", help="also benchmark folder-loaded assets")
+    ap.add_argument("--textured", action="store_true",
+                    help="also benchmark a generated folder of textured scans (40k faces, 4K textures)")
     args = ap.parse_args()
     print("machine:", machine())
     print(f"scene: {args.scene}, {args.frames} frames at 640x480")
@@ -131,6 +177,14 @@ def main() -> None:
         if args.folders:
             scene = export_folders(tmp / "assets")
             bench(scene_from_dict(scene, "folders"), "folders", args.frames, args.workers, tmp)
+        if args.textured:
+            t0 = time.perf_counter()
+            scene = export_textured_scans(tmp / "scans")
+            print(f"\n(textured-scan folder written in {time.perf_counter() - t0:.0f} s)")
+            base = load_scene(args.scene).model_dump(mode="json")
+            base["objects"] = {**base["objects"], **scene["objects"]}
+            bench(scene_from_dict(base, "textured scans"), "textured-folder", args.frames, args.workers, tmp,
+                  cache_label="built-in")  # the same backgrounds, already in the cache
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 

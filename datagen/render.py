@@ -31,7 +31,7 @@ import pyrender  # noqa: E402
 
 from datagen.assets.base import ObjectModel  # noqa: E402
 from nocsforge.geometry import CV_TO_GL, make_RT  # noqa: E402
-from datagen.sample import FrameSpec  # noqa: E402
+from datagen.sample import FrameSpec, LightSpec, ObjectSpec  # noqa: E402
 
 # SEG colours: R = instance id (1..254), G = 255 on a mug's handle faces, else 0.
 _HANDLE_G = 255
@@ -217,3 +217,33 @@ class Renderer:
             rgba=np.ascontiguousarray(rgba), depth=depth, inst=inst, handle=handle,
             timings_ms={"scene_setup": 1e3 * (t1 - t0), "render_color": 1e3 * (t2 - t1), "render_seg": 1e3 * (t3 - t2)},
         )
+
+
+# The three audit views of a NOCS-normalised model: rotations NOCS -> camera (rows: the
+# camera's x right, y down, z forward written in NOCS; proper, det +1, so nothing is
+# mirrored). Front: from the front (-z) side, looking along +z, so NOCS +x is on the image's
+# left; side: from +x; top: from +y, NOCS -z (front) at the top of the image.
+VIEWS = {
+    "front": np.array([[-1.0, 0, 0], [0, -1.0, 0], [0, 0, 1.0]]),
+    "side": np.array([[0, 0, -1.0], [0, -1.0, 0], [-1.0, 0, 0]]),
+    "top": np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]]),
+}
+
+
+def render_views(renderer: Renderer, model: ObjectModel, size: int) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Orthographic-like views of a NOCS model (far camera, narrow field): per view name an
+    (size, size, 4) RGBA image and the 3x4 projection ``P`` taking NOCS points (homogeneous)
+    to pixels, for drawing axes and boxes on it. ``renderer`` must be ``size`` x ``size``."""
+    dist = 20.0
+    f = size * dist / 1.25  # the unit-diagonal box (radius 0.5) fills about 80 % of the view
+    K = np.array([[f, 0, (size - 1) / 2], [0, f, (size - 1) / 2], [0, 0, 1.0]])
+    d = np.array([0.3, 0.5, 0.8]) / np.linalg.norm([0.3, 0.5, 0.8])  # travelling down-right: from the upper left
+    light = LightSpec("directional", np.ones(3), 3.0, np.zeros(3), d)
+    out = {}
+    for name, Rv in VIEWS.items():
+        t = np.array([0.0, 0.0, dist])
+        obj = ObjectSpec(1, model.model_id, model.category, model.cls_id, model.synset, Rv, t, 1.0, model.extents)
+        spec = FrameSpec("audit", 0, 0, 0, "none", [obj], [light], 0.5)
+        rgba = renderer.render(spec, {model.model_id: model}, K).rgba
+        out[name] = (rgba, K @ np.hstack([Rv, t[:, None]]))
+    return out

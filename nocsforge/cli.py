@@ -20,6 +20,11 @@ def _generate() -> ModuleType:
     return cli_generate
 
 
+def _assets() -> ModuleType:
+    from datagen import assets_audit
+    return assets_audit
+
+
 def _train() -> ModuleType:
     from training import train
     return train
@@ -54,6 +59,7 @@ def _gap() -> ModuleType:
 COMMANDS: dict[str, tuple[Callable[[], ModuleType], str]] = {
     "generate": (_generate, "generate a CAMERA25-style dataset"),
     "inspect": (_generate, "validate a dataset and print statistics"),
+    "assets": (_assets, "audit a mesh library: contact sheet, HTML cards and assets.json"),
     "train": (_train, "train a pose/size estimator from a config"),
     "predict": (_predict, "write NOCS-format predictions for a dataset"),
     "evaluate": (_evaluate, "NOCS evaluation of a results folder"),

@@ -1,0 +1,192 @@
+"""``nocsforge assets SCENE_OR_FOLDER --out DIR``: what a mesh library will look like to a run.
+
+Every mesh of the scene's ``objects.folders`` (or of one folder, read as its layout is
+detected, ``up: auto`` for the plain layout) is prepared as a run would prepare it (same
+cache) and shown on a card: front, side and top views of the NOCS-normalised mesh with its
+NOCS axes (x red, y green, z blue, from the box centre) and its tight box drawn, and the facts
+a user checks before a long run: category, source file, detected up / front and how (auto,
+stable pose, folder, override), the unit guessed, faces before and after simplification,
+texture size, handle found, split, and the skip reason of the skipped ones.
+
+Writes ``DIR/contact_sheet.png`` (all cards), ``DIR/index.html`` (one card per mesh, images in
+``DIR/cards/``) and ``DIR/assets.json`` (the same facts, one record per mesh).
+"""
+from __future__ import annotations
+
+import argparse
+import html
+import json
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from nocsforge.files import atomic_write_bytes, atomic_write_text
+
+VIEW_PX = 160
+_AXIS_BGR = {"x": (0, 0, 230), "y": (0, 170, 0), "z": (230, 60, 0)}
+
+
+def _draw(rgba: np.ndarray, P: np.ndarray, extents: np.ndarray) -> np.ndarray:
+    """The view on white with the tight NOCS box and the NOCS axes (BGR uint8)."""
+    a = rgba[:, :, 3:4].astype(np.float32) / 255.0
+    img = (rgba[:, :, :3].astype(np.float32) * a + 255.0 * (1 - a)).astype(np.uint8)[:, :, ::-1].copy()
+
+    def px(X):
+        h = P @ np.append(X, 1.0)
+        return int(round(h[0] / h[2])), int(round(h[1] / h[2]))
+
+    e = np.asarray(extents, np.float64) / 2
+    corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * e
+    for i in range(8):
+        for j in range(i + 1, 8):
+            if np.sum(np.abs(np.sign(corners[i]) - np.sign(corners[j]))) == 2:  # an edge
+                cv2.line(img, px(corners[i]), px(corners[j]), (90, 90, 90), 1, cv2.LINE_AA)
+    for k, name in enumerate("xyz"):
+        end = np.zeros(3)
+        end[k] = 0.4
+        cv2.arrowedLine(img, px(np.zeros(3)), px(end), _AXIS_BGR[name], 2, cv2.LINE_AA, tipLength=0.15)
+    return img
+
+
+def _library(target: str):
+    from datagen.assets.mesh_folders import MeshFolderConfig, MeshLibrary
+
+    path = Path(target)
+    if path.is_dir():
+        folders = [MeshFolderConfig(path=str(path))]
+    else:
+        from datagen.config import load_scene
+
+        cfg = load_scene(target)
+        if cfg.objects.source != "folders" or not cfg.objects.folders:
+            raise ValueError(f"{target}: the scene uses the built-in meshes (objects.source: builtin); "
+                             "nothing to audit. Pass a scene with objects.folders or a mesh folder")
+        folders = list(cfg.objects.folders)
+    return folders
+
+
+def audit(target: str, out: Path, cache_dir=None, log=print) -> list[dict]:
+    """Write the audit of ``target`` (a scene file or a mesh folder) into ``out``; the records."""
+    from datagen.assets.cache import default_cache_dir
+    from datagen.assets.mesh_folders import MeshLibrary, MeshSkipped
+    from datagen.render import Renderer, render_views
+
+    folders = _library(target)
+    lib = MeshLibrary(folders, cache_dir=cache_dir if cache_dir is not None else default_cache_dir())
+    from datagen.assets.mesh_folders import NoUsableMeshError
+
+    try:  # the splits a run draws: seeded over the usable meshes
+        lib.validate(sorted({e.category for e in lib.entries}))
+    except NoUsableMeshError as err:
+        log(f"warning: {err}")
+    out = Path(out)
+    (out / "cards").mkdir(parents=True, exist_ok=True)
+    renderer = Renderer(VIEW_PX, VIEW_PX)
+    records, cards = [], []
+    try:
+        for entry in lib.entries:
+            rec = {"model_id": entry.model_id, "category": entry.category, "source": str(entry.path),
+                   "split": entry.split, "up_from": entry.how, "up_setting": entry.up, "front_setting": entry.front}
+            try:
+                model = lib.load(entry.model_id)
+            except MeshSkipped as err:
+                rec.update(skipped=err.reason, detail=err.detail, split=None)
+                records.append(rec)
+                cards.append((rec, None))
+                continue
+            info = model.mesh.metadata
+            how = "override" if entry.how == "override" else ("folder" if info.get("orientation") == "given"
+                                                              else info.get("orientation"))
+            rec.update(skipped=None, up=info.get("up"), front=info.get("front"), orientation=how,
+                       orientation_detail=info.get("orientation_detail", ""),
+                       unit_guess=(entry.override.unit if entry.override is not None and entry.override.unit
+                                   else info.get("unit_guess")),
+                       source_faces=info.get("source_faces"), faces=len(model.mesh.faces),
+                       texture_size=info.get("texture_size"), handle_found=info.get("handle_found"),
+                       nocs_extents=np.round(model.extents, 4).tolist())
+            views = render_views(renderer, model, VIEW_PX)
+            strip = np.hstack([_draw(rgba, P, model.extents) for rgba, P in views.values()])
+            name = f"cards/{entry.model_id}.png"
+            ok, png = cv2.imencode(".png", strip)
+            atomic_write_bytes(out / name, png.tobytes())
+            rec["image"] = name
+            records.append(rec)
+            cards.append((rec, strip))
+    finally:
+        renderer.close()
+    lib_report = lib.report.summary()
+    atomic_write_text(out / "assets.json", json.dumps({"summary": lib_report, "meshes": records}, indent=1))
+    atomic_write_text(out / "index.html", _html(records, lib_report))
+    atomic_write_bytes(out / "contact_sheet.png", _sheet(cards))
+    log(f"{len(records)} meshes ({lib_report}); wrote {out / 'contact_sheet.png'}, {out / 'index.html'}, "
+        f"{out / 'assets.json'}")
+    return records
+
+
+def _lines(rec: dict) -> list[str]:
+    if rec.get("skipped"):
+        return [f"{rec['category']} {rec['model_id']}", f"SKIPPED: {rec['skipped']}", rec.get("detail", "")[:70]]
+    tex = rec.get("texture_size")
+    tex_s = "vertex colours" if not tex else f"texture {tex[0][0]}x{tex[0][1]} -> {tex[1][0]}x{tex[1][1]}"
+    up = "[" + ", ".join(f"{x:+.2f}" for x in rec["up"]) + "]"
+    return [f"{rec['category']} {rec['model_id']} ({rec['split']})",
+            f"up {up} by {rec['orientation']}, unit {rec['unit_guess']}",
+            f"faces {rec['source_faces']} -> {rec['faces']}, {tex_s}"
+            + ("" if rec.get("handle_found") is None else f", handle {'found' if rec['handle_found'] else 'NOT found'}")]
+
+
+def _sheet(cards) -> bytes:
+    w, text_h = 3 * VIEW_PX, 54
+    tiles = []
+    for rec, strip in cards:
+        tile = np.full((VIEW_PX + text_h, w, 3), 255, np.uint8)
+        if strip is not None:
+            tile[:VIEW_PX] = strip
+        else:
+            tile[:VIEW_PX] = (220, 220, 245)
+        for i, line in enumerate(_lines(rec)):
+            cv2.putText(tile, line[:80], (4, VIEW_PX + 14 + 16 * i), cv2.FONT_HERSHEY_SIMPLEX, 0.38,
+                        (0, 0, 160) if rec.get("skipped") else (20, 20, 20), 1, cv2.LINE_AA)
+        tiles.append(cv2.copyMakeBorder(tile, 2, 2, 2, 2, cv2.BORDER_CONSTANT, value=(180, 180, 180)))
+    if not tiles:
+        tiles = [np.full((VIEW_PX, w, 3), 255, np.uint8)]
+    cols = min(4, len(tiles))
+    while len(tiles) % cols:
+        tiles.append(np.full_like(tiles[0], 255))
+    rows = [np.hstack(tiles[i:i + cols]) for i in range(0, len(tiles), cols)]
+    return cv2.imencode(".png", np.vstack(rows))[1].tobytes()
+
+
+def _html(records: list[dict], summary: str) -> str:
+    cards = []
+    for rec in records:
+        img = f'<img src="{html.escape(rec["image"])}" alt="front, side, top">' if rec.get("image") else ""
+        facts = "".join(f"<div>{html.escape(line)}</div>" for line in _lines(rec))
+        src = html.escape(rec["source"])
+        cls = "card skipped" if rec.get("skipped") else "card"
+        cards.append(f'<div class="{cls}">{img}{facts}<div class="src">{src}</div></div>')
+    return ("<!doctype html><meta charset=utf-8><title>nocsforge assets</title><style>"
+            "body{font:13px sans-serif}.card{display:inline-block;margin:6px;padding:6px;border:1px solid #bbb;"
+            "vertical-align:top;width:490px}.skipped{background:#fee}.src{color:#666;font-size:11px;"
+            "word-break:break-all}</style>"
+            f"<h1>mesh audit</h1><p>{html.escape(summary)}. Views: front, side (from +x), top; NOCS axes "
+            "x red, y green, z blue; grey: the tight NOCS box.</p>" + "".join(cards))
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("target", help="a scene YAML with objects.folders, or a mesh folder")
+    p.add_argument("--out", required=True, help="folder for contact_sheet.png, index.html, assets.json")
+    p.add_argument("--cache", default=None, help="asset cache folder (default: the user's, as nocsforge generate)")
+
+
+def run(args: argparse.Namespace) -> int:
+    from nocsforge.errors import ConfigError
+
+    try:
+        audit(args.target, Path(args.out), args.cache)
+    except (ConfigError, ValueError, FileNotFoundError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    return 0
