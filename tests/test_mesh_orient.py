@@ -167,7 +167,9 @@ def test_large_texture_is_downscaled(tmp_path):
 @pytest.mark.parametrize("mesh", [
     trimesh.Trimesh([[0, 0, 0], [1, 0, 0], [0, 1, 0]], [[0, 1, 2]]),  # one triangle
     trimesh.creation.box(extents=[1.0, 1.0, 0.001]),  # a flat box
-], ids=["triangle", "flat_box"])
+    trimesh.creation.box(extents=[1.0, 1.0, 0.001]).apply_transform(
+        trimesh.transformations.rotation_matrix(0.7, [1, 1, 0])),  # tilted: its bounding box is not flat
+], ids=["triangle", "flat_box", "tilted_sheet"])
 def test_zero_thickness_mesh_is_rejected(tmp_path, mesh):
     _write(tmp_path, "bottle", "thin.ply", mesh)
     _write(tmp_path, "bottle", "ok.ply", SHAPES["bottle"]())

@@ -230,10 +230,13 @@ def prepare_mesh(path: str | Path, up: str = "+y", front: str = "-z", max_faces:
     tri = (vertices[faces] - lo) / source_diag
     if not (np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1) > 1e-12).any():
         raise MeshSkipped("degenerate", path, "no face with non-zero area")
-    extents = np.sort(hi - lo)
+    # Extents along the principal axes, so that a tilted sheet counts as flat too.
+    centred = (vertices - vertices.mean(0)) / source_diag
+    axes = np.linalg.svd(centred, full_matrices=False)[2]
+    extents = np.sort(np.ptp(centred @ axes.T, axis=0)) * source_diag
     if extents[0] < min_thickness * extents[2]:
-        raise MeshSkipped("flat", path, f"box extents {np.round(hi - lo, 6).tolist()}: thinner than "
-                          f"min_thickness={min_thickness} of its largest extent (a single sheet)")
+        raise MeshSkipped("flat", path, f"extents {np.round(extents[::-1], 6).tolist()} along its principal axes: "
+                          f"thinner than min_thickness={min_thickness} of the largest (a single sheet)")
     try:
         orient = _orientation((vertices - (lo + hi) / 2) / source_diag, faces, up, front, category)
     except Exception as e:  # e.g. a degenerate convex hull; the mesh cannot be oriented
