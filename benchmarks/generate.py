@@ -136,6 +136,69 @@ def export_textured_scans(root: Path, per_category: int = 2, faces: int = 40_000
                         "folders": [{"path": str(root), "layout": "plain", "split": "train"}]}}
 
 
+def bench_render(frames: int = 30, objects: int = 4, faces: int = 40_000, texture_px: int = 2048) -> None:
+    """Steady-state render cost per frame (resident meshes, after every model was seen once):
+    the built-in meshes against textured-scan-like versions of them (subdivided to ``faces``,
+    UV-mapped, a ``texture_px`` texture: a 4K scan after the default texture limit), the same
+    poses and lights, in one process and one renderer."""
+    import trimesh
+    from PIL import Image
+    from trimesh.visual.material import PBRMaterial
+    from trimesh.visual.texture import TextureVisuals
+
+    from datagen.assets.base import ObjectModel
+    from datagen.assets.procedural_meshes import builtin_model
+    from datagen.render import Renderer
+    from datagen.sample import FrameSpec, LightSpec, ObjectSpec
+    from nocsforge.categories import CAMERA_K, CATEGORY_NAMES
+
+    builtin = [builtin_model(c, "train", 0) for c in CATEGORY_NAMES]
+    yy, xx = np.mgrid[0:texture_px, 0:texture_px].astype(np.float32) / texture_px
+    textured = []
+    for b in builtin:
+        m = trimesh.Trimesh(b.mesh.vertices, b.mesh.faces)
+        while len(m.faces) < faces:
+            m = m.subdivide()
+        if len(m.faces) > faces:  # subdivision overshoots up to 4x: decimate to the target
+            import fast_simplification
+
+            v, f = fast_simplification.simplify(np.asarray(m.vertices, np.float32), np.asarray(m.faces), target_count=faces)
+            m = trimesh.Trimesh(v, f)
+        v = m.vertices
+        uv = np.stack([np.arctan2(v[:, 2], v[:, 0]) / (2 * np.pi) + 0.5, v[:, 1] + 0.5], 1)
+        img = np.stack([127 + 120 * np.sin(2 * np.pi * (k + 3) * (xx + yy)) for k in range(3)], -1)
+        m.visual = TextureVisuals(uv=uv, material=PBRMaterial(baseColorTexture=Image.fromarray(img.astype(np.uint8)),
+                                                              baseColorFactor=[255] * 4))
+        textured.append(ObjectModel(b.model_id + "-scan", b.category, b.cls_id, b.synset, m))
+    rng = np.random.default_rng(0)
+    specs = []
+    for i in range(frames):
+        pick = rng.choice(len(builtin), objects, replace=False)
+        poses = [(int(k), np.linalg.qr(rng.normal(size=(3, 3)))[0], np.array([rng.uniform(-0.15, 0.15),
+                  rng.uniform(-0.1, 0.1), rng.uniform(0.7, 1.0)])) for k in pick]
+        specs.append(poses)
+    light = LightSpec("directional", np.ones(3), 3.0, np.zeros(3), np.array([0.0, 0.6, 0.8]))
+    r = Renderer(640, 480)
+    try:
+        for label, pool in (("built-in", builtin), ("textured scans", textured)):
+            models = {m.model_id: m for m in pool}
+            times = {"scene_setup": 0.0, "render_color": 0.0, "render_seg": 0.0}
+            for rep in range(2):  # the first pass uploads every model; the second is timed
+                for poses in specs:
+                    objs = [ObjectSpec(j + 1, pool[k].model_id, pool[k].category, pool[k].cls_id, pool[k].synset,
+                                       R * np.sign(np.linalg.det(R)), t, 0.2, pool[k].extents)
+                            for j, (k, R, t) in enumerate(poses)]
+                    out = r.render(FrameSpec("train", 0, 0, 0, "bg", objs, [light], 0.3), models, CAMERA_K)
+                    if rep:
+                        for k in times:
+                            times[k] += out.timings_ms[k]
+            n_faces = np.mean([len(m.mesh.faces) for m in pool])
+            print(f"[render, resident] {label:<15} ({n_faces:,.0f} faces on average): " + ", ".join(
+                f"{k} {v / frames:.1f}" for k, v in times.items()) + f", total {sum(times.values()) / frames:.1f} ms per frame")
+    finally:
+        r.close()
+
+
 def bench(cfg, label: str, frames: int, workers_list: list[int], tmp: Path, cache_label: str | None = None) -> None:
     cache = tmp / f"cache-{cache_label or label}"
     cold = load_assets(cfg, cache, frames)
@@ -166,11 +229,16 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=40)
     ap.add_argument("--workers", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--folders", action="store_true", help="also benchmark folder-loaded assets")
+    ap.add_argument("--render-only", action="store_true",
+                    help="only the steady-state render comparison: built-in vs textured-scan-like meshes")
     ap.add_argument("--textured", action="store_true",
                     help="also benchmark a generated folder of textured scans (40k faces, 4K textures)")
     args = ap.parse_args()
     print("machine:", machine())
     print(f"scene: {args.scene}, {args.frames} frames at 640x480")
+    if args.render_only:
+        bench_render(frames=args.frames)
+        return
     tmp = Path(tempfile.mkdtemp(prefix="nf-bench-"))
     try:
         bench(load_scene(args.scene), "built-in", args.frames, args.workers, tmp)

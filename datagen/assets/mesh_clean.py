@@ -178,7 +178,7 @@ def _orientation(vertices, faces, up: str, front: str, category: str):
 
 def prepare_mesh(path: str | Path, up: str = "+y", front: str = "-z", max_faces: int = 5_000_000,
                  detect_handle: bool = False, rng: np.random.Generator | None = None,
-                 sandbox: str | Path | None = None, category: str = "distractor", face_budget: int = 100_000,
+                 sandbox: str | Path | None = None, category: str = "distractor", face_budget: int = 10_000,
                  max_texture_px: int = 2048, min_thickness: float = 0.01, check_frame: bool = True) -> dict:
     """Load, check, orient, clean, simplify and normalise one mesh file; the array form of the result.
 

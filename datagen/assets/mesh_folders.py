@@ -4,8 +4,10 @@
 ``shapenet``, ``nocs``, ``plain``, ``auto``; model ids; train / val splits); its public names
 are re-exported here. Every mesh is prepared by :mod:`datagen.assets.mesh_clean` and cached by
 content (:class:`datagen.assets.cache.DiskCache`): the key covers the bytes of the mesh file,
-of the ``.mtl`` and texture files it references, the up / front axes, and the handle fit's
-seed.
+of the ``.mtl`` and texture files it references, the up / front settings, the category, the
+face / texture / thickness limits, the handle fit's seed and a digest of the preparing code.
+Validation checks every mesh of the requested categories before the seeded train / val split
+is drawn over the usable ones (:func:`datagen.assets.mesh_index.assign_splits`).
 """
 from __future__ import annotations
 

@@ -70,7 +70,9 @@ class MeshFolderConfig(BaseModel):
     split: Literal["auto", "train", "val", "seeded"] = "auto"
     val_fraction: float = Field(0.15, ge=0.0, le=1.0)
     split_seed: int = 0
-    face_budget: int = Field(100_000, gt=0)  # more faces: decimated to this many
+    # more faces: decimated to this many (at 640 x 480 an object covers a few 10k pixels; on a CPU
+    # rasteriser the colour pass is geometry-bound: 10k faces render about 1.5x the built-ins)
+    face_budget: int = Field(10_000, gt=0)
     max_faces: int = Field(5_000_000, gt=0)  # more faces: skipped ("too_many_faces"), too big to read
     max_texture_px: int = Field(2048, ge=16)  # larger textures: downscaled (once, into the cache)
     # thinner meshes (smallest box extent / largest) are skipped ("flat"): one triangle, a plane
