@@ -1,7 +1,7 @@
 """Benchmark of ``nocsforge generate``: frames/s, per-stage milliseconds, asset loading.
 
 Usage: ``.venv/bin/python benchmarks/generate.py [--frames 40] [--workers 1 2] [--folders]
-[--cache DIR] [--profile FILE]``
+[--textured] [--render-only] [--cache DIR] [--profile FILE]``
 
 Prints the machine, then for each asset source (built-in; with ``--folders`` also the same
 assets exported to a plain mesh folder and a paired RGB-D folder) and worker count:
@@ -16,6 +16,12 @@ assets exported to a plain mesh folder and a paired RGB-D folder) and worker cou
 ``--profile FILE``: also run the frames once more in this process, one thread (sample,
 render, compose, encode and write in turn), under cProfile; the stats go to FILE (read them
 with ``python -m pstats FILE``) and the 25 costliest functions are printed.
+
+``--textured``: also a generated textured-scan-like mesh folder (the built-in meshes of every
+category subdivided to about 40k faces, UV-mapped, with a 4096 x 4096 JPEG texture each, as
+OBJ + MTL), rendered over the built-in backgrounds, so that its per-frame times compare with
+the built-in run's in the same process (the textures are downscaled to 2048 px once, into the
+asset cache; meshes and textures stay resident in the renderer).
 """
 from __future__ import annotations
 
@@ -109,6 +115,107 @@ def export_folders(root: Path, n_meshes: int = 12, n_backgrounds: int = 16) -> d
             "backgrounds": {"source": "folders", "folders": [{"path": str(rgbd), "layout": "paired"}]}}
 
 
+def export_textured_scans(root: Path, per_category: int = 2, faces: int = 40_000, texture_px: int = 4096) -> dict:
+    """A plain folder of textured-scan-like OBJ meshes (see the module docstring); the scene dict."""
+    import trimesh
+    from PIL import Image
+    from trimesh.visual.material import SimpleMaterial
+    from trimesh.visual.texture import TextureVisuals
+
+    from datagen.assets.procedural_meshes import builtin_model
+    from nocsforge.categories import CATEGORY_NAMES
+
+    yy, xx = np.mgrid[0:texture_px, 0:texture_px].astype(np.float32) / texture_px
+    for c in CATEGORY_NAMES:
+        for i in range(per_category):
+            m = builtin_model(c, "train", i).mesh
+            m = trimesh.Trimesh(m.vertices, m.faces)
+            while len(m.faces) < faces:
+                m = m.subdivide()
+            v = m.vertices - m.vertices.mean(0)
+            uv = np.stack([np.arctan2(v[:, 2], v[:, 0]) / (2 * np.pi) + 0.5,
+                           (v[:, 1] - v[:, 1].min()) / max(np.ptp(v[:, 1]), 1e-9)], 1)
+            rng = np.random.default_rng(i)
+            img = np.stack([127 + 120 * np.sin(2 * np.pi * (f * xx + g * yy)) for f, g in rng.uniform(2, 40, (3, 2))], -1)
+            tex = Image.fromarray(img.astype(np.uint8), "RGB")
+            m.visual = TextureVisuals(uv=uv, material=SimpleMaterial(image=tex))
+            d = root / c / f"scan{i}"
+            d.mkdir(parents=True, exist_ok=True)
+            m.export(d / "model.obj")
+            tex.save(d / "material_0.jpg", quality=90)  # scans ship JPEG textures
+            mtl = next(d.glob("*.mtl"))
+            mtl.write_text("\n".join(("map_Kd material_0.jpg" if line.startswith("map_Kd") else line)
+                                    for line in mtl.read_text().splitlines()) + "\n")
+            for png in d.glob("*.png"):
+                png.unlink()
+    return {"name": "textured-scans-bench",
+            "objects": {"source": "folders", "distractors": [0, 0],
+                        "folders": [{"path": str(root), "layout": "plain", "split": "train"}]}}
+
+
+def bench_render(frames: int = 30, objects: int = 4, faces: int = 40_000, texture_px: int = 2048) -> None:
+    """Steady-state render cost per frame (resident meshes, after every model was seen once):
+    the built-in meshes against textured-scan-like versions of them (subdivided to ``faces``,
+    UV-mapped, a ``texture_px`` texture: a 4K scan after the default texture limit), the same
+    poses and lights, in one process and one renderer."""
+    import trimesh
+    from PIL import Image
+    from trimesh.visual.material import PBRMaterial
+    from trimesh.visual.texture import TextureVisuals
+
+    from datagen.assets.base import ObjectModel
+    from datagen.assets.procedural_meshes import builtin_model
+    from datagen.render import Renderer
+    from datagen.sample import FrameSpec, LightSpec, ObjectSpec
+    from nocsforge.categories import CAMERA_K, CATEGORY_NAMES
+
+    builtin = [builtin_model(c, "train", 0) for c in CATEGORY_NAMES]
+    yy, xx = np.mgrid[0:texture_px, 0:texture_px].astype(np.float32) / texture_px
+    textured = []
+    for b in builtin:
+        m = trimesh.Trimesh(b.mesh.vertices, b.mesh.faces)
+        while len(m.faces) < faces:
+            m = m.subdivide()
+        if len(m.faces) > faces:  # subdivision overshoots up to 4x: decimate to the target
+            import fast_simplification
+
+            v, f = fast_simplification.simplify(np.asarray(m.vertices, np.float32), np.asarray(m.faces), target_count=faces)
+            m = trimesh.Trimesh(v, f)
+        v = m.vertices
+        uv = np.stack([np.arctan2(v[:, 2], v[:, 0]) / (2 * np.pi) + 0.5, v[:, 1] + 0.5], 1)
+        img = np.stack([127 + 120 * np.sin(2 * np.pi * (k + 3) * (xx + yy)) for k in range(3)], -1)
+        m.visual = TextureVisuals(uv=uv, material=PBRMaterial(baseColorTexture=Image.fromarray(img.astype(np.uint8)),
+                                                              baseColorFactor=[255] * 4))
+        textured.append(ObjectModel(b.model_id + "-scan", b.category, b.cls_id, b.synset, m))
+    rng = np.random.default_rng(0)
+    specs = []
+    for i in range(frames):
+        pick = rng.choice(len(builtin), objects, replace=False)
+        poses = [(int(k), np.linalg.qr(rng.normal(size=(3, 3)))[0], np.array([rng.uniform(-0.15, 0.15),
+                  rng.uniform(-0.1, 0.1), rng.uniform(0.7, 1.0)])) for k in pick]
+        specs.append(poses)
+    light = LightSpec("directional", np.ones(3), 3.0, np.zeros(3), np.array([0.0, 0.6, 0.8]))
+    r = Renderer(640, 480)
+    try:
+        for label, pool in (("built-in", builtin), ("textured scans", textured)):
+            models = {m.model_id: m for m in pool}
+            times = {"scene_setup": 0.0, "render_color": 0.0, "render_seg": 0.0}
+            for rep in range(2):  # the first pass uploads every model; the second is timed
+                for poses in specs:
+                    objs = [ObjectSpec(j + 1, pool[k].model_id, pool[k].category, pool[k].cls_id, pool[k].synset,
+                                       R * np.sign(np.linalg.det(R)), t, 0.2, pool[k].extents)
+                            for j, (k, R, t) in enumerate(poses)]
+                    out = r.render(FrameSpec("train", 0, 0, 0, "bg", objs, [light], 0.3), models, CAMERA_K)
+                    if rep:
+                        for k in times:
+                            times[k] += out.timings_ms[k]
+            n_faces = np.mean([len(m.mesh.faces) for m in pool])
+            print(f"[render, resident] {label:<15} ({n_faces:,.0f} faces on average): " + ", ".join(
+                f"{k} {v / frames:.1f}" for k, v in times.items()) + f", total {sum(times.values()) / frames:.1f} ms per frame")
+    finally:
+        r.close()
+
+
 def bench(cfg, label: str, frames: int, workers_list: list[int], tmp: Path, cache: Path | None = None,
           profile: Path | None = None) -> None:
     cache = cache if cache is not None else tmp / f"cache-{label}"
@@ -120,7 +227,7 @@ def bench(cfg, label: str, frames: int, workers_list: list[int], tmp: Path, cach
         out = tmp / f"run-{label}-{workers}"
         t0 = time.perf_counter()
         summary = generate(cfg, out, frames=frames, seed=0, workers=workers, progress=False, preview=False,
-                           cache_dir=cache, log=lambda s: None, prepare=False)
+                           cache_dir=cache, log=lambda s: None, prepare=False, val_frames=0)
         wall = time.perf_counter() - t0
         n = max(summary.frames_timed, 1)
         per = {k: v / n for k, v in summary.timings_ms.items()}
@@ -144,15 +251,30 @@ def main() -> None:
     ap.add_argument("--folders", action="store_true", help="also benchmark folder-loaded assets")
     ap.add_argument("--cache", type=Path, default=None, help="asset cache to use and keep (default: a temporary one)")
     ap.add_argument("--profile", type=Path, default=None, help="write a cProfile of one worker to this file")
+    ap.add_argument("--render-only", action="store_true",
+                    help="only the steady-state render comparison: built-in vs textured-scan-like meshes")
+    ap.add_argument("--textured", action="store_true",
+                    help="also benchmark a generated folder of textured scans (40k faces, 4K textures)")
     args = ap.parse_args()
     print("machine:", machine())
     print(f"scene: {args.scene}, {args.frames} frames at 640x480")
+    if args.render_only:
+        bench_render(frames=args.frames)
+        return
     tmp = Path(tempfile.mkdtemp(prefix="nf-bench-"))
     try:
         bench(load_scene(args.scene), "built-in", args.frames, args.workers, tmp, args.cache, args.profile)
         if args.folders:
             scene = export_folders(tmp / "assets")
             bench(scene_from_dict(scene, "folders"), "folders", args.frames, args.workers, tmp)
+        if args.textured:
+            t0 = time.perf_counter()
+            scene = export_textured_scans(tmp / "scans")
+            print(f"\n(textured-scan folder written in {time.perf_counter() - t0:.0f} s)")
+            base = load_scene(args.scene).model_dump(mode="json")
+            base["objects"] = {**base["objects"], **scene["objects"]}
+            bench(scene_from_dict(base, "textured scans"), "textured-folder", args.frames, args.workers, tmp,
+                  cache=args.cache or tmp / "cache-built-in")  # the same backgrounds, already in the cache
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 

@@ -114,11 +114,12 @@ class AssetLibrary:
         obj_text = getattr(self.meshes, "obj_text", None)
         return None if obj_text is None or AUG_SEP in model_id else obj_text(model_id)
 
-    def validate(self, categories: list[str], log=print) -> None:
+    def validate(self, categories: list[str], log=print, splits: tuple[str, ...] = ("train", "val")) -> None:
         """Check every asset once before rendering (skips counted and reported; a category
-        without usable meshes is an error). Built-in assets need no check."""
+        without usable meshes in one of ``splits``, the splits the run renders, is an error).
+        Built-in assets need no check."""
         wanted = list(categories) + [DISTRACTOR_NAME] if self.cfg.objects.distractors[1] > 0 else list(categories)
-        for report in (self.meshes.validate(wanted), self.backgrounds.validate()):
+        for report in (self.meshes.validate(wanted, list(splits)), self.backgrounds.validate()):
             if report is not None:
                 log(report.summary())
         self._model_ids.clear()

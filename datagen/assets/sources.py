@@ -54,7 +54,9 @@ class MeshSource(Protocol):
 
     def load(self, model_id: str) -> ObjectModel: ...
 
-    def validate(self, categories: list[str]) -> Report | None: ...
+    def validate(self, categories: list[str], splits: list[str]) -> Report | None:
+        """Check every model of ``categories`` in ``splits`` once; a report of the skips."""
+        ...
 
 
 @runtime_checkable
@@ -146,8 +148,8 @@ class BuiltinMeshes:
         except (OSError, KeyError, EOFError):
             return None
 
-    def validate(self, categories: list[str]) -> None:
-        return None
+    def validate(self, categories: list[str], splits: list[str] | None = None) -> None:
+        return None  # built-in meshes are valid by construction
 
 
 _OBJ = ".obj.gz"
