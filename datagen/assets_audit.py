@@ -51,7 +51,7 @@ def _draw(rgba: np.ndarray, P: np.ndarray, extents: np.ndarray) -> np.ndarray:
 
 
 def _library(target: str):
-    from datagen.assets.mesh_folders import MeshFolderConfig, MeshLibrary
+    from datagen.assets.mesh_folders import MeshFolderConfig
 
     path = Path(target)
     if path.is_dir():

@@ -4,7 +4,6 @@ from __future__ import annotations
 import json
 
 import cv2
-import numpy as np
 import pytest
 
 from mesh_shapes import SHAPES, in_convention
