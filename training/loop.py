@@ -290,6 +290,9 @@ def _train_epoch(cfg: TrainConfig, ctx: Dist, run: _Run, data: _Data, logs: Logs
         batch = run.pipeline.apply_torch(batch, run.aug_gen)
         sync()
         t2 = time.perf_counter()
+        # Randomness inside a model (dropout, random point subsets, RANSAC draws) comes from
+        # the global generator: seed it per step so that a resumed run repeats it exactly.
+        torch.manual_seed(stream_seed(cfg.seed, run.step, ctx.rank, 1))
         pred = run.model(batch)
         loss, parts = run.core.loss(pred, batch)
         run.opt.zero_grad(set_to_none=True)

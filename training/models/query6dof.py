@@ -277,7 +277,7 @@ class Query6DoFModel(PoseModel):
                 "sparse_points": out["sparse_points"], "w_deform": out["w_deform"], "w_corr": out["w_corr"]}
 
     @staticmethod
-    def symmetric(cls_id: torch.Tensor) -> torch.Tensor:
+    def symmetric_classes(cls_id: torch.Tensor) -> torch.Tensor:
         """(B,) bool: bottle, bowl, can (the code's rule; the mug never, handle or not)."""
         return torch.isin(cls_id, torch.tensor(sorted(QUERY6DOF_SYMMETRIC), device=cls_id.device))
 
@@ -287,12 +287,12 @@ class Query6DoFModel(PoseModel):
         rotation."""
         nocs = batch["nocs"].float()
         canon = torch.bmm(nocs, canonical_y_map(batch["R"].float()))
-        return torch.where(self.symmetric(batch["cls_id"])[:, None, None], canon, nocs)
+        return torch.where(self.symmetric_classes(batch["cls_id"])[:, None, None], canon, nocs)
 
     def rotation_loss(self, R_pred: torch.Tensor, R_gt: torch.Tensor, cls_id: torch.Tensor) -> torch.Tensor:
         """Smooth-L1 (beta 0.001) on the y column, plus on the x column for non-symmetric ones."""
         y = F.smooth_l1_loss(R_pred[:, :, 1], R_gt[:, :, 1], beta=0.001)
-        sym = self.symmetric(cls_id)
+        sym = self.symmetric_classes(cls_id)
         x = F.smooth_l1_loss(R_pred[:, :, 0], R_gt[:, :, 0], beta=0.001, reduction="none").mean(-1)
         n = (~sym).sum()
         x = (x * (~sym)).sum() / n.clamp(min=1)
