@@ -26,6 +26,8 @@ def add_generate_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--cache", default=None, help="asset cache folder (default: OUT/.cache)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--no-preview", action="store_true", help="do not write preview.png")
+    p.add_argument("--force", action="store_true",
+                   help="add to an --out holding frames but no manifest.json, or made from other asset files")
 
 
 def run_generate(args: argparse.Namespace) -> int:
@@ -40,10 +42,17 @@ def run_generate(args: argparse.Namespace) -> int:
         summary = generate(cfg, Path(args.out), frames=args.frames, seed=args.seed, workers=args.workers,
                  val_frames=args.val_frames, progress=not args.no_progress, preview=not args.no_preview,
                  cache_dir=args.cache or str(Path(args.out) / ".cache"), layout=args.layout,
-                 float_maps=args.float_maps, shard=args.shard, executor=args.executor, address=args.address)
-    except ValueError as err:
+                 float_maps=args.float_maps, shard=args.shard, executor=args.executor, address=args.address,
+                 force=args.force)
+    except ValueError as err:  # ConfigError included
         print(f"error: {err}", file=sys.stderr)
         return 2
+    except OSError as err:  # e.g. --out on a full or read-only file system
+        print(f"error: {err.filename or args.out}: {err.strerror or err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:  # generate logged the summary so far and wrote the manifest
+        print(f"interrupted: {args.out} is partial; rerun the same command to finish it", file=sys.stderr)
+        return 130
     print(f"dataset: {args.out} (check it with: nocsforge inspect {args.out})")
     if summary.written == 0 and summary.skipped:
         print("error: no frame could be made; see the skip reasons above", file=sys.stderr)
@@ -58,6 +67,10 @@ def add_inspect_arguments(p: argparse.ArgumentParser) -> None:
 def run_inspect(args: argparse.Namespace) -> int:
     from datagen.inspect import inspect_dataset
 
-    report = inspect_dataset(Path(args.dataset))
+    root = Path(args.dataset)
+    if not root.is_dir():
+        print(f"error: {root}: not a folder (expected a dataset written by nocsforge generate)", file=sys.stderr)
+        return 2
+    report = inspect_dataset(root)
     print(report.text())
     return 0 if report.ok else 1

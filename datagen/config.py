@@ -5,6 +5,8 @@ A wrong key or value fails at load time with the key's dotted name and what is a
 """
 from __future__ import annotations
 
+import math
+
 from pathlib import Path
 from typing import Any, Literal
 
@@ -43,6 +45,11 @@ class CameraConfig(_Strict):
             extra = set(v) - {"fx", "fy", "cx", "cy"}
             if missing or extra:
                 raise ValueError(f"intrinsics needs exactly the keys fx, fy, cx, cy (missing {sorted(missing)}, unknown {sorted(extra)})")
+            bad = [k for k in ("fx", "fy") if not (math.isfinite(v[k]) and v[k] > 0)]
+            bad += [k for k in ("cx", "cy") if not math.isfinite(v[k])]
+            if bad:  # else every frame would be skipped at render time
+                raise ValueError(f"intrinsics: fx and fy must be finite and > 0 (pixels), cx and cy finite; "
+                                 f"bad: {', '.join(f'{k}={v[k]}' for k in bad)}")
         return v
 
 

@@ -13,6 +13,8 @@ import json
 import multiprocessing as mp
 import os
 import platform
+import shutil
+import signal
 import sys
 import time
 from collections import Counter
@@ -20,6 +22,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from datagen.config import SceneConfig, scene_to_dict
+from datagen.run_checks import (assets_digest, check_arguments, check_compatible, check_out_folder,
+                                remove_stale_temporaries)
 from nocsforge.camera25 import frame_done
 from nocsforge.files import atomic_write_text
 
@@ -38,8 +42,8 @@ class RunPlan:
 def plan_frames(cfg: SceneConfig, frames: int, val_frames: int | None = None) -> RunPlan:
     """Split ``frames`` into train and val by the scene's ``output.val_fraction`` (or an
     explicit ``val_frames``)."""
-    if frames < 0:
-        raise ValueError(f"--frames must be >= 0, got {frames}")
+    if frames < 1:
+        raise ValueError(f"--frames must be >= 1, got {frames}")
     n_val = int(round(frames * cfg.output.val_fraction)) if val_frames is None else int(val_frames)
     if not 0 <= n_val <= frames:
         raise ValueError(f"--val-frames must lie in 0..{frames}, got {n_val}")
@@ -94,7 +98,7 @@ def versions() -> dict:
 
 
 def write_manifest(out: Path, cfg: SceneConfig, seed: int, plan: RunPlan, summary: RunSummary | None,
-                   K, layout: str, float_maps: bool) -> str:
+                   K, layout: str, float_maps: bool, extra: dict | None = None) -> str:
     """Write ``manifest.json``; returns its status: ``complete`` when every planned frame is
     written or was skipped by this run, ``partial`` otherwise (an interrupted run, or one
     shard of several: rerun without ``--shard`` to finish)."""
@@ -116,6 +120,7 @@ def write_manifest(out: Path, cfg: SceneConfig, seed: int, plan: RunPlan, summar
         "skipped": dict(sorted(summary.skipped.items())) if summary else {},
         "scene": scene_to_dict(cfg),
         "versions": versions(),
+        **(extra or {}),
     }
     atomic_write_text(out / "manifest.json", json.dumps(manifest, indent=2, sort_keys=True) + "\n")
     return status
@@ -127,6 +132,9 @@ _WORKER = None
 
 def _init_worker(cfg_json: str, seed: int, out: str, cache_dir, lp_threads: int, layout: str, float_maps: bool) -> None:
     os.environ["LP_NUM_THREADS"] = str(lp_threads)  # llvmpipe threads per process
+    # Ctrl-C reaches the whole process group: the parent handles it (summary, manifest) and
+    # ends the pool; workers printing their own KeyboardInterrupt tracebacks would bury that.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     global _WORKER
     from datagen.config import SceneConfig
     from datagen.worker import FrameWorker
@@ -176,60 +184,83 @@ def parse_shard(text: str | None) -> tuple[int, int]:
 def generate(cfg: SceneConfig, out: Path, frames: int = 100, seed: int = 0, workers: int = 1,
              val_frames: int | None = None, progress: bool = True, preview: bool = True,
              cache_dir=None, log=print, layout: str = "nocsforge", float_maps: bool = False,
-             shard: str | None = None, executor: str = "local", address: str | None = None) -> RunSummary:
+             shard: str | None = None, executor: str = "local", address: str | None = None,
+             force: bool = False) -> RunSummary:
     """Make (or complete) the dataset ``out``. Returns the run's summary.
 
     shard ``"i/n"``: make only the frames at positions ``i, i + n, i + 2n, ...`` of the plan
     (for array jobs on a cluster scheduler; all shards write into the same ``out``).
     executor ``local`` (processes on this machine) or ``ray`` (``address`` of a running
-    cluster, or a local Ray instance when None).
+    cluster, or a local Ray instance when None). ``force``: add to a folder holding frames
+    but no manifest, or one made from other asset files (:mod:`datagen.run_checks`).
+
+    Bad arguments, a bad ``out`` and unusable assets raise ValueError before a frame is made;
+    an ``out`` folder this call created is then removed again. Ctrl-C writes the manifest
+    (``partial``), logs the summary so far and raises KeyboardInterrupt.
     """
     from datagen.assets.library import scene_intrinsics
 
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    check_arguments(frames, workers, layout, executor)
     plan = plan_frames(cfg, frames, val_frames)
-    K = scene_intrinsics(cfg)
-    assets = _checked_assets(cfg, cache_dir, log)
-    if layout not in ("nocsforge", "camera25"):
-        raise ValueError(f"--layout must be nocsforge or camera25, got {layout!r}")
-    _check_compatible(out, cfg, seed, layout, float_maps)
     shard_i, shard_n = parse_shard(shard)
-    if shard_n == 1:  # with shards, another job's temporary files may be in flight
-        _remove_stale_temporaries(out)
+    check_out_folder(out)
+    created = not out.exists()
+    try:
+        K = scene_intrinsics(cfg)
+        if out.is_dir():  # before the asset library creates OUT/.cache
+            check_compatible(out, cfg, seed, layout, float_maps, None, force)
+        assets = _checked_assets(cfg, cache_dir, log)
+        digest = assets_digest(cfg, cache_dir)
+        check_compatible(out, cfg, seed, layout, float_maps, digest, force)
+        out.mkdir(parents=True, exist_ok=True)
+    except BaseException:  # a bad input, or Ctrl-C before the first frame
+        if created and out.is_dir():
+            shutil.rmtree(out)  # made by this call only (it did not exist before)
+        raise
+    # With shards, another job's temporary files may be in flight in out.
+    remove_stale_temporaries(out, cache_dir, out_too=shard_n == 1)
     all_frames = plan.frames()[shard_i::shard_n]
     tasks = [f for f in all_frames if not frame_done(out, *f)]
     summary = RunSummary(already_done=len(all_frames) - len(tasks))
-    write_manifest(out, cfg, seed, plan, None, K, layout, float_maps)
+    extra = {"assets_digest": digest, "asset_skips": _asset_skips(assets)}
+    write_manifest(out, cfg, seed, plan, None, K, layout, float_maps, extra)
     t0 = time.perf_counter()
     bar = None
     if progress:
         from tqdm import tqdm
 
         bar = tqdm(total=len(tasks), unit="frame", desc="generate", file=sys.stderr, dynamic_ncols=True)
+    interrupted = False
+    results = None
     try:
         if executor == "local":
             results = run_local(cfg, seed, out, tasks, workers, cache_dir, layout, float_maps, assets)
-        elif executor == "ray":
+        else:
             from datagen.executors import run_ray
 
             results = run_ray(cfg, seed, out, tasks, workers, cache_dir, layout, float_maps, address)
-        else:
-            raise ValueError(f"--executor must be local or ray, got {executor!r}")
         for result in results:
             summary.add(result)
             if bar is not None:
                 bar.update(1)
                 if summary.skipped:
                     bar.set_postfix(skipped=sum(summary.skipped.values()))
+    except KeyboardInterrupt:
+        interrupted = True
     finally:
+        if results is not None and hasattr(results, "close"):
+            results.close()  # joins the writer thread / ends the pool before the manifest
         if bar is not None:
             bar.close()
     summary.wall_s = time.perf_counter() - t0
     if shard_n > 1:
         summary.skipped.clear()  # another shard's frames may still be running: not "complete"
-    status = write_manifest(out, cfg, seed, plan, summary, K, layout, float_maps)
-    log(f"status: {status}")
+    status = write_manifest(out, cfg, seed, plan, None if interrupted else summary, K, layout, float_maps, extra)
+    log(f"status: {status}" + (" (interrupted: rerun the same command to finish)" if interrupted else ""))
+    if interrupted:
+        log(summary.text())
+        raise KeyboardInterrupt
     if preview:
         from datagen.preview import write_preview
 
@@ -238,31 +269,14 @@ def generate(cfg: SceneConfig, out: Path, frames: int = 100, seed: int = 0, work
     return summary
 
 
-def _remove_stale_temporaries(out: Path) -> int:
-    """Delete the temporary files (``.<name>.<random>.tmp``) a killed run left behind in
-    ``out``: in its frames and models, and in its default asset cache ``out/.cache``."""
-    n = 0
-    for p in out.rglob(".*.tmp"):
-        if p.is_file():
-            p.unlink()
-            n += 1
-    return n
-
-
-def _check_compatible(out: Path, cfg: SceneConfig, seed: int, layout: str, float_maps: bool) -> None:
-    """Resuming into a folder made with another scene, seed or layout would mix datasets."""
-    mpath = out / "manifest.json"
-    if not mpath.is_file():
-        return
-    try:
-        old = json.loads(mpath.read_text())
-    except json.JSONDecodeError as err:
-        raise ValueError(f"{mpath}: unreadable ({err}); remove it or choose another --out") from None
-    mine = {"scene": scene_to_dict(cfg), "seed": int(seed), "layout": layout, "float_maps": bool(float_maps)}
-    diff = [k for k, v in mine.items() if old.get(k) != v]
-    if diff:
-        raise ValueError(f"{out} holds a dataset made with another {', '.join(diff)}; "
-                         f"use a new --out or the same settings to resume it")
+def _asset_skips(assets) -> dict:
+    """Assets the validation skipped, by kind and reason (for the manifest)."""
+    out = {}
+    for kind, report in getattr(assets, "reports", {}).items():
+        skipped = getattr(report, "skipped", None)
+        if skipped:
+            out[kind] = dict(sorted(skipped.items()))
+    return out
 
 
 def _checked_assets(cfg: SceneConfig, cache_dir, log=print):

@@ -110,9 +110,11 @@ class AssetLibrary:
 
     def validate(self, categories: list[str], log=print) -> None:
         """Check every asset once before rendering (skips counted and reported; a category
-        without usable meshes is an error). Built-in assets need no check."""
+        without usable meshes is an error). Built-in assets need no check. The reports are
+        kept in ``self.reports`` (``meshes`` / ``backgrounds``) for the run's manifest."""
         wanted = list(categories) + [DISTRACTOR_NAME] if self.cfg.objects.distractors[1] > 0 else list(categories)
-        for report in (self.meshes.validate(wanted), self.backgrounds.validate()):
+        self.reports = {"meshes": self.meshes.validate(wanted), "backgrounds": self.backgrounds.validate()}
+        for report in self.reports.values():
             if report is not None:
                 log(report.summary())
         self._model_ids.clear()
