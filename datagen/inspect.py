@@ -12,8 +12,6 @@ Every file is read through :mod:`nocsforge.camera25`, the one definition of the 
 """
 from __future__ import annotations
 
-import json
-import pickle
 from collections import Counter, defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -21,9 +19,11 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
+from datagen.run_checks import read_manifest
 from nocsforge.camera25 import (decode_coord, frame_done, frame_prefix, mask_bbox, model_dir, read_bbox_extents,
                                 read_color, read_depth_mm, read_label_dict, read_mask, read_meta)
 from nocsforge.categories import BY_ID
+from nocsforge.files import to_jsonable
 
 # A NOCS value is stored with 8 bits: rounding error <= 0.5/255; allow float slack on top.
 NOCS_TOLERANCE = 0.5 / 255 + 1e-4
@@ -76,9 +76,19 @@ SENSOR_BIAS_TOLERANCE, SENSOR_MEDIAN_TOLERANCE = 0.01, 0.05
 
 
 def _read_labels(prefix: Path):
-    """(label dict, meta lines) of a frame. The SPD pickle is what the field's loaders read,
-    so it is the file checked (its JSON twin holds the same values)."""
-    return read_label_dict(Path(f"{prefix}_label.pkl")), read_meta(Path(f"{prefix}_meta.txt"))
+    """(label dict, meta lines) of a frame. Both label files are read and must agree: the SPD
+    pickle is what the field's loaders read (through the data-only unpickler, so a crafted
+    pickle is refused, never run), the JSON twin is what nocsforge's training reader reads.
+    ValueError naming the file otherwise."""
+    pkl, js = Path(f"{prefix}_label.pkl"), Path(f"{prefix}_label.json")
+    for p in (pkl, js):
+        if not p.is_file():
+            raise ValueError(f"{p}: missing (a nocsforge frame has both _label.pkl and _label.json)")
+    labels, twin = read_label_dict(pkl), read_label_dict(js)
+    if to_jsonable(labels) != twin:
+        keys = sorted(k for k in set(labels) | set(twin) if to_jsonable(labels.get(k)) != twin.get(k))
+        raise ValueError(f"{js}: does not agree with {pkl.name} (keys {keys})")
+    return labels, read_meta(Path(f"{prefix}_meta.txt"))
 
 
 def check_frame(prefix: Path, K: np.ndarray, report: InspectReport, sensor_depth: bool = False) -> None:
@@ -94,7 +104,7 @@ def check_frame(prefix: Path, K: np.ndarray, report: InspectReport, sensor_depth
     coord, depth, mask = images["coord"], images["depth"], images["mask"]
     try:
         labels, meta = _read_labels(prefix)
-    except (OSError, ValueError, pickle.UnpicklingError, EOFError) as err:
+    except (OSError, ValueError) as err:  # UnsafePickleError is a ValueError
         fail(f"{name}: label or meta unreadable: {err}")
         return
     meta_ids = {m.inst_id: m for m in meta}
@@ -154,8 +164,12 @@ def check_models(root: Path, used: dict[tuple[str, str, str], np.ndarray], repor
         if not obj.is_file() or not bbox.is_file():
             report.failures.append(f"{d}: model.obj or bbox.txt missing")
             continue
-        mesh = trimesh.load(obj, force="mesh", process=False)
-        ext_file = read_bbox_extents(bbox)
+        try:
+            mesh = trimesh.load(obj, force="mesh", process=False)
+            ext_file = read_bbox_extents(bbox)
+        except Exception as err:  # noqa: BLE001 - trimesh raises many types for a broken file
+            report.failures.append(f"{d}: model.obj or bbox.txt unreadable ({type(err).__name__}: {err})")
+            continue
         report.models_checked += 1
         if np.abs(mesh.extents - ext_file).max() > 2e-5:
             report.failures.append(f"{bbox}: extents {ext_file.round(5).tolist()} != model.obj extents "
@@ -174,29 +188,37 @@ def inspect_dataset(root: Path) -> InspectReport:
     if not mpath.is_file():
         report.failures.append(f"{mpath}: missing (not a nocsforge dataset?)")
         return report
-    manifest = json.loads(mpath.read_text())
-    k = manifest["intrinsics"]
-    K = np.array([[k["fx"], 0, k["cx"]], [0, k["fy"], k["cy"]], [0, 0, 1.0]])
+    try:
+        manifest = read_manifest(mpath)
+        k = manifest["intrinsics"]
+        K = np.array([[float(k["fx"]), 0, float(k["cx"])], [0, float(k["fy"]), float(k["cy"])], [0, 0, 1.0]])
+        splits = {s: int(info["frames_requested"]) for s, info in manifest["splits"].items()}
+    except (ValueError, KeyError, TypeError, AttributeError) as err:
+        report.failures.append(f"{mpath}: not a nocsforge manifest ({type(err).__name__}: {err})")
+        return report
     used: dict[tuple[str, str, str], list] = defaultdict(list)
     sensor_depth = bool(manifest.get("scene", {}).get("output", {}).get("depth_sensor"))
-    for split, info in manifest["splits"].items():
-        for i in range(info["frames_requested"]):
+    for split, n_requested in splits.items():
+        for i in range(n_requested):
             if not frame_done(root, split, i):
                 report.missing += 1
                 continue
             prefix = frame_prefix(root, split, i)
             report.frames += 1
             n_fail = len(report.failures)
-            check_frame(prefix, K, report, sensor_depth)
-            if len(report.failures) == n_fail:
-                labels, lines = _read_labels(prefix)
-                meta = {m.inst_id: m for m in lines}
-                for k_, inst_id in enumerate(np.asarray(labels["instance_ids"]).tolist()):
-                    used[(split, meta[inst_id].synset, meta[inst_id].model_id)].append(labels["size"][k_])
-                for m in meta.values():
-                    used.setdefault((split, m.synset, m.model_id), [])
+            try:
+                check_frame(prefix, K, report, sensor_depth)
+                if len(report.failures) == n_fail:
+                    labels, lines = _read_labels(prefix)
+                    meta = {m.inst_id: m for m in lines}
+                    for k_, inst_id in enumerate(np.asarray(labels["instance_ids"]).tolist()):
+                        used[(split, meta[inst_id].synset, meta[inst_id].model_id)].append(labels["size"][k_])
+                    for m in meta.values():
+                        used.setdefault((split, m.synset, m.model_id), [])
+            except (KeyError, IndexError, TypeError, ValueError) as err:  # a label dict of the wrong shape
+                report.failures.append(f"{prefix}_label.pkl: malformed label ({type(err).__name__}: {err})")
     check_models(root, used, report)
-    skipped = manifest.get("skipped", {})
+    skipped = manifest.get("skipped") if isinstance(manifest.get("skipped"), dict) else {}
     if report.missing and sum(skipped.values()) < report.missing:
         report.failures.append(f"{report.missing} frames of the plan are missing but the manifest counts only "
                                f"{sum(skipped.values())} skips (an unfinished run? rerun the same command)")

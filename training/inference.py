@@ -23,12 +23,28 @@ def resolve_device(name: str) -> torch.device:
     return torch.device(name)
 
 
-def load_checkpoint_model(path: str | Path, device: str | torch.device = "cpu") -> tuple[PoseModel, dict]:
-    """(the model of a training checkpoint in eval mode on ``device``, its training config)."""
+def read_checkpoint(path: str | Path) -> dict:
+    """The state dict of a training checkpoint, loaded with ``weights_only=True``: tensors,
+    plain containers, strings and numbers only (a checkpoint is a file people download; a
+    full unpickling would run whatever code it names). ValueError naming the file otherwise."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such checkpoint")
-    state = torch.load(path, map_location="cpu", weights_only=False)
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:  # noqa: BLE001 - torch raises UnpicklingError, RuntimeError, EOFError, ...
+        first = " ".join(str(err).split())[:300]
+        raise ValueError(f"{path}: not a loadable nocsforge checkpoint (refused or unreadable: "
+                         f"{type(err).__name__}: {first})") from None
+    if not isinstance(state, dict):
+        raise ValueError(f"{path}: not a nocsforge training checkpoint (a {type(state).__name__}, expected a dict)")
+    return state
+
+
+def load_checkpoint_model(path: str | Path, device: str | torch.device = "cpu") -> tuple[PoseModel, dict]:
+    """(the model of a training checkpoint in eval mode on ``device``, its training config)."""
+    path = Path(path)
+    state = read_checkpoint(path)
     for key in ("model", "model_name", "model_params", "config"):
         if key not in state:
             raise ValueError(f"{path}: not a nocsforge training checkpoint (no {key!r})")

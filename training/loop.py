@@ -48,7 +48,7 @@ from nocsforge.files import atomic_write
 from training.config import ConfigError, TrainConfig, first_difference
 from training.datasets import build_dataset, collate, to_device
 from training.distributed import Dist, weights_digest
-from training.inference import label_arrays
+from training.inference import label_arrays, read_checkpoint
 from training.logs import Logs
 from training.models import PoseModel, build_model, category_means
 from training.validation import validate
@@ -152,6 +152,7 @@ def train(cfg: TrainConfig, *, resume: bool | None = None, fresh: bool = False, 
 
 
 def _train(cfg: TrainConfig, ctx: Dist, resume: bool | None, fresh: bool, max_steps: int | None) -> dict:
+    _check_data_roots(cfg)  # before out_dir is created: a bad config leaves nothing behind
     out = _prepare_out_dir(cfg, ctx, fresh)
     state = _resume_state(out / CHECKPOINT, cfg, resume)
     data = _build_data(cfg, ctx)
@@ -170,6 +171,14 @@ def _train(cfg: TrainConfig, ctx: Dist, resume: bool | None, fresh: bool, max_st
     return _finish(cfg, ctx, run, logs, out, time.perf_counter() - run_start)
 
 
+def _check_data_roots(cfg: TrainConfig) -> None:
+    """ConfigError naming the key of a data source whose root folder does not exist."""
+    for block in ("train", "val"):
+        for k, src in enumerate(getattr(cfg.data, block)):
+            if not Path(src.root).is_dir():
+                raise ConfigError(f"data.{block}[{k}].root: {src.root} is not a folder (expected a dataset root)")
+
+
 def _prepare_out_dir(cfg: TrainConfig, ctx: Dist, fresh: bool) -> Path:
     """The out dir, created (rank 0), emptied of a previous run's files when ``fresh``."""
     out = Path(cfg.out_dir)
@@ -186,7 +195,10 @@ def _prepare_out_dir(cfg: TrainConfig, ctx: Dist, fresh: bool) -> Path:
 def _resume_state(ckpt_path: Path, cfg: TrainConfig, resume: bool | None) -> dict | None:
     """The checkpoint to continue (None: start afresh); its config must match ``cfg``."""
     if ckpt_path.exists():
-        state = torch.load(ckpt_path, map_location="cpu", weights_only=False)
+        state = read_checkpoint(ckpt_path)  # weights_only: tensors and plain data only
+        if "identity" not in state:
+            raise ConfigError(f"{ckpt_path}: not a nocsforge training checkpoint (no 'identity'); "
+                              "pass --fresh to start over or choose another out_dir")
         diff = first_difference(state["identity"], cfg.identity())
         if diff:
             raise ConfigError(f"{ckpt_path} was written with another config (first difference at {diff!r}); "

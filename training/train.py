@@ -45,7 +45,7 @@ def run(args: argparse.Namespace) -> int:
         if args.no_progress:
             cfg = cfg.model_copy(update={"log": cfg.log.model_copy(update={"progress": False})})
         summary = train(cfg, resume=True if args.resume else None, fresh=args.fresh, max_steps=args.max_steps)
-    except ConfigError as err:
+    except (ConfigError, ValueError, FileNotFoundError) as err:  # bad config, data or checkpoint: one line
         print(f"nocsforge train: {err}", file=sys.stderr)
         return 2
     if int(os.environ.get("RANK", "0")) == 0:
