@@ -57,6 +57,11 @@ def _umask() -> int:
     return mask
 
 
+def default_mode(directory: bool = False) -> int:
+    """The mode the umask gives a new file (or folder): what ``open`` / ``mkdir`` would give."""
+    return (0o777 if directory else 0o666) & ~_umask()
+
+
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
     """Write ``data`` to ``path`` atomically (temporary name, fsync, rename)."""
     atomic_write(path, lambda f: f.write(data))

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from nocsforge.files import stable_seed
+from nocsforge.files import TMP_PREFIX, TMP_SUFFIX, default_mode, stable_seed
 from training.instances import extract_instances, pack_frames
 
 _MAPPED = ("pn", "pix", "rgb", "mask")  # big arrays: memory-mapped; the small ones are read
@@ -24,8 +24,11 @@ def write_shard(path: Path, arrays: dict[str, np.ndarray], header: dict) -> None
     nocsforge.files.atomic_write, which writes one file.)"""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
+    tmp = Path(tempfile.mkdtemp(prefix=f"{TMP_PREFIX}{path.name}.", suffix=TMP_SUFFIX, dir=path.parent))
     try:
+        # mkdtemp makes the folder 0700, which the rename would keep: give it the umask's mode
+        # (other users and cluster nodes read a shared cache).
+        os.chmod(tmp, default_mode(directory=True))
         for name, a in arrays.items():
             np.save(tmp / f"{name}.npy", np.ascontiguousarray(a))
         (tmp / "header.json").write_text(json.dumps(header))

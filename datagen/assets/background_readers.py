@@ -7,7 +7,8 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import yaml
+
+from nocsforge.errors import parse_yaml
 
 __all__ = ["BG_SKIP_REASONS", "EXR_DEPTH_CHANNELS", "IntrinsicsError", "BackgroundSkipped", "read_intrinsics",
            "decode_image", "read_depth"]
@@ -36,8 +37,8 @@ def read_intrinsics(path: str | Path) -> tuple[np.ndarray, tuple[int, int] | Non
     path = Path(path)
     try:
         text = path.read_text()
-        doc = json.loads(text) if path.suffix.lower() == ".json" else yaml.safe_load(text)
-    except (OSError, ValueError, yaml.YAMLError) as e:
+        doc = json.loads(text) if path.suffix.lower() == ".json" else parse_yaml(text, str(path))
+    except (OSError, ValueError) as e:  # ConfigError (invalid YAML, a duplicate key) is a ValueError
         raise IntrinsicsError(f"intrinsics file {path}: unreadable ({e})") from None
     if isinstance(doc, dict):
         for key in ("intrinsics", "camera"):

@@ -12,10 +12,9 @@ import warnings
 from pathlib import Path
 from typing import Any, Callable, Literal, Sequence
 
-import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from nocsforge.errors import format_validation_error
+from nocsforge.errors import format_validation_error, read_yaml
 from training.config import ConfigError, LogConfig, ModelConfig, OptimConfig, ScheduleConfig, TrainConfig, parse_config
 from training.data_config import DepthMode, Layout, SourceConfig
 from training.metrics import IOU_METHODS, METRICS
@@ -71,10 +70,7 @@ class GenerateSpec(_Strict):
 
         if not self.scene.is_file():
             raise ValueError(f"scene file {self.scene} does not exist")
-        try:
-            data = yaml.safe_load(self.scene.read_text()) or {}
-        except yaml.YAMLError as err:
-            raise ValueError(f"{self.scene}: not valid YAML: {err}") from None
+        data = read_yaml(self.scene, "scene file") or {}  # ConfigError (a ValueError): duplicate keys too
         try:
             return scene_from_dict(deep_merge(data, self.overrides), f"{self.scene} + overrides")
         except SceneError as err:
@@ -300,10 +296,9 @@ def read_study_yaml(path: str | Path) -> Any:
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f"{path}: no such config file")
-    try:
-        return yaml.safe_load(path.read_text())
-    except yaml.YAMLError as err:
-        raise ConfigError(f"{path}: not valid YAML: {err}") from None
+    if not path.is_file():
+        raise ConfigError(f"{path}: no such config file")
+    return read_yaml(path, "study config")  # invalid YAML, a binary file, a duplicate key: ConfigError
 
 
 def training_setups(cfg: StudyConfig) -> list[tuple[str, list[DataSpec], list[dict]]]:
