@@ -179,7 +179,11 @@ def parse_meta(text: str, where: str = "_meta.txt") -> list[MetaLine]:
 
 def read_meta(path: Path) -> list[MetaLine]:
     """The lines of a ``_meta.txt`` file (see :func:`parse_meta`)."""
-    return parse_meta(Path(path).read_text(), str(path))
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except UnicodeDecodeError:
+        raise ValueError(f"{path}: not a text file (expected 'inst_id cls_id [synset_id] model_id' lines)") from None
+    return parse_meta(text, str(path))
 
 
 def format_meta(lines: list[MetaLine]) -> str:

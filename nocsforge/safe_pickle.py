@@ -58,15 +58,20 @@ def _reconstructor(cls, base, state):
     return copyreg._reconstructor(cls, base, state)
 
 
+_BROKEN = (pickle.UnpicklingError, EOFError, AttributeError, ImportError, IndexError, KeyError, TypeError,
+           ValueError, OverflowError, MemoryError, RecursionError)
+
+
 def loads(data: bytes, where: str = "<bytes>"):
     """Unpickle data-only ``data`` (Python 3 or, with latin1 strings, Python 2 pickles)."""
     try:
-        return _DataUnpickler(io.BytesIO(data), where).load()
-    except UnicodeDecodeError:  # Python 2 pickles (NOCS era) need latin1 for numpy buffers
-        return _DataUnpickler(io.BytesIO(data), where, encoding="latin1").load()
+        try:
+            return _DataUnpickler(io.BytesIO(data), where).load()
+        except UnicodeDecodeError:  # Python 2 pickles (NOCS era) need latin1 for numpy buffers
+            return _DataUnpickler(io.BytesIO(data), where, encoding="latin1").load()
     except UnsafePickleError:
         raise
-    except (pickle.UnpicklingError, EOFError, AttributeError, ImportError, IndexError, TypeError, ValueError) as err:
+    except _BROKEN as err:  # a damaged file (the latin1 retry of a damaged one included)
         raise ValueError(f"{where}: not a readable pickle ({type(err).__name__}: {err})") from None
 
 
