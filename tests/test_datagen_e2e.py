@@ -147,7 +147,7 @@ def test_same_seed_same_bytes_with_two_workers_and_resume(dataset, cfg, tmp_path
     p = frame_prefix(two, "train", 1)
     Path(f"{p}_meta.txt").unlink()
     Path(f"{p}_color.png").write_bytes(b"half-written")
-    (p.parent / ".0001_coord.png.abc.tmp").write_bytes(b"x")
+    (p.parent / ".nocsforge-0001_coord.png.abc.tmp").write_bytes(b"x")  # nocsforge's own name: removed
     summary = generate(cfg, two, frames=N_FRAMES, val_frames=N_VAL, seed=0, workers=1, progress=False, log=lambda s: None)
     assert summary.written == 1 and summary.already_done == N_FRAMES - 1 - sum(summary.skipped.values())
     assert_same_bytes(dataset, two)
