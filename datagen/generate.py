@@ -23,7 +23,8 @@ from pathlib import Path
 
 from datagen.config import SceneConfig, scene_to_dict
 from datagen.run_checks import (assets_digest, check_arguments, check_compatible, check_out_folder,
-                                remove_stale_temporaries)
+                                ignored_mesh_folders, remove_stale_temporaries)
+from nocsforge.categories import CATEGORY_NAMES
 from nocsforge.camera25 import frame_done
 from nocsforge.files import atomic_write_text
 
@@ -223,7 +224,11 @@ def generate(cfg: SceneConfig, out: Path, frames: int = 100, seed: int = 0, work
     all_frames = plan.frames()[shard_i::shard_n]
     tasks = [f for f in all_frames if not frame_done(out, *f)]
     summary = RunSummary(already_done=len(all_frames) - len(tasks))
-    extra = {"assets_digest": digest, "asset_skips": _asset_skips(assets)}
+    ignored = ignored_mesh_folders(cfg)
+    if ignored:
+        log(f"warning: {len(ignored)} mesh sub-folders are named after no category and are not used "
+            f"(e.g. {ignored[0]}); name them {list(CATEGORY_NAMES)} or 'distractor', or map them in categories:")
+    extra = {"assets_digest": digest, "asset_skips": _asset_skips(assets), "ignored_mesh_folders": len(ignored)}
     write_manifest(out, cfg, seed, plan, None, K, layout, float_maps, extra)
     t0 = time.perf_counter()
     bar = None

@@ -100,6 +100,28 @@ def check_compatible(out: Path, cfg: SceneConfig, seed: int, layout: str, float_
                          f"use a new --out, or --force to add frames from the new files")
 
 
+def ignored_mesh_folders(cfg: SceneConfig) -> list[str]:
+    """Sub-folders of the scene's ``plain`` mesh folders (without a ``categories`` mapping)
+    whose name is no category, so their meshes are not used: a misspelt ``botle/`` would
+    otherwise vanish without a word. The run warns and counts them in the manifest."""
+    from datagen.assets.mesh_index import detect_mesh_layout
+    from nocsforge.categories import CATEGORY_NAMES, DISTRACTOR_NAME
+
+    known = {*CATEGORY_NAMES, DISTRACTOR_NAME}
+    out = []
+    if cfg.objects.source != "folders":
+        return out
+    for f in cfg.objects.folders:
+        root = Path(f.path).expanduser()
+        if f.categories is not None or not root.is_dir():
+            continue
+        if (f.layout if f.layout != "auto" else detect_mesh_layout(root)) != "plain":
+            continue
+        out += [str(root / d.name) for d in sorted(root.iterdir())
+                if d.is_dir() and not d.name.startswith(".") and d.name not in known]
+    return out
+
+
 def _folder_files(root: Path) -> list[Path]:
     return sorted(p for p in root.rglob("*") if p.is_file() and not any(part.startswith(".") for part in
                                                                          p.relative_to(root).parts))

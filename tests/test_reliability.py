@@ -568,3 +568,13 @@ def test_generated_dataset_files_are_readable_by_others_and_user_files_survive(t
     man = json.loads((out / "manifest.json").read_text())
     assert man["assets_digest"] == assets_digest(cfg, out / ".cache") and man["asset_skips"] == {}
     assert inspect_dataset(out).ok
+
+
+def test_unknown_category_folders_of_a_plain_layout_are_reported(tmp_path):
+    from datagen.run_checks import ignored_mesh_folders
+
+    for name in ("bottle", "botle", "distractor"):
+        (tmp_path / "m" / name).mkdir(parents=True)
+        (tmp_path / "m" / name / "a.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    assert ignored_mesh_folders(_mesh_scene(tmp_path / "m")) == [str(tmp_path / "m" / "botle")]
+    assert ignored_mesh_folders(load_scene()) == []
