@@ -216,7 +216,7 @@ def generate(cfg: SceneConfig, out: Path, frames: int = 100, seed: int = 0, work
         check_compatible(out, cfg, seed, layout, float_maps, digest, force)
         out.mkdir(parents=True, exist_ok=True)
     except BaseException:  # a bad input, or Ctrl-C before the first frame
-        if created and out.is_dir():
+        if created and shard_n == 1 and out.is_dir():  # shards may share a new out: keep it
             shutil.rmtree(out)  # made by this call only (it did not exist before)
         raise
     # With shards, another job's temporary files may be in flight in out.
@@ -227,7 +227,7 @@ def generate(cfg: SceneConfig, out: Path, frames: int = 100, seed: int = 0, work
     ignored = ignored_mesh_folders(cfg)
     if ignored:
         log(f"warning: {len(ignored)} mesh sub-folders are named after no category and are not used "
-            f"(e.g. {ignored[0]}); name them {list(CATEGORY_NAMES)} or 'distractor', or map them in categories:")
+            f"(e.g. {ignored[0]}); name them {list(CATEGORY_NAMES)} or 'distractor', or map them with the folder's 'categories'")
     extra = {"assets_digest": digest, "asset_skips": _asset_skips(assets), "ignored_mesh_folders": len(ignored)}
     write_manifest(out, cfg, seed, plan, None, K, layout, float_maps, extra)
     t0 = time.perf_counter()

@@ -14,7 +14,7 @@ from datagen.config import load_scene
 from datagen.generate import generate
 from nocsforge.geometry import umeyama
 from datagen.inspect import inspect_dataset
-from nocsforge.camera25 import frame_prefix
+from nocsforge.camera25 import frame_prefix, label_files
 
 # Every test here runs `generate` or reads the module's dataset (about 7 s to make).
 pytestmark = [pytest.mark.slow, pytest.mark.integration]
@@ -133,8 +133,8 @@ def test_inspect_catches_a_wrong_label(dataset, tmp_path):
     with open(f"{p}_label.pkl", "rb") as f:
         gt = pickle.load(f)
     gt["translations"][0] = gt["translations"][0] + np.array([0.0, 0.0, 0.02])
-    with open(f"{p}_label.pkl", "wb") as f:
-        pickle.dump(gt, f)
+    for name, data in label_files(gt).items():  # both twins (inspect also checks they agree)
+        Path(f"{p}_{name}").write_bytes(data)
     report = inspect_dataset(bad)
     assert not report.ok and any("NOCS back-projection" in f and "0000" in f for f in report.failures)
 
