@@ -8,7 +8,6 @@ from __future__ import annotations
 import json
 import os
 import pickle
-import shutil
 import subprocess
 import sys
 import time
@@ -22,13 +21,12 @@ import yaml
 from conftest import REPO, TINY_MODEL
 from synthetic_data import demo_objects, render_frame, write_camera25_dataset, write_nocsforge_dataset
 
-from datagen.cli_generate import run_generate
 from datagen.config import ConfigError, load_scene, scene_from_dict
 from datagen.inspect import inspect_dataset
 from datagen.preview import write_preview
 from datagen.run_checks import (assets_digest, check_compatible, frames_without_manifest, remove_stale_temporaries)
 from nocsforge.cli import build_parser
-from nocsforge.files import atomic_write_bytes, default_mode
+from nocsforge.files import atomic_write_bytes
 
 
 class Payload:
@@ -534,7 +532,7 @@ def test_ctrl_c_on_a_real_run(tmp_path):
     scene.write_text("camera: {width: 96, height: 72}\n")
     env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
     p = subprocess.Popen([sys.executable, "-m", "nocsforge.cli", "generate", "--scene", str(scene), "--out",
-                          str(tmp_path / "o"), "--frames", "400", "--workers", "2", "--no-progress"],
+                          str(tmp_path / "o"), "--frames", "150", "--workers", "2", "--no-progress"],  # < 200: no asset preparation first
                          env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 120
     while not (tmp_path / "o" / "manifest.json").exists() and time.time() < deadline and p.poll() is None:
