@@ -29,3 +29,15 @@ def _private_asset_cache(tmp_path_factory, monkeypatch):
     """Runs default to the user's asset cache ($XDG_CACHE_HOME/nocsforge): each test gets its
     own, so no test writes to the real home cache or sees another test's entries."""
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path_factory.mktemp("xdg-cache")))
+
+
+@pytest.fixture
+def one_torch_thread():
+    """torch on one CPU thread for the test (model tests: faster on a shared 2-core machine
+    and the same numbers whatever the core count), restored afterwards."""
+    import torch
+
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)

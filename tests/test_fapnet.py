@@ -19,12 +19,7 @@ TINY = {"feature_dim": 16, "cnn_base": 8, "psp_channels": 64, "gfa_neighbours": 
         "pn2_fp_mlps": ((16, 16), (32, 32))}
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def tiny(seed: int = 0, **extra) -> FAPNet:

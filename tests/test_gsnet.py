@@ -19,12 +19,7 @@ TINY = {"n_prior": 32, "rgb_dim": 8, "cnn_base": 8, "psp_channels": 32, "gcn_dim
         "neighbours": 6, "sph_dim": 8, "sph_grid": (4, 8), "local_dim": 32, "global_dim": 64, "head_dims": (64, 32)}
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def tiny(seed: int = 0, **extra) -> GSNet:

@@ -15,12 +15,7 @@ TINY = {"n_points": 128, "widths": (16, 16, 32, 32, 64), "supports": 3, "neighbo
         "psa_neighbours": (1, 2, 4), "psa_reduction": 4, "head_hidden": (64, 32), "dropout": 0.0}
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def tiny(seed: int = 0, **extra) -> LANet:

@@ -21,12 +21,7 @@ from training.models.pointnet2 import (
 )
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def brute_force_ball_query(radius, nsample, xyz, new_xyz):

@@ -25,12 +25,7 @@ TINY = {"queries": 8, "dim": 32, "hidden": 64, "coord_hidden": 8, "coord_dim": 1
 SYMMETRIC = [BY_NAME[n].cls_id for n in ("bottle", "bowl", "can")]
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def make_batch(cls_ids: list[int], n: int = 64, n_model: int = 256, seed: int = 0) -> dict:

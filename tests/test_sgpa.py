@@ -32,12 +32,7 @@ SYMMETRIC = {BY_NAME[n].cls_id for n in ("bottle", "bowl", "can")}
 K = np.array([[577.5, 0.0, 319.5], [0.0, 577.5, 239.5], [0.0, 0.0, 1.0]])
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def random_rotation(gen: np.random.Generator) -> np.ndarray:
