@@ -67,6 +67,24 @@ class Profile:
     body_r: np.ndarray  # per sample: its height bin's median outermost radius
 
 
+def _outer_radii(xy: np.ndarray, b: np.ndarray, centre: np.ndarray):
+    """About the axis line through ``centre``: offsets ``d`` (N, 2), radii ``r`` (N,), the
+    index of the outermost sample of each (height bin, angle sector) cell, and each height
+    bin's median outermost radius (NaN for a bin with under half its sectors occupied)."""
+    d = xy - centre
+    r = np.hypot(d[:, 0], d[:, 1])
+    s = ((np.arctan2(d[:, 1], d[:, 0]) + np.pi) / (2 * np.pi) * _N_SECTORS).astype(int) % _N_SECTORS
+    cell = b * _N_SECTORS + s
+    order = np.lexsort((r, cell))
+    idx = order[np.r_[cell[order][1:] != cell[order][:-1], True]]  # outermost of each cell
+    med = np.full(_N_BINS, np.nan)
+    for k in range(_N_BINS):
+        rk = r[idx][b[idx] == k]
+        if len(rk) >= _N_SECTORS // 2:
+            med[k] = np.median(rk)
+    return d, r, idx, med
+
+
 def profile(pts: np.ndarray, a: np.ndarray) -> Profile:
     """Roundness of the samples ``pts`` (N, 3) about the axis direction ``a`` (module docstring)."""
     a = a / np.linalg.norm(a)
@@ -77,17 +95,7 @@ def profile(pts: np.ndarray, a: np.ndarray) -> Profile:
     b = np.clip(((h - lo) / max(hi - lo, 1e-12) * _N_BINS).astype(int), 0, _N_BINS - 1)
     centre = (xy.min(0) + xy.max(0)) / 2
     for _ in range(4):
-        d = xy - centre
-        r = np.hypot(d[:, 0], d[:, 1])
-        s = ((np.arctan2(d[:, 1], d[:, 0]) + np.pi) / (2 * np.pi) * _N_SECTORS).astype(int) % _N_SECTORS
-        cell = b * _N_SECTORS + s
-        order = np.lexsort((r, cell))
-        idx = order[np.r_[cell[order][1:] != cell[order][:-1], True]]  # outermost of each cell
-        med = np.full(_N_BINS, np.nan)
-        for k in range(_N_BINS):
-            rk = r[idx][b[idx] == k]
-            if len(rk) >= _N_SECTORS // 2:
-                med[k] = np.median(rk)
+        d, r, idx, med = _outer_radii(xy, b, centre)
         mb = med[b[idx]]
         ok = np.isfinite(mb) & (np.abs(r[idx] - mb) <= 0.15 * mb)
         if ok.sum() < 12:
@@ -101,17 +109,7 @@ def profile(pts: np.ndarray, a: np.ndarray) -> Profile:
             centre = sol[:2]
             break
         centre = sol[:2]
-    d = xy - centre
-    r = np.hypot(d[:, 0], d[:, 1])
-    s = ((np.arctan2(d[:, 1], d[:, 0]) + np.pi) / (2 * np.pi) * _N_SECTORS).astype(int) % _N_SECTORS
-    cell = b * _N_SECTORS + s
-    order = np.lexsort((r, cell))
-    idx = order[np.r_[cell[order][1:] != cell[order][:-1], True]]
-    med = np.full(_N_BINS, np.nan)
-    for k in range(_N_BINS):
-        rk = r[idx][b[idx] == k]
-        if len(rk) >= _N_SECTORS // 2:
-            med[k] = np.median(rk)
+    d, r, idx, med = _outer_radii(xy, b, centre)
     mb = med[b[idx]]
     good = np.isfinite(mb) & (mb > 1e-9)
     # Bins with too few occupied sectors (an off-centre axis, a thin plate seen edge-on) count
