@@ -7,6 +7,7 @@ import torch
 from pydantic import ValidationError
 
 from conftest import SMALL_MODEL
+from pose_batches import box_faces, random_rotations
 from nocsforge.categories import BY_NAME, MUG_ID
 from nocsforge.geometry import rotation_y
 from training.models import (
@@ -26,17 +27,6 @@ pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 
-def random_rotations(n: int, gen: np.random.Generator) -> np.ndarray:
-    q = gen.normal(size=(n, 4))
-    q /= np.linalg.norm(q, axis=1, keepdims=True)
-    w, x, y, z = q.T
-    return np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
-        np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
-        np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
-    ], 1)
-
-
 def make_batch(cls_ids: list[int], n: int = 96, seed: int = 0, handle_visible=None) -> dict:
     """Label-consistent partial views: NOCS points on three faces of a box of random extents,
     ``points = ||size|| R nocs + t`` (the contract), cameras 0.5-1 m away."""
@@ -44,11 +34,7 @@ def make_batch(cls_ids: list[int], n: int = 96, seed: int = 0, handle_visible=No
     B = len(cls_ids)
     ext = gen.uniform(0.4, 1.0, size=(B, 3))
     ext /= np.linalg.norm(ext, axis=1, keepdims=True)  # NOCS extents, unit diagonal
-    u = gen.uniform(-0.5, 0.5, size=(B, n, 3))
-    face = gen.integers(0, 3, size=(B, n))
-    # Only the three faces on the negative side, as a single view sees about half a box.
-    np.put_along_axis(u, face[..., None], -0.5, axis=2)
-    nocs = u * ext[:, None, :]
+    nocs = box_faces(ext, n, gen)  # the three faces on the negative side: a view sees half a box
     scale = gen.uniform(0.12, 0.3, size=B)
     R = random_rotations(B, gen)
     t = np.stack([gen.uniform(-0.1, 0.1, B), gen.uniform(-0.1, 0.1, B), gen.uniform(0.5, 1.0, B)], 1)
