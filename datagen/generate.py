@@ -239,7 +239,7 @@ def generate(cfg: SceneConfig, out: Path, frames: int = 100, seed: int = 0, work
     summary = RunSummary(already_done=len(all_frames) - len(tasks))
     from datagen.assets.prepare import PREPARE_MIN_FRAMES, prepare_assets  # ahead of frames, once per cache
 
-    if prepare if prepare is not None else len(tasks) >= PREPARE_MIN_FRAMES:
+    if (prepare if prepare is not None else len(tasks) >= PREPARE_MIN_FRAMES):
         prepare_assets(assets, workers if executor == "local" else 1, progress, log)
     ignored = ignored_mesh_folders(cfg)
     if ignored:
