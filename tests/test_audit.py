@@ -323,3 +323,20 @@ def test_cli(tmp_path, data, capsys):
         path.write_text(yaml.safe_dump(bad))
         assert main(["--config", str(path)]) == 2
     assert f"{path}" in capsys.readouterr().err
+
+
+def test_cli_variants_runs_a_subset_with_the_baseline(tmp_path, data, capsys):
+    from training.studies.audit import main
+
+    variants = {"none": {"augment": []}, "linear": {"augment": [{"name": "box_scale", "p": 0.5}]},
+                "jitter": {"augment": [{"name": "jitter", "p": 1.0}]}}
+    path = tmp_path / "audit.yaml"
+    path.write_text(yaml.safe_dump(tiny_audit(data, tmp_path / "out", variants=variants, baseline="none")))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        assert main(["--config", str(path), "--dry-run", "--variants", "jitter"]) == 0
+        out = capsys.readouterr().out
+        assert "run none seed 0" in out and "run jitter seed 1" in out and "run linear" not in out
+        assert main(["--config", str(path), "--dry-run", "--variants", "jitter,lineer"]) == 2
+    err = capsys.readouterr().err
+    assert "--variants: 'lineer'" in err and "'linear'" in err and "Traceback" not in err

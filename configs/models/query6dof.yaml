@@ -36,18 +36,22 @@ recipes:
     optim: {kind: adamw, lr: 1.0e-4, weight_decay: 1.0e-4, grad_clip: 4.0}
     schedule: {epochs: 2, kind: cosine, warmup_steps: 0, min_lr_ratio: 0.0}
     val: {every_epochs: 1, max_batches: 50}
-  cpu:                        # the quick dataset, narrower widths: a check that it learns
+  cpu:                        # the quick dataset, ~1/25 of the width: trains in ~15 min on one core
     threads: 1
     out_dir: out/runs/query6dof_cpu
     data:
       train: [{layout: nocsforge, root: out/quick, split: train}]
       val: [{layout: nocsforge, root: out/quick, split: val}]
-      n_points: 1024
-      n_model_points: 1024
+      n_points: 512
+      n_model_points: 256
       batch_size: 16
       num_workers: 1
       cache_dir: out/cache
-    model: {name: query6dof, params: {queries: 16, dim: 64, hidden: 256, fp_mlps: [[64, 64], [64, 64], [64, 64], [128, 128]]}}
-    optim: {kind: adamw, lr: 1.0e-4, weight_decay: 1.0e-4, grad_clip: 4.0}
-    schedule: {epochs: 20, kind: cosine, warmup_steps: 0, min_lr_ratio: 0.0}
-    val: {every_epochs: 5}
+    model:
+      name: query6dof
+      params: {queries: 16, dim: 64, hidden: 128, point_hidden: 64, pose_dim: 256, head_hidden: 128,
+               npoints: [128, 32], radii: [[0.02, 0.04], [0.05, 0.1]], nsamples: [[8, 16], [8, 16]],
+               sa_mlps: [[[16, 32], [16, 32]], [[32, 64], [32, 64]]], fp_mlps: [[64, 64], [64, 64]]}
+    optim: {kind: adamw, lr: 1.0e-3, weight_decay: 1.0e-4, grad_clip: 4.0}
+    schedule: {epochs: 6, kind: cosine, warmup_steps: 50, min_lr_ratio: 0.0}
+    val: {every_epochs: 6}

@@ -37,21 +37,26 @@ recipes:
     optim: {kind: adam, lr: 1.0e-4, weight_decay: 0.0, grad_clip: null}
     schedule: {epochs: 15, kind: step, milestones: [5, 10], factors: [0.6, 0.3]}
     val: {every_epochs: 1, max_batches: 50}
-  cpu:
+  cpu:                        # the quick dataset, ~1/40 of the width: trains in ~15 min on one core
     threads: 1
     out_dir: out/runs/sgpa_cpu
     data:
       train: [{layout: nocsforge, root: out/quick, split: train}]
       val: [{layout: nocsforge, root: out/quick, split: val}]
-      n_points: 1024
-      n_model_points: 1024
-      batch_size: 8
+      n_points: 384
+      n_model_points: 256
+      batch_size: 16
       num_workers: 1
       cache_dir: out/cache
       with_rgb: true
-      crop_size: 96
-      prior: {kind: mean_embedding, points: 1024, autoencoder: {epochs: 100, width: 2}}
-    model: {name: sgpa, params: {psp_width: 16}}
-    optim: {kind: adam, lr: 1.0e-4, weight_decay: 0.0, grad_clip: null}
-    schedule: {epochs: 15, kind: step, milestones: [5, 10], factors: [0.6, 0.3]}
-    val: {every_epochs: 5}
+      crop_size: 64
+      prior: {kind: mean_embedding, points: 256, autoencoder: {epochs: 50, width: 2}}
+    model:
+      name: sgpa
+      params: {psp_width: 8, psp_dim: 16, n_prior: 256, n_keypoints: 32, feat_dim: 32, keypoint_hidden: 64,
+               global_dim: 256, global_hidden: 64, head_hidden: [128, 64], pn_npoints: [128, 32],
+               pn_radii: [[0.02, 0.04], [0.05, 0.1]], pn_nsamples: [[8, 16], [8, 16]],
+               pn_sa_mlps: [[[16, 32], [16, 32]], [[32, 64], [32, 64]]], pn_fp_mlps: [[32, 32], [64, 64]]}
+    optim: {kind: adam, lr: 1.0e-3, weight_decay: 0.0, grad_clip: 5.0}
+    schedule: {epochs: 7, kind: cosine, warmup_steps: 50, min_lr_ratio: 0.0}
+    val: {every_epochs: 7}

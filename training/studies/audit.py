@@ -282,6 +282,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--executor", choices=["local", "ray"], default=None,
                         help="override executor: local processes (default) or one Ray task per training")
     parser.add_argument("--address", default=None, help="Ray cluster address (with --executor ray; e.g. auto)")
+    parser.add_argument("--variants", default=None,
+                        help="comma list: run and report only these variants (the baseline is always kept); "
+                             "a later full run reuses their finished runs")
+
+
+def select_variants(cfg: AuditConfig, names: list[str]) -> AuditConfig:
+    """``cfg`` with only the variants ``names`` and its baseline, in the config's order."""
+    names = [n.strip() for n in names if n.strip()]
+    unknown = [n for n in names if n not in cfg.variants]
+    if unknown:
+        raise ConfigError(f"--variants: {unknown[0]!r} is not a variant of {cfg.name}; "
+                          f"expected some of {list(cfg.variants)}")
+    keep = set(names) | {cfg.baseline_name}
+    return cfg.model_copy(update={"variants": {k: v for k, v in cfg.variants.items() if k in keep}})
 
 
 def run(args: argparse.Namespace) -> int:
@@ -291,6 +305,8 @@ def run(args: argparse.Namespace) -> int:
             cfg = cfg.model_copy(update={"jobs": max(1, args.jobs)})
         if getattr(args, "executor", None) is not None:
             cfg = cfg.model_copy(update={"executor": args.executor, "address": args.address})
+        if getattr(args, "variants", None):
+            cfg = select_variants(cfg, args.variants.split(","))
         if args.dry_run:
             subs = [model_audit(cfg, k) for k in cfg.models] or [cfg]
             print("\n".join(describe_plan(c, plan_audit_runs(c)) for c in subs))
