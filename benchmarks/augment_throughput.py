@@ -104,31 +104,47 @@ def bench_points(B: int, N: int, M: int, reps: int) -> None:
 
 
 def compare_hspose(B: int, N: int, M: int, reps: int, threads: tuple[int, ...] = (1, 2)) -> None:
-    """The default pipeline and the HS-Pose-style recipe on the same batch, interleaved."""
+    """The default pipeline and the HS-Pose-style recipe on the same batch, interleaved.
+
+    The reference gets what HS-Pose's data loader provides (the y-symmetry flags, the NOCS scale
+    and its per-sample ``aug_bb`` / ``aug_rt_t`` / ``aug_rt_r``, drawn afresh each rep outside
+    the timed call, as HS-Pose draws them in its dataset); the pipeline draws all its
+    parameters inside its timed call."""
     import sys
     from pathlib import Path
 
     sys.path.insert(0, str(Path(__file__).parent))
-    from hspose_augment import data_augment
+    from hspose_augment import data_augment, draw_loader_params
+
+    from augment.torch_ops import symmetric_mask_torch
 
     rng = np.random.default_rng(0)
     samples = [synthetic_sample(rng, 1 + i % 6, N, M, handle_visible=bool(i % 4 < 2)) for i in range(B)]
     batch = to_batch(samples, dtype=torch.float32)
     pipe = build_pipeline(list(DEFAULT_PIPELINE))
     gen = torch.Generator().manual_seed(1)
+    ref_gen = torch.Generator().manual_seed(1)
+    sym, nocs_scale = symmetric_mask_torch(batch), torch.linalg.norm(batch["size"], dim=1)
+    loader = {}
+
+    def reference():
+        data_augment(batch["points"], batch["R"], batch["t"], batch["size"], batch["model_points"], nocs_scale, sym,
+                     batch["cls_id"], *loader["params"], ref_gen)
+
     runs = {
-        "HS-Pose data_augment (reference)": lambda: data_augment(batch["points"], batch["R"], batch["t"], batch["size"],
-                                                                  batch["model_points"], batch["cls_id"], gen),
-        "nocsforge FULL default pipeline": lambda: pipe.apply_torch(batch, gen),
+        "HS-Pose data_augment (reference)": (lambda: loader.update(params=draw_loader_params(B, ref_gen)), reference),
+        "nocsforge FULL default pipeline": (lambda: None, lambda: pipe.apply_torch(batch, gen)),
     }
     times = {(n, th): [] for n in runs for th in threads}
     for _ in range(2):  # warm-up
-        for fn in runs.values():
+        for prepare, fn in runs.values():
+            prepare()
             fn()
     for _ in range(reps):
         for th in threads:
             torch.set_num_threads(th)
-            for name, fn in runs.items():
+            for name, (prepare, fn) in runs.items():
+                prepare()
                 t0 = time.perf_counter()
                 fn()
                 times[name, th].append(time.perf_counter() - t0)

@@ -2,22 +2,34 @@
 
 HS-Pose (Zheng et al., "HS-Pose: Hybrid Scope Feature Extraction for Category-level Object Pose
 Estimation", CVPR 2023) trains with the augmentation of GPV-Pose (Di et al., CVPR 2022), which
-extends FS-Net's (Chen et al., CVPR 2021): per sample, with probability 0.3 each,
+extends FS-Net's (Chen et al., CVPR 2021), run on the whole batch inside the network's forward
+pass. Its published recipe, as reproduced here step by step:
 
-- ``bb``: box scaling of the object by ``e ~ U(0.8, 1.2)^3`` in its own frame (one factor for
-  x and z of the y-symmetric bottle, bowl and can), points, size and model points alike;
-- ``rt``: pose perturbation, ``R_m`` from three angles in ``U(-15, 15)`` degrees and
-  ``dt ~ U(-5 cm, 5 cm)^3``: ``x' = R_m (x + dt)``, ``R' = R_m R``, ``t' = R_m (t + dt)``;
-- ``bc``: box-cage taper of x and z by ``f(y) = (y / s_y + 0.5)(e_up - e_down) + e_down``,
-  ``e ~ U(0.8, 1.2)``, for bowls and mugs, with the size re-measured on the model points;
-- ``pc``: point noise (here ``N(0, 1 mm)`` per coordinate on the observed points).
+- the data loader draws, per sample, the box-scaling factors ``aug_bb ~ U(0.8, 1.2)^3``, a shift
+  ``aug_rt_t ~ U(-5 cm, 5 cm)^3`` and a rotation ``aug_rt_r = R_z R_y R_x`` from three angles in
+  ``U(-15, 15)`` degrees (:func:`draw_loader_params`; HS-Pose does this per sample in its
+  dataset, outside ``data_augment``, so the benchmark draws them outside the timed call);
+- ``data_augment`` then draws one coin per sample and step and runs four steps in order, each
+  computed for the **whole batch** in the (B, N, 3) layout with ``torch.matmul`` on transposed
+  views and merged with ``torch.where`` on the flags:
 
-Written from that published description (not from their code), as the same kind of work on
-the same batch layout as :mod:`augment`'s torch path, so ``benchmarks/augment_throughput.py
---compare-hspose`` times the two side by side. It reproduces none of the label errors listed
-in the augmentation notes (the model points are scaled too; the taper uses NOCS-unit ``y``),
-and it is a benchmark reference only: no per-step exact-label guarantees beyond these, no NOCS
-update, no symmetric canonicalisation, no outliers.
+  1. ``bb`` (p = 0.3): points to the object frame ``R^T (x - t)``, times ``aug_bb`` (x and z
+     factors averaged for y-symmetric instances), back to the camera; size and model points
+     times the same factors;
+  2. ``rt`` (p = 0.3): ``x' = R_m (x + dt)``, ``R' = R_m R``, ``t' = R_m (t + dt)``;
+  3. ``bc`` (p = 0.3, bowls and mugs): a second trip to the object frame, x and z tapered by
+     ``f(y) = (y / s_y + 0.5)(e_up - e_down) + e_down`` with ``e ~ U(0.8, 1.2)`` drawn in the
+     call, back to the camera; the model points tapered the same way and the size re-measured
+     as their extent times the NOCS scale;
+  4. ``pc`` (p = 0.2): relative point noise ``x + u (x - t)``, ``u ~ U(0, r)`` per coordinate.
+
+Written from that published description (not from their code), with the same operations on the
+same batch layout, so ``benchmarks/augment_throughput.py --compare-hspose`` times the two side by
+side. One difference: the taper of the model points uses ``s_y`` in NOCS units (``s_y /
+nocs_scale``), where HS-Pose divides NOCS-unit model points by the metric ``s_y`` (a unit mix
+described in :mod:`augment.shape`); the cost is the same. It is a benchmark reference only:
+it returns HS-Pose's outputs (points, R, t, size), with no NOCS update, no renormalised model
+points, no non-linear warp, no outliers and no symmetric canonicalisation.
 """
 from __future__ import annotations
 
@@ -27,11 +39,10 @@ import torch
 
 from nocsforge.categories import BY_NAME
 
-_Y_SYMMETRIC = (BY_NAME["bottle"].cls_id, BY_NAME["bowl"].cls_id, BY_NAME["can"].cls_id)
-_CAGE = (BY_NAME["bowl"].cls_id, BY_NAME["mug"].cls_id)
+CAGE_IDS = (BY_NAME["bowl"].cls_id, BY_NAME["mug"].cls_id)
 
 
-def _rotation_zyx(angles: torch.Tensor) -> torch.Tensor:
+def rotation_zyx(angles: torch.Tensor) -> torch.Tensor:
     """(B, 3) angles (x, y, z) in radians -> (B, 3, 3) ``R_z R_y R_x``."""
     cx, cy, cz = torch.cos(angles).unbind(1)
     sx, sy, sz = torch.sin(angles).unbind(1)
@@ -42,63 +53,74 @@ def _rotation_zyx(angles: torch.Tensor) -> torch.Tensor:
     return Rz @ Ry @ Rx
 
 
+def draw_loader_params(batch_size: int, generator: torch.Generator, dtype: torch.dtype = torch.float32,
+                       device: torch.device | str = "cpu") -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """What HS-Pose's data loader draws per sample: ``aug_bb`` (B, 3), ``aug_rt_t`` (B, 3) metres,
+    ``aug_rt_r`` (B, 3, 3)."""
+    def rand(*shape):
+        return torch.rand(*shape, generator=generator, dtype=dtype).to(device)
+
+    aug_bb = 0.8 + 0.4 * rand(batch_size, 3)
+    aug_rt_t = (rand(batch_size, 3) * 2 - 1) * 0.05
+    aug_rt_r = rotation_zyx((rand(batch_size, 3) * 2 - 1) * math.radians(15.0))
+    return aug_bb, aug_rt_t, aug_rt_r
+
+
 def data_augment(points: torch.Tensor, R: torch.Tensor, t: torch.Tensor, size: torch.Tensor,
-                 model_points: torch.Tensor, cls_id: torch.Tensor, generator: torch.Generator,
-                 p: float = 0.3) -> tuple[torch.Tensor, ...]:
+                 model_points: torch.Tensor, nocs_scale: torch.Tensor, sym: torch.Tensor, cls_id: torch.Tensor,
+                 aug_bb: torch.Tensor, aug_rt_t: torch.Tensor, aug_rt_r: torch.Tensor, generator: torch.Generator,
+                 p: float = 0.3, p_pc: float = 0.2, r_pc: float = 0.002) -> tuple[torch.Tensor, ...]:
     """The recipe on a batch: points (B, N, 3) camera frame, metres; R (B, 3, 3), t (B, 3) the
-    NOCS -> camera pose; size (B, 3) metric extents; model_points (B, M, 3) NOCS; cls_id (B,).
-    Returns the new (points, R, t, size, model_points)."""
+    NOCS -> camera pose; size (B, 3) metric extents; model_points (B, M, 3) NOCS units;
+    nocs_scale (B,) metres (the metric diagonal); sym (B,) bool, y-symmetric; cls_id (B,) 1-based;
+    the loader's parameters of :func:`draw_loader_params`. Returns the new (points, R, t, size)."""
     B, dev, dt_ = points.shape[0], points.device, points.dtype
 
-    def rand(*shape):
-        return torch.rand(*shape, generator=generator, device=dev, dtype=dt_)
+    def coin(prob):
+        return torch.rand((B, 1), generator=generator, dtype=dt_).to(dev) < prob
 
-    flags = rand(B, 4) < p  # bb, rt, bc, pc: one coin per sample and step
-    # Work in the object frame (metric, axis-aligned): c = R^T (x - t).
-    c = torch.bmm(points - t[:, None], R)
+    def to_object(x, R, t):  # (B, N, 3) camera -> object frame, metres
+        return torch.matmul(R.transpose(-1, -2), (x - t.unsqueeze(-2)).transpose(-1, -2)).transpose(-1, -2)
 
-    # bb: box scaling.
-    e = 0.8 + 0.4 * rand(B, 3)
-    sym = torch.isin(cls_id, torch.tensor(_Y_SYMMETRIC, device=dev))
-    exz = 0.5 * (e[:, 0] + e[:, 2])
-    e = torch.where(sym[:, None], torch.stack([exz, e[:, 1], exz], 1), e)
-    e = torch.where(flags[:, 0:1], e, torch.ones_like(e))
-    c = c * e[:, None]
-    size = size * e
-    model_points = model_points * e[:, None]
-    model_points = model_points / torch.linalg.norm(model_points.amax(1) - model_points.amin(1), dim=1)[:, None, None]
+    def to_camera(c, R, t):
+        return (torch.matmul(R, c.transpose(-2, -1)) + t.unsqueeze(-1)).transpose(-2, -1)
 
-    # bc: box-cage taper of x and z along y (bowls and mugs).
-    cage = flags[:, 2] & torch.isin(cls_id, torch.tensor(_CAGE, device=dev))
-    up, down = (0.8 + 0.4 * rand(B, 2)).unbind(1)
-    ext = model_points.amax(1) - model_points.amin(1)  # NOCS extents
-    scale = torch.linalg.norm(size, dim=1)  # metric units of one NOCS unit
+    # 1. bb: box scaling.
+    flag = coin(p)
+    e = torch.where(sym.unsqueeze(-1), (aug_bb + aug_bb[:, [2, 1, 0]]) / 2.0, aug_bb)
+    new = to_camera(to_object(points, R, t) * e.unsqueeze(-2), R, t)
+    points = torch.where(flag.unsqueeze(-1), new, points)
+    size = torch.where(flag, size * e, size)
+    model_points = torch.where(flag.unsqueeze(-1), model_points * e.unsqueeze(-2), model_points)
 
-    def taper(y_nocs):
-        f = (y_nocs / ext[:, 1:2] + 0.5) * (up - down)[:, None] + down[:, None]
-        return torch.where(cage[:, None], f, torch.ones_like(f))
+    # 2. rt: pose perturbation.
+    flag = coin(p)
+    new = torch.matmul(aug_rt_r, (points + aug_rt_t.unsqueeze(-2)).transpose(-2, -1)).transpose(-2, -1)
+    points = torch.where(flag.unsqueeze(-1), new, points)
+    R = torch.where(flag.unsqueeze(-1), torch.matmul(aug_rt_r, R), R)
+    t = torch.where(flag, torch.matmul(aug_rt_r, (t + aug_rt_t).unsqueeze(-1)).squeeze(-1), t)
 
-    fc = taper(c[..., 1] / scale[:, None])
-    c = torch.stack([c[..., 0] * fc, c[..., 1], c[..., 2] * fc], -1)
-    fm = taper(model_points[..., 1])
-    model_points = torch.stack([model_points[..., 0] * fm, model_points[..., 1], model_points[..., 2] * fm], -1)
-    new_ext = model_points.amax(1) - model_points.amin(1)
-    size = torch.where(cage[:, None], new_ext * scale[:, None], size)
-    model_points = model_points / torch.linalg.norm(new_ext, dim=1)[:, None, None]
+    # 3. bc: box-cage taper of x and z along y (bowls and mugs).
+    flag = coin(p) & torch.isin(cls_id, torch.tensor(CAGE_IDS, device=dev)).unsqueeze(-1)
+    e_up = 0.8 + 0.4 * torch.rand((B, 1), generator=generator, dtype=dt_).to(dev)
+    e_down = 0.8 + 0.4 * torch.rand((B, 1), generator=generator, dtype=dt_).to(dev)
+    c = to_object(points, R, t)
+    s_y = size[..., 1].unsqueeze(-1)
+    f = (c[..., 1] + s_y / 2.0) / s_y * (e_up - e_down) + e_down
+    c[..., 0] = c[..., 0] * f
+    c[..., 2] = c[..., 2] * f
+    new = to_camera(c, R, t)
+    m = model_points * 1.0
+    s_y_nocs = s_y / nocs_scale.unsqueeze(-1)
+    fm = (m[..., 1] + s_y_nocs / 2.0) / s_y_nocs * (e_up - e_down) + e_down
+    m[..., 0] = m[..., 0] * fm
+    m[..., 2] = m[..., 2] * fm
+    new_size = (torch.max(m, dim=1)[0] - torch.min(m, dim=1)[0]) * nocs_scale.unsqueeze(-1)
+    points = torch.where(flag.unsqueeze(-1), new, points)
+    size = torch.where(flag, new_size, size)
 
-    points = torch.bmm(c, R.transpose(1, 2)) + t[:, None]
-
-    # rt: pose perturbation.
-    ang = (rand(B, 3) * 2 - 1) * math.radians(15.0)
-    Rm = _rotation_zyx(ang)
-    eye = torch.eye(3, device=dev, dtype=dt_).expand(B, 3, 3)
-    Rm = torch.where(flags[:, 1, None, None], Rm, eye)
-    dtr = torch.where(flags[:, 1:2], (rand(B, 3) * 2 - 1) * 0.05, torch.zeros(B, 3, device=dev, dtype=dt_))
-    points = torch.bmm(points + dtr[:, None], Rm.transpose(1, 2))
-    R = Rm @ R
-    t = torch.bmm(Rm, (t + dtr)[..., None])[..., 0]
-
-    # pc: point noise.
-    noise = torch.randn(points.shape, generator=generator, device=dev, dtype=dt_) * 0.001
-    points = points + noise * flags[:, 3, None, None]
-    return points, R, t, size, model_points
+    # 4. pc: relative point noise.
+    flag = coin(p_pc)
+    u = torch.rand(points.shape, generator=generator, dtype=dt_).to(dev) * r_pc
+    points = torch.where(flag.unsqueeze(-1), points + u * (points - t.unsqueeze(1)), points)
+    return points, R, t, size
