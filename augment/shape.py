@@ -41,6 +41,7 @@ from pydantic import Field, PrivateAttr, model_validator
 
 from nocsforge.categories import CATEGORY_NAMES
 from augment.torch_ops import (
+    OWNED_KEYS,
     Step,
     amax,
     amin,
@@ -50,7 +51,6 @@ from augment.torch_ops import (
     lookup_torch,
     norm_last,
     rand,
-    update_rows,
     symmetric_mask_numpy,
     symmetric_mask_torch,
     uniform_numpy,
@@ -72,25 +72,51 @@ def scale_deform(q, size, e):
     return q * e[..., :, None]
 
 
+def taper_coefficients(size, e_up, e_down):
+    """``(c0, c1)``, each (…, 3, 1), of the taper factor ``c0 + c1 q_y`` (see :func:`taper_deform`)."""
+    xp = xp_of(size)
+    slope = (e_up - e_down) / size[..., 1]
+    mid = 0.5 * (e_up - e_down) + e_down  # the factor at q_y = 0
+    zero = slope * 0.0
+    return xp.stack([mid, zero + 1.0, mid], -1)[..., None], xp.stack([slope, zero, slope], -1)[..., None]
+
+
 def taper_deform(q, size, e_up, e_down):
     """Linear taper of x and z along y: factor ``e_down`` at the box bottom (``q_y = -s_y / 2``),
     ``e_up`` at the top, linear in between (GPV-Pose's box cage; FS-Net's flare with e_down = 1):
     ``f = (q_y / s_y + 0.5) (e_up - e_down) + e_down``, with q_y and s_y in one unit."""
-    xp = xp_of(q)
-    slope = (e_up - e_down) / size[..., 1]
-    mid = 0.5 * (e_up - e_down) + e_down  # the factor at q_y = 0
-    zero = slope * 0.0
-    c0 = xp.stack([mid, zero + 1.0, mid], -1)[..., None]
-    c1 = xp.stack([slope, zero, slope], -1)[..., None]
+    c0, c1 = taper_coefficients(size, e_up, e_down)
     return q * (c0 + c1 * q[..., 1:2, :])
+
+
+def cubic_coefficients(size, r_max, r_min, axis_onehot):
+    """``(c0, c1)``, each (…, 3, 1), of the warp factor ``c0 + c1 q^2`` (see :func:`cubic_deform`)."""
+    c0 = 1.0 + axis_onehot * (r_min - 1.0)[..., None]
+    c1 = axis_onehot * (4.0 * (r_max - r_min))[..., None] / (size * size)
+    return c0[..., None], c1[..., None]
 
 
 def cubic_deform(q, size, r_max, r_min, axis_onehot):
     """RBP-Pose's monotone cubic warp ``q_a (r_min + 4 (r_max - r_min) q_a^2 / s_a^2)`` along the
     axis marked by ``axis_onehot`` (3,) / (B, 3); an all-zero row leaves the points unchanged."""
-    c0 = 1.0 + axis_onehot * (r_min - 1.0)[..., None]
-    c1 = axis_onehot * (4.0 * (r_max - r_min))[..., None] / (size * size)
-    return q * (c0[..., None] + c1[..., None] * (q * q))
+    c0, c1 = cubic_coefficients(size, r_max, r_min, axis_onehot)
+    return q * (c0 + c1 * (q * q))
+
+
+# In-place torch forms of the taper and the warp for the batched run (augment.batched): the same
+# floating-point operations in the same order, so the same bits, without a fresh (B, 3, K)
+# temporary per operation (each costs page faults on a large array). ``scratch`` is a tensor of
+# q's shape that the caller owns.
+def taper_deform_(q: torch.Tensor, size, e_up, e_down, scratch: torch.Tensor) -> torch.Tensor:
+    c0, c1 = taper_coefficients(size, e_up, e_down)
+    torch.mul(c1, q[..., 1:2, :], out=scratch)
+    return q.mul_(scratch.add_(c0))
+
+
+def cubic_deform_(q: torch.Tensor, size, r_max, r_min, axis_onehot, scratch: torch.Tensor) -> torch.Tensor:
+    c0, c1 = cubic_coefficients(size, r_max, r_min, axis_onehot)
+    torch.mul(q, q, out=scratch)
+    return q.mul_(scratch.mul_(c1).add_(c0))
 
 
 def deform_labels(cf: Mapping[str, Any], deform) -> dict[str, Any]:
@@ -162,18 +188,67 @@ class _ShapeStep(Step):
     def deform(self, q, size, params):  # pragma: no cover - abstract
         raise NotImplementedError
 
+    def deform_(self, q: torch.Tensor, size, params, scratch: torch.Tensor) -> torch.Tensor:
+        """:meth:`deform` on a torch ``q`` in place (``scratch``: a tensor of q's shape)."""
+        return q.copy_(self.deform(q, size, params))
+
     def _apply_numpy(self, sample, params):
         return deform_sample(sample, lambda q, size: self.deform(q, size, params))
 
     def _apply_torch(self, cf, params):
         # Only the active samples are deformed (a step with p = 0.3 costs about 0.3 of the batch).
-        def fn(sub, take):
-            dtype = sub["model_points"].dtype
-            p = {k: take(v).to(dtype) for k, v in params.items() if k != "active"}
-            new = deform_labels(sub, lambda q, size: self.deform(q, size, p))
-            return {k: new[k] for k in ("points", "nocs", "model_points", "t", "size") if k in sub}
+        active = params["active"]
+        idx = torch.nonzero(active, as_tuple=False)[:, 0]
+        if idx.numel() == 0:
+            return dict(cf)
+        full = idx.numel() == active.numel()
+        dtype = cf["model_points"].dtype
+        p = {k: (v if full else v.index_select(0, idx)).to(dtype) for k, v in params.items() if k != "active"}
+        return deform_rows_(cf, None if full else idx, lambda q, size, scratch: self.deform_(q, size, p, scratch))
 
-        return update_rows(cf, params["active"], fn, ("points", "nocs", "model_points", "R", "t", "size"))
+
+def deform_rows_(cf: Mapping[str, Any], idx: torch.Tensor | None, deform_) -> dict[str, Any]:
+    """:func:`deform_labels` for the rows ``idx`` (None: all) of a torch run's batch (``points``,
+    ``nocs`` (B, 3, N) and ``model_points`` (B, M, 3), see :func:`augment.torch_ops.to_cf`), with an
+    in-place deformation ``deform_(q, size_nocs, scratch)``: the same label rule and the same
+    operations, with fewer temporaries and kernel launches. The point arrays of ``cf`` are owned
+    by the run and updated in place; ``t`` and ``size`` out of place."""
+    def take(x):
+        return x if idx is None else x.index_select(0, idx)
+
+    R, t, size = take(cf["R"]), take(cf["t"]), take(cf["size"])
+    d = torch.linalg.vector_norm(size, dim=-1, keepdim=True)  # old diagonal, metres (n, 1)
+    parts = []
+    if "points" in cf:
+        x = cf["points"] - t.unsqueeze(-1) if idx is None else take(cf["points"]).sub_(t.unsqueeze(-1))
+        parts.append(torch.bmm(R.transpose(1, 2).div(d.unsqueeze(-1)), x))
+    if "nocs" in cf:
+        parts.append(take(cf["nocs"]))
+    parts.append(take(cf["model_points"]).transpose(1, 2))
+    q = torch.cat(parts, -1)  # (n, 3, N + N + M), a fresh array
+    n_pts = cf["points"].shape[-1] if "points" in cf else 0
+    deform_(q, size / d, torch.empty_like(q))
+    labels = q[..., n_pts:]  # NOCS and model points
+    model = labels[..., labels.shape[-1] - cf["model_points"].shape[1]:]
+    lo, hi = model.amin(-1), model.amax(-1)
+    centre, extent = (lo + hi) / 2.0, hi - lo
+    labels.sub_(centre.unsqueeze(-1)).div_(torch.linalg.vector_norm(extent, dim=-1, keepdim=True).unsqueeze(-1))
+    # (torch.stack of the rows is ~5x faster than index_copy_ from a transposed view on CPU)
+    new = {"model_points": torch.stack(model.unbind(1), -1), "size": extent * d,
+           # Re-centre the box: the object origin moves to the new box centre, x = R p + t holds.
+           "t": torch.baddbmm(t.unsqueeze(-1), R, (centre * d).unsqueeze(-1)).squeeze(-1)}
+    if "nocs" in cf:
+        new["nocs"] = labels[..., : cf["nocs"].shape[-1]]
+    if "points" in cf:
+        new["points"] = torch.baddbmm(t.unsqueeze(-1), R * d.unsqueeze(-1), q[..., :n_pts])
+    out = dict(cf)
+    for k, v in new.items():
+        v = v.to(cf[k].dtype)
+        if idx is None:
+            out[k] = v
+        else:
+            out[k] = cf[k].index_copy_(0, idx, v) if k in OWNED_KEYS else cf[k].index_copy(0, idx, v)
+    return out
 
 
 def _check_range(name: str, r: tuple[float, float], lo_bound: float | None = None) -> None:
@@ -236,6 +311,14 @@ class BoxScale(_ShapeStep):
         one = sigma * 0.0 + 1.0
         return taper_deform(q, size * e, one + sigma, one)
 
+    def deform_(self, q, size, params, scratch):
+        e, sigma = params["e"], params["flare"]
+        q.mul_(e[..., :, None])
+        if not self.flare:
+            return q
+        one = sigma * 0.0 + 1.0
+        return taper_deform_(q, size * e, one + sigma, one, scratch)
+
 
 class BoxCage(_ShapeStep):
     """GPV-Pose's box-cage taper of x and z along y (bowl, mug), with consistent units."""
@@ -261,6 +344,9 @@ class BoxCage(_ShapeStep):
 
     def deform(self, q, size, params):
         return taper_deform(q, size, params["e_up"], params["e_down"])
+
+    def deform_(self, q, size, params, scratch):
+        return taper_deform_(q, size, params["e_up"], params["e_down"], scratch)
 
 
 class NonLinear(_ShapeStep):
@@ -313,3 +399,6 @@ class NonLinear(_ShapeStep):
 
     def deform(self, q, size, params):
         return cubic_deform(q, size, params["r_max"], params["r_min"], params["axis"])
+
+    def deform_(self, q, size, params, scratch):
+        return cubic_deform_(q, size, params["r_max"], params["r_min"], params["axis"], scratch)

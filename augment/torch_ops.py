@@ -262,7 +262,7 @@ def update_rows(cf: Mapping[str, Any], active: torch.Tensor, fn, keys: Iterable[
     """Run ``fn(sub, take) -> {key: new value}`` on the samples where ``active`` and write the
     results back. ``sub`` holds ``keys`` of ``cf`` (those present) restricted to those samples
     (a training batch's images are not copied) and ``take(x)`` restricts a per-sample parameter
-    the same way. Channel-first point arrays (owned by the run, see
+    the same way. The point arrays (owned by the run, see
     :func:`to_cf`) are updated in place (an out-of-place index_copy would copy the whole
     (B, 3, N) array for a few rows); other keys (the caller's R, t, size) out of place."""
     idx = torch.nonzero(active, as_tuple=False)[:, 0]
@@ -280,26 +280,38 @@ def update_rows(cf: Mapping[str, Any], active: torch.Tensor, fn, keys: Iterable[
     sub = {k: take(cf[k]) for k in keys}
     for k, v in fn(sub, take).items():
         v = v.to(cf[k].dtype)
-        out[k] = cf[k].index_copy_(0, idx, v) if k in CF_KEYS else cf[k].index_copy(0, idx, v)
+        out[k] = cf[k].index_copy_(0, idx, v) if k in OWNED_KEYS else cf[k].index_copy(0, idx, v)
     return out
 
 
-# The torch paths run channel-first: points, nocs and model_points as (B, 3, N) contiguous.
-# Broadcasting a per-sample (B, 3) or (B, 1) factor over (B, N, 3) runs torch's CPU kernels with
-# an inner loop of 3 (measured 4-8x slower than over a contiguous N; a batched 3x3 bmm 18x), so
-# a pipeline transposes once in and once out. Numpy sample paths run the same formulas on the
-# transposed views (3, N).
-CF_KEYS = ("points", "nocs", "model_points")
+# The torch paths run channel-first: points and nocs as (B, 3, N) contiguous. Broadcasting a
+# per-sample (B, 3) or (B, 1) factor over (B, N, 3) runs torch's CPU kernels with an inner loop
+# of 3 (measured 4-8x slower than over a contiguous N; a batched 3x3 bmm 18x), so a pipeline
+# transposes once in and once out. Model points stay (B, M, 3): only shape steps read them, on
+# the samples they deform, so those rows are transposed there and the rest never are (a
+# transposing copy of a whole (B, M, 3) array costs ~8x a plain copy). Numpy sample paths run
+# the same formulas on the transposed views (3, N).
+CF_KEYS = ("points", "nocs")
+OWNED_KEYS = CF_KEYS + ("model_points",)  # fresh copies made by to_cf, updated in place
+
+
+def _to_channel_first(x: torch.Tensor) -> torch.Tensor:
+    if x.device.type == "cpu" and not x.requires_grad and x.dtype in (torch.float32, torch.float64):
+        # numpy's transposing copy is ~3x faster than torch's for an inner dimension of 3
+        return torch.from_numpy(np.ascontiguousarray(x.detach().numpy().transpose(0, 2, 1)))
+    return torch.empty((x.shape[0], x.shape[2], x.shape[1]), dtype=x.dtype, device=x.device).copy_(x.transpose(1, 2))
 
 
 def to_cf(batch: Mapping[str, Any]) -> dict[str, Any]:
-    """A channel-first copy of a batch: ``points``, ``nocs``, ``model_points`` become fresh (B, 3, N)
-    contiguous tensors (never aliasing the input); other keys are shared."""
+    """A run's working copy of a batch: ``points`` and ``nocs`` become fresh (B, 3, N) contiguous
+    tensors, ``model_points`` a fresh (B, M, 3) copy (never aliasing the input); other keys are
+    shared."""
     out = dict(batch)
     for k in CF_KEYS:
         if k in batch:
-            x = batch[k]
-            out[k] = torch.empty((x.shape[0], x.shape[2], x.shape[1]), dtype=x.dtype, device=x.device).copy_(x.transpose(1, 2))
+            out[k] = _to_channel_first(batch[k])
+    if "model_points" in batch:
+        out["model_points"] = batch["model_points"].clone(memory_format=torch.contiguous_format)
     return out
 
 
