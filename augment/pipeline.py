@@ -38,7 +38,7 @@ from augment.masks import BoxJitter, MaskNoise
 from augment.points import Dropout, Jitter, Outliers
 from augment.pose import CanonicalizeSymmetric, Pose
 from augment.shape import BoxCage, BoxScale, NonLinear
-from augment.torch_ops import Step, batch_device_dtype, check_batch, check_generator, check_rng, from_cf, to_cf
+from augment.torch_ops import Step, batch_device_dtype, check_batch, check_generator, check_rng, from_cf, symmetric_mask_torch, to_cf
 
 
 class DepthNoise(Step):
@@ -200,6 +200,9 @@ class Pipeline:
         fired: dict[str, torch.Tensor] = {}
         with torch.no_grad():
             cur = to_cf(batch)  # channel-first for the whole run (see augment.torch_ops.to_cf)
+            own_mask = "symmetric" not in cur and "cls_id" in cur
+            if own_mask:  # the class rule once per batch (steps read it through the override key)
+                cur["symmetric"] = symmetric_mask_torch(cur)
             for step in steps:
                 params = step.draw_torch_sized(generator, cur, B, N, device, dtype)
                 for n in step.skip_if:
@@ -207,6 +210,8 @@ class Pipeline:
                         params["active"] = params["active"] & ~fired[n]
                 cur = step._apply_torch(cur, params)
                 fired[step.name] = fired[step.name] | params["active"] if step.name in fired else params["active"]
+            if own_mask:
+                cur.pop("symmetric", None)
             return from_cf(cur)
 
     # --- meshes before rendering

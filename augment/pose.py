@@ -27,11 +27,13 @@ from augment.torch_ops import Step, rand, symmetric_mask_numpy, symmetric_mask_t
 def euler_zyx(angles):
     """``R_z(c) R_y(b) R_x(a)`` for angles ``(a, b, c)`` radians: (3,) -> (3, 3) or (B, 3) -> (B, 3, 3)."""
     xp = xp_of(angles)
-    ca, cb, cc = xp.cos(angles[..., 0]), xp.cos(angles[..., 1]), xp.cos(angles[..., 2])
-    sa, sb, sc = xp.sin(angles[..., 0]), xp.sin(angles[..., 1]), xp.sin(angles[..., 2])
+    c, s = xp.cos(angles), xp.sin(angles)
+    ca, cb, cc = c.unbind(-1) if xp is torch else (c[..., 0], c[..., 1], c[..., 2])
+    sa, sb, sc = s.unbind(-1) if xp is torch else (s[..., 0], s[..., 1], s[..., 2])
+    sbsa, sbca = sb * sa, sb * ca
     rows = [
-        cc * cb, cc * sb * sa - sc * ca, cc * sb * ca + sc * sa,
-        sc * cb, sc * sb * sa + cc * ca, sc * sb * ca - cc * sa,
+        cc * cb, cc * sbsa - sc * ca, cc * sbca + sc * sa,
+        sc * cb, sc * sbsa + cc * ca, sc * sbca - cc * sa,
         -sb, cb * sa, cb * ca,
     ]
     return xp.stack(rows, -1).reshape(*angles.shape[:-1], 3, 3)
@@ -81,8 +83,13 @@ class Pose(Step):
     def _apply_torch(self, cf, params):
         def fn(sub, take):
             dtype = sub["R"].dtype
-            new = perturb_pose(sub, take(params["angles"]).to(dtype), take(params["shift"]).to(dtype))
-            return {k: new[k] for k in ("R", "t", "points") if k in sub}
+            angles, shift = take(params["angles"]), take(params["shift"])
+            Rm = euler_zyx(angles if angles.dtype == dtype else angles.to(dtype))
+            shift = (shift if shift.dtype == dtype else shift.to(dtype)).unsqueeze(-1)
+            new = {"R": torch.bmm(Rm, sub["R"]), "t": torch.baddbmm(torch.bmm(Rm, shift), Rm, sub["t"].unsqueeze(-1)).squeeze(-1)}
+            if "points" in sub:  # R_m (x + dt), with the shift inside the product
+                new["points"] = torch.bmm(Rm, sub["points"].add_(shift) if sub["points"] is not cf["points"] else sub["points"] + shift)
+            return new
 
         return update_rows(cf, params["active"], fn, ("R", "t", "points"))
 
@@ -95,10 +102,11 @@ def symmetry_rotation(R):
     b = R[..., 0, 2] - R[..., 2, 0]
     r = (a * a + b * b) ** 0.5
     ok = r > 1e-9
-    ca = xp.where(ok, a / xp.where(ok, r, 1.0), 1.0)
-    sb = xp.where(ok, b / xp.where(ok, r, 1.0), 0.0)
-    zero, one = ca * 0.0, ca * 0.0 + 1.0
-    rows = [ca, zero, -sb, zero, one, zero, sb, zero, ca]
+    inv = xp.where(ok, 1.0 / xp.where(ok, r, 1.0), 0.0)
+    ca = xp.where(ok, a * inv, 1.0)
+    sb = b * inv  # 0 where not ok
+    zero = sb * 0.0
+    rows = [ca, zero, -sb, zero, zero + 1.0, zero, sb, zero, ca]
     return xp.stack(rows, -1).reshape(*R.shape[:-2], 3, 3)
 
 

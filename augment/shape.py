@@ -41,7 +41,8 @@ from pydantic import Field, PrivateAttr, model_validator
 
 from nocsforge.categories import CATEGORY_NAMES
 from augment.torch_ops import (
-    OWNED_KEYS,
+    CF_KEYS,
+    cf_block,
     Step,
     amax,
     amin,
@@ -208,46 +209,60 @@ class _ShapeStep(Step):
 
 
 def deform_rows_(cf: Mapping[str, Any], idx: torch.Tensor | None, deform_) -> dict[str, Any]:
-    """:func:`deform_labels` for the rows ``idx`` (None: all) of a torch run's batch (``points``,
-    ``nocs`` (B, 3, N) and ``model_points`` (B, M, 3), see :func:`augment.torch_ops.to_cf`), with an
-    in-place deformation ``deform_(q, size_nocs, scratch)``: the same label rule and the same
+    """:func:`deform_labels` for the rows ``idx`` (None: all) of a channel-first torch batch, with
+    an in-place deformation ``deform_(q, size_nocs, scratch)``: the same label rule and the same
     operations, with fewer temporaries and kernel launches. The point arrays of ``cf`` are owned
-    by the run and updated in place; ``t`` and ``size`` out of place."""
+    by the run (:func:`augment.torch_ops.to_cf`) and updated in place; ``t`` and ``size`` out of
+    place. With the run's block (:func:`augment.torch_ops.cf_block`) the rows are gathered and
+    written back once, as one (n, 3, N + N + M) array."""
     def take(x):
         return x if idx is None else x.index_select(0, idx)
 
     R, t, size = take(cf["R"]), take(cf["t"]), take(cf["size"])
     d = torch.linalg.vector_norm(size, dim=-1, keepdim=True)  # old diagonal, metres (n, 1)
-    parts = []
-    if "points" in cf:
-        x = cf["points"] - t.unsqueeze(-1) if idx is None else take(cf["points"]).sub_(t.unsqueeze(-1))
-        parts.append(torch.bmm(R.transpose(1, 2).div(d.unsqueeze(-1)), x))
-    if "nocs" in cf:
-        parts.append(take(cf["nocs"]))
-    parts.append(take(cf["model_points"]).transpose(1, 2))
-    q = torch.cat(parts, -1)  # (n, 3, N + N + M), a fresh array
+    to_object = R.transpose(1, 2).div(d.unsqueeze(-1))
     n_pts = cf["points"].shape[-1] if "points" in cf else 0
+    n_nocs = cf["nocs"].shape[-1] if "nocs" in cf else 0
+    block = cf_block(cf)
+    if block is not None:
+        q = take(block)  # the block itself (updated in place) when every row is deformed
+        pts = q[..., :n_pts]
+        pts.copy_(torch.bmm(to_object, pts - t.unsqueeze(-1)))
+    else:
+        parts = []
+        if "points" in cf:
+            x = cf["points"] - t.unsqueeze(-1) if idx is None else take(cf["points"]).sub_(t.unsqueeze(-1))
+            parts.append(torch.bmm(to_object, x))
+        if "nocs" in cf:
+            parts.append(take(cf["nocs"]))
+        parts.append(take(cf["model_points"]))
+        q = torch.cat(parts, -1)  # (n, 3, N + N + M), a fresh array
     deform_(q, size / d, torch.empty_like(q))
     labels = q[..., n_pts:]  # NOCS and model points
-    model = labels[..., labels.shape[-1] - cf["model_points"].shape[1]:]
+    model = labels[..., n_nocs:]
     lo, hi = model.amin(-1), model.amax(-1)
     centre, extent = (lo + hi) / 2.0, hi - lo
     labels.sub_(centre.unsqueeze(-1)).div_(torch.linalg.vector_norm(extent, dim=-1, keepdim=True).unsqueeze(-1))
-    # (torch.stack of the rows is ~5x faster than index_copy_ from a transposed view on CPU)
-    new = {"model_points": torch.stack(model.unbind(1), -1), "size": extent * d,
+    new = {"size": extent * d,
            # Re-centre the box: the object origin moves to the new box centre, x = R p + t holds.
            "t": torch.baddbmm(t.unsqueeze(-1), R, (centre * d).unsqueeze(-1)).squeeze(-1)}
-    if "nocs" in cf:
-        new["nocs"] = labels[..., : cf["nocs"].shape[-1]]
-    if "points" in cf:
-        new["points"] = torch.baddbmm(t.unsqueeze(-1), R * d.unsqueeze(-1), q[..., :n_pts])
     out = dict(cf)
+    if block is not None:
+        q[..., :n_pts].copy_(torch.baddbmm(t.unsqueeze(-1), R * d.unsqueeze(-1), q[..., :n_pts]))
+        if idx is not None:
+            block.index_copy_(0, idx, q)
+    else:
+        new["model_points"] = model
+        if "nocs" in cf:
+            new["nocs"] = labels[..., :n_nocs]
+        if "points" in cf:
+            new["points"] = torch.baddbmm(t.unsqueeze(-1), R * d.unsqueeze(-1), q[..., :n_pts])
     for k, v in new.items():
         v = v.to(cf[k].dtype)
         if idx is None:
             out[k] = v
         else:
-            out[k] = cf[k].index_copy_(0, idx, v) if k in OWNED_KEYS else cf[k].index_copy(0, idx, v)
+            out[k] = cf[k].index_copy_(0, idx, v) if k in CF_KEYS else cf[k].index_copy(0, idx, v)
     return out
 
 

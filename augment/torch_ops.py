@@ -32,7 +32,6 @@ need may be absent; other keys pass through untouched.
 from __future__ import annotations
 
 from collections.abc import Iterable, Mapping, Sequence
-from functools import lru_cache
 from typing import Any, ClassVar
 
 import numpy as np
@@ -160,13 +159,14 @@ def symmetric_mask_numpy(sample: Mapping[str, Any]) -> bool:
 def symmetric_mask_torch(batch: Mapping[str, Any]) -> torch.Tensor:
     """(B,) bool: :func:`symmetric_mask_numpy` for each sample of a batch."""
     if "symmetric" in batch:
-        return batch["symmetric"].to(dtype=torch.bool)
+        s = batch["symmetric"]
+        return s if s.dtype == torch.bool else s.to(dtype=torch.bool)
     cls_id = batch["cls_id"]
-    sym = torch.zeros_like(cls_id, dtype=torch.bool)
-    for c in SYMMETRIC_IDS:
-        sym |= cls_id == c
-    hidden = ~batch["handle_visible"].to(device=cls_id.device, dtype=torch.bool) if "handle_visible" in batch else torch.zeros_like(sym)
-    return sym | ((cls_id == MUG_ID) & hidden)
+    sym = lookup_torch(_SYMMETRIC_TABLE, cls_id)
+    if "handle_visible" not in batch:
+        return sym
+    hidden = ~batch["handle_visible"].to(device=cls_id.device, dtype=torch.bool)
+    return sym | (hidden & lookup_torch(_MUG_TABLE, cls_id))
 
 
 def class_table(class_ids: Iterable[int]) -> np.ndarray:
@@ -176,26 +176,38 @@ def class_table(class_ids: Iterable[int]) -> np.ndarray:
     return table
 
 
-@lru_cache(maxsize=64)
-def _table_on(data: bytes, dtype: str, shape: tuple[int, ...], device: torch.device) -> torch.Tensor:
-    return torch.as_tensor(np.frombuffer(data, dtype=dtype).reshape(shape).copy(), device=device)
+_SYMMETRIC_TABLE = class_table(SYMMETRIC_IDS)
+_MUG_TABLE = class_table((MUG_ID,))
+
+
+_TABLES_ON: dict[tuple[int, str], tuple[np.ndarray, torch.Tensor]] = {}
 
 
 def lookup_torch(table: np.ndarray, cls_id: torch.Tensor) -> torch.Tensor:
-    """``table[cls_id]`` on ``cls_id``'s device; the device copy of the table is cached (keyed by
-    the table's contents and the device)."""
-    return _table_on(table.tobytes(), table.dtype.str, table.shape, cls_id.device)[cls_id.long()]
+    """``table[cls_id]`` on ``cls_id``'s device. The device copy of a table is cached per table
+    object (kept alive with it, so its id stays its own) and device; tables are not modified
+    after they are made."""
+    key = (id(table), str(cls_id.device))
+    hit = _TABLES_ON.get(key)
+    if hit is None or hit[0] is not table:
+        if len(_TABLES_ON) > 256:
+            _TABLES_ON.clear()
+        hit = _TABLES_ON[key] = (table, torch.as_tensor(np.array(table), device=cls_id.device))
+    idx = cls_id if cls_id.dtype == torch.int64 else cls_id.long()
+    return hit[1].index_select(0, idx)
 
 
 def rand(generator: torch.Generator, shape: Sequence[int], device: torch.device, dtype: torch.dtype) -> torch.Tensor:
     """U(0, 1) drawn on the generator's device (so a CPU generator gives the same parameters for a
     CPU or CUDA batch), then moved to ``device``."""
-    return torch.rand(tuple(shape), generator=generator, device=generator.device, dtype=dtype).to(device)
+    x = torch.rand(tuple(shape), generator=generator, device=generator.device, dtype=dtype)
+    return x if x.device == torch.device(device) else x.to(device)
 
 
 def randn(generator: torch.Generator, shape: Sequence[int], device: torch.device, dtype: torch.dtype) -> torch.Tensor:
     """N(0, 1), drawn like :func:`rand`."""
-    return torch.randn(tuple(shape), generator=generator, device=generator.device, dtype=dtype).to(device)
+    x = torch.randn(tuple(shape), generator=generator, device=generator.device, dtype=dtype)
+    return x if x.device == torch.device(device) else x.to(device)
 
 
 def uniform_numpy(rng: np.random.Generator, lo: float, hi: float, size=None) -> np.ndarray | float:
@@ -280,44 +292,72 @@ def update_rows(cf: Mapping[str, Any], active: torch.Tensor, fn, keys: Iterable[
     sub = {k: take(cf[k]) for k in keys}
     for k, v in fn(sub, take).items():
         v = v.to(cf[k].dtype)
-        out[k] = cf[k].index_copy_(0, idx, v) if k in OWNED_KEYS else cf[k].index_copy(0, idx, v)
+        out[k] = cf[k].index_copy_(0, idx, v) if k in CF_KEYS else cf[k].index_copy(0, idx, v)
     return out
 
 
-# The torch paths run channel-first: points and nocs as (B, 3, N) contiguous. Broadcasting a
+# The torch paths run channel-first: points, nocs and model_points as (B, 3, N). Broadcasting a
 # per-sample (B, 3) or (B, 1) factor over (B, N, 3) runs torch's CPU kernels with an inner loop
 # of 3 (measured 4-8x slower than over a contiguous N; a batched 3x3 bmm 18x), so a pipeline
-# transposes once in and once out. Model points stay (B, M, 3): only shape steps read them, on
-# the samples they deform, so those rows are transposed there and the rest never are (a
-# transposing copy of a whole (B, M, 3) array costs ~8x a plain copy). Numpy sample paths run
+# transposes once in and once out. When a batch has all three, they are views of one (B, 3,
+# N + N + M) block (``cf[BLOCK]``), the array the shape steps deform, so a shape step gathers and
+# writes back its rows once instead of three arrays and a concatenation. Numpy sample paths run
 # the same formulas on the transposed views (3, N).
-CF_KEYS = ("points", "nocs")
-OWNED_KEYS = CF_KEYS + ("model_points",)  # fresh copies made by to_cf, updated in place
+CF_KEYS = ("points", "nocs", "model_points")
+BLOCK = "_channel_first_block"
 
 
-def _to_channel_first(x: torch.Tensor) -> torch.Tensor:
-    if x.device.type == "cpu" and not x.requires_grad and x.dtype in (torch.float32, torch.float64):
+def _channel_first(arrays: Sequence[torch.Tensor]) -> torch.Tensor:
+    """(B, N_i, 3) arrays -> one fresh (B, 3, sum N_i) contiguous array."""
+    x = arrays[0]
+    if x.device.type == "cpu" and not any(a.requires_grad for a in arrays) and all(a.dtype == x.dtype for a in arrays):
         # numpy's transposing copy is ~3x faster than torch's for an inner dimension of 3
-        return torch.from_numpy(np.ascontiguousarray(x.detach().numpy().transpose(0, 2, 1)))
-    return torch.empty((x.shape[0], x.shape[2], x.shape[1]), dtype=x.dtype, device=x.device).copy_(x.transpose(1, 2))
+        parts = [a.detach().numpy().transpose(0, 2, 1) for a in arrays]
+        out = np.empty((x.shape[0], 3, sum(a.shape[1] for a in arrays)), dtype=parts[0].dtype)
+        return torch.from_numpy(np.concatenate(parts, axis=2, out=out))
+    return torch.cat([a.transpose(1, 2) for a in arrays], -1).contiguous()
 
 
 def to_cf(batch: Mapping[str, Any]) -> dict[str, Any]:
-    """A run's working copy of a batch: ``points`` and ``nocs`` become fresh (B, 3, N) contiguous
-    tensors, ``model_points`` a fresh (B, M, 3) copy (never aliasing the input); other keys are
-    shared."""
+    """A channel-first copy of a batch: ``points``, ``nocs``, ``model_points`` become fresh (B, 3, N)
+    tensors (never aliasing the input; views of one block when all three are there, see
+    :data:`BLOCK`); other keys are shared."""
     out = dict(batch)
-    for k in CF_KEYS:
-        if k in batch:
-            out[k] = _to_channel_first(batch[k])
-    if "model_points" in batch:
-        out["model_points"] = batch["model_points"].clone(memory_format=torch.contiguous_format)
+    keys = [k for k in CF_KEYS if k in batch]
+    if len(keys) == 3 and len({batch[k].dtype for k in keys}) == 1 and len({batch[k].device for k in keys}) == 1:
+        block = _channel_first([batch[k] for k in keys])
+        start = 0
+        for k in keys:
+            n = batch[k].shape[1]
+            out[k] = block[..., start:start + n]
+            start += n
+        out[BLOCK] = block
+        return out
+    for k in keys:
+        out[k] = _channel_first([batch[k]])
     return out
+
+
+def cf_block(cf: Mapping[str, Any]) -> torch.Tensor | None:
+    """The block of ``cf`` if ``points``, ``nocs``, ``model_points`` are still its views (a step
+    that put a new array in their place ends that), else None."""
+    block = cf.get(BLOCK)
+    if block is None:
+        return None
+    start = 0
+    for k in CF_KEYS:
+        x = cf.get(k)
+        if (x is None or x.dtype != block.dtype or x.shape[:2] != block.shape[:2] or x.stride() != block.stride()
+                or x.data_ptr() != block.data_ptr() + start * block.element_size()):
+            return None
+        start += x.shape[-1]
+    return block if start == block.shape[-1] else None
 
 
 def from_cf(cf: Mapping[str, Any]) -> dict[str, Any]:
     """Back to the (B, N, 3) contiguous layout."""
     out = dict(cf)
+    out.pop(BLOCK, None)
     for k in CF_KEYS:
         if k in cf:
             out[k] = torch.stack(cf[k].unbind(1), -1)  # 2x faster than transpose().contiguous() on CPU
