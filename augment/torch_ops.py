@@ -431,7 +431,8 @@ class Step(BaseModel):
         """:meth:`draw_torch` for either layout, with the batch size and point count given."""
         fire = rand(generator, (B,), device, dtype) < self.p
         params = self._draw_torch(generator, batch, B, N, device, dtype)
-        params["active"] = fire & self.applies_torch(batch)
+        # (a step without a class filter fires wherever its coin says; no all-True mask to AND)
+        params["active"] = fire if type(self).applies_torch is Step.applies_torch else fire & self.applies_torch(batch)
         return params
 
     def apply_torch(self, batch: Mapping[str, Any], params: Mapping[str, torch.Tensor]) -> dict[str, Any]:
