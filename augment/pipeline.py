@@ -186,10 +186,26 @@ class Pipeline:
         trace = self.trace_numpy(sample, rng)
         return trace[-1][2] if trace else dict(sample)
 
-    def apply_torch(self, batch: Mapping[str, Any], generator: torch.Generator) -> dict[str, Any]:
+    def apply_torch(self, batch: Mapping[str, Any], generator: torch.Generator, threads: int | None = None) -> dict[str, Any]:
         """A torch batch ``points (B, N, 3)`` etc. on any device -> a new augmented batch. Each
-        step fires per sample with its probability; no Python loop over samples."""
+        step fires per sample with its probability; no Python loop over samples.
+
+        threads: torch CPU threads for the call (restored after; the setting is process-wide, so
+        only for a process that runs torch from one Python thread); None keeps torch's. The
+        kernels here work on per-sample subsets of ~10^5 values, so on a busy machine one thread
+        avoids OpenMP's fork/join stalls (``benchmarks/augment_throughput.py --compare-hspose``
+        times both). The output does not depend on it."""
         check_generator(generator, "Pipeline.apply_torch")
+        if threads is not None:
+            if threads < 1:
+                raise ValueError(f"Pipeline.apply_torch: threads must be >= 1 or None, got {threads}")
+            before = torch.get_num_threads()
+            if threads != before:
+                torch.set_num_threads(threads)
+                try:
+                    return self.apply_torch(batch, generator)
+                finally:
+                    torch.set_num_threads(before)
         steps = self.of_kind(*SAMPLE_KINDS)
         if not steps:
             return dict(batch)

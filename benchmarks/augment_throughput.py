@@ -15,7 +15,8 @@ brackets), so a busy shared machine shows as a gap between the two.
 
 ``--compare-hspose``: only the full default pipeline against the HS-Pose-style batched recipe
 of ``benchmarks/hspose_augment.py``, in this process, interleaved rep by rep, with 1 and 2
-torch threads: median ms per batch and instances/s of each.
+torch threads: median ms per batch and instances/s of each, and of the pipeline called with
+``threads=1`` (one torch thread for the call whatever the process setting; the same output).
 
 On a shared machine, torch's OpenMP threads stall whenever another process holds a core (the
 median then runs far above the best); ``--threads 1`` gives steadier numbers there.
@@ -134,6 +135,7 @@ def compare_hspose(B: int, N: int, M: int, reps: int, threads: tuple[int, ...] =
     runs = {
         "HS-Pose data_augment (reference)": (lambda: loader.update(params=draw_loader_params(B, ref_gen)), reference),
         "nocsforge FULL default pipeline": (lambda: None, lambda: pipe.apply_torch(batch, gen)),
+        "nocsforge, apply_torch(threads=1)": (lambda: None, lambda: pipe.apply_torch(batch, gen, threads=1)),
     }
     times = {(n, th): [] for n in runs for th in threads}
     for _ in range(2):  # warm-up
@@ -155,8 +157,10 @@ def compare_hspose(B: int, N: int, M: int, reps: int, threads: tuple[int, ...] =
             ts = times[name, th]
             med = statistics.median(ts)
             print(f"  threads={th} {name:34s} {med * 1e3:7.2f} ms {B / med:9.0f} /s [{min(ts) * 1e3:6.2f}]")
-        ratio = statistics.median(times[list(runs)[0], th]) / statistics.median(times[list(runs)[1], th])
-        print(f"  threads={th} nocsforge speed relative to the reference: {ratio:.2f}x")
+        ref = statistics.median(times[list(runs)[0], th])
+        print(f"  threads={th} nocsforge speed relative to the reference: "
+              f"{ref / statistics.median(times[list(runs)[1], th]):.2f}x "
+              f"(with threads=1: {ref / statistics.median(times[list(runs)[2], th]):.2f}x)")
 
 
 def bench_depth(reps: int) -> None:

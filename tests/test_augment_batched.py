@@ -74,3 +74,16 @@ def test_pipeline_run_adds_no_keys_and_keeps_labels(keep_nocs):
         assert v.shape == batch[k].shape and v.dtype == batch[k].dtype and v.is_contiguous(), k
     err = label_consistency_error(out)
     assert err["size_m"] < 1e-6 and err["unit_diagonal"] < 1e-5 and err["rotation"] < 1e-5
+
+
+def test_threads_option_gives_the_same_output_and_restores_the_setting():
+    batch = _batch(12, dtype=torch.float32)
+    pipe = build_pipeline(list(DEFAULT_PIPELINE))
+    n = torch.get_num_threads()
+    a = pipe.apply_torch(batch, torch.Generator().manual_seed(2))
+    b = pipe.apply_torch(batch, torch.Generator().manual_seed(2), threads=1)
+    assert torch.get_num_threads() == n
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+    with pytest.raises(ValueError, match="threads must be >= 1"):
+        pipe.apply_torch(batch, torch.Generator(), threads=0)
