@@ -310,7 +310,8 @@ BLOCK = "_channel_first_block"
 def _channel_first(arrays: Sequence[torch.Tensor]) -> torch.Tensor:
     """(B, N_i, 3) arrays -> one fresh (B, 3, sum N_i) contiguous array."""
     x = arrays[0]
-    if x.device.type == "cpu" and not any(a.requires_grad for a in arrays) and all(a.dtype == x.dtype for a in arrays):
+    if (x.device.type == "cpu" and x.dtype in (torch.float32, torch.float64) and all(a.dtype == x.dtype for a in arrays)
+            and not any(a.requires_grad or a.is_conj() or a.is_neg() for a in arrays)):
         # numpy's transposing copy is ~3x faster than torch's for an inner dimension of 3
         parts = [a.detach().numpy().transpose(0, 2, 1) for a in arrays]
         out = np.empty((x.shape[0], 3, sum(a.shape[1] for a in arrays)), dtype=parts[0].dtype)
