@@ -104,10 +104,10 @@ def cubic_deform(q, size, r_max, r_min, axis_onehot):
     return q * (c0 + c1 * (q * q))
 
 
-# In-place torch forms of the taper and the warp for the batched run (augment.batched): the same
-# floating-point operations in the same order, so the same bits, without a fresh (B, 3, K)
-# temporary per operation (each costs page faults on a large array). ``scratch`` is a tensor of
-# q's shape that the caller owns.
+# In-place torch forms of the taper and the warp for the torch path (:func:`deform_rows_`): the
+# same floating-point operations in the same order, so the same bits (tested), without a fresh
+# (n, 3, K) temporary per operation (each costs page faults on a large array). ``scratch`` is a
+# tensor of q's shape that the caller owns.
 def taper_deform_(q: torch.Tensor, size, e_up, e_down, scratch: torch.Tensor) -> torch.Tensor:
     c0, c1 = taper_coefficients(size, e_up, e_down)
     torch.mul(c1, q[..., 1:2, :], out=scratch)
