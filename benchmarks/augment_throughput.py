@@ -15,7 +15,8 @@ brackets), so a busy shared machine shows as a gap between the two.
 
 ``--compare-hspose``: only the full default pipeline against the HS-Pose-style batched recipe
 of ``benchmarks/hspose_augment.py``, in this process, interleaved rep by rep, with 1 and 2
-torch threads: median ms per batch and instances/s of each.
+torch threads: median ms per batch and instances/s of each, and of the pipeline called with
+``threads=1`` (one torch thread for the call whatever the process setting; the same output).
 
 On a shared machine, torch's OpenMP threads stall whenever another process holds a core (the
 median then runs far above the best); ``--threads 1`` gives steadier numbers there.
@@ -104,31 +105,48 @@ def bench_points(B: int, N: int, M: int, reps: int) -> None:
 
 
 def compare_hspose(B: int, N: int, M: int, reps: int, threads: tuple[int, ...] = (1, 2)) -> None:
-    """The default pipeline and the HS-Pose-style recipe on the same batch, interleaved."""
+    """The default pipeline and the HS-Pose-style recipe on the same batch, interleaved.
+
+    The reference gets what HS-Pose's data loader provides (the y-symmetry flags, the NOCS scale
+    and its per-sample ``aug_bb`` / ``aug_rt_t`` / ``aug_rt_r``, drawn afresh each rep outside
+    the timed call, as HS-Pose draws them in its dataset); the pipeline draws all its
+    parameters inside its timed call."""
     import sys
     from pathlib import Path
 
     sys.path.insert(0, str(Path(__file__).parent))
-    from hspose_augment import data_augment
+    from hspose_augment import data_augment, draw_loader_params
+
+    from augment.torch_ops import symmetric_mask_torch
 
     rng = np.random.default_rng(0)
     samples = [synthetic_sample(rng, 1 + i % 6, N, M, handle_visible=bool(i % 4 < 2)) for i in range(B)]
     batch = to_batch(samples, dtype=torch.float32)
     pipe = build_pipeline(list(DEFAULT_PIPELINE))
     gen = torch.Generator().manual_seed(1)
+    ref_gen = torch.Generator().manual_seed(1)
+    sym, nocs_scale = symmetric_mask_torch(batch), torch.linalg.norm(batch["size"], dim=1)
+    loader = {}
+
+    def reference():
+        data_augment(batch["points"], batch["R"], batch["t"], batch["size"], batch["model_points"], nocs_scale, sym,
+                     batch["cls_id"], *loader["params"], ref_gen)
+
     runs = {
-        "HS-Pose data_augment (reference)": lambda: data_augment(batch["points"], batch["R"], batch["t"], batch["size"],
-                                                                  batch["model_points"], batch["cls_id"], gen),
-        "nocsforge FULL default pipeline": lambda: pipe.apply_torch(batch, gen),
+        "HS-Pose data_augment (reference)": (lambda: loader.update(params=draw_loader_params(B, ref_gen)), reference),
+        "nocsforge FULL default pipeline": (lambda: None, lambda: pipe.apply_torch(batch, gen)),
+        "nocsforge, apply_torch(threads=1)": (lambda: None, lambda: pipe.apply_torch(batch, gen, threads=1)),
     }
     times = {(n, th): [] for n in runs for th in threads}
     for _ in range(2):  # warm-up
-        for fn in runs.values():
+        for prepare, fn in runs.values():
+            prepare()
             fn()
     for _ in range(reps):
         for th in threads:
             torch.set_num_threads(th)
-            for name, fn in runs.items():
+            for name, (prepare, fn) in runs.items():
+                prepare()
                 t0 = time.perf_counter()
                 fn()
                 times[name, th].append(time.perf_counter() - t0)
@@ -139,8 +157,10 @@ def compare_hspose(B: int, N: int, M: int, reps: int, threads: tuple[int, ...] =
             ts = times[name, th]
             med = statistics.median(ts)
             print(f"  threads={th} {name:34s} {med * 1e3:7.2f} ms {B / med:9.0f} /s [{min(ts) * 1e3:6.2f}]")
-        ratio = statistics.median(times[list(runs)[0], th]) / statistics.median(times[list(runs)[1], th])
-        print(f"  threads={th} nocsforge speed relative to the reference: {ratio:.2f}x")
+        ref = statistics.median(times[list(runs)[0], th])
+        print(f"  threads={th} nocsforge speed relative to the reference: "
+              f"{ref / statistics.median(times[list(runs)[1], th]):.2f}x "
+              f"(with threads=1: {ref / statistics.median(times[list(runs)[2], th]):.2f}x)")
 
 
 def bench_depth(reps: int) -> None:
