@@ -31,21 +31,26 @@ recipes:
     optim: {kind: adam, lr: 1.0e-4, weight_decay: 0.0, grad_clip: null}
     schedule: {epochs: 20, kind: cosine, warmup_steps: 0}
     val: {every_epochs: 1, max_batches: 50}
-  cpu:
+  cpu:                        # the quick dataset, 64 x 64 crops, ~1/60 of the width: ~15 min on one core
     threads: 1
     out_dir: out/runs/fapnet_cpu
     data:
       train: [{layout: nocsforge, root: out/quick, split: train}]
       val: [{layout: nocsforge, root: out/quick, split: val}]
-      n_points: 512
-      n_model_points: 512
-      batch_size: 8
+      n_points: 256
+      n_model_points: 256
+      batch_size: 16
       num_workers: 1
       cache_dir: out/cache
       with_rgb: true
-      crop_size: 128
+      crop_size: 64
       with_intrinsics: true
-    model: {name: fapnet, params: {cnn_base: 16, psp_channels: 64, head_dim: 64, switch_epoch: 5}}
+    model:
+      name: fapnet
+      params: {feature_dim: 32, cnn_base: 8, psp_channels: 32, gfa_neighbours: 8, attn_heads: 2, head_dim: 64,
+               pn2_npoints: [128, 32], pn2_radii: [[0.02, 0.04], [0.05, 0.1]], pn2_nsamples: [[8, 16], [8, 16]],
+               pn2_sa_mlps: [[[16, 32], [16, 32]], [[32, 64], [32, 64]]], pn2_fp_mlps: [[32, 32], [64, 64]],
+               switch_epoch: 8}
     optim: {kind: adam, lr: 1.0e-3, weight_decay: 0.0, grad_clip: 5.0}
-    schedule: {epochs: 10, kind: cosine, warmup_steps: 50}
-    val: {every_epochs: 5}
+    schedule: {epochs: 16, kind: cosine, warmup_steps: 50, min_lr_ratio: 0.0}
+    val: {every_epochs: 16}

@@ -50,7 +50,7 @@ recipes:
       cache_dir: out/cache
       with_rgb: true
       crop_size: 64
-      prior: {kind: mean_embedding, points: 256, autoencoder: {epochs: 50, width: 2}}
+      prior: {kind: mean_embedding, points: 256, autoencoder: {epochs: 20, width: 4}}
     model:
       name: sgpa
       params: {psp_width: 8, psp_dim: 16, n_prior: 256, n_keypoints: 32, feat_dim: 32, keypoint_hidden: 64,
@@ -58,5 +58,5 @@ recipes:
                pn_radii: [[0.02, 0.04], [0.05, 0.1]], pn_nsamples: [[8, 16], [8, 16]],
                pn_sa_mlps: [[[16, 32], [16, 32]], [[32, 64], [32, 64]]], pn_fp_mlps: [[32, 32], [64, 64]]}
     optim: {kind: adam, lr: 1.0e-3, weight_decay: 0.0, grad_clip: 5.0}
-    schedule: {epochs: 7, kind: cosine, warmup_steps: 50, min_lr_ratio: 0.0}
-    val: {every_epochs: 7}
+    schedule: {epochs: 12, kind: cosine, warmup_steps: 50, min_lr_ratio: 0.0}
+    val: {every_epochs: 12}

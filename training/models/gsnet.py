@@ -38,6 +38,7 @@ from nocsforge.categories import SYMMETRIC_IDS
 from nocsforge.geometry import umeyama
 from training.models.base import PoseModel, symmetric_mask
 from training.models.gcn3d import GraphConv, SurfaceConv, conv_points
+from training.models.pose_fit import umeyama_batch
 from training.models.resnet_psp import ResNetPSP
 from training.readers.pose_recovery import RANSAC, ransac_umeyama
 
@@ -215,7 +216,12 @@ class GSNet(PoseModel):
 
     def fit_pose(self, nocs: torch.Tensor, points: torch.Tensor, model: torch.Tensor):
         """RANSAC + Umeyama per instance (no grad): ``points ~ s R nocs + t``; size = s * 2 max|M|.
-        Seeded per batch position, so a prediction does not depend on the global RNG."""
+        Seeded per batch position, so a prediction does not depend on the global RNG. In training
+        the batched least-squares fit: the losses do not use the pose, and RANSAC's per-instance
+        loop was two thirds of a CPU step."""
+        if self.training:
+            s_t, R_t, t_t = umeyama_batch(nocs, points.detach())
+            return R_t, t_t, s_t[:, None] * 2 * model.abs().amax(dim=1)
         B = nocs.shape[0]
         R = np.tile(np.eye(3), (B, 1, 1))
         t = points.detach().mean(dim=1).cpu().numpy().astype(np.float64)

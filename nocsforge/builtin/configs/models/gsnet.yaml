@@ -33,22 +33,24 @@ recipes:
     optim: {kind: adam, lr: 1.0e-4, weight_decay: 0.0, grad_clip: null}
     schedule: {epochs: 50, kind: step, milestones: [20, 40], factors: [0.6, 0.3]}
     val: {every_epochs: 1, max_batches: 50}
-  cpu:
+  cpu:                        # the quick dataset, 256 points, ~1/25 of the width: ~15 min on one core
     threads: 1
     out_dir: out/runs/gsnet_cpu
     data:
       train: [{layout: nocsforge, root: out/quick, split: train}]
       val: [{layout: nocsforge, root: out/quick, split: val}]
-      n_points: 512
-      n_model_points: 512
-      batch_size: 8
+      n_points: 256
+      n_model_points: 256
+      batch_size: 16
       num_workers: 1
       cache_dir: out/cache
       with_rgb: true
-      crop_size: 96
+      crop_size: 64
       prior: {kind: medoid, points: 256}
-    model: {name: gsnet, params: {n_prior: 256, rgb_dim: 16, cnn_base: 16, psp_channels: 64, gcn_dims: [32, 64],
-                                  sph_dim: 32, local_dim: 128, global_dim: 256, head_dims: [256, 128]}}
+    model:
+      name: gsnet
+      params: {n_prior: 256, rgb_dim: 8, cnn_base: 8, psp_channels: 32, gcn_dims: [16, 32], supports: 3,
+               neighbours: 6, sph_dim: 16, sph_grid: [8, 16], local_dim: 64, global_dim: 256, head_dims: [128, 64]}
     optim: {kind: adam, lr: 1.0e-3, weight_decay: 0.0, grad_clip: 5.0}
-    schedule: {epochs: 20, kind: step, milestones: [10, 15], factors: [0.6, 0.3]}
-    val: {every_epochs: 5}
+    schedule: {epochs: 8, kind: cosine, warmup_steps: 50, min_lr_ratio: 0.0}
+    val: {every_epochs: 8}

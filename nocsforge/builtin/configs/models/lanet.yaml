@@ -30,7 +30,7 @@ recipes:
     optim: {kind: ranger, lr: 1.0e-4, weight_decay: 0.0, grad_clip: null}
     schedule: {epochs: 150, kind: flat_anneal, warmup_steps: 1000, anneal_start: 0.72}
     val: {every_epochs: 5, max_batches: 50}
-  cpu:                        # the quick dataset, 256 points, ~1/60 of the width: ~12 min on one core
+  cpu:                        # the quick dataset, 256 points, ~1/60 of the width: ~25 min on one core
     threads: 1
     out_dir: out/runs/lanet_cpu
     data:
@@ -46,5 +46,5 @@ recipes:
       params: {n_points: 256, widths: [16, 16, 32, 32, 64], supports: 3, neighbours: 8, psa_neighbours: [1, 2, 4],
                psa_reduction: 4, head_hidden: [128, 64]}
     optim: {kind: ranger, lr: 1.0e-3, weight_decay: 0.0, grad_clip: 5.0}
-    schedule: {epochs: 10, kind: flat_anneal, warmup_steps: 50, anneal_start: 0.72}
-    val: {every_epochs: 10}
+    schedule: {epochs: 20, kind: flat_anneal, warmup_steps: 50, anneal_start: 0.72}
+    val: {every_epochs: 20}
