@@ -235,8 +235,14 @@ def plot_ap_curves(results: dict[str, APResult], path: str | Path) -> None:
     from matplotlib.backends.backend_agg import FigureCanvasAgg  # no pyplot: no global state
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(11, 3.3 * len(results)), layout="constrained")
+    h = 3.3 * len(results)
+    fig = Figure(figsize=(11, h))
     FigureCanvasAgg(fig)
+    # Fixed margins (inches) rather than constrained layout: the panels and labels are the same
+    # in every plot, and the automatic layout cost a third of the drawing time (a study draws
+    # one plot per run and target).
+    fig.subplots_adjust(left=0.75 / 11, right=1 - 0.15 / 11, bottom=0.55 / h, top=1 - 0.2 / h,
+                        wspace=0.22, hspace=0.55 / 3.3 * 1.5)
     axes = fig.subplots(len(results), 3, squeeze=False)
     for row, (method, r) in enumerate(results.items()):
         d_cm, s_deg = len(r.shift_thresholds) - 1, len(r.degree_thresholds) - 1
