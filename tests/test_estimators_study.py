@@ -1,6 +1,10 @@
 """The models x variants audit: model entries merge recipe and overrides into each model's own
 audit; the comparison table holds each model's paired effects and gap closed, equal to the
-numbers of that model's own audit; Ray runs the same trainings as local processes."""
+numbers of that model's own audit; Ray runs the same trainings as local processes.
+
+The trained audit is one module fixture: the report test reads it, and the Ray test compares
+its Ray-trained run with the same run of that local audit. Three headline metrics (one with its
+own IoU method) instead of the default seven keep the report figures small."""
 from __future__ import annotations
 
 import csv
@@ -40,6 +44,7 @@ def models_audit(data: dict, out, recipe=None, **over) -> dict:
                    "wider": {"recipe": str(recipe) if recipe else None,
                              "train": {"model": {"name": "baseline", "params": {**TINY_MODEL, "width": 12}}}}},
         "predict": {"seed": 3},
+        "metrics": ["IoU50", "legacy/IoU50", "5deg5cm"],
     }
     cfg.update(over)
     return cfg
@@ -83,11 +88,22 @@ def test_bad_model_entries_name_the_key(tmp_path, data):
         validate(bad)
 
 
+@pytest.fixture(scope="module")
+def local_audit(tmp_path_factory, data) -> tuple[AuditConfig, dict]:
+    """The models x variants audit of ``models_audit``, trained locally (in this process)."""
+    cfg = validate(models_audit(data, tmp_path_factory.mktemp("models_audit") / "out"))
+    return cfg, execute_audit(cfg, log=lambda m: None)
+
+
+def weights_digest(out, model: str = "tiny", variant: str = "none", seed: int = 0) -> str:
+    run = out / "models" / model / "runs" / variant / f"seed{seed}" / "run.json"
+    return json.loads(run.read_text())["summary"]["weights_sha256"]
+
+
 @pytest.mark.slow
 @pytest.mark.integration
-def test_models_by_variants_report_matches_each_models_audit(tmp_path, data):
-    cfg = validate(models_audit(data, tmp_path / "out"))
-    res = execute_audit(cfg, log=lambda m: None)
+def test_models_by_variants_report_matches_each_models_audit(local_audit):
+    cfg, res = local_audit
     assert set(res["models"]) == {"tiny", "wider"}
     for key in ("tiny", "wider"):
         own = json.loads((cfg.out / "models" / key / "results.json").read_text())
@@ -106,24 +122,19 @@ def test_models_by_variants_report_matches_each_models_audit(tmp_path, data):
     assert "tiny baseline" in md and "effect of each variant for each model" in md
     assert (cfg.out / "report.html").is_file() and "| tiny baseline | none |" in (cfg.out / "readme_table.md").read_text()
     # The two models trained with different widths, so their weights differ.
-    w = [json.loads((cfg.out / "models" / k / "runs" / "none" / "seed0" / "run.json").read_text())["summary"]
-         ["weights_sha256"] for k in ("tiny", "wider")]
-    assert w[0] != w[1]
+    assert weights_digest(cfg.out, "tiny") != weights_digest(cfg.out, "wider")
 
 
 @pytest.mark.slow
 @pytest.mark.integration
-def test_ray_executor_trains_the_same_runs_as_local_processes(tmp_path, data):
+def test_ray_executor_trains_the_same_runs_as_local_processes(tmp_path, data, local_audit):
     pytest.importorskip("ray")
+    # One run of the local audit (tiny, none, seed 0), alone in a study run by Ray.
     one = {"variants": {"none": {"augment": []}}, "seeds": [0], "models": {"tiny": {}}}
-    local = validate(models_audit(data, tmp_path / "local", **one))
-    local = local.model_copy(update={"models": {"tiny": local.models["tiny"]}})
-    execute_audit(local, log=lambda m: None)
     ray_cfg = validate(models_audit(data, tmp_path / "ray", executor="ray", **one))
     execute_audit(ray_cfg, log=lambda m: None)
-    digest = [json.loads((c.out / "models" / "tiny" / "runs" / "none" / "seed0" / "run.json").read_text())
-              ["summary"]["weights_sha256"] for c in (local, ray_cfg)]
-    assert digest[0] == digest[1]  # same config and seed: the same weights, whichever executor
+    # Same config and seed: the same weights, whichever executor.
+    assert weights_digest(ray_cfg.out) == weights_digest(local_audit[0].out)
     # A rerun reuses the finished run instead of training it again.
     again = execute_audit(ray_cfg, log=lambda m: None)
     own = json.loads((ray_cfg.out / "models" / "tiny" / "results.json").read_text())
