@@ -69,10 +69,11 @@ def unit_extents(cls_id: int, raw: np.ndarray) -> np.ndarray:
     return ext / np.linalg.norm(ext)
 
 
-def make_instances(cls_ids: list[int], n: int = 64, n_prior: int = 64, n_model: int = 128, seed: int = 0) -> dict:
+def make_instances(cls_ids: list[int], n: int = 64, n_prior: int = 64, n_model: int = 128, seed: int = 0,
+                   crop: int = CROP) -> dict:
     """A batch of synthetic instances with labels: points on the camera-facing surface of a
-    box / cylinder at a random pose 0.5-0.9 m away, their NOCS, a colour crop textured by
-    NOCS with each point's pixel (``choose``), the category's mean shape as prior and the
+    box / cylinder at a random pose 0.5-0.9 m away, their NOCS, a colour crop (``crop`` pixels
+    square) textured by NOCS with each point's pixel (``choose``), the category's mean shape as prior and the
     instance's full surface as model points."""
     gen = np.random.default_rng(seed)
     keys = ["points", "nocs", "R", "t", "size", "rgb", "choose", "prior", "model_points"]
@@ -89,12 +90,12 @@ def make_instances(cls_ids: list[int], n: int = 64, n_prior: int = 64, n_model: 
         nocs, cam = pts[idx], cam[idx]
         uv = cam[:, :2] / cam[:, 2:] * K[[0, 1], [0, 1]] + K[[0, 1], [2, 2]]
         lo, hi = uv.min(0) - 2, uv.max(0) + 2
-        pix = np.clip(((uv - lo) / (hi - lo).max() * CROP).astype(int), 0, CROP - 1)
-        rgb = np.full((3, CROP, CROP), 0.3) + 0.05 * gen.normal(size=(3, CROP, CROP))
+        pix = np.clip(((uv - lo) / (hi - lo).max() * crop).astype(int), 0, crop - 1)
+        rgb = np.full((3, crop, crop), 0.3) + 0.05 * gen.normal(size=(3, crop, crop))
         rgb[:, pix[:, 1], pix[:, 0]] = (0.5 + 0.5 * np.sin(6.0 * nocs)).T
         prior, _ = surface(c, unit_extents(c, mean_raw), n_prior, np.random.default_rng(c))
         model, _ = surface(c, ext, n_model, gen)
-        for k, v in zip(keys, [cam, nocs, R, t, scale * ext, np.clip(rgb, 0, 1), pix[:, 1] * CROP + pix[:, 0],
+        for k, v in zip(keys, [cam, nocs, R, t, scale * ext, np.clip(rgb, 0, 1), pix[:, 1] * crop + pix[:, 0],
                                prior, model]):
             out[k].append(v)
     batch = {k: torch.tensor(np.stack(v), dtype=torch.long if k == "choose" else torch.float32)
@@ -315,12 +316,14 @@ def rotation_errors_deg(R: torch.Tensor, R_gt: torch.Tensor, cls: torch.Tensor) 
 
 @pytest.mark.slow
 def test_overfits_32_instances():
-    """A tiny SGPA fits 32 synthetic instances: RANSAC + Umeyama poses within 5 deg, 1 cm."""
+    """A tiny SGPA fits 32 synthetic instances: RANSAC + Umeyama poses within 5 deg, 1 cm
+    (mean). 16-pixel crops (a step costs ~20 % less than at 32) and lr 5e-3: 150 steps
+    (measured: 3.0 deg, 0.42 cm; 3e-3 needed 200 steps at 32 pixels for 3.7 deg, 0.47 cm)."""
     cls_ids = [1 + i % 6 for i in range(32)]
-    batch = make_instances(cls_ids, seed=8)
+    batch = make_instances(cls_ids, seed=8, crop=16)
     model = tiny(seed=3, psp_dropout=0.0).train()
-    opt = torch.optim.Adam(model.parameters(), lr=3e-3)
-    for _ in range(200):
+    opt = torch.optim.Adam(model.parameters(), lr=5e-3)
+    for _ in range(150):
         loss, _ = model.loss(model(batch), batch)
         opt.zero_grad()
         loss.backward()
