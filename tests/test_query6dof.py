@@ -241,13 +241,14 @@ def rotation_errors_deg(R_pred: torch.Tensor, R_gt: torch.Tensor, cls_id: torch.
 def test_overfits_32_instances():
     """A tiny model fits 32 fixed instances of all six classes: median rotation error < 5
     degrees (a box seen at one corner is hard to orient for a tiny model: one or two instances
-    can still be flipped after 300 steps, so the median, not the mean) and mean translation
-    error < 1 cm; the losses fall."""
+    stay flipped, so the median, not the mean) and mean translation error < 1 cm; the losses
+    fall below half. 150 steps (measured: median 2.4 deg, 0.60 cm, every loss below 0.29 of
+    its start; 300 steps gave 1.6 deg, 0.33 cm)."""
     batch = make_batch([1, 2, 3, 4, 5, 6] * 5 + [3, 5], n=64, seed=0)
     model = tiny(seed=0)
     opt = torch.optim.AdamW(model.parameters(), lr=3e-3, weight_decay=1e-4)
     first = None
-    for _ in range(300):
+    for _ in range(150):
         total, parts = model.loss(model(batch), batch)
         first = {k: float(v.detach()) for k, v in parts.items()} if first is None else first
         opt.zero_grad()
