@@ -125,21 +125,25 @@ def test_graph_ops():
 
 @pytest.mark.slow
 def test_overfits_16_instances():
-    """16 instances of 64 points, one batch, 250 Adam steps (lr 3e-3) of the tiny config.
+    """16 instances of 64 points, one batch, 150 Adam steps of the tiny config, lr 1e-2 on a
+    cosine decay to 0 (constant 3e-3 needed 250 steps and its t still swung by 1.5 cm between
+    checks).
 
     The brief's 5 deg / 1 cm needs several hundred more steps on the shared 2-core machine;
-    what 250 steps (~2-3 min there) reach, with margin: < 15 deg and < 3 cm mean in eval mode
-    (measured 10 deg / 1.9 cm after 200 steps, 20 deg / 3.6 cm after 160), and t far better
-    than the points' mean."""
+    what 150 steps reach, with margin: < 15 deg and < 3 cm mean in eval mode (measured 8.4 deg /
+    1.2 cm), and t better than half the points' mean error (3.1 cm)."""
     cls = [1, 2, 3, 4, 5, 6, 4, 5, 6, 4, 5, 6, 1, 3, 5, 6]
     batch = make_batch(cls, n=64, seed=6)
     model = tiny(seed=0, n_points=64)
-    opt = torch.optim.Adam(model.parameters(), lr=3e-3)
-    for _ in range(250):
+    steps = 150
+    opt = torch.optim.Adam(model.parameters(), lr=1e-2)
+    decay = torch.optim.lr_scheduler.CosineAnnealingLR(opt, steps)
+    for _ in range(steps):
         total, _ = model.loss(model(batch), batch)
         opt.zero_grad()
         total.backward()
         opt.step()
+        decay.step()
     model.eval()
     with torch.no_grad():
         pred = model(batch)
