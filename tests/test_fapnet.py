@@ -115,9 +115,10 @@ def test_cnn_keeps_the_crop_resolution():
 
 @pytest.mark.slow
 def test_overfits_8_instances():
-    """8 RGB instances (32 px crops, 64 points), 30 phase-1 then 150 phase-2 Adam steps of
+    """8 RGB instances (32 px crops, 64 points), 30 phase-1 then 100 phase-2 Adam steps of
     the tiny config: the main loss (Eq. 8) falls below 70 % of its phase-2 start (measured
-    50 %: 2.72 -> 1.36; RGB-only pose needs far longer to fit) and the translation error falls."""
+    57 % after 100 steps, 50 % after 150; RGB-only pose needs far longer to fit) and the
+    translation error falls (measured 20.5 -> 5.2 cm)."""
     batch = make_batch([1, 2, 3, 4, 5, 6, 4, 5], n=64, rgb=True, seed=6)
     model = tiny(seed=0)
     opt = torch.optim.Adam(model.parameters(), lr=2e-3)
@@ -129,7 +130,7 @@ def test_overfits_8_instances():
         opt.step()
     model.set_epoch(10)
     first = t_first = None
-    for _ in range(150):
+    for _ in range(100):
         pred = model(batch)
         total, parts = model.loss(pred, batch)
         if first is None:
