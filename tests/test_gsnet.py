@@ -97,15 +97,16 @@ def test_prior_autoencoder_reconstructs_shapes():
 
 @pytest.mark.slow
 def test_overfits_8_instances():
-    """8 instances, 48 points, prior of 32: 150 Adam steps of the tiny config; the
-    correspondence loss falls below 40 % of its start (measured 0.387 -> 0.120). The Umeyama
-    pose is not yet accurate at that point (measured 26 deg, 4.0 cm): fitting NOCS well enough
-    for Umeyama takes longer than a test can run on the shared CPU."""
+    """8 instances, 48 points, prior of 32: 125 Adam steps (lr 4e-3) of the tiny config; the
+    correspondence loss falls below 40 % of its start (measured 29 %; 150 steps of lr 2e-3 gave
+    31 %). The Umeyama pose is not yet accurate at that point (measured 26 deg, 4.0 cm after
+    those 150 steps): fitting NOCS well enough for Umeyama takes longer than a test can run on
+    the shared CPU."""
     batch = with_prior(make_batch([1, 2, 3, 4, 5, 6, 4, 5], n=48, rgb=True, seed=6))
     model = tiny(seed=0, ransac=False)
-    opt = torch.optim.Adam(model.parameters(), lr=2e-3)
+    opt = torch.optim.Adam(model.parameters(), lr=4e-3)
     first = None
-    for _ in range(150):
+    for _ in range(125):
         total, parts = model.loss(model(batch), batch)
         first = float(parts["corr"].detach()) if first is None else first
         opt.zero_grad()
