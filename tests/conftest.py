@@ -31,10 +31,12 @@ def _private_asset_cache(tmp_path_factory, monkeypatch):
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path_factory.mktemp("xdg-cache")))
 
 
-@pytest.fixture
+@pytest.fixture(autouse=True)
 def one_torch_thread():
-    """torch on one CPU thread for the test (model tests: faster on a shared 2-core machine
-    and the same numbers whatever the core count), restored afterwards."""
+    """torch on one CPU thread for every test, restored afterwards: the same numbers whatever
+    the core count, and far faster on a shared 2-core machine (two threads there made 60
+    steps of a tiny autoencoder take 20 s instead of 0.4 s, spinning on the busy cores).
+    Training runs set their own ``threads`` from their config."""
     import torch
 
     n = torch.get_num_threads()

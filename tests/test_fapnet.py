@@ -19,9 +19,6 @@ TINY = {"feature_dim": 16, "cnn_base": 8, "psp_channels": 64, "gfa_neighbours": 
         "pn2_fp_mlps": ((16, 16), (32, 32))}
 
 
-pytestmark = pytest.mark.usefixtures("one_torch_thread")
-
-
 def tiny(seed: int = 0, **extra) -> FAPNet:
     torch.manual_seed(seed)
     return FAPNet(FAPNetConfig(**{**TINY, **extra}))

@@ -19,9 +19,6 @@ TINY = {"n_prior": 32, "rgb_dim": 8, "cnn_base": 8, "psp_channels": 32, "gcn_dim
         "neighbours": 6, "sph_dim": 8, "sph_grid": (4, 8), "local_dim": 32, "global_dim": 64, "head_dims": (64, 32)}
 
 
-pytestmark = pytest.mark.usefixtures("one_torch_thread")
-
-
 def tiny(seed: int = 0, **extra) -> GSNet:
     torch.manual_seed(seed)
     return GSNet(GSNetConfig(**{**TINY, **extra}))

@@ -15,9 +15,6 @@ TINY = {"n_points": 128, "widths": (16, 16, 32, 32, 64), "supports": 3, "neighbo
         "psa_neighbours": (1, 2, 4), "psa_reduction": 4, "head_hidden": (64, 32), "dropout": 0.0}
 
 
-pytestmark = pytest.mark.usefixtures("one_torch_thread")
-
-
 def tiny(seed: int = 0, **extra) -> LANet:
     torch.manual_seed(seed)
     return LANet(LANetConfig(**{**TINY, **extra}))

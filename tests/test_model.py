@@ -22,10 +22,6 @@ from training.models import (
     symmetric_nocs_distance,
 )
 
-pytestmark = pytest.mark.usefixtures("one_torch_thread")
-
-
-
 
 def make_batch(cls_ids: list[int], n: int = 96, seed: int = 0, handle_visible=None) -> dict:
     """Label-consistent partial views: NOCS points on three faces of a box of random extents,

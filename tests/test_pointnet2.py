@@ -21,9 +21,6 @@ from training.models.pointnet2 import (
 )
 
 
-pytestmark = pytest.mark.usefixtures("one_torch_thread")
-
-
 def brute_force_ball_query(radius, nsample, xyz, new_xyz):
     """The CUDA kernel's loop, written out: scan points in order, keep those strictly inside,
     fill every slot with the first hit, stop at nsample."""

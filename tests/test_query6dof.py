@@ -25,9 +25,6 @@ TINY = {"queries": 8, "dim": 32, "hidden": 64, "coord_hidden": 8, "coord_dim": 1
 SYMMETRIC = [BY_NAME[n].cls_id for n in ("bottle", "bowl", "can")]
 
 
-pytestmark = pytest.mark.usefixtures("one_torch_thread")
-
-
 def make_batch(cls_ids: list[int], n: int = 64, n_model: int = 256, seed: int = 0) -> dict:
     """Label-consistent partial views of boxes: NOCS points on the three negative faces of a
     box of random extents (unit diagonal), ``points = ||size|| R nocs + t``; model points on

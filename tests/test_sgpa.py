@@ -32,9 +32,6 @@ SYMMETRIC = {BY_NAME[n].cls_id for n in ("bottle", "bowl", "can")}
 K = np.array([[577.5, 0.0, 319.5], [0.0, 577.5, 239.5], [0.0, 0.0, 1.0]])
 
 
-pytestmark = pytest.mark.usefixtures("one_torch_thread")
-
-
 def random_rotation(gen: np.random.Generator) -> np.ndarray:
     q, r = np.linalg.qr(gen.normal(size=(3, 3)))
     q = q * np.sign(np.diag(r))
