@@ -534,10 +534,12 @@ def test_ctrl_c_on_a_real_run(tmp_path):
     p = subprocess.Popen([sys.executable, "-m", "nocsforge.cli", "generate", "--scene", str(scene), "--out",
                           str(tmp_path / "o"), "--frames", "150", "--workers", "2", "--no-progress"],  # < 200: no asset preparation first
                          env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.time() + 120
-    while not (tmp_path / "o" / "manifest.json").exists() and time.time() < deadline and p.poll() is None:
-        time.sleep(0.2)
-    time.sleep(1.0)
+    # Interrupt once the first frame is on disk: 149 frames are still to come however loaded the
+    # machine is (waiting a fixed second after the manifest let a slow start finish the run first).
+    deadline = time.time() + 240
+    while not any((tmp_path / "o").glob("*/*/*_color.png")) and time.time() < deadline and p.poll() is None:
+        time.sleep(0.05)
+    assert p.poll() is None, "the run ended before it could be interrupted"
     p.send_signal(signal.SIGINT)
     out, err = p.communicate(timeout=120)
     assert p.returncode == 130, err
