@@ -71,6 +71,14 @@ def test_losses_hand_checked_and_symmetric():
     per = [float(model.loss({k: v[i:i + 1] for k, v in pred.items()},
                             {k: v[i:i + 1] for k, v in dict(batch, nocs=spun).items()})[1]["corr"]) for i in (0, 1)]
     assert per[0] < 1e-6 and per[1] > 1e-3  # the bottle is symmetric, the camera is not
+    # Rotating each point about y by its own angle is no rigid pose: it must cost (it did not,
+    # when the term compared each point's radius and height alone).
+    angles = torch.linspace(0, 3, batch["nocs"].shape[1])
+    c, s = torch.cos(angles), torch.sin(angles)
+    n = batch["nocs"][0:1]
+    scattered = torch.stack([c * n[..., 0] + s * n[..., 2], n[..., 1], -s * n[..., 0] + c * n[..., 2]], dim=-1)
+    one = {k: v[0:1] for k, v in dict(batch, nocs=scattered).items()}
+    assert float(model.loss({k: v[0:1] for k, v in pred.items()}, one)[1]["corr"]) > 1e-3
 
 
 def test_spherical_grid_wraps_in_longitude():

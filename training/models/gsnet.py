@@ -16,8 +16,8 @@ symmetric loss; every choice is listed in ``GSNet.departures``.
   ``M = prior + D``; ``P = A M``.
 - Loss (Eq. 5): 5 x Chamfer(M, model points) (Eq. 3, squared distances, both directions
   averaged) + 1 x correspondence smooth-L1 with threshold 0.1 (Eq. 4); for y-symmetric
-  instances the correspondence term compares (radius about y, y), so any y rotation of the
-  ground-truth NOCS costs the same.
+  instances against the ground-truth NOCS rotated about y by the best-matching angle, so any
+  y rotation of the ground truth costs the same.
 - ``forward`` also returns R, t, size fitted (no grad) by RANSAC + Umeyama on (P, points):
   ``X_cam = s R X_nocs + t``, size = s * 2 max |M| per axis (as SPD).
 - :class:`PriorAutoencoder`: the paper's prior network (3D graph conv + point network encoder,
@@ -161,8 +161,8 @@ class GSNet(PoseModel):
         "elsewhere (graph convs 64/128, spherical 64); the paper gives none"),
         ("fusion: per-point concat of colour and geometry, 1x1 convs to 256, average-pooled 1024-d global "
         "(DenseFusion-style, as SPD)"),
-        ("symmetric instances: the correspondence term compares (radius about y, y) rather than SPD's "
-        "ground-truth NOCS re-alignment"),
+        ("symmetric instances: the correspondence term aligns the ground-truth NOCS about y to the prediction "
+        "(closed-form best angle) rather than SPD's re-alignment from the ground-truth rotation"),
         ("the prior autoencoder (PriorAutoencoder) is a separate module trained on model points; the estimator "
         "reads the decoded prior from the batch ('prior')"),
         "size = s * 2 max|M| per axis of the reconstructed model (SPD's rule; the paper does not say)",
@@ -244,14 +244,27 @@ class GSNet(PoseModel):
         sym = symmetric_mask(batch["cls_id"], batch.get("handle_visible"))
         full = F.smooth_l1_loss(pred["nocs"], batch["nocs"], beta=cfg.corr_beta, reduction="none").sum(-1).mean(-1)
 
-        def about_y(n: torch.Tensor) -> torch.Tensor:
-            return torch.stack([torch.sqrt(n[..., 0] ** 2 + n[..., 2] ** 2 + 1e-12), n[..., 1]], dim=-1)
-
-        symm = F.smooth_l1_loss(about_y(pred["nocs"]), about_y(batch["nocs"]), beta=cfg.corr_beta,
+        symm = F.smooth_l1_loss(pred["nocs"], align_about_y(batch["nocs"], pred["nocs"]), beta=cfg.corr_beta,
                                 reduction="none").sum(-1).mean(-1)
         parts = {"chamfer": chamfer(pred["M"], batch["model_points"]).mean(),
                  "corr": torch.where(sym, symm, full).mean()}
         return cfg.w_chamfer * parts["chamfer"] + cfg.w_corr * parts["corr"], parts
+
+
+@torch.no_grad()
+def align_about_y(gt: torch.Tensor, pred: torch.Tensor) -> torch.Tensor:
+    """``gt`` (B, N, 3) NOCS rotated about NOCS y by the one angle per instance that best
+    matches ``pred`` (B, N, 3) in least squares (closed form: the angle maximising
+    sum <R_y gt, pred>). One rotation for all points: comparing each point's (radius, y)
+    alone would let every predicted point sit anywhere on its circle, which no rigid pose
+    explains (the fitted pose was then metres off)."""
+    num = (gt[..., 2] * pred[..., 0] - gt[..., 0] * pred[..., 2]).sum(-1)
+    den = (gt[..., 0] * pred[..., 0] + gt[..., 2] * pred[..., 2]).sum(-1)
+    theta = torch.atan2(num, den)[:, None]
+    c, s = torch.cos(theta), torch.sin(theta)
+    x = c * gt[..., 0] + s * gt[..., 2]
+    z = -s * gt[..., 0] + c * gt[..., 2]
+    return torch.stack([x, gt[..., 1], z], dim=-1)
 
 
 class PriorAutoencoder(nn.Module):
