@@ -533,7 +533,11 @@ def test_ctrl_c_on_a_real_run(tmp_path):
     env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
     p = subprocess.Popen([sys.executable, "-m", "nocsforge.cli", "generate", "--scene", str(scene), "--out",
                           str(tmp_path / "o"), "--frames", "150", "--workers", "2", "--no-progress"],  # < 200: no asset preparation first
-                         env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                         env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         # A background job (`cmd &`) inherits SIGINT ignored, and Python then
+                         # installs no KeyboardInterrupt handler: give the run the default a
+                         # terminal would, wherever pytest itself was started.
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     # Interrupt once the first frame is on disk: 149 frames are still to come however loaded the
     # machine is (waiting a fixed second after the manifest let a slow start finish the run first).
     deadline = time.time() + 240
