@@ -37,7 +37,7 @@ recipes:
     optim: {kind: adam, lr: 1.0e-4, weight_decay: 0.0, grad_clip: null}
     schedule: {epochs: 15, kind: step, milestones: [5, 10], factors: [0.6, 0.3]}
     val: {every_epochs: 1, max_batches: 50}
-  cpu:                        # the quick dataset, ~1/40 of the width: trains in ~15 min on one core
+  cpu:                        # the quick dataset, ~1/40 of the width; README: 40 min (prior included) on a loaded 2-core VM
     threads: 1
     out_dir: out/runs/sgpa_cpu
     data:

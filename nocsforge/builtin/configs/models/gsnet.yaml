@@ -33,7 +33,7 @@ recipes:
     optim: {kind: adam, lr: 1.0e-4, weight_decay: 0.0, grad_clip: null}
     schedule: {epochs: 50, kind: step, milestones: [20, 40], factors: [0.6, 0.3]}
     val: {every_epochs: 1, max_batches: 50}
-  cpu:                        # the quick dataset, 256 points, ~1/25 of the width: ~15 min on one core
+  cpu:                        # the quick dataset, 256 points, ~1/25 of the width; README: 18 min on a loaded 2-core VM
     threads: 1
     out_dir: out/runs/gsnet_cpu
     data:

@@ -36,7 +36,7 @@ recipes:
     optim: {kind: adamw, lr: 1.0e-4, weight_decay: 1.0e-4, grad_clip: 4.0}
     schedule: {epochs: 2, kind: cosine, warmup_steps: 0, min_lr_ratio: 0.0}
     val: {every_epochs: 1, max_batches: 50}
-  cpu:                        # the quick dataset, ~1/25 of the width: trains in ~15 min on one core
+  cpu:                        # the quick dataset, ~1/25 of the width; README: 30 min on a loaded 2-core VM
     threads: 1
     out_dir: out/runs/query6dof_cpu
     data:
