@@ -12,6 +12,7 @@ import torch
 from nocsforge.errors import ConfigError
 from nocsforge.geometry import make_RT, umeyama
 from training.models import PoseModel, build_model
+from training.models.trivial import box_apparent_size
 
 
 def resolve_device(name: str) -> torch.device:
@@ -89,3 +90,20 @@ def label_arrays(dataset) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return (np.array([lab.cls_id for lab in labels], np.int64),
             np.stack([lab.s * np.asarray(lab.nocs_extents, np.float64) for lab in labels]),
             np.stack([np.asarray(lab.R, np.float64) for lab in labels]))
+
+
+def apparent_sizes(dataset) -> np.ndarray:
+    """(K,) ``z side / f`` in metres of every instance, in :func:`label_arrays`' order: the
+    label's depth z, the longer edge of its box (pixels, the side of the square crop that
+    training.instances cuts around it) and the focal length of its dataset's K."""
+    parts = getattr(dataset, "datasets", [dataset])
+    out = []
+    for d in parts:
+        labels = [d.frame_instances(f).instances[j].label for f, j in d.items]
+        if labels:
+            boxes = np.array([lab.bbox for lab in labels], np.float64).reshape(-1, 4)
+            side = np.maximum(boxes[:, 2] - boxes[:, 0], boxes[:, 3] - boxes[:, 1])
+            z = np.array([lab.t[2] for lab in labels], np.float64)
+            out.append(box_apparent_size(z, side, d.index.K))
+    return np.concatenate(out) if out else np.zeros(0)
+

@@ -40,9 +40,10 @@ from tqdm import tqdm
 from nocsforge.files import atomic_write_bytes
 from nocsforge.geometry import make_RT
 from training.datasets import build_dataset, collate, to_device
-from training.inference import checkpoint_prior, fit_poses_to_nocs, label_arrays, load_checkpoint_model, nocs_poses, resolve_device
+from training.inference import checkpoint_prior, fit_poses_to_nocs, apparent_sizes, label_arrays, load_checkpoint_model, nocs_poses, resolve_device
 from training.instances import extract_instances, make_sample
 from training.models import TrivialPredictor
+from training.models.trivial import TRANSLATIONS
 from training.readers import FrameRecord, open_dataset
 
 PRED_MIN_PIXELS = 32  # instances with fewer valid depth pixels are not predicted
@@ -134,11 +135,12 @@ def predict_split(predictor: torch.nn.Module, root: str | Path, out_dir: str | P
 
 
 def fit_trivial(root: str | Path, layout: str = "auto", split: str = "train", cache_dir=None,
-                rotation: str = "mean") -> TrivialPredictor:
+                rotation: str = "mean", translation: str = "centroid") -> TrivialPredictor:
     """The trivial predictor fitted on the kept instances of a training split."""
     train_set, _ = build_dataset([{"layout": layout, "root": root, "split": split}], n_points=1,
                                  n_model_points=0, cache_dir=cache_dir)
-    return TrivialPredictor(rotation).fit(*label_arrays(train_set))
+    apparent = apparent_sizes(train_set) if translation == "box" else None
+    return TrivialPredictor(rotation, translation).fit(*label_arrays(train_set), apparent=apparent)
 
 
 # -- CLI -----------------------------------------------------------------------------------
@@ -152,6 +154,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     which.add_argument("--model", choices=["trivial"], help="a non-learned predictor")
     parser.add_argument("--fit-split", default="train", help="--model trivial: split whose labels it is fitted on")
     parser.add_argument("--trivial-rotation", default="mean", choices=["mean", "identity"])
+    parser.add_argument("--trivial-translation", default="centroid", choices=list(TRANSLATIONS),
+                        help="--model trivial: centroid of the depth points, or box: RGB only (the box's centre "
+                             "at the category's apparent-size depth; the floor of an RGB-only model)")
     parser.add_argument("--cache-dir", default=None, help="extraction cache (as data.cache_dir in training)")
     parser.add_argument("--pose-source", default="direct", choices=["direct", "nocs"])
     parser.add_argument("--n-points", type=int, default=None, help="points per instance (default: the checkpoint's)")
@@ -165,10 +170,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     try:
         if args.model == "trivial":
-            predictor = fit_trivial(args.data, args.layout, args.fit_split, args.cache_dir, args.trivial_rotation)
+            predictor = fit_trivial(args.data, args.layout, args.fit_split, args.cache_dir, args.trivial_rotation,
+                                    args.trivial_translation)
             n_points = args.n_points or 1024
-            source = {"model": "trivial", "rotation": args.trivial_rotation, "fit_split": args.fit_split}
-            inputs = None
+            source = {"model": "trivial", "rotation": args.trivial_rotation, "translation": args.trivial_translation,
+                      "fit_split": args.fit_split}
+            # "box" reads the crop's box and K, not the colour: the smallest crop will do.
+            inputs = model_inputs(predictor, {"data": {"crop_size": 8}}, None)
         else:
             predictor, cfg = load_checkpoint_model(args.checkpoint)
             inputs = model_inputs(predictor, cfg, checkpoint_prior(args.checkpoint))

@@ -10,7 +10,8 @@ Inference (the paper's D-FAP + GFA + estimation):
 - D-FAP: a per-pixel MLP on the feature map gives the rough depth ``D_r`` (metres); the
   global information ``GI = [fx/(r-l), fy/(b-t), (l-cx)/fx, (t-cy)/fy, (r-cx)/fx, (b-cy)/fy]``
   (Eq. 3, from ``crop_box`` and ``K``) attends to ``F_r`` (cross-attention, GI the query) and
-  an MLP gives one depth offset ``D_g`` per instance; ``D_c = D_r + D_g``;
+  an MLP gives one depth offset ``D_g`` per instance; ``D_c = D_r + D_g`` (by default plus the
+  box depth anchor ``a_c f / side``, a stated departure: see ``FAPNet.departures``);
 - the chosen pixels are back-projected with ``K`` at depth ``D_c``: predicted camera points
   ``P_c`` (B, N, 3) metres, OpenCV camera frame;
 - GFA: one graph layer whose receptive field joins the k/2 nearest points (point distance)
@@ -82,6 +83,8 @@ class FAPNetConfig(BaseModel):
     siamese: bool = Field(True, description="one PointNet++ for camera and object points (False: two)")
     switch_epoch: int = Field(10, ge=0, description="first epoch of the second loss phase")
     feature_weight: float = Field(10.0, ge=0, description="lambda of Eq. 9")
+    depth_anchor: bool = Field(True, description="D_r + D_g as a residual (m) to the box depth a_c f / side "
+                                                 "(False: the paper's D_r + D_g alone)")
 
     @model_validator(mode="after")
     def _teacher_width(self) -> FAPNetConfig:
@@ -184,6 +187,10 @@ class FAPNet(PoseModel):
         ("P-FAP's object-frame points are the NOCS scaled by the ground-truth size diagonal (metric object frame) "
         "so that one PointNet++ (radii in metres) serves both inputs"),
         "t is a residual to the mean of the back-projected points, size a residual to the category mean",
+        ("depth_anchor (default on): D_c = z_box + D_r + D_g, with z_box = a_c f / side the depth at which the "
+         "category's apparent size a_c (m; 0.75 |mean size| times a learnt per-category gain) spans the box's longer "
+         "edge (pixels), f = (fx + fy) / 2. The paper's GI carries f / side, but an MLP learns the product with a "
+         "per-category size slowly; the anchor makes the untrained model the RGB-only trivial predictor"),
     )
 
     def __init__(self, config: FAPNetConfig | None = None, **params) -> None:
@@ -196,6 +203,8 @@ class FAPNet(PoseModel):
         self.gi_embed = pmlp([6, d, d])
         self.attn = nn.MultiheadAttention(d, cfg.attn_heads, batch_first=True)
         self.offset = pmlp([d, d // 2, 1])
+        # log of the per-category gain on 0.75 |mean size|: the apparent size of the depth anchor.
+        self.log_apparent_gain = nn.Parameter(torch.zeros(self.mean_size.shape[0])) if cfg.depth_anchor else None
         self.gfa = GeometryFeatureAugmentation(d, cfg.gfa_neighbours)
         self.to_object = pmlp([d, d, d], last_act=True)
         self.nocs_head = pmlp([d, d // 2, 3])
@@ -226,6 +235,8 @@ class FAPNet(PoseModel):
         fused, _ = self.attn(q, f_r, f_r, need_weights=False)
         d_g = self.offset(fused[:, 0])  # (B, 1)
         depth_map = d_r + d_g[:, :, None]
+        if self.log_apparent_gain is not None:
+            depth_map = depth_map + self.box_depth(batch["cls_id"], K, box)[:, None, None]
         z = torch.gather(depth_map.flatten(1), 1, choose)
         p_c = back_project(choose, z, K, box, (H, W))
         f_c = self.gfa(p_c, f_r)
@@ -236,6 +247,13 @@ class FAPNet(PoseModel):
         R, t_res, s_res = self.head(g_in)
         return {"R": R, "t": centre + t_res, "size": (self.mean_size[batch["cls_id"]] + s_res).clamp_min(1e-4),
                 "nocs": p_o, "depth_map": depth_map, "f_r": f_r, "f_c": f_c, "f_o": f_o, "pooled": g_in.mean(dim=1)}
+
+    def box_depth(self, cls_id: torch.Tensor, K: torch.Tensor, crop_box: torch.Tensor) -> torch.Tensor:
+        """(B,) metres: ``a_c f / side``, the depth anchor (see ``departures``); crop_box (B, 4)
+        y1 x1 y2 x2 pixels, the square around the mask's box, so side is its longer edge."""
+        apparent = 0.75 * self.mean_size[cls_id].norm(dim=1) * self.log_apparent_gain[cls_id].exp()
+        side = (crop_box[:, 2] - crop_box[:, 0]).clamp_min(1.0)
+        return apparent * (K[:, 0, 0] + K[:, 1, 1]) / 2.0 / side
 
     def encode(self, batch: dict) -> torch.Tensor:
         """(B, 3 * feature_dim): the estimation head's input, averaged over the points."""

@@ -3,7 +3,15 @@
 The trivial predictor is the floor a learned estimator must clear: size = the category's mean
 training size, translation = the centroid of the observed points, rotation = a constant per
 category (the chordal L2 mean of the category's training rotations, Hartley et al., IJCV
-2013, via scipy; or the identity). It takes the same batch dict as a model and returns the
+2013, via scipy; or the identity).
+
+``translation="box"`` is the floor of an RGB-only estimator (FAP-Net), which sees no depth at
+test time: the instance's box and the intrinsics only. Depth is the category's apparent size
+over the box: ``z = a_c f / side`` with ``side`` the box's longer edge (pixels), ``f = (fx +
+fy) / 2`` and ``a_c`` the median of ``z side / f`` over the category's training instances
+(metres); x and y back-project the box centre at that depth (OpenCV camera frame). Comparing
+an RGB-only model with the depth centroid would measure the depth it is denied, not the
+model. It takes the same batch dict as a model and returns the
 same prediction keys, so ``nocsforge predict --model trivial`` goes through the same writer
 and evaluator.
 """
@@ -51,22 +59,68 @@ class TrivialPredictor(nn.Module):
     buffers, so ``state_dict`` saves and restores a fitted predictor.
     """
 
-    def __init__(self, rotation: Literal["mean", "identity"] = "mean") -> None:
+    def __init__(self, rotation: Literal["mean", "identity"] = "mean",
+                 translation: Literal["centroid", "box"] = "centroid") -> None:
         super().__init__()
         if rotation not in ("mean", "identity"):
             raise ValueError(f"rotation must be 'mean' or 'identity', got {rotation!r}")
-        self.rotation = rotation
+        if translation not in TRANSLATIONS:
+            raise ValueError(f"translation must be one of {list(TRANSLATIONS)}, got {translation!r}")
+        self.rotation, self.translation = rotation, translation
+        # What `nocsforge predict` must put in the batch (as a model's declarations do).
+        self.needs_rgb = self.needs_intrinsics = translation == "box"
         self.register_buffer("mean_size", default_mean_sizes())
         self.register_buffer("mean_R", torch.eye(3).repeat(N_CLASSES + 1, 1, 1))
+        self.register_buffer("apparent_size", torch.zeros(N_CLASSES + 1))
 
-    def fit(self, cls_ids: np.ndarray, sizes: np.ndarray, rotations: np.ndarray) -> "TrivialPredictor":
-        """Set the tables from training instances: (K,), (K, 3) m, (K, 3, 3)."""
+    def fit(self, cls_ids: np.ndarray, sizes: np.ndarray, rotations: np.ndarray,
+            apparent: np.ndarray | None = None) -> "TrivialPredictor":
+        """Set the tables from training instances: cls_ids (K,), sizes (K, 3) m, rotations
+        (K, 3, 3); apparent (K,) ``z side / f`` in metres (:func:`box_apparent_size`), needed
+        for ``translation="box"``."""
         mean_size, mean_R = category_means(cls_ids, sizes, rotations if self.rotation == "mean" else None)
         self.mean_size.copy_(torch.as_tensor(mean_size, dtype=torch.float32))
         self.mean_R.copy_(torch.as_tensor(mean_R, dtype=torch.float32))
+        if self.translation == "box":
+            if apparent is None:
+                raise ValueError("TrivialPredictor(translation='box').fit needs the instances' apparent sizes")
+            cls_ids, apparent = np.asarray(cls_ids).reshape(-1), np.asarray(apparent, np.float64).reshape(-1)
+            table = np.full(N_CLASSES + 1, np.median(apparent) if len(apparent) else 0.0)
+            for c in np.unique(cls_ids):
+                table[c] = np.median(apparent[cls_ids == c])  # median: truncated boxes skew a mean
+            self.apparent_size.copy_(torch.as_tensor(table, dtype=torch.float32))
         return self
 
     def forward(self, batch: dict) -> dict:
-        """points (B, N, 3), cls_id (B,) -> {R (B, 3, 3), t (B, 3) m, size (B, 3) m}."""
+        """points (B, N, 3) m, cls_id (B,) [translation "box": crop_box (B, 4) y1 x1 y2 x2 pixel
+        edges, the square around the mask's box; K (B, 3, 3)] -> {R (B, 3, 3), t (B, 3) m in
+        the OpenCV camera frame, size (B, 3) m}."""
         cls = batch["cls_id"]
-        return {"R": self.mean_R[cls], "t": batch["points"].mean(dim=1), "size": self.mean_size[cls]}
+        if self.translation == "box":
+            t = box_translation(batch["crop_box"], batch["K"], self.apparent_size[cls])
+        else:
+            t = batch["points"].mean(dim=1)
+        return {"R": self.mean_R[cls], "t": t, "size": self.mean_size[cls]}
+
+
+TRANSLATIONS = ("centroid", "box")
+
+
+def box_apparent_size(z: np.ndarray, side: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """``z side / f`` (metres): an instance's depth z (K,) m times its box's longer edge side
+    (K,) pixels over the focal length ``f = (fx + fy) / 2`` of K (3, 3) or (K, 3, 3)."""
+    K = np.asarray(K, np.float64)
+    f = (K[..., 0, 0] + K[..., 1, 1]) / 2.0
+    return np.asarray(z, np.float64) * np.asarray(side, np.float64) / f
+
+
+def box_translation(crop_box: torch.Tensor, K: torch.Tensor, apparent: torch.Tensor) -> torch.Tensor:
+    """(B, 3) m: the centre of crop_box (B, 4) (y1 x1 y2 x2, pixel edges) back-projected with K
+    (B, 3, 3) at depth ``apparent f / side`` (apparent (B,) m, side the box edge in pixels)."""
+    y1, x1, y2, x2 = crop_box.unbind(dim=1)
+    side = torch.maximum(y2 - y1, x2 - x1).clamp_min(1.0)
+    fx, fy, cx, cy = K[:, 0, 0], K[:, 1, 1], K[:, 0, 2], K[:, 1, 2]
+    z = apparent * (fx + fy) / 2.0 / side
+    # Pixel edges -> OpenCV's pixel-centre coordinates: the centre of pixel c is at c + 0.5.
+    u, v = (x1 + x2) / 2.0 - 0.5, (y1 + y2) / 2.0 - 0.5
+    return torch.stack([(u - cx) * z / fx, (v - cy) * z / fy, z], dim=1)
