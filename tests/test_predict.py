@@ -109,6 +109,42 @@ def test_cli_trivial_is_deterministic_and_documents_itself(tmp_path, dataset):
     assert np.all(err > 1e-3) and np.all(err < 0.1)
 
 
+def test_cli_trivial_box_is_rgb_only_apparent_size_depth_on_the_box_ray(tmp_path, dataset):
+    """--trivial-translation box (the floor of an RGB-only model): each prediction's depth times
+    its box's longer edge over f is the median of that over the category's train instances, and
+    the translation lies on the ray through the box centre; predicted on the train split itself,
+    a category's median instance gets its own depth back."""
+    out = tmp_path / "box"
+    assert main(["--data", str(dataset), "--split", "train", "--model", "trivial", "--trivial-translation", "box",
+                 "--no-progress", "--n-points", "64", "--out", str(out)]) == 0
+    assert json.loads((out / "predict.json").read_text())["translation"] == "box"
+    K = open_dataset(dataset, "auto", "train").K
+    f = (K[0, 0] + K[1, 1]) / 2
+    rows = []
+    for path in sorted(out.glob("results_*.pkl")):
+        with open(path, "rb") as fh:
+            res = pickle.load(fh)
+        for k, cls in enumerate(res["pred_class_ids"]):
+            g = int(np.flatnonzero((res["gt_bboxes"] == res["pred_bboxes"][k]).all(1))[0])
+            y1, x1, y2, x2 = res["pred_bboxes"][k].astype(float)
+            side = max(y2 - y1, x2 - x1)
+            t, t_gt = res["pred_RTs"][k][:3, 3], res["gt_RTs"][g][:3, 3]
+            u, v = (x1 + x2) / 2 - 0.5, (y1 + y2) / 2 - 0.5
+            np.testing.assert_allclose(t[:2] / t[2], [(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1]], atol=1e-5)
+            rows.append((cls, t[2] * side / f, t_gt[2] * side / f, t[2], t_gt[2]))
+    rows = np.array(rows)
+    assert len(rows) >= 4
+    for cls in np.unique(rows[:, 0]):
+        sel = rows[rows[:, 0] == cls]
+        np.testing.assert_allclose(sel[:, 1], np.median(sel[:, 2]), rtol=1e-5)
+        if len(sel) % 2:  # an odd count: the median instance is predicted at its own depth
+            assert np.min(np.abs(sel[:, 3] - sel[:, 4])) < 1e-5
+    with pytest.raises(ValueError, match="apparent sizes"):
+        TrivialPredictor(translation="box").fit(np.array([1]), np.ones((1, 3)), np.eye(3)[None])
+    with pytest.raises(ValueError, match="translation must be one of"):
+        TrivialPredictor(translation="depth")
+
+
 def test_few_pixel_instances_stay_in_the_ground_truth_unpredicted(tmp_path, dataset):
     paths = predict_split(Oracle(), dataset, tmp_path / "pred", split="val", n_points=32,
                           min_pixels=10**7, progress=False)

@@ -163,6 +163,20 @@ def test_resume_is_bit_exact_and_checks_the_config(tmp_path, dataset):
         train(parse_config(tiny_config(dataset, tmp_path / "none")), resume=True)
 
 
+def test_same_seed_same_weights_with_a_cold_a_warm_or_no_cache(tmp_path, dataset):
+    """The extraction and model-point caches change where inputs come from, never their values:
+    a first run filling a cache, a second reading it and a run without one train the same bytes."""
+    def run(name, cache):
+        cfg = tiny_config(dataset, tmp_path / name, schedule={"epochs": 1}, val={"every_epochs": 5},
+                          data__n_model_points=64)
+        cfg["data"]["cache_dir"] = None if cache is None else str(cache)
+        return train(parse_config(cfg))["weights_sha256"]
+
+    cold = run("cold", tmp_path / "cache")
+    assert any((tmp_path / "cache" / "models").iterdir())  # the model points were cached
+    assert run("warm", tmp_path / "cache") == cold == run("none", None)
+
+
 def test_cli_runs_and_reports_config_errors(tmp_path, dataset, capsys):
     path = write_yaml(tmp_path / "tiny.yaml", tiny_config(dataset, tmp_path / "cli"))
     assert main(["--config", str(path), "--max-steps", "3", "--no-progress"]) == 0
