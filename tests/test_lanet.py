@@ -122,17 +122,13 @@ def test_graph_ops():
 
 @pytest.mark.slow
 def test_overfits_16_instances():
-    """16 instances of 64 points, one batch, 150 Adam steps of the tiny config, lr 1e-2 on a
-    cosine decay to 0 (constant 3e-3 needed 250 steps and its t still swung by 1.5 cm between
-    checks).
-
-    The brief's 5 deg / 1 cm needs several hundred more steps on the shared 2-core machine;
-    what 150 steps reach, with margin: < 15 deg and < 3 cm mean in eval mode (measured 8.4 deg /
-    1.2 cm), and t better than half the points' mean error (3.1 cm)."""
+    """16 instances of 64 points, one batch, 400 Adam steps of the tiny config, lr 1e-2 on a
+    cosine decay to 0: rotation < 2.5 deg and translation < 0.6 cm mean in eval mode (measured
+    1.4 deg / 0.41 cm; 150 steps reached only 8.4 deg / 1.2 cm, 300 steps 1.9 deg / 0.46 cm)."""
     cls = [1, 2, 3, 4, 5, 6, 4, 5, 6, 4, 5, 6, 1, 3, 5, 6]
     batch = make_batch(cls, n=64, seed=6)
     model = tiny(seed=0, n_points=64)
-    steps = 150
+    steps = 400
     opt = torch.optim.Adam(model.parameters(), lr=1e-2)
     decay = torch.optim.lr_scheduler.CosineAnnealingLR(opt, steps)
     for _ in range(steps):
@@ -148,5 +144,5 @@ def test_overfits_16_instances():
     rot = rotation_error_deg(pred["R"], batch["R"], sym)
     t_err = (pred["t"] - batch["t"]).norm(dim=-1)
     centroid_err = (batch["points"].mean(1) - batch["t"]).norm(dim=-1)
-    assert float(rot.mean()) < 15.0 and float(t_err.mean()) < 0.03, (rot.mean(), t_err.mean())
+    assert float(rot.mean()) < 2.5 and float(t_err.mean()) < 0.006, (rot.mean(), t_err.mean())
     assert float(t_err.mean()) < 0.5 * float(centroid_err.mean())
