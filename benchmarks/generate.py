@@ -11,7 +11,9 @@ assets exported to a plain mesh folder and a paired RGB-D folder) and worker cou
 - frames/s of a run with a warm asset cache, the mean ms per frame of each stage (sampling,
   each render pass, composition, encoding, writing) and the share of the in-worker frame time
   spent in the render passes. Encoding and writing overlap the next frame's rendering (a
-  writer thread), so with one worker the stage times add up to more than the wall time.
+  writer thread), so with one worker the stage times add up to more than the wall time; the
+  rendering thread's own path (everything but encoding and writing) and the render passes'
+  share of it are printed too.
 
 ``--profile FILE``: also run the frames once more in this process, one thread (sample,
 render, compose, encode and write in turn), under cProfile; the stats go to FILE (read them
@@ -239,6 +241,10 @@ def bench(cfg, label: str, frames: int, workers_list: list[int], tmp: Path, cach
         for k, v in per.items():
             print(f"    {k:<14} {v:8.1f} ms")
         print(f"    {'total':<14} {total:8.1f} ms per frame in-worker; render passes {100 * render / max(total, 1e-9):.0f} %")
+        # The rendering thread's own path (encode and write run in the writer thread meanwhile):
+        # what bounds one worker's frames/s once the writer keeps up.
+        path = sum(v for k, v in per.items() if k not in ("encode", "write"))
+        print(f"    {'render thread':<14} {path:8.1f} ms per frame; render passes {100 * render / max(path, 1e-9):.0f} % of it")
     if profile is not None:
         profile_worker(cfg, cache, frames, tmp / f"profile-{label}", profile)
 
