@@ -93,6 +93,26 @@ def test_geometry_helpers_hand_computed():
     assert torch.allclose(p, torch.tensor([(u - 320) / 500 * 2, (v - 240) / 400 * 2, 2.0]))
 
 
+def test_depth_anchor_is_the_box_depth_and_can_be_switched_off():
+    """z_box = 0.75 |mean size| f / side (f = (fx + fy) / 2), halved when the box side doubles;
+    the predicted depth map is z_box + D_r + D_g, and depth_anchor: false leaves D_r + D_g."""
+    K = torch.tensor([[500.0, 0, 320], [0, 400, 240], [0, 0, 1]]).expand(2, 3, 3)
+    box = torch.tensor([[140.0, 220, 340, 420], [140.0, 220, 540, 620]])  # 200 and 400 px squares
+    model = tiny()
+    cls = torch.tensor([3, 3])
+    z = model.box_depth(cls, K, box)
+    expected = 0.75 * model.mean_size[3].norm() * 450.0 / 200.0
+    assert torch.allclose(z, torch.stack([expected, expected / 2]))
+    batch = make_batch([1, 3, 5, 6], n=64, rgb=True)
+    off = tiny(depth_anchor=False)
+    on = tiny()  # same seed: the same weights, plus the gain (no parameter in the off model)
+    assert sum(p.numel() for p in on.parameters()) - sum(p.numel() for p in off.parameters()) == 7
+    with torch.no_grad():
+        diff = on(batch)["depth_map"] - off(batch)["depth_map"]
+    z_box = on.box_depth(batch["cls_id"], batch["K"], batch["crop_box"])
+    assert torch.allclose(diff, z_box[:, None, None].expand_as(diff), atol=1e-5)
+
+
 def test_depth_loss_zero_for_exact_depth():
     batch = make_batch([1, 5], n=64, rgb=True, seed=3)
     model = tiny()

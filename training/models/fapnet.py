@@ -190,7 +190,7 @@ class FAPNet(PoseModel):
         ("depth_anchor (default on): D_c = z_box + D_r + D_g, with z_box = a_c f / side the depth at which the "
          "category's apparent size a_c (m; 0.75 |mean size| times a learnt per-category gain) spans the box's longer "
          "edge (pixels), f = (fx + fy) / 2. The paper's GI carries f / side, but an MLP learns the product with a "
-         "per-category size slowly; the anchor makes the untrained model the RGB-only trivial predictor"),
+         "per-category size slowly; the anchor starts the model near the RGB-only trivial predictor's depth"),
     )
 
     def __init__(self, config: FAPNetConfig | None = None, **params) -> None:
