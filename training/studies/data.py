@@ -102,11 +102,14 @@ class PreparedTarget:
 
 
 def prepare_target(name: str, spec: DataSpec, *, n_points: int, seed: int = 0, min_pixels: int = 32,
-                   cache_dir: Path | None = None) -> PreparedTarget:
+                   cache_dir: Path | None = None, with_rgb: bool = False, crop_size: int = 192,
+                   with_intrinsics: bool = False) -> PreparedTarget:
     """Read ``spec``'s frames and draw their points exactly as training.predict.predict_split
     does (frame i: ``default_rng([seed, i])``, instances with >= ``min_pixels`` valid depth
     pixels, no box filter), so every run of a study sees the same inputs and a results file
-    equals the one ``nocsforge predict`` writes."""
+    equals the one ``nocsforge predict`` writes. ``with_rgb`` / ``crop_size`` /
+    ``with_intrinsics``: the samples also carry the RGB crop, its mask, ``choose`` and
+    ``crop_box``, and ``K`` (what a model declares it needs, :func:`training.predict.model_inputs`)."""
     src = spec.source()
     index = open_dataset(src.root, src.layout, src.split, depth=src.depth, cache_dir=cache_dir,
                          max_frames=src.max_frames)
@@ -114,10 +117,15 @@ def prepare_target(name: str, spec: DataSpec, *, n_points: int, seed: int = 0, m
         raise AuditError(f"target {name!r}: {src.root} has no frames in split {src.split!r}")
     frames, samples, owner = [], [], []
     for i in range(len(index)):
-        frame = index.read(i, rgb=False)
-        kept = extract_instances(frame, min_pixels=min_pixels, max_box_width=NO_BOX_LIMIT, max_box_height=NO_BOX_LIMIT)
+        frame = index.read(i, rgb=with_rgb)
+        kept = extract_instances(frame, min_pixels=min_pixels, max_box_width=NO_BOX_LIMIT, max_box_height=NO_BOX_LIMIT,
+                                 with_rgb=with_rgb, crop_size=crop_size)
         rng = np.random.default_rng([seed, i])
-        samples += [make_sample(inst, frame.frame_id, n_points, rng) for inst in kept.instances]
+        new = [make_sample(inst, frame.frame_id, n_points, rng) for inst in kept.instances]
+        if with_intrinsics:
+            for sample in new:
+                sample["K"] = np.asarray(frame.K, np.float32)
+        samples += new
         owner += [i] * len(kept.instances)
         frames.append({
             "image_path": frame.frame_id,
@@ -129,9 +137,11 @@ def prepare_target(name: str, spec: DataSpec, *, n_points: int, seed: int = 0, m
 
 
 def predict_prepared(model, target: PreparedTarget, *, device: str = "cpu", batch_size: int = 256,
-                     pose_source: str = "direct") -> list[dict]:
+                     pose_source: str = "direct", prior: np.ndarray | None = None) -> list[dict]:
     """NOCS results dicts (training.predict format, score 1 per prediction) of ``model`` on a
-    prepared target; instances are independent, so they are batched across frames."""
+    prepared target; instances are independent, so they are batched across frames.
+    ``prior``: (6, P, 3) NOCS-frame category priors (the checkpoint's), given to each instance
+    by its class, for models that need one."""
     dev = resolve_device(device)
     model = model.to(dev).eval()
     K = len(target.frame_of)
@@ -140,6 +150,8 @@ def predict_prepared(model, target: PreparedTarget, *, device: str = "cpu", batc
     size = np.zeros((K, 3))
     for a in range(0, K, batch_size):
         chunk = {k: (v[a:a + batch_size]) for k, v in target.batch.items()}
+        if prior is not None:
+            chunk["prior"] = torch.as_tensor(np.asarray(prior, np.float32)[chunk["cls_id"].numpy() - 1])
         with torch.no_grad():
             out = model(to_device(chunk, dev))
         r, tt, s = (out[k].double().cpu().numpy() for k in ("R", "t", "size"))

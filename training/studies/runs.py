@@ -16,8 +16,9 @@ from typing import Sequence
 from nocsforge.files import sha256_file
 from training.config import TrainConfig, first_difference
 from training.evaluate import evaluate, frame_from_dict
-from training.inference import load_checkpoint_model
+from training.inference import checkpoint_prior, load_checkpoint_model
 from training.loop import build_datasets, train
+from training.predict import model_inputs
 from training.report import write_json
 from training.studies.config import AuditError, DataSpec, Log, StudyConfig, all_data, log_stderr
 from training.studies.data import PreparedTarget, data_stamp, generated_complete, predict_prepared, prepare_target
@@ -174,16 +175,23 @@ def evaluate_runs(cfg: StudyConfig, runs: Sequence[RunSpec], targets: dict[str, 
                 if json.loads((edir / "eval.json").read_text()) == stamp:
                     rec.evals[name] = json.loads((edir / "metrics.json").read_text())
                     continue
-            key = (name, n_points, cfg.predict.seed, cfg.predict.min_pixels)
+            try:
+                inputs = model_inputs(model, train_cfg, checkpoint_prior(ckpt))
+            except ValueError as err:
+                raise AuditError(f"{ckpt}: {err}") from None
+            crop = inputs["crop_size"] if inputs["with_rgb"] else 0
+            key = (name, n_points, cfg.predict.seed, cfg.predict.min_pixels, crop, inputs["with_intrinsics"])
             if key not in prepared:
                 log(f"[study] reading target {name} ({spec.describe()})")
                 prepared[key] = prepare_target(name, spec, n_points=n_points, seed=cfg.predict.seed,
-                                               min_pixels=cfg.predict.min_pixels, cache_dir=cfg.cache)
+                                               min_pixels=cfg.predict.min_pixels, cache_dir=cfg.cache,
+                                               with_rgb=inputs["with_rgb"], crop_size=inputs["crop_size"],
+                                               with_intrinsics=inputs["with_intrinsics"])
             target = prepared[key]
             if target.batch is None:
                 raise AuditError(f"target {name!r}: no instance has >= {cfg.predict.min_pixels} valid depth pixels")
             results = predict_prepared(model, target, device=cfg.train.device, batch_size=cfg.predict.batch_size,
-                                       pose_source=cfg.predict.pose_source)
+                                       pose_source=cfg.predict.pose_source, prior=inputs["prior"])
             if edir.exists():
                 shutil.rmtree(edir)
             edir.mkdir(parents=True)
