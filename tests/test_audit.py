@@ -14,6 +14,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+import torch
 import yaml
 
 from conftest import REPO, TINY_MODEL
@@ -278,6 +279,42 @@ def test_prepared_prediction_equals_nocsforge_predict(audited, data, tmp_path):
             np.testing.assert_allclose(a[k], b[k], rtol=0, atol=1e-5, err_msg=k)
             np.testing.assert_allclose(c[k], b[k], rtol=0, atol=1e-5, err_msg=k)
         assert len(b["pred_class_ids"]) == 3  # three category objects per fixture frame
+
+
+class NeedsEverything(torch.nn.Module):
+    """A predictor that declares RGB, K and a prior (as SGPA, GSNet, FAP-Net do) and whose
+    every output depends on all of them."""
+
+    needs_rgb = needs_intrinsics = needs_prior = True
+
+    def forward(self, b):
+        t = (b["points"].mean(1) + 0.01 * b["rgb"].mean((1, 2, 3))[:, None] + 1e-4 * b["K"][:, 0, 0, None]
+             + 0.1 * b["prior"].mean(1) + 1e-4 * b["crop_box"][:, :1] + 1e-6 * b["choose"].double().mean(1, True))
+        size = 0.2 * b["prior"].abs().amax(1) + 0.01 + 0.01 * b["mask"].double().mean((1, 2))[:, None]
+        return {"R": torch.eye(3).expand(len(t), 3, 3), "t": t.float(), "size": size.float()}
+
+
+def test_prepared_targets_carry_what_the_model_declares(data, tmp_path):
+    """A study evaluates an RGB + K + prior model on exactly the inputs nocsforge predict gives it
+    (a KeyError before: the prepared targets held points only)."""
+    from training.predict import model_inputs, predict_split
+
+    model = NeedsEverything()
+    prior = np.random.default_rng(0).uniform(-0.5, 0.5, (6, 16, 3)).astype(np.float32)
+    inputs = model_inputs(model, {"data": {"crop_size": 32}}, prior)
+    spec = DataSpec(root=data["tgt"], split="val")
+    prepared = prepare_target("shifted", spec, n_points=64, seed=3, with_rgb=True, crop_size=32, with_intrinsics=True)
+    mine = predict_prepared(model, prepared, batch_size=2, prior=prior)
+    paths = predict_split(model, data["tgt"], tmp_path / "pred", split="val", n_points=64, seed=3, progress=False,
+                          inputs=inputs)
+    assert len(mine) == len(paths) == 2
+    for a, path in zip(mine, paths):
+        b = pickle.loads(path.read_bytes())
+        for k in b:
+            if k != "image_path":
+                np.testing.assert_allclose(a[k], b[k], rtol=0, atol=1e-6, err_msg=k)
+    with pytest.raises(KeyError):  # without the declared inputs the model cannot run
+        predict_prepared(model, prepare_target("shifted", spec, n_points=64, seed=3), batch_size=2, prior=prior)
 
 
 # -- datagen-made data -------------------------------------------------------------------------
