@@ -58,6 +58,22 @@ def test_umeyama_pose_recovers_the_ground_truth():
     assert torch.allclose(size, batch["size"], atol=2e-3)
 
 
+def test_ransac_fit_does_not_depend_on_the_batch():
+    """Noisy NOCS (4 cm) with 16 of 48 points outliers: an instance's RANSAC fit is the same alone or batched with
+    others in any order (seeded by its own points, not its batch position)."""
+    batch = make_batch([1, 4, 6, 2], n=48, seed=3)
+    g = torch.Generator().manual_seed(0)
+    nocs = batch["nocs"] + 0.04 * torch.randn(batch["nocs"].shape, generator=g)
+    nocs[:, :16] = torch.rand((4, 16, 3), generator=g) - 0.5  # outliers RANSAC must reject
+    model = tiny().eval()
+    R, t, size = model.fit_pose(nocs, batch["points"], batch["model_points"])
+    order = torch.tensor([2, 0, 3, 1])
+    R2, t2, size2 = model.fit_pose(nocs[order], batch["points"][order], batch["model_points"][order])
+    assert torch.equal(R2, R[order]) and torch.equal(t2, t[order]) and torch.equal(size2, size[order])
+    R1, t1, _ = model.fit_pose(nocs[3:], batch["points"][3:], batch["model_points"][3:])
+    assert torch.equal(R1[0], R[3]) and torch.equal(t1[0], t[3])
+
+
 def test_losses_hand_checked_and_symmetric():
     a = torch.tensor([[[0.0, 0, 0], [1, 0, 0]]])
     b = torch.tensor([[[0.0, 0, 0], [0, 2, 0], [1, 0, 0]]])

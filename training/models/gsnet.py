@@ -25,6 +25,7 @@ symmetric loss; every choice is listed in ``GSNet.departures``.
 """
 from __future__ import annotations
 
+import hashlib
 import itertools
 import math
 
@@ -216,7 +217,9 @@ class GSNet(PoseModel):
 
     def fit_pose(self, nocs: torch.Tensor, points: torch.Tensor, model: torch.Tensor):
         """RANSAC + Umeyama per instance (no grad): ``points ~ s R nocs + t``; size = s * 2 max|M|.
-        Seeded per batch position, so a prediction does not depend on the global RNG. In training
+        Seeded by the instance's own input points, so a prediction depends neither on the global
+        RNG nor on how instances are batched (a study's evaluation batches across frames,
+        ``nocsforge predict`` per frame). In training
         the batched least-squares fit: the losses do not use the pose, and RANSAC's per-instance
         loop was two thirds of a CPU step."""
         if self.training:
@@ -227,8 +230,10 @@ class GSNet(PoseModel):
         t = points.detach().mean(dim=1).cpu().numpy().astype(np.float64)
         s = np.ones(B)
         src, dst = nocs.cpu().double().numpy(), points.detach().cpu().double().numpy()
+        points_bytes = [np.ascontiguousarray(p, np.float32).tobytes() for p in points.detach().cpu().numpy()]
         for b in range(B):
-            fit = ransac_umeyama(src[b], dst[b], np.random.default_rng(b), **RANSAC) if self.config.ransac else None
+            rng = np.random.default_rng(int.from_bytes(hashlib.sha256(points_bytes[b]).digest()[:8], "little"))
+            fit = ransac_umeyama(src[b], dst[b], rng, **RANSAC) if self.config.ransac else None
             if fit is not None:
                 s[b], R[b], t[b] = fit[0], fit[1], fit[2]
             else:
