@@ -8,7 +8,9 @@
 #
 # 6 models x 4 variants x 3 seeds = 72 trainings. This default is the documented small one:
 # 120 source frames and 5 epochs per training (every model's cpu recipe, shortened by
-# `train.schedule.epochs` below), so that it fits an afternoon on a few cores; the full study
+# `train.schedule.epochs` below): 55-115 steps per training, 2 h 10 min for all 72 on a 2-core VM
+# shared with other jobs (README, "Comparing estimators"), enough for the baseline and Query6DoF
+# to respond to the variants but not SGPA, LA-Net, GSNet or FAP-Net; the full study
 # is this file with `frames: 360` / `val_frames: 60` in the source blocks and the
 # `schedule: {epochs: 5}` overrides removed (the recipes' own epochs), best run on a cluster
 # with `--executor ray --address auto` (one Ray task per training; finished runs are reused).
