@@ -40,7 +40,8 @@ from tqdm import tqdm
 from nocsforge.files import atomic_write_bytes
 from nocsforge.geometry import make_RT
 from training.datasets import build_dataset, collate, to_device
-from training.inference import checkpoint_prior, fit_poses_to_nocs, apparent_sizes, label_arrays, load_checkpoint_model, nocs_poses, resolve_device
+from training.inference import (apparent_sizes, checkpoint_prior, fit_poses_to_nocs, label_arrays, load_checkpoint_model,
+                                nocs_poses, resolve_device)
 from training.instances import extract_instances, make_sample
 from training.models import TrivialPredictor
 from training.models.trivial import TRANSLATIONS
