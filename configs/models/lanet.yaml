@@ -30,7 +30,7 @@ recipes:
     optim: {kind: ranger, lr: 1.0e-4, weight_decay: 0.0, grad_clip: null}
     schedule: {epochs: 150, kind: flat_anneal, warmup_steps: 1000, anneal_start: 0.72}
     val: {every_epochs: 5, max_batches: 50}
-  cpu:                        # the quick dataset, 256 points, ~1/60 of the width; README: 35 min on a loaded 2-core VM
+  cpu:                        # the quick dataset, 256 points, ~1/60 of the width; README: 12.0 min on one core of a 2-core VM (35 min loaded)
     threads: 1
     out_dir: out/runs/lanet_cpu
     data:

@@ -31,7 +31,7 @@ recipes:
     optim: {kind: adam, lr: 1.0e-4, weight_decay: 0.0, grad_clip: null}
     schedule: {epochs: 20, kind: cosine, warmup_steps: 0}
     val: {every_epochs: 1, max_batches: 50}
-  cpu:                        # the quick dataset, 64 x 64 crops, ~1/60 of the width; README: 55 min with six trainings on a 2-core VM (~23 min on a free core)
+  cpu:                        # the quick dataset, 64 x 64 crops, ~1/60 of the width; README: 14.8 min on one core of a 2-core VM (55 min with six trainings sharing it)
     threads: 1
     out_dir: out/runs/fapnet_cpu
     data:
