@@ -79,6 +79,22 @@ def model_inputs(predictor: torch.nn.Module, cfg: dict | None, prior: np.ndarray
             "prior": prior if getattr(predictor, "needs_prior", False) else None}
 
 
+def instance_samples(frame: FrameRecord, *, n_points: int, rng: np.random.Generator,
+                     min_pixels: int = PRED_MIN_PIXELS, inputs: dict | None = None):
+    """(kept FrameInstances, one model sample per kept instance) of a frame, as prediction
+    draws them: no box filter, points drawn with ``rng`` in instance order; with the RGB crop
+    (``inputs["with_rgb"]``, ``crop_size``) and ``K`` (``with_intrinsics``) when asked. The
+    prior is left to the caller (per sample here, per batch in a study)."""
+    inputs = inputs or {}
+    kept = extract_instances(frame, min_pixels=min_pixels, max_box_width=NO_BOX_LIMIT, max_box_height=NO_BOX_LIMIT,
+                             with_rgb=inputs.get("with_rgb", False), crop_size=inputs.get("crop_size", 192))
+    samples = [make_sample(inst, frame.frame_id, n_points, rng) for inst in kept.instances]
+    if inputs.get("with_intrinsics"):
+        for sample in samples:
+            sample["K"] = np.asarray(frame.K, np.float32)
+    return kept, samples
+
+
 def frame_results(frame: FrameRecord, predictor: torch.nn.Module, *, n_points: int, rng: np.random.Generator,
                   device: torch.device, min_pixels: int = PRED_MIN_PIXELS, pose_source: str = "direct",
                   inputs: dict | None = None) -> dict:
@@ -86,15 +102,11 @@ def frame_results(frame: FrameRecord, predictor: torch.nn.Module, *, n_points: i
     :func:`model_inputs` (default: points only)."""
     inputs = inputs or {}
     gt = ground_truth(frame)
-    kept = extract_instances(frame, min_pixels=min_pixels, max_box_width=NO_BOX_LIMIT, max_box_height=NO_BOX_LIMIT,
-                             with_rgb=inputs.get("with_rgb", False), crop_size=inputs.get("crop_size", 192))
+    kept, samples = instance_samples(frame, n_points=n_points, rng=rng, min_pixels=min_pixels, inputs=inputs)
     pred = {"pred_class_ids": np.zeros(0, np.int32), "pred_bboxes": np.zeros((0, 4), np.int32),
             "pred_RTs": np.zeros((0, 4, 4)), "pred_scales": np.zeros((0, 3)), "pred_scores": np.zeros(0)}
     if kept.instances:
-        samples = [make_sample(inst, frame.frame_id, n_points, rng) for inst in kept.instances]
         for sample in samples:
-            if inputs.get("with_intrinsics"):
-                sample["K"] = np.asarray(frame.K, np.float32)
             if inputs.get("prior") is not None:
                 sample["prior"] = np.asarray(inputs["prior"][int(sample["cls_id"]) - 1], np.float32)
         batch = to_device(collate(samples), device)

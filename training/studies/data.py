@@ -13,8 +13,7 @@ import torch
 from nocsforge.files import sha256_bytes, sha256_file
 from training.datasets import collate, to_device
 from training.inference import fit_poses_to_nocs, nocs_poses, resolve_device
-from training.instances import extract_instances, make_sample
-from training.predict import NO_BOX_LIMIT, ground_truth
+from training.predict import ground_truth, instance_samples
 from training.readers import open_dataset
 from training.studies.config import AuditError, DataSpec, GenerateSpec, Log, StudyConfig, all_data, log_stderr
 
@@ -118,13 +117,9 @@ def prepare_target(name: str, spec: DataSpec, *, n_points: int, seed: int = 0, m
     frames, samples, owner = [], [], []
     for i in range(len(index)):
         frame = index.read(i, rgb=with_rgb)
-        kept = extract_instances(frame, min_pixels=min_pixels, max_box_width=NO_BOX_LIMIT, max_box_height=NO_BOX_LIMIT,
-                                 with_rgb=with_rgb, crop_size=crop_size)
-        rng = np.random.default_rng([seed, i])
-        new = [make_sample(inst, frame.frame_id, n_points, rng) for inst in kept.instances]
-        if with_intrinsics:
-            for sample in new:
-                sample["K"] = np.asarray(frame.K, np.float32)
+        kept, new = instance_samples(frame, n_points=n_points, rng=np.random.default_rng([seed, i]),
+                                     min_pixels=min_pixels, inputs={"with_rgb": with_rgb, "crop_size": crop_size,
+                                                                    "with_intrinsics": with_intrinsics})
         samples += new
         owner += [i] * len(kept.instances)
         frames.append({
