@@ -139,3 +139,24 @@ def test_overfits_8_instances():
         _, last = model.loss(pred, batch)
     assert float(last["corr"]) < 0.4 * first, (first, float(last["corr"]))
     assert torch.allclose(pred["nocs"], pred["A"] @ pred["M"], atol=1e-6)
+
+
+def test_refinement_to_M_undoes_the_shrunk_soft_correspondences():
+    """A M averages model points, so predicted NOCS are pulled towards the centre: with NOCS at
+    0.75 of the truth (plus noise), RANSAC + Umeyama alone gives boxes 1.33x too large; the
+    similarity ICP of the points to M (the model points here) brings the size back within 5 %
+    and keeps the pose (measured: 2-4 deg against RANSAC's 0.1-0.8 deg, the points on a box's
+    flat faces can slide; 1-3 mm)."""
+    batch = make_batch([1, 4, 6, 2], n=96, n_model=256, seed=4)
+    g = torch.Generator().manual_seed(1)
+    shrunk = 0.75 * batch["nocs"] + 0.01 * torch.randn(batch["nocs"].shape, generator=g)
+    plain = tiny(refine_iters=0).eval()
+    refined = tiny().eval()
+    _, _, size0 = plain.fit_pose(shrunk, batch["points"], batch["model_points"])
+    R, t, size = refined.fit_pose(shrunk, batch["points"], batch["model_points"])
+    ratio0, ratio = (size0 / batch["size"]).median(), (size / batch["size"]).median()
+    assert 1.25 < float(ratio0) < 1.45, float(ratio0)
+    assert abs(float(ratio) - 1.0) < 0.05, float(ratio)
+    cos = ((R.transpose(1, 2) @ batch["R"]).diagonal(dim1=1, dim2=2).sum(-1) - 1) / 2
+    assert float(torch.rad2deg(torch.arccos(cos.clamp(-1, 1))).max()) < 5.0
+    assert float((t - batch["t"]).norm(dim=1).max()) < 0.01

@@ -1,5 +1,5 @@
 # GSNet (training/models/gsnet.py): RGB + points + a category prior; reconstructs the instance
-# model M and a correspondence matrix A (NOCS = A M); pose by RANSAC + Umeyama. No public code
+# model M and a correspondence matrix A (NOCS = A M); pose by RANSAC + Umeyama, refined against M. No public code
 # and no published widths or recipe: an SPD-sized re-design, its choices listed by
 # `nocsforge models`. The gpu recipe follows SPD's (Tian et al., ECCV 2020), which GSNet's
 # losses (Chamfer x5 + correspondence smooth-L1 x1) come from.

@@ -19,7 +19,9 @@ symmetric loss; every choice is listed in ``GSNet.departures``.
   instances against the ground-truth NOCS rotated about y by the best-matching angle, so any
   y rotation of the ground truth costs the same.
 - ``forward`` also returns R, t, size fitted (no grad) by RANSAC + Umeyama on (P, points):
-  ``X_cam = s R X_nocs + t``, size = s * 2 max |M| per axis (as SPD).
+  ``X_cam = s R X_nocs + t``, then refined by similarity ICP of the points to M (a stated
+  departure: ``A M`` is shrunk towards the centre, which inflates Umeyama's scale); size =
+  s * 2 * the 98th percentile of |M| per axis (SPD's max, robust to M's stray points).
 - :class:`PriorAutoencoder`: the paper's prior network (3D graph conv + point network encoder,
   MLP decoder, Chamfer loss); ``decode`` of a category's mean latent gives its prior.
 """
@@ -39,7 +41,7 @@ from nocsforge.categories import SYMMETRIC_IDS
 from nocsforge.geometry import umeyama
 from training.models.base import PoseModel, symmetric_mask
 from training.models.gcn3d import GraphConv, SurfaceConv, conv_points
-from training.models.pose_fit import umeyama_batch
+from training.models.pose_fit import refine_to_model, umeyama_batch
 from training.models.resnet_psp import ResNetPSP
 from training.readers.pose_recovery import RANSAC, ransac_umeyama
 
@@ -65,6 +67,10 @@ class GSNetConfig(BaseModel):
     w_corr: float = Field(1.0, ge=0)
     corr_beta: float = Field(0.1, gt=0)
     ransac: bool = Field(True, description="RANSAC around Umeyama (False: plain Umeyama on all points)")
+    refine_iters: int = Field(20, ge=0, description="similarity ICP iterations of the points to M after "
+                              "RANSAC (prediction only; 0: the paper's RANSAC + Umeyama alone)")
+    extent_quantile: float = Field(0.98, gt=0.5, le=1.0, description="size = s * 2 * this quantile of |M| per "
+                                   "axis (1.0: SPD's max)")
 
 
 def chamfer(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -166,7 +172,12 @@ class GSNet(PoseModel):
         "(closed-form best angle) rather than SPD's re-alignment from the ground-truth rotation"),
         ("the prior autoencoder (PriorAutoencoder) is a separate module trained on model points; the estimator "
         "reads the decoded prior from the batch ('prior')"),
-        "size = s * 2 max|M| per axis of the reconstructed model (SPD's rule; the paper does not say)",
+        ("size = s * 2 * the 98th percentile of |M| per axis of the reconstructed model (SPD's rule is the max; "
+         "the paper does not say): a few stray points of M inflated SPD's max by 1.13x (median, cpu recipe)"),
+        ("at prediction the RANSAC + Umeyama pose is refined by 20 iterations of similarity ICP of the observed "
+         "points to M (nearest 90 % of pairs): the soft correspondences A M are shrunk towards the centre (spread "
+         "0.75 of the ground truth's), which made Umeyama's scale 1.33x too large; the paper uses RANSAC + "
+         "Umeyama alone (refine_iters: 0)"),
     )
 
     def __init__(self, config: GSNetConfig | None = None, **params) -> None:
@@ -216,15 +227,18 @@ class GSNet(PoseModel):
         return {"R": R, "t": t, "size": size, "nocs": nocs, "A": A, "M": M}
 
     def fit_pose(self, nocs: torch.Tensor, points: torch.Tensor, model: torch.Tensor):
-        """RANSAC + Umeyama per instance (no grad): ``points ~ s R nocs + t``; size = s * 2 max|M|.
-        Seeded by the instance's own input points, so a prediction depends neither on the global
-        RNG nor on how instances are batched (a study's evaluation batches across frames,
-        ``nocsforge predict`` per frame). In training
-        the batched least-squares fit: the losses do not use the pose, and RANSAC's per-instance
-        loop was two thirds of a CPU step."""
+        """RANSAC + Umeyama per instance (no grad): ``points ~ s R nocs + t``, then
+        ``refine_iters`` of :func:`refine_to_model` against M; size = s * 2 * the
+        ``extent_quantile`` of |M| per axis. RANSAC is seeded by the instance's own input
+        points, so a prediction depends neither on the global RNG nor on how instances are
+        batched (a study's evaluation batches across frames, ``nocsforge predict`` per frame).
+        In training the batched least-squares fit alone: the losses do not use the pose, and
+        RANSAC's per-instance loop was two thirds of a CPU step."""
+        cfg = self.config
+        extent = 2 * torch.quantile(model.abs(), cfg.extent_quantile, dim=1)
         if self.training:
             s_t, R_t, t_t = umeyama_batch(nocs, points.detach())
-            return R_t, t_t, s_t[:, None] * 2 * model.abs().amax(dim=1)
+            return R_t, t_t, s_t[:, None] * extent
         B = nocs.shape[0]
         R = np.tile(np.eye(3), (B, 1, 1))
         t = points.detach().mean(dim=1).cpu().numpy().astype(np.float64)
@@ -233,15 +247,16 @@ class GSNet(PoseModel):
         points_bytes = [np.ascontiguousarray(p, np.float32).tobytes() for p in points.detach().cpu().numpy()]
         for b in range(B):
             rng = np.random.default_rng(int.from_bytes(hashlib.sha256(points_bytes[b]).digest()[:8], "little"))
-            fit = ransac_umeyama(src[b], dst[b], rng, **RANSAC) if self.config.ransac else None
+            fit = ransac_umeyama(src[b], dst[b], rng, **RANSAC) if cfg.ransac else None
             if fit is not None:
                 s[b], R[b], t[b] = fit[0], fit[1], fit[2]
             else:
                 s[b], R[b], t[b] = umeyama(src[b], dst[b])
-        size = torch.as_tensor(s, dtype=nocs.dtype)[:, None] * 2 * model.abs().amax(dim=1).cpu()
-        dev = nocs.device
-        return (torch.as_tensor(R, dtype=nocs.dtype, device=dev), torch.as_tensor(t, dtype=nocs.dtype, device=dev),
-                size.to(dev))
+        dev = points.device
+        as_t = lambda a: torch.as_tensor(a, dtype=torch.float64, device=dev)
+        s_t, R_t, t_t = refine_to_model(as_t(s), as_t(R), as_t(t), points.detach(), model, cfg.refine_iters)
+        dt = nocs.dtype
+        return R_t.to(dt), t_t.to(dt), (s_t[:, None] * extent).to(dt)
 
     def loss(self, pred: dict, batch: dict) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """Eq. 5: 5 x Chamfer(M, model points) + 1 x correspondence smooth-L1 (threshold 0.1)."""

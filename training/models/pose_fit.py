@@ -1,7 +1,8 @@
 """Pose from predicted correspondences, for the estimators that predict NOCS coordinates of
 their input points (SPD, Tian et al., ECCV 2020; SGPA, Chen & Dou, ICCV 2021): a batched
 Umeyama fit in torch (cheap, used while training), SPD's RANSAC + Umeyama per instance (used
-at prediction), the symmetric-ground-truth canonicalisation of SPD's data loader, and the
+at prediction), a similarity ICP that refines such a fit against a reconstructed model, the
+symmetric-ground-truth canonicalisation of SPD's data loader, and the
 squared Chamfer distance of SPD's loss.
 
 Frames: NOCS points (unit-diagonal box, +y up) and camera points (OpenCV, metres) with
@@ -18,26 +19,62 @@ from training.readers.pose_recovery import RANSAC, ransac_umeyama
 
 
 @torch.no_grad()
-def umeyama_batch(source: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def umeyama_batch(source: torch.Tensor, target: torch.Tensor,
+                  weights: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Least-squares similarities ``target ~ s R source + t`` (Umeyama, TPAMI 1991), batched.
 
-    source, target: (B, N, 3). Returns s (B,), R (B, 3, 3) (det +1: the reflection case
-    flips the last singular direction, as :func:`nocsforge.geometry.umeyama`), t (B, 3), in
-    the input dtype. Solved in float64; no gradient.
+    source, target: (B, N, 3); weights: (B, N) >= 0 per point (None: all 1; each row needs a
+    positive sum). Returns s (B,), R (B, 3, 3) (det +1: the reflection case flips the last
+    singular direction, as :func:`nocsforge.geometry.umeyama`), t (B, 3), in the input dtype.
+    Solved in float64; no gradient.
     """
     x, y = source.double(), target.double()
-    mx, my = x.mean(1, keepdim=True), y.mean(1, keepdim=True)
+    w = torch.ones(x.shape[:2], dtype=x.dtype, device=x.device) if weights is None else weights.double()
+    w = (w / w.sum(dim=1, keepdim=True).clamp_min(1e-12))[..., None]  # (B, N, 1), rows sum to 1
+    mx, my = (w * x).sum(1, keepdim=True), (w * y).sum(1, keepdim=True)
     xc, yc = x - mx, y - my
-    sigma = yc.transpose(1, 2) @ xc / x.shape[1]
+    sigma = yc.transpose(1, 2) @ (w * xc)
     U, D, Vh = torch.linalg.svd(sigma)
     sign = torch.ones_like(D)
     sign[:, 2] = torch.sign(torch.linalg.det(U) * torch.linalg.det(Vh))
     sign[sign == 0] = 1.0
     R = U @ torch.diag_embed(sign) @ Vh
-    var_x = (xc ** 2).sum(dim=(1, 2)) / x.shape[1]
+    var_x = (w * xc ** 2).sum(dim=(1, 2))
     s = (D * sign).sum(-1) / var_x.clamp_min(1e-12)
     t = my[:, 0] - s[:, None] * (R @ mx[:, 0, :, None])[..., 0]
     return s.to(source.dtype), R.to(source.dtype), t.to(source.dtype)
+
+
+@torch.no_grad()
+def refine_to_model(s: torch.Tensor, R: torch.Tensor, t: torch.Tensor, points: torch.Tensor, model: torch.Tensor,
+                    iters: int, keep: float = 0.9) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Similarity ICP of observed points to a reconstructed model, batched: each iteration
+    maps ``points`` (B, N, 3) camera m into NOCS with the current ``X_nocs = R^T (X - t) / s``,
+    pairs each with its nearest point of ``model`` (B, P, 3) NOCS, drops the farthest
+    ``1 - keep`` of the pairs (the mask's background and occluder points) and re-solves
+    :func:`umeyama_batch` from model to points. s (B,), R (B, 3, 3), t (B, 3) as that returns.
+
+    Why: a soft correspondence ``A M`` averages model points, so its NOCS cloud is shrunk
+    towards the centre and Umeyama's scale comes out too large (GSNet, measured here: spread
+    0.75 of the ground truth's, scale 1.33x); the model M itself keeps the full extent, and
+    nearest-neighbour pairs to it carry that extent into the scale."""
+    X, M = points.double(), model.double()
+    s, R, t = s.double(), R.double(), t.double()
+    s_start = s
+    for _ in range(iters):
+        nocs = (X - t[:, None]) @ R / s[:, None, None]
+        dist, j = torch.cdist(nocs, M).min(dim=2)
+        w = (dist <= torch.quantile(dist, keep, dim=1, keepdim=True)).double()
+        s_new, R_new, t_new = umeyama_batch(torch.gather(M, 1, j[..., None].expand(-1, -1, 3)), X, w)
+        # An instance keeps its last fit where the new one degenerates (all points paired with a
+        # few model points: scale near 0 or non-finite). The bounds are wide on purpose: a 2x
+        # region cost GSNet 7 IoU50 points, RANSAC's own scale being that far off at times.
+        ok = (torch.isfinite(s_new) & (s_new > 0.1 * s_start) & (s_new < 10.0 * s_start)
+              & torch.isfinite(R_new).all(dim=(1, 2)) & torch.isfinite(t_new).all(dim=1))
+        s = torch.where(ok, s_new, s)
+        R = torch.where(ok[:, None, None], R_new, R)
+        t = torch.where(ok[:, None], t_new, t)
+    return s.to(points.dtype), R.to(points.dtype), t.to(points.dtype)
 
 
 def ransac_fit(nocs: np.ndarray, points: np.ndarray, seed: int) -> tuple[float, np.ndarray, np.ndarray]:
