@@ -234,3 +234,19 @@ def test_resume_identity_ignores_only_where_and_how_fast(tmp_path, dataset):
     assert base.identity() == same.identity()
     other = parse_config(tiny_config(dataset, tmp_path, seed=3))
     assert base.identity() != other.identity()
+
+
+def test_train_log_widens_its_header_when_a_later_phase_adds_loss_parts(tmp_path):
+    """FAP-Net's second phase logs other loss parts than its first: the CSV keeps every column
+    (it silently dropped the new ones when the header was fixed at the first row)."""
+    import csv
+
+    from training.logs import Logs
+    logs = Logs(tmp_path, enabled=True, tensorboard=False)
+    logs.write("train_log.csv", {"step": 1, "loss": 0.5, "loss_depth": 0.2}, 1)
+    logs.write("train_log.csv", {"step": 2, "loss": 11.0, "loss_pose": 1.5}, 2)
+    logs.write("train_log.csv", {"step": 3, "loss": 10.0, "loss_pose": 1.4}, 3)
+    rows = list(csv.DictReader(open(tmp_path / "train_log.csv", newline="")))
+    assert list(rows[0]) == ["step", "loss", "loss_depth", "loss_pose"]
+    assert [r["loss_pose"] for r in rows] == ["", "1.5", "1.4"] and [r["loss_depth"] for r in rows] == ["0.2", "", ""]
+    assert not [p for p in tmp_path.iterdir() if p.name != "train_log.csv"]  # no temporary left behind

@@ -1,10 +1,15 @@
-"""The logs of a training run: CSV files (appended across resumes) and, when the optional
-``tensorboard`` package is installed, TensorBoard scalars under ``OUT/tb``."""
+"""The logs of a training run: CSV files (appended across resumes; a column that appears later,
+such as the loss parts of FAP-Net's second phase, widens the header and leaves the earlier
+rows empty there) and, when the optional ``tensorboard`` package is installed, TensorBoard
+scalars under ``OUT/tb``."""
 from __future__ import annotations
 
 import csv
+import io
 import sys
 from pathlib import Path
+
+from nocsforge.files import atomic_write_text
 
 
 class Logs:
@@ -29,9 +34,19 @@ class Logs:
         new = not path.exists()
         if not new:
             with open(path, newline="") as f:
-                header = next(csv.reader(f), None)
-            if header != fields:  # a new column appeared (e.g. a loss part): keep a fixed header
-                fields = header or fields
+                rows = csv.reader(f)
+                header = next(rows, None) or []
+                added = [k for k in fields if k not in header]
+                if added:  # a column appeared (a loss part of a later phase): rewrite with the union
+                    old_rows = list(csv.DictReader(f, fieldnames=header))
+            if added:
+                union = header + added
+                text = io.StringIO()
+                w = csv.DictWriter(text, fieldnames=union, extrasaction="ignore")
+                w.writeheader()
+                w.writerows(old_rows)
+                atomic_write_text(path, text.getvalue())
+            fields = union if added else header
         with open(path, "a", newline="") as f:
             w = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
             if new:
