@@ -238,6 +238,9 @@ def bench(cfg, label: str, frames: int, workers_list: list[int], tmp: Path, cach
         print(f"[{label}] workers={workers}: {summary.written} frames in {wall:.1f} s = "
               f"{summary.written / wall:.2f} frames/s, {summary.written / wall / (os.cpu_count() or 1):.2f} frames/s per core "
               f"(skipped {sum(summary.skipped.values())}; wall includes process start-up)")
+        steady = summary.rate_after(10)
+        if steady is not None:
+            print(f"    after the first 10 frames: {steady:.2f} frames/s")
         for k, v in per.items():
             print(f"    {k:<14} {v:8.1f} ms")
         print(f"    {'total':<14} {total:8.1f} ms per frame in-worker; render passes {100 * render / max(total, 1e-9):.0f} %")

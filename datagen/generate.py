@@ -60,6 +60,15 @@ class RunSummary:
     timings_ms: dict = field(default_factory=dict)
     frames_timed: int = 0
     wall_s: float = 0.0
+    done_s: list = field(default_factory=list)  # seconds from the first task to each frame's result
+
+    def rate_after(self, first: int) -> float | None:
+        """Frames/s between the ``first``-th result and the last (the steady rate, start-up and
+        first-use costs left out); None with fewer than ``first + 2`` results."""
+        if len(self.done_s) < first + 2:
+            return None
+        span = self.done_s[-1] - self.done_s[first - 1] if first > 0 else self.done_s[-1]
+        return (len(self.done_s) - first) / span if span > 0 else None
 
     def add(self, result) -> None:
         if result.status == "written":
@@ -264,6 +273,7 @@ def generate(cfg: SceneConfig, out: Path, frames: int = 100, seed: int = 0, work
             results = run_ray(cfg, seed, out, tasks, workers, cache_dir, layout, float_maps, address)
         for result in results:
             summary.add(result)
+            summary.done_s.append(time.perf_counter() - t0)
             if bar is not None:
                 bar.update(1)
                 if summary.skipped:

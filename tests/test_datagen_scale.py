@@ -152,3 +152,13 @@ def test_generate_from_mesh_and_rgbd_folders(tmp_path):
     bad = dict(scene, objects=dict(scene["objects"], categories={"bottle": 1, "can": 1}))
     with pytest.raises(ValueError, match="can"):
         generate(scene_from_dict(bad), tmp_path / "out2", frames=2, cache_dir=tmp_path / "cache", **QUIET)
+
+
+def test_rate_after_leaves_the_first_frames_out():
+    """The steady rate of a run: frames after the first k over the time since the k-th result."""
+    from datagen.generate import RunSummary
+
+    summary = RunSummary(done_s=[5.0, 5.5, 6.0, 6.25, 6.5, 6.75])  # 5.5 s to the 2nd result, then 4 in 1.25 s
+    assert summary.rate_after(2) == 4 / 1.25
+    assert summary.rate_after(0) == 6 / 6.75
+    assert summary.rate_after(5) is None  # one result after the 5th: no span to time
