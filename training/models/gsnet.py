@@ -27,23 +27,19 @@ symmetric loss; every choice is listed in ``GSNet.departures``.
 """
 from __future__ import annotations
 
-import hashlib
 import itertools
 import math
 
-import numpy as np
 import torch
 from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
 from torch.nn import functional as F
 
 from nocsforge.categories import SYMMETRIC_IDS
-from nocsforge.geometry import umeyama
 from training.models.base import PoseModel, symmetric_mask
 from training.models.gcn3d import GraphConv, SurfaceConv, conv_points
-from training.models.pose_fit import refine_to_model, umeyama_batch
+from training.models.pose_fit import fit_poses, points_seed, refine_to_model, umeyama_batch
 from training.models.resnet_psp import ResNetPSP
-from training.readers.pose_recovery import RANSAC, ransac_umeyama
 
 
 class GSNetConfig(BaseModel):
@@ -239,24 +235,12 @@ class GSNet(PoseModel):
         if self.training:
             s_t, R_t, t_t = umeyama_batch(nocs, points.detach())
             return R_t, t_t, s_t[:, None] * extent
-        B = nocs.shape[0]
-        R = np.tile(np.eye(3), (B, 1, 1))
-        t = points.detach().mean(dim=1).cpu().numpy().astype(np.float64)
-        s = np.ones(B)
-        src, dst = nocs.cpu().double().numpy(), points.detach().cpu().double().numpy()
-        points_bytes = [np.ascontiguousarray(p, np.float32).tobytes() for p in points.detach().cpu().numpy()]
-        for b in range(B):
-            rng = np.random.default_rng(int.from_bytes(hashlib.sha256(points_bytes[b]).digest()[:8], "little"))
-            fit = ransac_umeyama(src[b], dst[b], rng, **RANSAC) if cfg.ransac else None
-            if fit is not None:
-                s[b], R[b], t[b] = fit[0], fit[1], fit[2]
-            else:
-                s[b], R[b], t[b] = umeyama(src[b], dst[b])
-        dev = points.device
-        as_t = lambda a: torch.as_tensor(a, dtype=torch.float64, device=dev)
-        s_t, R_t, t_t = refine_to_model(as_t(s), as_t(R), as_t(t), points.detach(), model, cfg.refine_iters)
+        pts = points.detach()
+        seeds = [points_seed(p) for p in pts.cpu().numpy()]
+        s, R, t = fit_poses(nocs.double(), pts.double(), robust=cfg.ransac, seeds=seeds)
+        s, R, t = refine_to_model(s, R, t, pts, model, cfg.refine_iters)
         dt = nocs.dtype
-        return R_t.to(dt), t_t.to(dt), (s_t[:, None] * extent).to(dt)
+        return R.to(dt), t.to(dt), (s[:, None] * extent).to(dt)
 
     def loss(self, pred: dict, batch: dict) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """Eq. 5: 5 x Chamfer(M, model points) + 1 x correspondence smooth-L1 (threshold 0.1)."""

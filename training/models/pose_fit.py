@@ -10,6 +10,8 @@ Frames: NOCS points (unit-diagonal box, +y up) and camera points (OpenCV, metres
 """
 from __future__ import annotations
 
+import hashlib
+
 import numpy as np
 import torch
 
@@ -92,13 +94,15 @@ def ransac_fit(nocs: np.ndarray, points: np.ndarray, seed: int) -> tuple[float, 
 
 @torch.no_grad()
 def fit_poses(nocs: torch.Tensor, points: torch.Tensor, *, robust: bool, choose: torch.Tensor | None = None,
-              keys: list | None = None, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+              keys: list | None = None, seed: int = 0,
+              seeds: list[int] | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """(s (B,), R (B, 3, 3), t (B, 3)) fitting ``points`` (B, N, 3) m to ``nocs`` (B, N, 3).
 
     ``robust``: SPD's RANSAC + Umeyama per instance on the points with distinct pixels
     (``choose`` (B, N); repeats come from padding a small mask, as SGPA's evaluation drops
-    them), seeded by ``stable_seed(seed, keys[b])`` so that an instance gets the same fit in
-    any batch; otherwise the batched least-squares fit on all points.
+    them), seeded by ``stable_seed(seed, keys[b])`` (or ``seeds[b]`` when given) so that an
+    instance gets the same fit in any batch; otherwise the batched least-squares fit on all
+    points.
     """
     if not robust:
         return umeyama_batch(nocs, points)
@@ -108,12 +112,20 @@ def fit_poses(nocs: torch.Tensor, points: torch.Tensor, *, robust: bool, choose:
     for b in range(len(src)):
         keep = np.unique(sel[b], return_index=True)[1] if sel is not None else slice(None)
         key = keys[b] if keys is not None else b
-        s, R, t = ransac_fit(src[b][keep], dst[b][keep], stable_seed("sgpa-ransac", seed, key))
+        rng_seed = seeds[b] if seeds is not None else stable_seed("sgpa-ransac", seed, key)
+        s, R, t = ransac_fit(src[b][keep], dst[b][keep], rng_seed)
         out_s.append(s)
         out_R.append(R)
         out_t.append(t)
     as_t = lambda a: torch.as_tensor(np.asarray(a), dtype=nocs.dtype, device=nocs.device)
     return as_t(out_s), as_t(np.stack(out_R)), as_t(np.stack(out_t))
+
+
+def points_seed(points: np.ndarray) -> int:
+    """A 64-bit seed from an instance's input points (N, 3) (their float32 bytes): a fit seeded
+    by it depends neither on the global RNG nor on the instance's place in a batch."""
+    data = np.ascontiguousarray(points, np.float32).tobytes()
+    return int.from_bytes(hashlib.sha256(data).digest()[:8], "little")
 
 
 def canonical_y_rotation(R: torch.Tensor) -> torch.Tensor:
