@@ -9,7 +9,9 @@
 default_recipe: cpu
 seed: 0
 device: auto
-augment: []
+# The ground truth of y-symmetric instances canonicalised about y (SPD's rule): without it the L2
+# rotation loss asks for an arbitrary spin about y.
+augment: [{name: canonicalize_symmetric}]
 log: {every_steps: 25, tensorboard: true, progress: true}
 recipes:
   gpu:
@@ -31,7 +33,7 @@ recipes:
     optim: {kind: adam, lr: 1.0e-4, weight_decay: 0.0, grad_clip: null}
     schedule: {epochs: 20, kind: cosine, warmup_steps: 0}
     val: {every_epochs: 1, max_batches: 50}
-  cpu:                        # the quick dataset, 64 x 64 crops, ~1/60 of the width; README: 14.8 min on one core of a 2-core VM (55 min with six trainings sharing it)
+  cpu:                        # the quick dataset, 64 x 64 crops, ~1/60 of the width; README: 15.2 min on one core of a 2-core VM, one other training beside it
     threads: 1
     out_dir: out/runs/fapnet_cpu
     data:
@@ -50,7 +52,7 @@ recipes:
       params: {feature_dim: 32, cnn_base: 8, psp_channels: 32, gfa_neighbours: 8, attn_heads: 2, head_dim: 64,
                pn2_npoints: [128, 32], pn2_radii: [[0.02, 0.04], [0.05, 0.1]], pn2_nsamples: [[8, 16], [8, 16]],
                pn2_sa_mlps: [[[16, 32], [16, 32]], [[32, 64], [32, 64]]], pn2_fp_mlps: [[32, 32], [64, 64]],
-               switch_epoch: 8}
+               switch_epoch: 4, feature_weight: 1.0}   # README: symmetric up-axis error 18 -> 9 deg
     optim: {kind: adam, lr: 1.0e-3, weight_decay: 0.0, grad_clip: 5.0}
     schedule: {epochs: 16, kind: cosine, warmup_steps: 50, min_lr_ratio: 0.0}
     val: {every_epochs: 16}
