@@ -60,15 +60,18 @@ class RunSummary:
     timings_ms: dict = field(default_factory=dict)
     frames_timed: int = 0
     wall_s: float = 0.0
-    done_s: list = field(default_factory=list)  # seconds from the first task to each frame's result
+    # Seconds from the start of the frames to each frame's end, as the worker clocked it (worker
+    # processes send results a chunk at a time, so arrival times would bunch), in order.
+    done_s: list = field(default_factory=list)
 
     def rate_after(self, first: int) -> float | None:
-        """Frames/s between the ``first``-th result and the last (the steady rate, start-up and
-        first-use costs left out); None with fewer than ``first + 2`` results."""
-        if len(self.done_s) < first + 2:
+        """Frames/s between the ``first``-th frame to finish and the last (the steady rate,
+        start-up and first-use costs left out); None with fewer than ``first + 2`` frames."""
+        done = sorted(self.done_s)
+        if len(done) < first + 2:
             return None
-        span = self.done_s[-1] - self.done_s[first - 1] if first > 0 else self.done_s[-1]
-        return (len(self.done_s) - first) / span if span > 0 else None
+        span = done[-1] - done[first - 1] if first > 0 else done[-1]
+        return (len(done) - first) / span if span > 0 else None
 
     def add(self, result) -> None:
         if result.status == "written":
@@ -82,7 +85,9 @@ class RunSummary:
 
     def text(self) -> str:
         rate = self.written / self.wall_s if self.wall_s > 0 else 0.0
-        lines = [f"frames written: {self.written} ({rate:.2f} frames/s), already present: {self.already_done}, "
+        steady = self.rate_after(10)
+        after = f"; {steady:.2f} after the first 10" if steady is not None else ""
+        lines = [f"frames written: {self.written} ({rate:.2f} frames/s{after}), already present: {self.already_done}, "
                  f"skipped: {sum(self.skipped.values())}"]
         for reason, n in sorted(self.skipped.items()):
             lines.append(f"  skipped {n} x {reason}: e.g. {self.skip_examples.get(reason, '')}")
@@ -256,7 +261,7 @@ def generate(cfg: SceneConfig, out: Path, frames: int = 100, seed: int = 0, work
             f"(e.g. {ignored[0]}); name them {list(CATEGORY_NAMES)} or 'distractor', or map them with the folder's 'categories'")
     extra = {"assets_digest": digest, "asset_skips": _asset_skips(assets), "ignored_mesh_folders": len(ignored)}
     write_manifest(out, cfg, seed, plan, None, K, layout, float_maps, extra)
-    t0 = time.perf_counter()
+    t0, t0_wall = time.perf_counter(), time.time()
     bar = None
     if progress:
         from tqdm import tqdm
@@ -273,7 +278,7 @@ def generate(cfg: SceneConfig, out: Path, frames: int = 100, seed: int = 0, work
             results = run_ray(cfg, seed, out, tasks, workers, cache_dir, layout, float_maps, address)
         for result in results:
             summary.add(result)
-            summary.done_s.append(time.perf_counter() - t0)
+            summary.done_s.append((result.finished_at or time.time()) - t0_wall)
             if bar is not None:
                 bar.update(1)
                 if summary.skipped:

@@ -32,6 +32,7 @@ class FrameOutcome:
     detail: str = ""
     timings_ms: dict = field(default_factory=dict)
     n_instances: int = 0
+    finished_at: float = 0.0  # time.time() when the frame was written or given up (0: not recorded)
 
 
 class FrameWorker:
@@ -108,12 +109,16 @@ class FrameWorker:
         w = write_frame(self.out_dir, frame, self.cfg.output.png_compression, self.layout, self.float_maps)
         w["write"] += 1e3 * (t1 - t0)
         _add(result.timings_ms, w)
+        result.finished_at = time.time()
         return result
 
     def run(self, split: str, index: int) -> FrameOutcome:
         """Make and write one frame (and the models it uses)."""
         frame, result, models = self._make_safe(split, index)
-        return result if frame is None else self._write(frame, result, models)
+        if frame is None:
+            result.finished_at = time.time()
+            return result
+        return self._write(frame, result, models)
 
     def run_pipelined(self, tasks: list[tuple[str, int]]):
         """Yield a FrameOutcome per task, encoding and writing frame i in a thread while frame
@@ -127,6 +132,7 @@ class FrameWorker:
                     yield pending.result()
                     pending = None
                 if frame is None:
+                    result.finished_at = time.time()
                     yield result
                 else:
                     pending = pool.submit(self._write, frame, result, models)
