@@ -377,3 +377,20 @@ def test_cli_variants_runs_a_subset_with_the_baseline(tmp_path, data, capsys):
         assert main(["--config", str(path), "--dry-run", "--variants", "jitter,lineer"]) == 2
     err = capsys.readouterr().err
     assert "--variants: 'lineer'" in err and "'linear'" in err and "Traceback" not in err
+
+
+def test_eval_stamp_names_the_model_config_so_a_new_setting_re_evaluates():
+    """A stored evaluation is reused only for an equal stamp: the same checkpoint loaded with a
+    setting that a later version added (GSNet's refine_iters) must not reuse the old metrics."""
+    from training.models.gsnet import GSNet
+    from training.studies.runs import eval_stamp
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        cfg = load_audit_config(REPO / "configs" / "studies" / "study_default.yaml")
+    small = {"n_prior": 16, "rgb_dim": 4, "cnn_base": 4, "psp_channels": 16, "gcn_dims": (4, 8), "supports": 1,
+             "neighbours": 2, "sph_dim": 4, "sph_grid": (2, 4), "local_dim": 8, "global_dim": 8, "head_dims": (8, 8)}
+    a = eval_stamp(cfg, GSNet(**small), "sha", "data", 256)
+    assert a == eval_stamp(cfg, GSNet(**small), "sha", "data", 256)
+    assert a != eval_stamp(cfg, GSNet(**small, refine_iters=0), "sha", "data", 256)
+    assert a["model"]["refine_iters"] == 20

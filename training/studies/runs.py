@@ -151,6 +151,17 @@ def _train_on_ray(todo: Sequence[RunSpec], address: str | None, log: Log):
             ray.shutdown()
 
 
+def eval_stamp(cfg: StudyConfig, model, checkpoint_sha256: str, data: str, n_points: int) -> dict:
+    """What a run's evaluation on a target depends on; a stored evaluation is reused only
+    when its stamp is equal. Besides the checkpoint and the data, the model's effective
+    config as loaded: a setting that a later version adds with a default (GSNet's pose
+    refinement) changes the predictions of an unchanged checkpoint."""
+    config = getattr(model, "config", None)
+    return {"checkpoint_sha256": checkpoint_sha256, "data": data, "n_points": n_points,
+            "predict": cfg.predict.model_dump(mode="json"), "iou_methods": list(cfg.iou_methods),
+            "model": config.model_dump(mode="json") if hasattr(config, "model_dump") else None}
+
+
 def evaluate_runs(cfg: StudyConfig, runs: Sequence[RunSpec], targets: dict[str, DataSpec],
                   status: dict[tuple[str, int], str], log: Log = log_stderr) -> list[RunRecord]:
     """Predict and evaluate every run on every target (skipped when ``eval.json`` matches);
@@ -169,8 +180,7 @@ def evaluate_runs(cfg: StudyConfig, runs: Sequence[RunSpec], targets: dict[str, 
             if model is None:
                 model, train_cfg = load_checkpoint_model(ckpt, "cpu")
             n_points = cfg.predict.n_points or int(train_cfg["data"]["n_points"])
-            stamp = {"checkpoint_sha256": digest, "data": data_stamp(spec), "n_points": n_points,
-                     "predict": cfg.predict.model_dump(mode="json"), "iou_methods": list(cfg.iou_methods)}
+            stamp = eval_stamp(cfg, model, digest, data_stamp(spec), n_points)
             if (edir / "eval.json").is_file() and (edir / "metrics.json").is_file():
                 if json.loads((edir / "eval.json").read_text()) == stamp:
                     rec.evals[name] = json.loads((edir / "metrics.json").read_text())
