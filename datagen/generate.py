@@ -278,7 +278,7 @@ def generate(cfg: SceneConfig, out: Path, frames: int = 100, seed: int = 0, work
             results = run_ray(cfg, seed, out, tasks, workers, cache_dir, layout, float_maps, address)
         for result in results:
             summary.add(result)
-            summary.done_s.append((result.finished_at or time.time()) - t0_wall)
+            summary.done_s.append(result.finished_at - t0_wall)
             if bar is not None:
                 bar.update(1)
                 if summary.skipped:

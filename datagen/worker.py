@@ -32,7 +32,8 @@ class FrameOutcome:
     detail: str = ""
     timings_ms: dict = field(default_factory=dict)
     n_instances: int = 0
-    finished_at: float = 0.0  # time.time() when the frame was written or given up (0: not recorded)
+    # time.time() when the frame was given up (the outcome's creation) or written (set by the write)
+    finished_at: float = field(default_factory=time.time)
 
 
 class FrameWorker:
@@ -115,10 +116,7 @@ class FrameWorker:
     def run(self, split: str, index: int) -> FrameOutcome:
         """Make and write one frame (and the models it uses)."""
         frame, result, models = self._make_safe(split, index)
-        if frame is None:
-            result.finished_at = time.time()
-            return result
-        return self._write(frame, result, models)
+        return result if frame is None else self._write(frame, result, models)
 
     def run_pipelined(self, tasks: list[tuple[str, int]]):
         """Yield a FrameOutcome per task, encoding and writing frame i in a thread while frame
@@ -132,7 +130,6 @@ class FrameWorker:
                     yield pending.result()
                     pending = None
                 if frame is None:
-                    result.finished_at = time.time()
                     yield result
                 else:
                     pending = pool.submit(self._write, frame, result, models)
