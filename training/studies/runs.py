@@ -173,22 +173,22 @@ def evaluate_runs(cfg: StudyConfig, runs: Sequence[RunSpec], targets: dict[str, 
         rec = RunRecord(r.variant, r.seed, r.run_dir, status[(r.variant, r.seed)])
         if (r.run_dir / "run.json").is_file():
             rec.train_summary = json.loads((r.run_dir / "run.json").read_text()).get("summary", {})
-        model = train_cfg = None
         digest = sha256_file(ckpt)
+        model, train_cfg = load_checkpoint_model(ckpt, "cpu")  # its config is part of the stamp
+        n_points = cfg.predict.n_points or int(train_cfg["data"]["n_points"])
+        inputs = None  # read from the checkpoint once per run, when an evaluation is not reused
         for name, spec in targets.items():
             edir = r.run_dir / "eval" / name
-            if model is None:
-                model, train_cfg = load_checkpoint_model(ckpt, "cpu")
-            n_points = cfg.predict.n_points or int(train_cfg["data"]["n_points"])
             stamp = eval_stamp(cfg, model, digest, data_stamp(spec), n_points)
             if (edir / "eval.json").is_file() and (edir / "metrics.json").is_file():
                 if json.loads((edir / "eval.json").read_text()) == stamp:
                     rec.evals[name] = json.loads((edir / "metrics.json").read_text())
                     continue
-            try:
-                inputs = model_inputs(model, train_cfg, checkpoint_prior(ckpt))
-            except ValueError as err:
-                raise AuditError(f"{ckpt}: {err}") from None
+            if inputs is None:
+                try:
+                    inputs = model_inputs(model, train_cfg, checkpoint_prior(ckpt))
+                except ValueError as err:
+                    raise AuditError(f"{ckpt}: {err}") from None
             crop = inputs["crop_size"] if inputs["with_rgb"] else 0
             key = (name, n_points, cfg.predict.seed, cfg.predict.min_pixels, crop, inputs["with_intrinsics"])
             if key not in prepared:
