@@ -87,9 +87,10 @@ def test_geometry_helpers_hand_computed():
     box = torch.tensor([[140.0, 220, 340, 420]])  # y1, x1, y2, x2: a 200 px square
     gi = global_information(K, box)[0]
     assert torch.allclose(gi, torch.tensor([2.5, 2.0, -0.2, -0.25, 0.2, 0.25]))
-    # Crop pixel (row 1, col 2) of a 4x4 crop: image pixel centre (x1 + 2.5 * 50, y1 + 1.5 * 50).
+    # Crop pixel (row 1, col 2) of a 4x4 crop: centre at edge coordinates (x1 + 2.5 * 50, y1 + 1.5 * 50),
+    # half a pixel less in OpenCV's pixel-centre coordinates (those of K).
     p = back_project(torch.tensor([[1 * 4 + 2]]), torch.tensor([[2.0]]), K, box, (4, 4))[0, 0]
-    u, v = 220 + 125.0, 140 + 75.0
+    u, v = 220 + 125.0 - 0.5, 140 + 75.0 - 0.5
     assert torch.allclose(p, torch.tensor([(u - 320) / 500 * 2, (v - 240) / 400 * 2, 2.0]))
 
 
@@ -111,6 +112,25 @@ def test_depth_anchor_is_the_box_depth_and_can_be_switched_off():
         diff = on(batch)["depth_map"] - off(batch)["depth_map"]
     z_box = on.box_depth(batch["cls_id"], batch["K"], batch["crop_box"])
     assert torch.allclose(diff, z_box[:, None, None].expand_as(diff), atol=1e-5)
+
+
+def test_translation_starts_from_the_box_centre_ray():
+    """With the translation head's output zeroed, t lies on the ray through the box centre (OpenCV
+    pixel centres) at the mean depth of the back-projected points; box_ray: false puts it at the
+    points' mean (the same depth, other x and y)."""
+    batch = make_batch([1, 3, 5, 6], n=64, rgb=True, seed=2)
+    pred = {}
+    for box_ray in (True, False):
+        model = tiny(box_ray=box_ray)
+        torch.nn.init.zeros_(model.head.t[-1].weight), torch.nn.init.zeros_(model.head.t[-1].bias)
+        with torch.no_grad():
+            pred[box_ray] = model(batch)["t"]
+    K, box, t = batch["K"], batch["crop_box"], pred[True]
+    u, v = (box[:, 1] + box[:, 3]) / 2 - 0.5, (box[:, 0] + box[:, 2]) / 2 - 0.5
+    uv = torch.stack([K[:, 0, 0] * t[:, 0] / t[:, 2] + K[:, 0, 2], K[:, 1, 1] * t[:, 1] / t[:, 2] + K[:, 1, 2]], 1)
+    assert torch.allclose(uv, torch.stack([u, v], 1), atol=1e-3)
+    # Same seed, same depth network: the same mean depth, a different point on that plane.
+    assert torch.allclose(pred[False][:, 2], t[:, 2], atol=1e-5) and not torch.allclose(pred[False], t, atol=1e-3)
 
 
 def test_depth_loss_zero_for_exact_depth():

@@ -62,6 +62,7 @@ from training.models.pointnet2 import (
     Pointnet2MSG,
 )
 from training.models.resnet_psp import ResNetPSP
+from training.models.trivial import box_ray
 
 
 class FAPNetConfig(BaseModel):
@@ -85,6 +86,8 @@ class FAPNetConfig(BaseModel):
     feature_weight: float = Field(10.0, ge=0, description="lambda of Eq. 9")
     depth_anchor: bool = Field(True, description="D_r + D_g as a residual (m) to the box depth a_c f / side "
                                                  "(False: the paper's D_r + D_g alone)")
+    box_ray: bool = Field(True, description="t as a residual to the box centre's ray at the points' mean depth "
+                                            "(False: a residual to the points' mean)")
 
     @model_validator(mode="after")
     def _teacher_width(self) -> FAPNetConfig:
@@ -116,12 +119,13 @@ def global_information(K: torch.Tensor, crop_box: torch.Tensor) -> torch.Tensor:
 def back_project(choose: torch.Tensor, depth: torch.Tensor, K: torch.Tensor, crop_box: torch.Tensor,
                  hw: tuple[int, int]) -> torch.Tensor:
     """(B, N, 3) camera points (m) of crop pixels ``choose`` (B, N) at ``depth`` (B, N) m.
-    Pixel centres of the resized crop are mapped back to image pixels through ``crop_box``."""
+    Pixel centres of the resized crop are mapped back to image pixels through ``crop_box``
+    (pixel edges), then to OpenCV's pixel-centre coordinates (the centre of pixel c is at c)."""
     H, W = hw
     row, col = (choose // W).to(depth.dtype), (choose % W).to(depth.dtype)
     y1, x1, y2, x2 = crop_box.unbind(-1)
-    u = x1[:, None] + (col + 0.5) * ((x2 - x1) / W)[:, None]
-    v = y1[:, None] + (row + 0.5) * ((y2 - y1) / H)[:, None]
+    u = x1[:, None] + (col + 0.5) * ((x2 - x1) / W)[:, None] - 0.5
+    v = y1[:, None] + (row + 0.5) * ((y2 - y1) / H)[:, None] - 0.5
     x = (u - K[:, None, 0, 2]) / K[:, None, 0, 0] * depth
     y = (v - K[:, None, 1, 2]) / K[:, None, 1, 1] * depth
     return torch.stack([x, y, depth], dim=-1)
@@ -186,7 +190,10 @@ class FAPNet(PoseModel):
         "own terms (L_shape1 in phase 1, L_pose in phase 2)"),
         ("P-FAP's object-frame points are the NOCS scaled by the ground-truth size diagonal (metric object frame) "
         "so that one PointNet++ (radii in metres) serves both inputs"),
-        "t is a residual to the mean of the back-projected points, size a residual to the category mean",
+        "size is a residual to the category mean",
+        ("box_ray (default on): t is a residual (m) to the ray through the box centre at the mean depth of P_c; "
+         "the mean of P_c sits on the visible surface and its ray on the mask centroid, both offset from the "
+         "object centre (False: a residual to the mean of P_c)"),
         ("depth_anchor (default on): D_c = z_box + D_r + D_g, with z_box = a_c f / side the depth at which the "
          "category's apparent size a_c (m; 0.75 |mean size| times a learnt per-category gain) spans the box's longer "
          "edge (pixels), f = (fx + fy) / 2. The paper's GI carries f / side, but an MLP learns the product with a "
@@ -245,7 +252,8 @@ class FAPNet(PoseModel):
         centre = p_c.mean(dim=1)
         g_in = torch.cat([f_c, f_o, self.enc_c(p_c - centre[:, None]), self.enc_o(p_o)], dim=-1)
         R, t_res, s_res = self.head(g_in)
-        return {"R": R, "t": centre + t_res, "size": (self.mean_size[batch["cls_id"]] + s_res).clamp_min(1e-4),
+        t_base = box_ray(box, K) * centre[:, 2:] if self.config.box_ray else centre
+        return {"R": R, "t": t_base + t_res, "size": (self.mean_size[batch["cls_id"]] + s_res).clamp_min(1e-4),
                 "nocs": p_o, "depth_map": depth_map, "f_r": f_r, "f_c": f_c, "f_o": f_o, "pooled": g_in.mean(dim=1)}
 
     def box_depth(self, cls_id: torch.Tensor, K: torch.Tensor, crop_box: torch.Tensor) -> torch.Tensor:

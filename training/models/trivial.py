@@ -119,8 +119,15 @@ def box_translation(crop_box: torch.Tensor, K: torch.Tensor, apparent: torch.Ten
     (B, 3, 3) at depth ``apparent f / side`` (apparent (B,) m, side the box edge in pixels)."""
     y1, x1, y2, x2 = crop_box.unbind(dim=1)
     side = torch.maximum(y2 - y1, x2 - x1).clamp_min(1.0)
-    fx, fy, cx, cy = K[:, 0, 0], K[:, 1, 1], K[:, 0, 2], K[:, 1, 2]
-    z = apparent * (fx + fy) / 2.0 / side
+    z = apparent * (K[:, 0, 0] + K[:, 1, 1]) / 2.0 / side
+    return box_ray(crop_box, K) * z[:, None]
+
+
+def box_ray(crop_box: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
+    """(B, 3): the ray ``((u - cx) / fx, (v - cy) / fy, 1)`` through the centre (u, v) of
+    crop_box (B, 4) (y1 x1 y2 x2, pixel edges) with K (B, 3, 3); times a depth z (m) it is the
+    camera point (OpenCV camera frame) that projects to the box centre."""
+    y1, x1, y2, x2 = crop_box.unbind(dim=1)
     # Pixel edges -> OpenCV's pixel-centre coordinates: the centre of pixel c is at c + 0.5.
     u, v = (x1 + x2) / 2.0 - 0.5, (y1 + y2) / 2.0 - 0.5
-    return torch.stack([(u - cx) * z / fx, (v - cy) * z / fy, z], dim=1)
+    return torch.stack([(u - K[:, 0, 2]) / K[:, 0, 0], (v - K[:, 1, 2]) / K[:, 1, 1], torch.ones_like(u)], dim=1)

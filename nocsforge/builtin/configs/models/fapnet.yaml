@@ -33,7 +33,7 @@ recipes:
     optim: {kind: adam, lr: 1.0e-4, weight_decay: 0.0, grad_clip: null}
     schedule: {epochs: 20, kind: cosine, warmup_steps: 0}
     val: {every_epochs: 1, max_batches: 50}
-  cpu:                        # the quick dataset, 64 x 64 crops, ~1/60 of the width; README: 15.2 min on one core of a 2-core VM, one other training beside it
+  cpu:                        # the quick dataset, 64 x 64 crops, ~1/60 of the width; README: 13.8 min on one core of a 2-core VM, one other training beside it
     threads: 1
     out_dir: out/runs/fapnet_cpu
     data:
