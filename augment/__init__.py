@@ -1,4 +1,4 @@
-"""Shape, pose, point, mask and depth-sensor augmentation with exact label updates.
+"""Shape, pose, point, colour, mask and depth-sensor augmentation with exact label updates.
 
 Usable at generation time (meshes, depth images) and on the fly in training (one numpy
 sample, or a torch batch ``points (B, N, 3)`` on CPU or CUDA). See :mod:`augment.pipeline`.

@@ -10,6 +10,7 @@ augment:
   - {name: jitter, p: 1.0, sigma_m: 0.001, clip_m: 0.005}
   - {name: outliers, p: 0.1}
   - {name: canonicalize_symmetric}
+  - {name: color_jitter, brightness: 0.2, contrast: 0.2, saturation: 0.2, hue: 0.05}
   - {name: depth, model: structured_light, p: 0.5, params: {}}
   - {name: mask_noise, p: 0.5}
   - {name: box_jitter}
@@ -18,9 +19,12 @@ augment:
 Each entry is one step, run in the listed order where it applies: shape / pose / point steps on
 samples (:meth:`Pipeline.apply_numpy`, one sample) and batches (:meth:`Pipeline.apply_torch`,
 ``(B, N, 3)`` on CPU or CUDA with per-sample flags), shape steps also on meshes before rendering
-(:meth:`Pipeline.deform_mesh`), ``depth`` steps on depth images (:meth:`Pipeline.apply_depth`,
-before back-projection), ``mask_noise`` / ``box_jitter`` on instance masks and 2D boxes. An unknown
-name or parameter fails at load time with the entry, the key and the allowed values.
+(:meth:`Pipeline.deform_mesh`), ``color_jitter`` on a sample's or batch's RGB crop (``rgb``, with
+the sample steps), ``depth`` steps on depth images (:meth:`Pipeline.apply_depth`, before
+back-projection), ``mask_noise`` / ``box_jitter`` on instance masks and 2D boxes
+(:meth:`Pipeline.apply_mask` / :meth:`Pipeline.apply_box`, for a loader that crops itself;
+training's ``augment`` block refuses them, as it reads its crops from the instance cache). An
+unknown name or parameter fails at load time with the entry, the key and the allowed values.
 """
 from __future__ import annotations
 
@@ -34,6 +38,7 @@ from pydantic import Field, TypeAdapter, ValidationError
 from nocsforge.errors import ConfigError
 from nocsforge.files import to_jsonable
 from augment.depth import DEPTH_MODELS, apply_depth_model, model_params
+from augment.image import ColorJitter
 from augment.masks import BoxJitter, MaskNoise
 from augment.points import Dropout, Jitter, Outliers
 from augment.pose import CanonicalizeSymmetric, Pose
@@ -57,14 +62,16 @@ class DepthNoise(Step):
         return apply_depth_model(self.model, depth, K, rng, **self.params)
 
 
-STEP_TYPES: tuple[type[Step], ...] = (BoxScale, BoxCage, NonLinear, Pose, Jitter, Outliers, Dropout, CanonicalizeSymmetric, DepthNoise, MaskNoise, BoxJitter)
+STEP_TYPES: tuple[type[Step], ...] = (BoxScale, BoxCage, NonLinear, Pose, Jitter, Outliers, Dropout, CanonicalizeSymmetric, ColorJitter,
+                                      DepthNoise, MaskNoise, BoxJitter)
 STEP_NAMES: tuple[str, ...] = tuple(t.model_fields["name"].default for t in STEP_TYPES)
 _BY_NAME = dict(zip(STEP_NAMES, STEP_TYPES))
 AnyStep = Annotated[Union[tuple(STEP_TYPES)], Field(discriminator="name")]
 AugmentBlock = list[AnyStep]  # embed in a scene / training config model: ``augment: AugmentBlock = []``
 _BLOCK = TypeAdapter(AugmentBlock)
 
-SAMPLE_KINDS = ("shape", "pose", "points")
+# The kinds that run on samples and batches (apply_numpy / apply_torch), i.e. in training.
+SAMPLE_KINDS = ("shape", "pose", "points", "image")
 
 # The published default mix (GPV-Pose / HS-Pose / Query6DoF with RBP-Pose's warp, SPD's jitter and
 # canonicalisation). Depth, mask and box steps are opt-in.

@@ -62,6 +62,7 @@ _MEANING = {
     "t": "object-to-camera translation, metres",
     "size": "metric box extents, metres",
     "cls_id": "1-based class id",
+    "rgb": "the RGB crop, float in [0, 1]: training data with data.with_rgb: true",
 }
 
 
@@ -380,7 +381,7 @@ class Step(BaseModel):
     p: float = Field(1.0, ge=0.0, le=1.0, description="probability per sample")
     skip_if: tuple[str, ...] = Field((), description="names of earlier steps that, if fired, skip this one")
 
-    kind: ClassVar[str] = "points"  # shape | pose | points | depth | mask | box
+    kind: ClassVar[str] = "points"  # shape | pose | points | image | depth | mask | box
     needs: ClassVar[tuple[str, ...]] = ()
 
     @field_validator("skip_if", mode="before")

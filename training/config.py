@@ -134,6 +134,23 @@ class ValConfig(_Strict):
     max_batches: int | None = Field(None, ge=1)
 
 
+def trainable_block(block: list[dict[str, Any]], where: str = "augment") -> list[dict[str, Any]]:
+    """Validate an augment block for training: only the kinds training applies to its batches
+    (augment.pipeline.SAMPLE_KINDS); a depth, mask or box step would silently do nothing, as
+    the loader reads back-projected points and crops from the instance cache."""
+    from augment.pipeline import SAMPLE_KINDS, build_pipeline  # the augment engineer's validator
+
+    for i, step in enumerate(build_pipeline(block, where=where).steps):
+        if step.kind == "depth":
+            raise ValueError(f"{where}[{i}] ({step.name}): a depth step runs on depth images before back-projection; "
+                             "training takes it per source as data.train[].depth_augment (or generate the "
+                             "source with output.depth_sensor)")
+        if step.kind not in SAMPLE_KINDS:
+            raise ValueError(f"{where}[{i}] ({step.name}): a {step.kind} step is not applied by training (masks and "
+                             f"crop boxes come from the instance cache); allowed kinds: {', '.join(SAMPLE_KINDS)}")
+    return block
+
+
 class TrainConfig(_Strict):
     seed: int = 0
     device: Literal["auto", "cpu", "cuda"] = "auto"
@@ -150,10 +167,7 @@ class TrainConfig(_Strict):
     @field_validator("augment")
     @classmethod
     def _augment_builds(cls, block: list[dict[str, Any]]) -> list[dict[str, Any]]:
-        from augment.pipeline import build_pipeline  # the augment engineer's validator
-
-        build_pipeline(block)
-        return block
+        return trainable_block(block)
 
     @model_validator(mode="after")
     def _data_fits_the_model(self) -> "TrainConfig":
@@ -165,6 +179,12 @@ class TrainConfig(_Strict):
         missing = [what for bad, what in need if bad]
         if missing:
             raise ValueError(f"model.name: {self.model.name} needs {', '.join(missing)}")
+        from augment.pipeline import build_pipeline
+
+        for i, step in enumerate(build_pipeline(self.augment).steps):
+            if "rgb" in step.needs and not self.data.with_rgb:
+                raise ValueError(f"augment[{i}] ({step.name}): jitters the RGB crops; needs data.with_rgb: true "
+                                 f"(a model that reads colour: {', '.join(n for n, c in MODELS.items() if c.needs_rgb)})")
         return self
 
     def identity(self) -> dict:

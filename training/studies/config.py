@@ -15,7 +15,7 @@ from typing import Any, Callable, Literal, Sequence
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from nocsforge.errors import format_validation_error, read_yaml
-from training.config import ConfigError, LogConfig, ModelConfig, OptimConfig, ScheduleConfig, TrainConfig, parse_config
+from training.config import ConfigError, LogConfig, ModelConfig, OptimConfig, ScheduleConfig, TrainConfig, parse_config, trainable_block
 from training.data_config import DepthMode, Layout, SourceConfig
 from training.metrics import IOU_METHODS, METRICS
 from training.models import MODELS
@@ -268,17 +268,7 @@ class VariantConfig(_Strict):
     @field_validator("augment")
     @classmethod
     def _trainable_steps(cls, block: list[dict[str, Any]]) -> list[dict[str, Any]]:
-        from augment.pipeline import SAMPLE_KINDS, build_pipeline
-
-        pipe = build_pipeline(block, where="augment")
-        for i, step in enumerate(pipe.steps):
-            if step.kind not in SAMPLE_KINDS:
-                # training.loop applies the sample steps to point batches only; a depth, mask or
-                # box step would silently do nothing there.
-                raise ValueError(f"augment[{i}] ({step.name}): a {step.kind} step is not applied by training "
-                                 "(the loader gives point clouds); for sensor depth give the variant its own "
-                                 "'sources' generated with output.depth_sensor")
-        return block
+        return trainable_block(block)
 
 
 class ModelEntry(_Strict):
