@@ -86,6 +86,11 @@ def test_bad_model_entries_name_the_key(tmp_path, data):
     bad["models"]["bad name!"] = {}
     with pytest.raises(ConfigError, match="models"):
         validate(bad)
+    # a colour step in a variant: the point model that cannot take it is named
+    bad = models_audit(data, tmp_path / "o")
+    bad["variants"]["colour"] = {"augment": [{"name": "color_jitter"}]}
+    with pytest.raises(ConfigError, match=r"(?s)models\.tiny: variants\.colour.*color_jitter.*data\.with_rgb: true"):
+        validate(bad)
 
 
 @pytest.fixture(scope="module")

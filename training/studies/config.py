@@ -354,9 +354,11 @@ def validate_study(model: type[StudyConfig], data: Any, source: str) -> StudyCon
         cfg = model.model_validate(data)
     except ValidationError as err:
         raise ConfigError(format_validation_error(err, model, source, f"{model.__name__}")) from None
-    for name, sources, augment in training_setups(cfg):
-        train_config(cfg, sources, augment, cfg.seeds[0], cfg.out / "check", f"{source}: {name}")
-    for key in getattr(cfg, "models", {}):
+    models = getattr(cfg, "models", {})
+    if not models:  # with models, only the models' runs train (and their errors name the model)
+        for name, sources, augment in training_setups(cfg):
+            train_config(cfg, sources, augment, cfg.seeds[0], cfg.out / "check", f"{source}: {name}")
+    for key in models:
         sub = model_audit(cfg, key)
         for name, sources, augment in training_setups(sub):
             train_config(sub, sources, augment, cfg.seeds[0], cfg.out / "check", f"{source}: models.{key}: {name}")

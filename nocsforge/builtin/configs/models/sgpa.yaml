@@ -5,7 +5,6 @@
 # Published recipe (code): Adam lr 1e-4, batch 24, 15 epochs x 8000 iterations, lr x0.6 from
 # epoch 6 and x0.3 from epoch 11; CAMERA:Real 3:1; colour jitter, +-1 cm shift, 1 mm point
 # jitter; 192 x 192 crops; the prior is SPD's decoded mean embedding (1024 points).
-# Left out here: colour jitter (the augment pipeline has no colour step yet).
 # Here an epoch is one draw per training instance; the schedule's milestones count epochs
 # done (5 and 10: x0.6 in the 6th to 10th epoch, x0.3 from the 11th). 15 x 8000 x 24 = 2.88 M
 # draws: scale epochs and milestones to your instance count to match the iterations.
@@ -16,6 +15,7 @@ augment:
   - {name: pose, p: 1.0, max_angle_deg: 0, max_shift_m: 0.01}
   - {name: jitter, p: 1.0, sigma_m: 0.001, clip_m: 0.005}
   - {name: canonicalize_symmetric}
+  - {name: color_jitter}             # SPD's ColorJitter(0.2, 0.2, 0.2, 0.05), as SGPA's code
 log: {every_steps: 25, tensorboard: true, progress: true}
 recipes:
   gpu:
