@@ -3,7 +3,7 @@
 Prints the machine, then instances/s (and ms per batch) for every point-batch augmentation and
 for the full default pipeline on a batch of B x N points (M model points each): the numpy
 single-sample path looped over the batch, the torch batch path on CPU, and on CUDA when there is
-one; then ms per 640x480 frame for each depth model of ``augment.depth.DEPTH_MODELS``.
+one; then the same for ``color_jitter`` on RGB crops; then ms per 640x480 frame for each depth model of ``augment.depth.DEPTH_MODELS``.
 
 Each single-step row runs the step with p = 1 (it fires on every sample it applies to: the box
 cage only on bowls and mugs, the warp not on laptops); the default-pipeline row uses the
@@ -162,6 +162,31 @@ def compare_hspose(B: int, N: int, M: int, reps: int, threads: tuple[int, ...] =
               f"{ref / statistics.median(times[list(runs)[1], th]):.2f}x "
               f"(with threads=1: {ref / statistics.median(times[list(runs)[2], th]):.2f}x)")
 
+def bench_images(B: int, reps: int, crops: tuple[int, ...] = (64, 192)) -> None:
+    """``color_jitter`` on batches of RGB crops (B, 3, S, S) float in [0, 1]: the cpu recipes' 64
+    and SGPA's published 192."""
+    print(f"\nRGB crops: B={B} float32, color_jitter p=1; cells: instances/s, ms per batch [best ms]")
+    pipe = build_pipeline([{"name": "color_jitter", "p": 1.0}])
+    for S in crops:
+        rng = np.random.default_rng(0)
+        samples = [{"rgb": rng.random((3, S, S), dtype=np.float32), "points": np.zeros((1, 3), np.float32)} for _ in range(B)]
+        batch = {"rgb": torch.from_numpy(np.stack([x["rgb"] for x in samples])), "points": torch.zeros(B, 1, 3)}
+        nrng = np.random.default_rng(1)
+        numpy_s = timed(lambda: [pipe.apply_numpy(x, nrng) for x in samples], max(3, reps // 5))
+        gen = torch.Generator().manual_seed(1)
+        cpu_s = timed(lambda: pipe.apply_torch(batch, gen), reps)
+        cuda_s = None
+        if torch.cuda.is_available():
+            cuda_batch = {k: v.cuda() for k, v in batch.items()}
+            cgen = torch.Generator(device="cuda").manual_seed(1)
+
+            def run_cuda():
+                pipe.apply_torch(cuda_batch, cgen)
+                torch.cuda.synchronize()
+
+            cuda_s = timed(run_cuda, reps)
+        print(row(f"color_jitter {S}x{S}", B, numpy_s, cpu_s, cuda_s), flush=True)
+
 
 def bench_depth(reps: int) -> None:
     h, w = 480, 640
@@ -209,6 +234,7 @@ def main() -> None:
         return
     with torch.no_grad():
         bench_points(args.batch, args.points, args.model_points, args.reps)
+        bench_images(args.batch, args.reps)
     if not args.no_depth:
         bench_depth(args.reps)
 
