@@ -142,9 +142,10 @@ def trainable_block(block: list[dict[str, Any]], where: str = "augment") -> list
 
     for i, step in enumerate(build_pipeline(block, where=where).steps):
         if step.kind == "depth":
-            raise ValueError(f"{where}[{i}] ({step.name}): a depth step runs on depth images before back-projection; "
-                             "training takes it per source as data.train[].depth_augment (or generate the "
-                             "source with output.depth_sensor)")
+            raise ValueError(f"{where}[{i}] ({step.name}): a depth step runs on a source's depth images before "
+                             "back-projection: in a training config give the source depth_augment: [...] "
+                             "(data.train[]); in a study give the variant its own sources generated with "
+                             "output.depth_sensor")
         if step.kind not in SAMPLE_KINDS:
             raise ValueError(f"{where}[{i}] ({step.name}): a {step.kind} step is not applied by training (masks and "
                              f"crop boxes come from the instance cache); allowed kinds: {', '.join(SAMPLE_KINDS)}")
