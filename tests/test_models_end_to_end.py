@@ -57,8 +57,11 @@ def model_config(name: str, dataset: Path, out: Path) -> dict:
         data["with_intrinsics"] = True
     if cls.needs_prior:
         data["prior"] = {"kind": "medoid", "points": params.get("n_prior", 64)}
+    augment = [{"name": "jitter", "p": 1.0, "sigma_m": 0.001, "clip_m": 0.005}]
+    if cls.needs_rgb:  # the crops' colour jitter too, so that resuming replays it
+        augment.append({"name": "color_jitter", "p": 0.5})
     return {"seed": 0, "device": "cpu", "threads": 1, "out_dir": str(out), "data": data,
-            "augment": [{"name": "jitter", "p": 1.0, "sigma_m": 0.001, "clip_m": 0.005}],
+            "augment": augment,
             "model": {"name": name, "params": params}, "schedule": {"epochs": 2},
             "log": {"every_steps": 1, "progress": False, "tensorboard": False}}
 
