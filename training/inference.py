@@ -79,12 +79,16 @@ def fit_poses_to_nocs(nocs: np.ndarray, points: np.ndarray, R: np.ndarray, t: np
         size[k] *= s_k / np.linalg.norm(size[k])
 
 
+def _labels_by_source(dataset) -> list[tuple[object, list]]:
+    """(source dataset, its instances' labels in order) for each source of a training.datasets
+    MixedDataset (or the one InstanceDataset), read from the extracted labels (no point sampling)."""
+    return [(d, [d.frame_instances(f).instances[j].label for f, j in d.items]) for d in getattr(dataset, "datasets", [dataset])]
+
+
 def label_arrays(dataset) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(cls_ids (K,), sizes (K, 3) m, rotations (K, 3, 3)) of every instance of a
-    training.datasets MixedDataset / InstanceDataset, read from the extracted labels (no
-    point sampling)."""
-    parts = getattr(dataset, "datasets", [dataset])
-    labels = [d.frame_instances(f).instances[j].label for d in parts for f, j in d.items]
+    training.datasets MixedDataset / InstanceDataset."""
+    labels = [lab for _, labs in _labels_by_source(dataset) for lab in labs]
     if not labels:
         raise ValueError("label_arrays: the dataset has no instances")
     return (np.array([lab.cls_id for lab in labels], np.int64),
@@ -95,11 +99,9 @@ def label_arrays(dataset) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 def apparent_sizes(dataset) -> np.ndarray:
     """(K,) ``z side / f`` in metres of every instance, in :func:`label_arrays`' order: the
     label's depth z, the longer edge of its box (pixels, the side of the square crop that
-    training.instances cuts around it) and the focal length of its dataset's K."""
-    parts = getattr(dataset, "datasets", [dataset])
+    training.instances cuts around it) and the focal length of its source's K."""
     out = []
-    for d in parts:
-        labels = [d.frame_instances(f).instances[j].label for f, j in d.items]
+    for d, labels in _labels_by_source(dataset):
         if labels:
             boxes = np.array([lab.bbox for lab in labels], np.float64).reshape(-1, 4)
             side = np.maximum(boxes[:, 2] - boxes[:, 0], boxes[:, 3] - boxes[:, 1])
