@@ -23,13 +23,14 @@ import numpy as np
 import torch
 from pydantic import Field
 
-from augment.torch_ops import Step, rand, uniform_numpy, xp_of
+from augment.torch_ops import Step, rand, uniform_numpy, update_rows, xp_of
 
 # ITU-R BT.601 luma, as torchvision's rgb_to_grayscale.
 LUMA = (0.299, 0.587, 0.114)
 # RGB -> YIQ (FCC NTSC); the hue rotation turns the (I, Q) plane about the Y axis.
 _YIQ = np.array([[0.299, 0.587, 0.114], [0.595716, -0.274453, -0.321263], [0.211456, -0.522591, 0.311135]])
 _YIQ_INV = np.linalg.inv(_YIQ)
+FACTORS = ("brightness", "contrast", "saturation", "hue")  # the drawn parameters, in order
 
 
 def hue_matrices(turns):
@@ -93,29 +94,25 @@ class ColorJitter(Step):
                 (1.0 - self.saturation, 1.0 + self.saturation), (-self.hue, self.hue))
 
     def _draw_numpy(self, rng, sample):
-        return {k: float(uniform_numpy(rng, lo, hi)) for k, (lo, hi) in zip(("brightness", "contrast", "saturation", "hue"), self._ranges())}
+        return {k: float(uniform_numpy(rng, lo, hi)) for k, (lo, hi) in zip(FACTORS, self._ranges())}
 
     def _draw_torch(self, generator, batch, B, N, device, dtype):
-        u = rand(generator, (4, B), device, dtype)
-        return {k: lo + (hi - lo) * u[i] for i, (k, (lo, hi)) in enumerate(zip(("brightness", "contrast", "saturation", "hue"), self._ranges()))}
+        u = rand(generator, (len(FACTORS), B), device, dtype)
+        return {k: lo + (hi - lo) * u[i] for i, (k, (lo, hi)) in enumerate(zip(FACTORS, self._ranges()))}
 
     def _apply_numpy(self, sample, params):
         rgb = np.asarray(sample["rgb"])
         if rgb.ndim != 3 or rgb.shape[0] != 3:
             raise ValueError(f"{self.name}: sample['rgb'] must be (3, H, W) in [0, 1], got shape {rgb.shape}")
-        out = jitter_colors(rgb.astype(np.float64), params["brightness"], params["contrast"], params["saturation"], params["hue"])
+        out = jitter_colors(rgb.astype(np.float64), *(params[k] for k in FACTORS))
         return {**sample, "rgb": out}
 
     def _apply_torch(self, cf, params):
         rgb = cf["rgb"]
         if rgb.ndim != 4 or rgb.shape[1] != 3:
             raise ValueError(f"{self.name}: batch['rgb'] must be (B, 3, H, W) in [0, 1], got shape {tuple(rgb.shape)}")
-        idx = torch.nonzero(params["active"], as_tuple=False)[:, 0]
-        if idx.numel() == 0:
-            return cf
-        f = {k: params[k].to(device=rgb.device, dtype=rgb.dtype) for k in ("brightness", "contrast", "saturation", "hue")}
-        if idx.numel() == len(rgb):
-            return {**cf, "rgb": jitter_colors(rgb, **f)}
-        # A training batch's images are the loader's; the inactive rows are copied, not touched.
-        new = jitter_colors(rgb.index_select(0, idx), **{k: v.index_select(0, idx) for k, v in f.items()})
-        return {**cf, "rgb": rgb.index_copy(0, idx, new)}
+
+        def jitter(sub, take):  # the loader's images are not written to: update_rows copies rgb
+            return {"rgb": jitter_colors(sub["rgb"], *(take(params[k]).to(device=rgb.device, dtype=rgb.dtype) for k in FACTORS))}
+
+        return update_rows(cf, params["active"], jitter, ("rgb",))
