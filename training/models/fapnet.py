@@ -62,7 +62,7 @@ from training.models.pointnet2 import (
     Pointnet2MSG,
 )
 from training.models.resnet_psp import ResNetPSP
-from training.models.trivial import box_ray
+from training.models.trivial import box_depth, box_ray
 
 
 class FAPNetConfig(BaseModel):
@@ -260,8 +260,7 @@ class FAPNet(PoseModel):
         """(B,) metres: ``a_c f / side``, the depth anchor (see ``departures``); crop_box (B, 4)
         y1 x1 y2 x2 pixels, the square around the mask's box, so side is its longer edge."""
         apparent = 0.75 * self.mean_size[cls_id].norm(dim=1) * self.log_apparent_gain[cls_id].exp()
-        side = (crop_box[:, 2] - crop_box[:, 0]).clamp_min(1.0)
-        return apparent * (K[:, 0, 0] + K[:, 1, 1]) / 2.0 / side
+        return box_depth(crop_box, K, apparent)
 
     def encode(self, batch: dict) -> torch.Tensor:
         """(B, 3 * feature_dim): the estimation head's input, averaged over the points."""

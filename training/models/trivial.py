@@ -114,13 +114,19 @@ def box_apparent_size(z: np.ndarray, side: np.ndarray, K: np.ndarray) -> np.ndar
     return np.asarray(z, np.float64) * np.asarray(side, np.float64) / f
 
 
-def box_translation(crop_box: torch.Tensor, K: torch.Tensor, apparent: torch.Tensor) -> torch.Tensor:
-    """(B, 3) m: the centre of crop_box (B, 4) (y1 x1 y2 x2, pixel edges) back-projected with K
-    (B, 3, 3) at depth ``apparent f / side`` (apparent (B,) m, side the box edge in pixels)."""
+def box_depth(crop_box: torch.Tensor, K: torch.Tensor, apparent: torch.Tensor) -> torch.Tensor:
+    """(B,) m: ``apparent f / side``, the depth at which an apparent size (B,) m (the inverse of
+    :func:`box_apparent_size`) spans the longer edge ``side`` (pixels) of crop_box (B, 4)
+    (y1 x1 y2 x2), with ``f = (fx + fy) / 2`` of K (B, 3, 3)."""
     y1, x1, y2, x2 = crop_box.unbind(dim=1)
     side = torch.maximum(y2 - y1, x2 - x1).clamp_min(1.0)
-    z = apparent * (K[:, 0, 0] + K[:, 1, 1]) / 2.0 / side
-    return box_ray(crop_box, K) * z[:, None]
+    return apparent * (K[:, 0, 0] + K[:, 1, 1]) / 2.0 / side
+
+
+def box_translation(crop_box: torch.Tensor, K: torch.Tensor, apparent: torch.Tensor) -> torch.Tensor:
+    """(B, 3) m: the centre of crop_box (B, 4) (y1 x1 y2 x2, pixel edges) back-projected with K
+    (B, 3, 3) at :func:`box_depth` (apparent (B,) m)."""
+    return box_ray(crop_box, K) * box_depth(crop_box, K, apparent)[:, None]
 
 
 def box_ray(crop_box: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
