@@ -23,7 +23,9 @@ import numpy as np
 import torch
 from pydantic import Field
 
-from augment.torch_ops import Step, rand, uniform_numpy, update_rows, xp_of
+from augment.draws import rand, uniform_numpy
+from augment.layout import update_rows
+from augment.torch_ops import Step, xp_of
 
 # ITU-R BT.601 luma, as torchvision's rgb_to_grayscale.
 LUMA = (0.299, 0.587, 0.114)

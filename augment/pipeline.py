@@ -43,7 +43,8 @@ from augment.masks import BoxJitter, MaskNoise
 from augment.points import Dropout, Jitter, Outliers
 from augment.pose import CanonicalizeSymmetric, Pose
 from augment.shape import BoxCage, BoxScale, NonLinear
-from augment.torch_ops import Step, batch_device_dtype, check_batch, check_generator, check_rng, from_cf, symmetric_mask_torch, to_cf
+from augment.layout import from_cf, release_cf, to_cf, torch_threads
+from augment.torch_ops import batch_device_dtype, check_batch, check_generator, check_rng, Step, symmetric_mask_torch
 
 
 class DepthNoise(Step):
@@ -193,26 +194,22 @@ class Pipeline:
         trace = self.trace_numpy(sample, rng)
         return trace[-1][2] if trace else dict(sample)
 
-    def apply_torch(self, batch: Mapping[str, Any], generator: torch.Generator, threads: int | None = None) -> dict[str, Any]:
+    def apply_torch(self, batch: Mapping[str, Any], generator: torch.Generator,
+                    threads: int | Literal["auto"] | None = "auto") -> dict[str, Any]:
         """A torch batch ``points (B, N, 3)`` etc. on any device -> a new augmented batch. Each
         step fires per sample with its probability; no Python loop over samples.
 
-        threads: torch CPU threads for the call (restored after; the setting is process-wide, so
-        only for a process that runs torch from one Python thread); None keeps torch's. The
-        kernels here work on per-sample subsets of ~10^5 values, so on a busy machine one thread
-        avoids OpenMP's fork/join stalls (``benchmarks/augment_throughput.py --compare-hspose``
-        times both). The output does not depend on it."""
+        threads: torch CPU threads for the call (:func:`augment.layout.torch_threads`: set for
+        the call and restored after; process-wide, so other threads' torch calls meanwhile get it
+        too); ``"auto"``: one for a CPU batch, torch's setting otherwise; None: torch's setting.
+        The kernels here work on per-sample subsets of ~10^5 values, where OpenMP's fork / join
+        costs more than a second core gives back (``benchmarks/augment_throughput.py
+        --compare-hspose`` times both). The output does not depend on it."""
         check_generator(generator, "Pipeline.apply_torch")
-        if threads is not None:
-            if threads < 1:
-                raise ValueError(f"Pipeline.apply_torch: threads must be >= 1 or None, got {threads}")
-            before = torch.get_num_threads()
-            if threads != before:
-                torch.set_num_threads(threads)
-                try:
-                    return self.apply_torch(batch, generator)
-                finally:
-                    torch.set_num_threads(before)
+        if threads == "auto":
+            threads = 1 if batch_device_dtype(batch)[0].type == "cpu" else None
+        elif threads is not None and (not isinstance(threads, int) or threads < 1):
+            raise ValueError(f"Pipeline.apply_torch: threads must be >= 1, 'auto' or None, got {threads!r}")
         steps = self.of_kind(*SAMPLE_KINDS)
         if not steps:
             return dict(batch)
@@ -221,8 +218,8 @@ class Pipeline:
         N = int(batch["points"].shape[1]) if "points" in batch else 0
         device, dtype = batch_device_dtype(batch)
         fired: dict[str, torch.Tensor] = {}
-        with torch.no_grad():
-            cur = to_cf(batch)  # channel-first for the whole run (see augment.torch_ops.to_cf)
+        with torch.no_grad(), torch_threads(threads):
+            first = cur = to_cf(batch, pooled=True)  # channel-first for the whole run (see augment.layout.to_cf)
             own_mask = "symmetric" not in cur and "cls_id" in cur
             if own_mask:  # the class rule once per batch (steps read it through the override key)
                 cur["symmetric"] = symmetric_mask_torch(cur)
@@ -235,7 +232,9 @@ class Pipeline:
                 fired[step.name] = fired[step.name] | params["active"] if step.name in fired else params["active"]
             if own_mask:
                 cur.pop("symmetric", None)
-            return from_cf(cur)
+            out = from_cf(cur)
+            release_cf(first, out)
+            return out
 
     # --- meshes before rendering
     def deform_mesh(

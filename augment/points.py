@@ -23,7 +23,8 @@ import numpy as np
 import torch
 from pydantic import Field, model_validator
 
-from augment.torch_ops import PER_POINT_KEYS, Step, check_rng, check_sample, rand, randn, xp_of
+from augment.draws import rand, randn, randn_quantized
+from augment.torch_ops import check_rng, check_sample, PER_POINT_KEYS, Step, xp_of
 
 
 class Jitter(Step):
@@ -42,7 +43,7 @@ class Jitter(Step):
     def _draw_torch(self, generator, batch, B, N, device, dtype):
         # Drawn channel-first and handed out as the (B, N, 3) view, so the cf apply reads it
         # contiguously while the parameter keeps the numpy path's layout.
-        noise = randn(generator, (B, 3, N), device, dtype).mul_(self.sigma_m).clamp_(-self.clip_m, self.clip_m)
+        noise = randn_quantized(generator, (B, 3, N), device, dtype, self.sigma_m, self.clip_m)
         return {"noise": noise.transpose(1, 2)}
 
     def _apply_numpy(self, sample, params):

@@ -21,7 +21,9 @@ import numpy as np
 import torch
 from pydantic import Field
 
-from augment.torch_ops import Step, rand, symmetric_mask_numpy, symmetric_mask_torch, uniform_numpy, update_rows, xp_of
+from augment.draws import rand, uniform_numpy
+from augment.layout import update_rows
+from augment.torch_ops import Step, symmetric_mask_numpy, symmetric_mask_torch, xp_of
 
 
 def euler_zyx(angles):

@@ -40,21 +40,19 @@ import torch
 from pydantic import Field, PrivateAttr, model_validator
 
 from nocsforge.categories import CATEGORY_NAMES
+from augment.draws import rand, uniform_numpy
+from augment.layout import cf_block, CF_KEYS
 from augment.torch_ops import (
-    CF_KEYS,
-    cf_block,
-    Step,
     amax,
     amin,
-    xp_of,
     class_names_to_ids,
     class_table,
     lookup_torch,
     norm_last,
-    rand,
+    Step,
     symmetric_mask_numpy,
     symmetric_mask_torch,
-    uniform_numpy,
+    xp_of,
 )
 
 SHAPE_NEEDS = ("model_points", "size", "R", "t", "cls_id")
@@ -212,8 +210,8 @@ def deform_rows_(cf: Mapping[str, Any], idx: torch.Tensor | None, deform_) -> di
     """:func:`deform_labels` for the rows ``idx`` (None: all) of a channel-first torch batch, with
     an in-place deformation ``deform_(q, size_nocs, scratch)``: the same label rule and the same
     operations, with fewer temporaries and kernel launches. The point arrays of ``cf`` are owned
-    by the run (:func:`augment.torch_ops.to_cf`) and updated in place; ``t`` and ``size`` out of
-    place. With the run's block (:func:`augment.torch_ops.cf_block`) the rows are gathered and
+    by the run (:func:`augment.layout.to_cf`) and updated in place; ``t`` and ``size`` out of
+    place. With the run's block (:func:`augment.layout.cf_block`) the rows are gathered and
     written back once, as one (n, 3, N + N + M) array."""
     def take(x):
         return x if idx is None else x.index_select(0, idx)

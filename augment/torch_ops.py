@@ -1,6 +1,7 @@
-"""The sample / batch contract of :mod:`augment` and the bridge between its numpy and torch paths
-(about 410 lines: the contract, its checks, the numpy <-> torch helpers and the :class:`Step` base
-that uses them are one unit).
+"""The sample / batch contract of :mod:`augment` and the bridge between its numpy and torch paths:
+the contract, its checks, the numpy <-> torch helpers and the :class:`Step` base that uses them.
+A batched run's layout and threads are in :mod:`augment.layout`, the torch draws in
+:mod:`augment.draws`.
 
 Every augmentation has two paths that share one parameter format: a numpy path for one sample
 (data loaders, datagen) and a torch path for a batch on CPU or CUDA (training). Both are written
@@ -40,6 +41,8 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from nocsforge.categories import BY_NAME, CATEGORY_NAMES, MUG_ID, SYMMETRIC_IDS
 from augment.checks import check_rng
+from augment.draws import rand
+from augment.layout import from_cf, to_cf
 
 ArrayLike = np.ndarray | torch.Tensor
 
@@ -198,23 +201,6 @@ def lookup_torch(table: np.ndarray, cls_id: torch.Tensor) -> torch.Tensor:
     return hit[1].index_select(0, idx)
 
 
-def rand(generator: torch.Generator, shape: Sequence[int], device: torch.device, dtype: torch.dtype) -> torch.Tensor:
-    """U(0, 1) drawn on the generator's device (so a CPU generator gives the same parameters for a
-    CPU or CUDA batch), then moved to ``device``."""
-    x = torch.rand(tuple(shape), generator=generator, device=generator.device, dtype=dtype)
-    return x if x.device == torch.device(device) else x.to(device)
-
-
-def randn(generator: torch.Generator, shape: Sequence[int], device: torch.device, dtype: torch.dtype) -> torch.Tensor:
-    """N(0, 1), drawn like :func:`rand`."""
-    x = torch.randn(tuple(shape), generator=generator, device=generator.device, dtype=dtype)
-    return x if x.device == torch.device(device) else x.to(device)
-
-
-def uniform_numpy(rng: np.random.Generator, lo: float, hi: float, size=None) -> np.ndarray | float:
-    return lo + (hi - lo) * rng.random(size)
-
-
 def check_generator(generator: Any, op: str) -> None:
     if not isinstance(generator, torch.Generator):
         raise TypeError(f"{op}: generator must be a torch.Generator (torch.Generator().manual_seed(seed)), got {type(generator).__name__}")
@@ -269,101 +255,6 @@ def from_batch(batch: Mapping[str, torch.Tensor]) -> list[dict[str, Any]]:
             else:
                 samples[i][key] = a[i].astype(np.float64) if a.dtype.kind == "f" else a[i]
     return samples
-
-
-def update_rows(cf: Mapping[str, Any], active: torch.Tensor, fn, keys: Iterable[str]) -> dict[str, Any]:
-    """Run ``fn(sub, take) -> {key: new value}`` on the samples where ``active`` and write the
-    results back. ``sub`` holds ``keys`` of ``cf`` (those present) restricted to those samples
-    (a training batch's images are not copied) and ``take(x)`` restricts a per-sample parameter
-    the same way. The point arrays (owned by the run, see
-    :func:`to_cf`) are updated in place (an out-of-place index_copy would copy the whole
-    (B, 3, N) array for a few rows); other keys (the caller's R, t, size) out of place."""
-    idx = torch.nonzero(active, as_tuple=False)[:, 0]
-    out = dict(cf)
-    if idx.numel() == 0:
-        return out
-    keys = [k for k in keys if k in cf]
-    if idx.numel() == active.numel():
-        out.update(fn({k: cf[k] for k in keys}, lambda x: x))
-        return out
-
-    def take(x):
-        return x.index_select(0, idx)
-
-    sub = {k: take(cf[k]) for k in keys}
-    for k, v in fn(sub, take).items():
-        v = v.to(cf[k].dtype)
-        out[k] = cf[k].index_copy_(0, idx, v) if k in CF_KEYS else cf[k].index_copy(0, idx, v)
-    return out
-
-
-# The torch paths run channel-first: points, nocs and model_points as (B, 3, N). Broadcasting a
-# per-sample (B, 3) or (B, 1) factor over (B, N, 3) runs torch's CPU kernels with an inner loop
-# of 3 (measured 4-8x slower than over a contiguous N; a batched 3x3 bmm 18x), so a pipeline
-# transposes once in and once out. When a batch has all three, they are views of one (B, 3,
-# N + N + M) block (``cf[BLOCK]``), the array the shape steps deform, so a shape step gathers and
-# writes back its rows once instead of three arrays and a concatenation. Numpy sample paths run
-# the same formulas on the transposed views (3, N).
-CF_KEYS = ("points", "nocs", "model_points")
-BLOCK = "_channel_first_block"
-
-
-def _channel_first(arrays: Sequence[torch.Tensor]) -> torch.Tensor:
-    """(B, N_i, 3) arrays -> one fresh (B, 3, sum N_i) contiguous array."""
-    x = arrays[0]
-    if (x.device.type == "cpu" and x.dtype in (torch.float32, torch.float64) and all(a.dtype == x.dtype for a in arrays)
-            and not any(a.requires_grad or a.is_conj() or a.is_neg() for a in arrays)):
-        # numpy's transposing copy is ~3x faster than torch's for an inner dimension of 3
-        parts = [a.detach().numpy().transpose(0, 2, 1) for a in arrays]
-        out = np.empty((x.shape[0], 3, sum(a.shape[1] for a in arrays)), dtype=parts[0].dtype)
-        return torch.from_numpy(np.concatenate(parts, axis=2, out=out))
-    return torch.cat([a.transpose(1, 2) for a in arrays], -1).contiguous()
-
-
-def to_cf(batch: Mapping[str, Any]) -> dict[str, Any]:
-    """A channel-first copy of a batch: ``points``, ``nocs``, ``model_points`` become fresh (B, 3, N)
-    tensors (never aliasing the input; views of one block when all three are there, see
-    :data:`BLOCK`); other keys are shared."""
-    out = dict(batch)
-    keys = [k for k in CF_KEYS if k in batch]
-    if len(keys) == 3 and len({batch[k].dtype for k in keys}) == 1 and len({batch[k].device for k in keys}) == 1:
-        block = _channel_first([batch[k] for k in keys])
-        start = 0
-        for k in keys:
-            n = batch[k].shape[1]
-            out[k] = block[..., start:start + n]
-            start += n
-        out[BLOCK] = block
-        return out
-    for k in keys:
-        out[k] = _channel_first([batch[k]])
-    return out
-
-
-def cf_block(cf: Mapping[str, Any]) -> torch.Tensor | None:
-    """The block of ``cf`` if ``points``, ``nocs``, ``model_points`` are still its views (a step
-    that put a new array in their place ends that), else None."""
-    block = cf.get(BLOCK)
-    if block is None:
-        return None
-    start = 0
-    for k in CF_KEYS:
-        x = cf.get(k)
-        if (x is None or x.dtype != block.dtype or x.shape[:2] != block.shape[:2] or x.stride() != block.stride()
-                or x.data_ptr() != block.data_ptr() + start * block.element_size()):
-            return None
-        start += x.shape[-1]
-    return block if start == block.shape[-1] else None
-
-
-def from_cf(cf: Mapping[str, Any]) -> dict[str, Any]:
-    """Back to the (B, N, 3) contiguous layout."""
-    out = dict(cf)
-    out.pop(BLOCK, None)
-    for k in CF_KEYS:
-        if k in cf:
-            out[k] = torch.stack(cf[k].unbind(1), -1)  # 2x faster than transpose().contiguous() on CPU
-    return out
 
 
 class Step(BaseModel):
@@ -421,7 +312,7 @@ class Step(BaseModel):
         return self.apply_numpy(sample, self.draw_numpy(rng, sample))
 
     # --- torch, one batch (public methods take the (B, N, 3) layout; the private ones work on
-    # the channel-first layout of :func:`to_cf`, see there)
+    # the channel-first layout of :func:`augment.layout.to_cf`, see there)
     def draw_torch(self, generator: torch.Generator, batch: Mapping[str, Any]) -> dict[str, torch.Tensor]:
         check_generator(generator, self.name)
         B = check_batch(batch, self.needs, self.name)

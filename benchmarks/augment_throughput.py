@@ -104,6 +104,15 @@ def bench_points(B: int, N: int, M: int, reps: int) -> None:
         print(row(name, B, numpy_s, cpu_s, cuda_s), flush=True)
 
 
+def minor_faults() -> int:
+    """Minor page faults of this process so far (0 where ``resource`` is missing)."""
+    try:
+        import resource
+    except ImportError:  # not on Windows
+        return 0
+    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+
+
 def compare_hspose(B: int, N: int, M: int, reps: int, threads: tuple[int, ...] = (1, 2)) -> None:
     """The default pipeline and the HS-Pose-style recipe on the same batch, interleaved.
 
@@ -138,25 +147,34 @@ def compare_hspose(B: int, N: int, M: int, reps: int, threads: tuple[int, ...] =
         "nocsforge, apply_torch(threads=1)": (lambda: None, lambda: pipe.apply_torch(batch, gen, threads=1)),
     }
     times = {(n, th): [] for n in runs for th in threads}
+    faults = {(n, th): [] for n in runs for th in threads}
     for _ in range(2):  # warm-up
         for prepare, fn in runs.values():
             prepare()
             fn()
-    for _ in range(reps):
+    names = list(runs)
+    for rep in range(reps):
         for th in threads:
             torch.set_num_threads(th)
-            for name, (prepare, fn) in runs.items():
+            # Each call's cost depends on what ran before it (memory the allocator handed back to
+            # the OS is faulted in again, ~0.25 us a page): rotate the order so no run always
+            # follows the same one, and count the page faults of each call.
+            for name in names[rep % len(names):] + names[:rep % len(names)]:
+                prepare, fn = runs[name]
                 prepare()
+                f0 = minor_faults()
                 t0 = time.perf_counter()
                 fn()
                 times[name, th].append(time.perf_counter() - t0)
-    print(f"\nHS-Pose comparison: B={B} N={N} M={M} float32, torch CPU, {reps} interleaved reps; "
-          "median ms per batch, instances/s [best ms]")
+                faults[name, th].append(minor_faults() - f0)
+    print(f"\nHS-Pose comparison: B={B} N={N} M={M} float32, torch CPU, {reps} reps in rotating order; "
+          "median ms per batch, instances/s [best ms], median page faults per call")
     for th in threads:
         for name in runs:
             ts = times[name, th]
             med = statistics.median(ts)
-            print(f"  threads={th} {name:34s} {med * 1e3:7.2f} ms {B / med:9.0f} /s [{min(ts) * 1e3:6.2f}]")
+            print(f"  threads={th} {name:34s} {med * 1e3:7.2f} ms {B / med:9.0f} /s [{min(ts) * 1e3:6.2f}] "
+                  f"{statistics.median(faults[name, th]):6.0f} faults")
         ref = statistics.median(times[list(runs)[0], th])
         print(f"  threads={th} nocsforge speed relative to the reference: "
               f"{ref / statistics.median(times[list(runs)[1], th]):.2f}x "

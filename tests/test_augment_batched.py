@@ -1,6 +1,10 @@
 """The batched torch run's fast paths equal the plain formulas: the in-place deformations give the
 same bits, the shared-block path of a shape step equals the separate-array path, the block is
-dropped once a step replaces one of its views, and a pipeline run adds no keys of its own."""
+dropped once a step replaces one of its views, a pipeline run adds no keys of its own, its pooled
+block never leaks into an output, the thread setting is restored however calls overlap, and the
+quantized normal of the point jitter has the moments and the range it states."""
+import threading
+
 import numpy as np
 import pytest
 import torch
@@ -8,7 +12,9 @@ import torch
 from augment.diagnostics import label_consistency_error, synthetic_sample
 from augment.pipeline import DEFAULT_PIPELINE, build_pipeline
 from augment.shape import BoxCage, BoxScale, NonLinear, cubic_deform, cubic_deform_, taper_deform, taper_deform_
-from augment.torch_ops import BLOCK, cf_block, from_cf, to_batch, to_cf
+from augment.draws import _normal_table, randn_quantized
+from augment.layout import BLOCK, BLOCKS, cf_block, from_cf, to_cf, torch_threads
+from augment.torch_ops import to_batch
 
 
 def _batch(n=18, dtype=torch.float64, seed=0, **keep):
@@ -81,9 +87,67 @@ def test_threads_option_gives_the_same_output_and_restores_the_setting():
     pipe = build_pipeline(list(DEFAULT_PIPELINE))
     n = torch.get_num_threads()
     a = pipe.apply_torch(batch, torch.Generator().manual_seed(2))
-    b = pipe.apply_torch(batch, torch.Generator().manual_seed(2), threads=1)
+    b = pipe.apply_torch(batch, torch.Generator().manual_seed(2), threads=None)
+    c = pipe.apply_torch(batch, torch.Generator().manual_seed(2), threads=2)
     assert torch.get_num_threads() == n
     for k in a:
-        assert torch.equal(a[k], b[k]), k
+        assert torch.equal(a[k], b[k]) and torch.equal(a[k], c[k]), k
     with pytest.raises(ValueError, match="threads must be >= 1"):
         pipe.apply_torch(batch, torch.Generator(), threads=0)
+    with pytest.raises(ValueError, match="threads must be >= 1"):
+        pipe.apply_torch(batch, torch.Generator(), threads="two")
+
+
+def test_pooled_block_is_reused_and_never_aliases_an_output():
+    batch = _batch(10, dtype=torch.float32)
+    pipe = build_pipeline([{**e, "p": 1.0} if "p" in e else e for e in DEFAULT_PIPELINE])
+    first = pipe.apply_torch(batch, torch.Generator().manual_seed(3))
+    kept = {k: v.clone() for k, v in first.items()}
+    key = ((10, 3, 48 + 48 + 96), torch.float32)
+    pooled = BLOCKS._free.get(key, [])
+    assert pooled, "the run's block went back to the pool"
+    ptr = pooled[-1].data_ptr()
+    second = pipe.apply_torch(batch, torch.Generator().manual_seed(4))  # reuses that buffer
+    assert BLOCKS._free[key][-1].data_ptr() == ptr
+    for k, v in first.items():  # the second run wrote into the pooled buffer, not into these
+        assert torch.equal(v, kept[k]), k
+        assert v.data_ptr() != ptr and second[k].data_ptr() != ptr, k
+    assert not torch.equal(first["points"], second["points"])
+
+
+def test_torch_threads_restores_the_setting_when_calls_overlap():
+    before = torch.get_num_threads()
+    inside, release = threading.Event(), threading.Event()
+    seen = []
+
+    def worker():
+        with torch_threads(1):
+            inside.set()
+            release.wait(10)
+
+    th = threading.Thread(target=worker)
+    th.start()
+    inside.wait(10)
+    with torch_threads(1):  # enters while the worker holds the setting, leaves first
+        seen.append(torch.get_num_threads())
+    seen.append(torch.get_num_threads())  # the worker still holds it
+    release.set()
+    th.join(10)
+    assert seen == [1, 1] and torch.get_num_threads() == before
+    with torch_threads(None):
+        assert torch.get_num_threads() == before
+
+
+def test_quantized_normal_moments_range_and_seed():
+    base = _normal_table(torch.device("cpu"), torch.float64, 1.0, None)
+    assert base.numel() == 65536 and torch.equal(base, -base.flip(0))  # antisymmetric: mean exactly 0
+    assert abs(float(base.square().mean()) - 1.0) < 1e-12 and 4.3 < float(base.max()) < 4.35
+    g = torch.Generator().manual_seed(0)
+    x = randn_quantized(g, (1000, 1001), torch.device("cpu"), torch.float64)  # n not a multiple of 4
+    assert x.shape == (1000, 1001)
+    assert abs(float(x.mean())) < 3e-3 and abs(float(x.std()) - 1.0) < 3e-3
+    frac = float((x.abs() < 1.0).double().mean())
+    assert abs(frac - 0.682689) < 3e-3  # the normal's mass within one sigma
+    y = randn_quantized(torch.Generator().manual_seed(0), (1000, 1001), torch.device("cpu"), torch.float64, 0.001, 0.0015)
+    assert torch.equal(y, (x * 0.001).clamp(-0.0015, 0.0015))  # scale and clip on the table = on the draw
+    assert torch.equal(x, randn_quantized(torch.Generator().manual_seed(0), (1000, 1001), torch.device("cpu"), torch.float64))

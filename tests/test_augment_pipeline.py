@@ -7,7 +7,8 @@ import yaml
 
 from augment.diagnostics import audit_pipeline, label_consistency_error, synthetic_sample
 from augment.pipeline import DEFAULT_PIPELINE, STEP_NAMES, AugmentConfigError, Pipeline, build_pipeline, default_pipeline
-from augment.torch_ops import from_batch, stack_params, to_batch, to_cf, from_cf
+from augment.layout import from_cf, to_cf
+from augment.torch_ops import from_batch, stack_params, to_batch
 from nocsforge.categories import CAMERA_K
 
 BLOCK_YAML = """
