@@ -134,18 +134,21 @@ class Outliers(Step):
         kmax = min(self.max_count, n)
         if kmax == 0:
             return dict(cf)
-        idx = self._rows(params["base"].to(torch.float64), params["slot"].to(torch.float64), n, kmax)  # (B, kmax)
         take = (torch.arange(kmax, device=pts.device)[None, :] < params["count"][:, None]) & params["active"][:, None]
-        take = take[:, None, :]
-        idx3 = idx[:, None, :].expand(B, 3, kmax)
-        t, size = cf["t"][:, :, None], cf["size"][:, :, None]
-        new = t + self._offset(params["u"][:, :kmax].to(pts.dtype)).transpose(1, 2) * size  # (B, 3, kmax)
+        b, j = torch.nonzero(take, as_tuple=True)  # the (sample, slot) pairs that get an outlier
+        if b.numel() == 0:
+            return dict(cf)
+        rows = self._rows(params["base"].to(torch.float64), params["slot"].to(torch.float64), n, kmax)[b, j]
+        t, size = cf["t"].index_select(0, b), cf["size"].index_select(0, b)
+        new = t + self._offset(params["u"][b, j].to(pts.dtype)) * size  # (m, 3) camera frame, metres
+        xyz = torch.arange(3, device=pts.device)[None, :]
+        where = (b[:, None], xyz, rows[:, None])
         out = dict(cf)
-        out["points"] = pts.scatter_(2, idx3, torch.where(take, new, pts.gather(2, idx3)))  # in place, owned
+        out["points"] = pts.index_put_(where, new)  # in place: owned by the run; rows distinct per sample
         if "nocs" in cf:
-            nocs_new = (cf["R"].transpose(1, 2) @ (new - t)) / torch.linalg.norm(cf["size"], dim=-1)[:, None, None]
-            nocs = cf["nocs"]
-            out["nocs"] = nocs.scatter_(2, idx3, torch.where(take, nocs_new, nocs.gather(2, idx3)))
+            R = cf["R"].index_select(0, b)
+            nocs_new = torch.bmm(R.transpose(1, 2), (new - t)[:, :, None])[:, :, 0] / torch.linalg.vector_norm(size, dim=-1, keepdim=True)
+            out["nocs"] = cf["nocs"].index_put_(where, nocs_new.to(cf["nocs"].dtype))
         return out
 
 

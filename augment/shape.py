@@ -103,19 +103,23 @@ def cubic_deform(q, size, r_max, r_min, axis_onehot):
 
 
 # In-place torch forms of the taper and the warp for the torch path (:func:`deform_rows_`): the
-# same floating-point operations in the same order, so the same bits (tested), without a fresh
-# (n, 3, K) temporary per operation (each costs page faults on a large array). ``scratch`` is a
-# tensor of q's shape that the caller owns.
-def taper_deform_(q: torch.Tensor, size, e_up, e_down, scratch: torch.Tensor) -> torch.Tensor:
+# same floating-point operations in the same order on the channels they change, so the same bits
+# (tested), without a fresh (n, 3, K) temporary per operation (each costs page faults on a large
+# array). A channel whose factor is exactly 1 (c0 = 1, c1 = 0: the taper's y, the warp's axes
+# that no class uses) is left as it is, which is what multiplying it by 1 gives for finite values.
+def taper_deform_(q: torch.Tensor, size, e_up, e_down) -> torch.Tensor:
     c0, c1 = taper_coefficients(size, e_up, e_down)
-    torch.mul(c1, q[..., 1:2, :], out=scratch)
-    return q.mul_(scratch.add_(c0))
+    f = torch.mul(c1[..., :1, :], q[..., 1:2, :]).add_(c0[..., :1, :])  # x and z share it (…, 1, K)
+    q[..., 0::2, :].mul_(f)
+    return q
 
 
-def cubic_deform_(q: torch.Tensor, size, r_max, r_min, axis_onehot, scratch: torch.Tensor) -> torch.Tensor:
+def cubic_deform_(q: torch.Tensor, size, r_max, r_min, axis_onehot, channels: slice = slice(0, 3)) -> torch.Tensor:
+    """``channels``: the rows that ``axis_onehot`` may mark (the others are left unchanged)."""
     c0, c1 = cubic_coefficients(size, r_max, r_min, axis_onehot)
-    torch.mul(q, q, out=scratch)
-    return q.mul_(scratch.mul_(c1).add_(c0))
+    qa = q[..., channels, :]
+    qa.mul_(torch.mul(qa, qa).mul_(c1[..., channels, :]).add_(c0[..., channels, :]))
+    return q
 
 
 def deform_labels(cf: Mapping[str, Any], deform) -> dict[str, Any]:
@@ -187,8 +191,8 @@ class _ShapeStep(Step):
     def deform(self, q, size, params):  # pragma: no cover - abstract
         raise NotImplementedError
 
-    def deform_(self, q: torch.Tensor, size, params, scratch: torch.Tensor) -> torch.Tensor:
-        """:meth:`deform` on a torch ``q`` in place (``scratch``: a tensor of q's shape)."""
+    def deform_(self, q: torch.Tensor, size, params) -> torch.Tensor:
+        """:meth:`deform` on a torch ``q`` in place."""
         return q.copy_(self.deform(q, size, params))
 
     def _apply_numpy(self, sample, params):
@@ -203,12 +207,12 @@ class _ShapeStep(Step):
         full = idx.numel() == active.numel()
         dtype = cf["model_points"].dtype
         p = {k: (v if full else v.index_select(0, idx)).to(dtype) for k, v in params.items() if k != "active"}
-        return deform_rows_(cf, None if full else idx, lambda q, size, scratch: self.deform_(q, size, p, scratch))
+        return deform_rows_(cf, None if full else idx, lambda q, size: self.deform_(q, size, p))
 
 
 def deform_rows_(cf: Mapping[str, Any], idx: torch.Tensor | None, deform_) -> dict[str, Any]:
     """:func:`deform_labels` for the rows ``idx`` (None: all) of a channel-first torch batch, with
-    an in-place deformation ``deform_(q, size_nocs, scratch)``: the same label rule and the same
+    an in-place deformation ``deform_(q, size_nocs)``: the same label rule and the same
     operations, with fewer temporaries and kernel launches. The point arrays of ``cf`` are owned
     by the run (:func:`augment.layout.to_cf`) and updated in place; ``t`` and ``size`` out of
     place. With the run's block (:func:`augment.layout.cf_block`) the rows are gathered and
@@ -235,7 +239,7 @@ def deform_rows_(cf: Mapping[str, Any], idx: torch.Tensor | None, deform_) -> di
             parts.append(take(cf["nocs"]))
         parts.append(take(cf["model_points"]))
         q = torch.cat(parts, -1)  # (n, 3, N + N + M), a fresh array
-    deform_(q, size / d, torch.empty_like(q))
+    deform_(q, size / d)
     labels = q[..., n_pts:]  # NOCS and model points
     model = labels[..., n_nocs:]
     lo, hi = model.amin(-1), model.amax(-1)
@@ -324,13 +328,13 @@ class BoxScale(_ShapeStep):
         one = sigma * 0.0 + 1.0
         return taper_deform(q, size * e, one + sigma, one)
 
-    def deform_(self, q, size, params, scratch):
+    def deform_(self, q, size, params):
         e, sigma = params["e"], params["flare"]
         q.mul_(e[..., :, None])
         if not self.flare:
             return q
         one = sigma * 0.0 + 1.0
-        return taper_deform_(q, size * e, one + sigma, one, scratch)
+        return taper_deform_(q, size * e, one + sigma, one)
 
 
 class BoxCage(_ShapeStep):
@@ -358,8 +362,8 @@ class BoxCage(_ShapeStep):
     def deform(self, q, size, params):
         return taper_deform(q, size, params["e_up"], params["e_down"])
 
-    def deform_(self, q, size, params, scratch):
-        return taper_deform_(q, size, params["e_up"], params["e_down"], scratch)
+    def deform_(self, q, size, params):
+        return taper_deform_(q, size, params["e_up"], params["e_down"])
 
 
 class NonLinear(_ShapeStep):
@@ -374,6 +378,7 @@ class NonLinear(_ShapeStep):
         default_factory=lambda: {"bottle": "y", "bowl": "y", "can": "y", "mug": "y", "camera": "x"}
     )
     _axis_table: np.ndarray = PrivateAttr(default=None)
+    _channels: slice = PrivateAttr(default=slice(0, 3))
 
     @property
     def classes(self) -> tuple[str, ...]:
@@ -397,6 +402,8 @@ class NonLinear(_ShapeStep):
         for n, cid in zip(self.axes, class_names_to_ids(self.axes, "nonlinear.axes")):
             table[cid, AXIS_INDEX[self.axes[n]]] = 1.0
         self._axis_table = table
+        used = sorted(AXIS_INDEX[a] for a in self.axes.values()) or [0]
+        self._channels = slice(used[0], used[-1] + 1)  # the rows the warp can change
 
     def _draw_numpy(self, rng, sample):
         r_max = uniform_numpy(rng, *self.r_max_range)
@@ -413,5 +420,5 @@ class NonLinear(_ShapeStep):
     def deform(self, q, size, params):
         return cubic_deform(q, size, params["r_max"], params["r_min"], params["axis"])
 
-    def deform_(self, q, size, params, scratch):
-        return cubic_deform_(q, size, params["r_max"], params["r_min"], params["axis"], scratch)
+    def deform_(self, q, size, params):
+        return cubic_deform_(q, size, params["r_max"], params["r_min"], params["axis"], self._channels)

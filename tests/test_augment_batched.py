@@ -29,12 +29,16 @@ def test_in_place_deformations_give_the_same_bits(dtype):
     q = torch.rand((7, 3, 50), generator=g, dtype=dtype) - 0.5
     size = 0.3 + torch.rand((7, 3), generator=g, dtype=dtype)
     up, down = 0.8 + 0.4 * torch.rand((2, 7), generator=g, dtype=dtype)
-    got = taper_deform_(q.clone(), size, up, down, torch.empty_like(q))
+    got = taper_deform_(q.clone(), size, up, down)
     assert torch.equal(got, taper_deform(q, size, up, down))
     axis = torch.nn.functional.one_hot(torch.tensor([0, 1, 1, 2, 1, 0, 1]), 3).to(dtype) * torch.tensor([1, 1, 1, 1, 0, 1, 1], dtype=dtype)[:, None]
     r_max, r_min = 1.1 + 0.2 * up, 0.7 + 0.2 * down
-    got = cubic_deform_(q.clone(), size, r_max, r_min, axis, torch.empty_like(q))
+    got = cubic_deform_(q.clone(), size, r_max, r_min, axis)
     assert torch.equal(got, cubic_deform(q, size, r_max, r_min, axis))
+    xy = axis * torch.tensor([1.0, 1.0, 0.0], dtype=dtype)  # no z axis: only rows x, y are computed
+    got = cubic_deform_(q.clone(), size, r_max, r_min, xy, slice(0, 2))
+    assert torch.equal(got, cubic_deform(q, size, r_max, r_min, xy))
+    assert NonLinear()._channels == slice(0, 2) and NonLinear(axes={"can": "z"})._channels == slice(2, 3)
 
 
 @pytest.mark.parametrize("step", [BoxScale(p=1.0), BoxScale(p=0.5, flare=True), BoxCage(p=0.6), NonLinear(p=0.5)], ids=repr)
