@@ -167,7 +167,7 @@ def update_rows(cf: Mapping[str, Any], active: torch.Tensor, fn, keys: Iterable[
 
     sub = {k: take(cf[k]) for k in keys}
     for k, v in fn(sub, take).items():
-        v = v.to(cf[k].dtype)
+        v = v if v.dtype == cf[k].dtype else v.to(cf[k].dtype)
         out[k] = cf[k].index_copy_(0, idx, v) if k in CF_KEYS else cf[k].index_copy(0, idx, v)
     return out
 

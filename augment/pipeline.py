@@ -44,7 +44,7 @@ from augment.points import Dropout, Jitter, Outliers
 from augment.pose import CanonicalizeSymmetric, Pose
 from augment.shape import BoxCage, BoxScale, NonLinear
 from augment.layout import from_cf, release_cf, to_cf, torch_threads
-from augment.torch_ops import batch_device_dtype, check_batch, check_generator, check_rng, Step, symmetric_mask_torch
+from augment.torch_ops import batch_device_dtype, check_batch, check_batch_keys, check_generator, check_rng, Step, symmetric_mask_torch
 
 
 class DepthNoise(Step):
@@ -214,7 +214,8 @@ class Pipeline:
         if not steps:
             return dict(batch)
         for step in steps:  # each step names what it misses
-            B = check_batch(batch, step.needs, step.name)
+            check_batch_keys(batch, step.needs, step.name)
+        B = check_batch(batch, (), steps[0].name)  # the shapes, once
         N = int(batch["points"].shape[1]) if "points" in batch else 0
         device, dtype = batch_device_dtype(batch)
         fired: dict[str, torch.Tensor] = {}

@@ -206,7 +206,8 @@ class _ShapeStep(Step):
             return dict(cf)
         full = idx.numel() == active.numel()
         dtype = cf["model_points"].dtype
-        p = {k: (v if full else v.index_select(0, idx)).to(dtype) for k, v in params.items() if k != "active"}
+        p = {k: v if full else v.index_select(0, idx) for k, v in params.items() if k != "active"}
+        p = {k: v if v.dtype == dtype else v.to(dtype) for k, v in p.items()}  # (a no-op .to still costs a call)
         return deform_rows_(cf, None if full else idx, lambda q, size: self.deform_(q, size, p))
 
 
@@ -260,7 +261,7 @@ def deform_rows_(cf: Mapping[str, Any], idx: torch.Tensor | None, deform_) -> di
         if "points" in cf:
             new["points"] = torch.baddbmm(t.unsqueeze(-1), R * d.unsqueeze(-1), q[..., :n_pts])
     for k, v in new.items():
-        v = v.to(cf[k].dtype)
+        v = v if v.dtype == cf[k].dtype else v.to(cf[k].dtype)
         if idx is None:
             out[k] = v
         else:
@@ -315,6 +316,8 @@ class BoxScale(_ShapeStep):
             sym = symmetric_mask_torch(batch)
             exz = (e[:, 0] + e[:, 2]) / 2.0
             e = torch.where(sym[:, None], torch.stack([exz, e[:, 1], exz], 1), e)
+        if not self.flare:  # (the numpy path draws it anyway, so its stream stays as it was)
+            return {"e": e, "flare": torch.zeros((B,), device=device, dtype=dtype)}
         flo, fhi = self.flare_range
         sigma = flo + (fhi - flo) * rand(generator, (B,), device, dtype)
         sigma = torch.where(lookup_torch(self._flare_table, batch["cls_id"]), sigma, torch.zeros_like(sigma))

@@ -115,13 +115,18 @@ def check_sample(sample: Mapping[str, Any], required: Iterable[str], op: str) ->
         )
 
 
-def check_batch(batch: Mapping[str, Any], required: Iterable[str], op: str) -> int:
-    """Like :func:`check_sample` for a torch batch; returns the batch size B."""
+def check_batch_keys(batch: Mapping[str, Any], required: Iterable[str], op: str) -> None:
+    """The key part of :func:`check_batch` (a pipeline checks each step's keys and the shapes once)."""
     if not isinstance(batch, Mapping):
         raise TypeError(f"{op}: a batch must be a dict of torch tensors, got {type(batch).__name__}")
     for key in required:
         if key not in batch:
             raise KeyError(f"{op} needs batch[{key!r}] ({_MEANING.get(key, key)}); the batch has keys {sorted(batch)}")
+
+
+def check_batch(batch: Mapping[str, Any], required: Iterable[str], op: str) -> int:
+    """Like :func:`check_sample` for a torch batch; returns the batch size B."""
+    check_batch_keys(batch, required, op)
     B = None
     for key, shape in {**SAMPLE_SHAPES, "cls_id": ()}.items():
         if key not in batch:
@@ -322,7 +327,8 @@ class Step(BaseModel):
 
     def draw_torch_sized(self, generator, batch, B: int, N: int, device, dtype) -> dict[str, torch.Tensor]:
         """:meth:`draw_torch` for either layout, with the batch size and point count given."""
-        fire = rand(generator, (B,), device, dtype) < self.p
+        # (U(0, 1) < 1 always holds: a step with p = 1 draws no coin; the numpy path still does)
+        fire = rand(generator, (B,), device, dtype) < self.p if self.p < 1.0 else torch.ones((B,), dtype=torch.bool, device=device)
         params = self._draw_torch(generator, batch, B, N, device, dtype)
         # (a step without a class filter fires wherever its coin says; no all-True mask to AND)
         params["active"] = fire if type(self).applies_torch is Step.applies_torch else fire & self.applies_torch(batch)
