@@ -14,9 +14,12 @@ brackets), so a busy shared machine shows as a gap between the two.
     .venv/bin/python benchmarks/augment_throughput.py --compare-hspose [--reps 40]
 
 ``--compare-hspose``: only the full default pipeline against the HS-Pose-style batched recipe
-of ``benchmarks/hspose_augment.py``, in this process, interleaved rep by rep, with 1 and 2
-torch threads: median ms per batch and instances/s of each, and of the pipeline called with
-``threads=1`` (one torch thread for the call whatever the process setting; the same output).
+of ``benchmarks/hspose_augment.py``, in this process, interleaved rep by rep in rotating
+order, with 1 and 2 torch threads: median ms per batch, instances/s and minor page faults per
+call of each, and of the pipeline called with ``threads=1`` (the same output). A call faults
+in whatever memory the allocator handed back to the system after the previous call, which
+decides much of the comparison; to compare the arithmetic alone, run it with the allocator
+told to keep its memory: ``MALLOC_MMAP_THRESHOLD_=1000000000 MALLOC_TRIM_THRESHOLD_=1000000000``.
 
 On a shared machine, torch's OpenMP threads stall whenever another process holds a core (the
 median then runs far above the best); ``--threads 1`` gives steadier numbers there.
