@@ -49,7 +49,7 @@ def randn_quantized(generator: torch.Generator, shape: Sequence[int], device: to
     draw matters and the far tail does not."""
     shape = tuple(shape)
     n = math.prod(shape)
-    # the full 64 bits: random_() without bounds leaves an int64's sign bit 0 (a biased 4th lane)
+    # all 64 bits (but one value): random_() without bounds leaves an int64's sign bit 0 (a biased 4th lane)
     bits = torch.empty(((n + 3) // 4,), dtype=torch.int64, device=generator.device).random_(-2**63, 2**63 - 1, generator=generator)
     idx = bits.view(torch.int16)[:n].to(torch.int32).add_(32768)
     x = _normal_table(generator.device, dtype, scale, clip).index_select(0, idx).view(shape)

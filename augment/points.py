@@ -130,7 +130,7 @@ class Outliers(Step):
 
     def _apply_torch(self, cf, params):
         pts = cf["points"]
-        B, _, n = pts.shape
+        n = pts.shape[-1]
         kmax = min(self.max_count, n)
         if kmax == 0:
             return dict(cf)
