@@ -13,7 +13,7 @@ from augment.diagnostics import label_consistency_error, synthetic_sample
 from augment.pipeline import DEFAULT_PIPELINE, build_pipeline
 from augment.shape import BoxCage, BoxScale, NonLinear, cubic_deform, cubic_deform_, taper_deform, taper_deform_
 from augment.draws import _normal_table, randn_quantized
-from augment.layout import BLOCK, BLOCKS, cf_block, from_cf, to_cf, torch_threads
+from augment.layout import BLOCK, BlockPool, BLOCKS, cf_block, from_cf, to_cf, torch_threads
 from augment.torch_ops import to_batch
 
 
@@ -155,3 +155,16 @@ def test_quantized_normal_moments_range_and_seed():
     y = randn_quantized(torch.Generator().manual_seed(0), (1000, 1001), torch.device("cpu"), torch.float64, 0.001, 0.0015)
     assert torch.equal(y, (x * 0.001).clamp(-0.0015, 0.0015))  # scale and clip on the table = on the draw
     assert torch.equal(x, randn_quantized(torch.Generator().manual_seed(0), (1000, 1001), torch.device("cpu"), torch.float64))
+
+
+def test_block_pool_keeps_a_few_buffers_per_shape_and_drops_the_oldest_shape():
+    pool = BlockPool(per_key=2, keys=2)
+    a, b, c = (pool.take((2, 3, 5), torch.float32) for _ in range(3))
+    assert len({x.data_ptr() for x in (a, b, c)}) == 3  # nothing free yet: three fresh buffers
+    for x in (a, b, c):
+        pool.give_back(x)
+    assert len(pool._free[((2, 3, 5), torch.float32)]) == 2  # per_key
+    assert pool.take((2, 3, 5), torch.float32).data_ptr() in {a.data_ptr(), b.data_ptr()}
+    pool.give_back(torch.empty((1, 3, 5), dtype=torch.float64))
+    pool.give_back(torch.empty((4, 3, 5)))  # a third shape: the oldest one goes
+    assert set(pool._free) == {((1, 3, 5), torch.float64), ((4, 3, 5), torch.float32)}
