@@ -206,9 +206,7 @@ class Pipeline:
         costs more than a second core gives back (``benchmarks/augment_throughput.py
         --compare-hspose`` times both). The output does not depend on it."""
         check_generator(generator, "Pipeline.apply_torch")
-        if threads == "auto":
-            threads = 1 if batch_device_dtype(batch)[0].type == "cpu" else None
-        elif threads is not None and (not isinstance(threads, int) or threads < 1):
+        if threads not in ("auto", None) and (not isinstance(threads, int) or threads < 1):
             raise ValueError(f"Pipeline.apply_torch: threads must be >= 1, 'auto' or None, got {threads!r}")
         steps = self.of_kind(*SAMPLE_KINDS)
         if not steps:
@@ -218,6 +216,8 @@ class Pipeline:
         B = check_batch(batch, (), steps[0].name)  # the shapes, once
         N = int(batch["points"].shape[1]) if "points" in batch else 0
         device, dtype = batch_device_dtype(batch)
+        if threads == "auto":
+            threads = 1 if device.type == "cpu" else None
         fired: dict[str, torch.Tensor] = {}
         with torch.no_grad(), torch_threads(threads):
             first = cur = to_cf(batch, pooled=True)  # channel-first for the whole run (see augment.layout.to_cf)

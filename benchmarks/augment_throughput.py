@@ -160,8 +160,8 @@ def compare_hspose(B: int, N: int, M: int, reps: int, threads: tuple[int, ...] =
         for th in threads:
             torch.set_num_threads(th)
             # Each call's cost depends on what ran before it (memory the allocator handed back to
-            # the OS is faulted in again, ~0.25 us a page): rotate the order so no run always
-            # follows the same one, and count the page faults of each call.
+            # the OS is faulted in again, ~2.5 us a 4 KB page on the development VM): rotate the
+            # order so no run always follows the same one, and count the page faults of each call.
             for name in names[rep % len(names):] + names[:rep % len(names)]:
                 prepare, fn = runs[name]
                 prepare()
@@ -182,6 +182,7 @@ def compare_hspose(B: int, N: int, M: int, reps: int, threads: tuple[int, ...] =
         print(f"  threads={th} nocsforge speed relative to the reference: "
               f"{ref / statistics.median(times[list(runs)[1], th]):.2f}x "
               f"(with threads=1: {ref / statistics.median(times[list(runs)[2], th]):.2f}x)")
+
 
 def bench_images(B: int, reps: int, crops: tuple[int, ...] = (64, 192)) -> None:
     """``color_jitter`` on batches of RGB crops (B, 3, S, S) float in [0, 1]: the cpu recipes' 64
