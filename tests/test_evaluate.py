@@ -12,8 +12,8 @@ from matplotlib.image import imread
 
 from nocsforge import cli
 from nocsforge.geometry import make_RT, rotation_y
-from training.evaluate import (ResultsFormatError, add_arguments, evaluate, load_results, run)
-from training.metrics import compute_ap_tables
+from training.evaluate import (ResultsFormatError, _rounded, add_arguments, evaluate, load_results, run)
+from training.metrics import compute_ap_tables, depth_error_table
 
 SIZE = (np.array([0.5, 0.6, 0.62]) / np.linalg.norm([0.5, 0.6, 0.62])).astype(np.float32)
 GT = make_RT(rotation_y(0.3), np.array([0.0, 0.05, 0.9]), 0.2).astype(np.float32)
@@ -109,6 +109,9 @@ def test_run_writes_json_markdown_png(tmp_path, capsys):
     assert "## IoU: legacy - legacy IoU (NOCS compute_3d_iou_new" in md
     assert "## IoU: aligned - corrected IoU" in md and "## IoU: oriented - exact oriented-box IoU" in md
     assert "| camera | 100.0 | 50.0 | 50.0 | 100.0 |" in md and "| bowl | - | - |" in md
+    # The depth errors of the predictions that point at an object, as training.metrics computes them.
+    assert summary["depth"] == json.loads(json.dumps(_rounded(depth_error_table(load_results(res)))))
+    assert "## Depth of the predictions that point at an object" in md and "| bowl | 0 | 0 | - |" in md
     img = imread(out / "ap_curves.png")
     assert img.shape[0] == 990 and img.shape[1] == 1100  # 3 methods x (IoU, deg, cm) panels
     printed = capsys.readouterr().out

@@ -510,3 +510,35 @@ def test_pipeline_is_deterministic_and_thresholds_are_spds():
     assert SHIFT_THRESHOLDS[-1] == 100 and SHIFT_THRESHOLDS[4] == 2.0 and len(SHIFT_THRESHOLDS) == 22
     with pytest.raises(KeyError, match="degree threshold 7.5 was not evaluated"):
         a.pose_at(7.5, 2)
+
+
+# ------------------------------------------------------------------ depth errors (monocular)
+
+
+def test_depth_errors_pair_by_ray_and_are_hand_computed():
+    """Camera 1 at (0, 0.05, 0.9), diagonal 0.2 (angular radius 0.111 rad): the best-scored
+    prediction looks 0.2 rad beside it and pairs with nothing; the next sits on its ray at
+    1.08 x its depth (e = +0.08); the last also looks at camera 1, already taken, and stays
+    unpaired. Camera 2 at (0.3, 0, 1): a prediction at 0.96 x (e = -0.04). A bottle has no
+    prediction. An invalid pose never pairs."""
+    cam1, cam2 = GT_POSE, pose(np.eye(3), (0.3, 0.0, 1.0), 0.2)
+    t1 = cam1[:3, 3]
+    beside = pose(np.eye(3), Rotation.from_euler("y", -0.2).apply(t1), 0.2)  # away from camera 2
+    invalid = np.full((4, 4), np.nan)
+    fr = frame(gt=[(CAMERA, cam1, SIZE), (CAMERA, cam2, SIZE), (BOTTLE, pose(t=(-0.3, 0, 1.2), s=0.2), SIZE)],
+               pred=[(CAMERA, beside, SIZE, 0.95), (CAMERA, pose(rotation_y(1.0), 1.08 * t1, 0.3), SIZE, 0.9),
+                     (CAMERA, pose(t=1.01 * t1, s=0.2), SIZE, 0.3), (CAMERA, pose(t=0.96 * cam2[:3, 3], s=0.2), SIZE, 0.5),
+                     (BOTTLE, invalid, SIZE, 0.9)])
+    e, cls, unpaired = M.depth_errors([fr])
+    np.testing.assert_allclose(np.sort(e), [-0.04, 0.08], atol=1e-12)
+    assert cls.tolist() == [CAMERA, CAMERA] and unpaired[CAMERA - 1] == 0 and unpaired[BOTTLE - 1] == 1
+    table = M.depth_error_table([fr])
+    row = table["classes"]["camera"]
+    assert row["pairs"] == 2 and row["median_abs"] == pytest.approx(0.06) and row["median"] == pytest.approx(0.02)
+    assert row["within_5"] == 0.5 and row["within_10"] == 1.0
+    assert table["classes"]["bottle"] == {"pairs": 0, "unpaired_gt": 1, "median_abs": None, "median": None,
+                                          "within_5": None, "within_10": None}
+    assert table["mean"] == {k: row[k] for k in M.DEPTH_STATS}  # the one class with pairs
+    # Greedy by score: the better-scored of two predictions on one ray takes the object.
+    assert M.pair_by_ray(np.array([1.2 * t1, t1]), t1[None], np.array([0.2])).tolist() == [0, -1]
+    assert M.pair_by_ray(np.zeros((1, 3)), t1[None], np.array([0.2])).tolist() == [-1]  # no ray at all

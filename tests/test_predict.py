@@ -16,7 +16,8 @@ from training.evaluate import evaluate, load_results
 from training.predict import main, predict_split, results_name
 from training.readers import open_dataset
 from synthetic_data import demo_objects, render_frame, write_nocsforge_dataset
-from training.models import TrivialPredictor, category_means
+from training.models import ScaleBlindOracle, TrivialPredictor, category_means
+from training.metrics.iou import box_corners_cam
 
 
 @pytest.fixture(scope="module")
@@ -143,6 +144,51 @@ def test_cli_trivial_box_is_rgb_only_apparent_size_depth_on_the_box_ray(tmp_path
         TrivialPredictor(translation="box").fit(np.array([1]), np.ones((1, 3)), np.eye(3)[None])
     with pytest.raises(ValueError, match="translation must be one of"):
         TrivialPredictor(translation="depth")
+
+
+def test_scale_blind_oracle_is_the_ground_truth_rescaled_about_the_camera_centre():
+    """Rotation exact, t and size times k = d_c / ||size||; an instance of the category's mean
+    diagonal comes back unchanged."""
+    sizes = np.array([[0.1, 0.2, 0.1], [0.2, 0.4, 0.2], [0.3, 0.1, 0.3]])
+    oracle = ScaleBlindOracle().fit(np.array([1, 1, 3]), sizes)
+    d1 = (np.linalg.norm(sizes[0]) + np.linalg.norm(sizes[1])) / 2
+    assert oracle.diagonal[1].item() == pytest.approx(d1) and oracle.diagonal[3].item() == pytest.approx(np.linalg.norm(sizes[2]))
+    R = torch.tensor(Rotation.from_euler("xyz", [[10, 40, -20], [0, 90, 0]], degrees=True).as_matrix(), dtype=torch.float64)
+    batch = {"R": R, "t": torch.tensor([[0.1, -0.2, 0.9], [0.0, 0.1, 1.4]], dtype=torch.float64),
+             "size": torch.tensor([[0.1, 0.2, 0.1], [0.3, 0.1, 0.3]], dtype=torch.float64), "cls_id": torch.tensor([1, 3])}
+    out = oracle(batch)
+    k = d1 / np.linalg.norm([0.1, 0.2, 0.1])
+    assert torch.equal(out["R"], R)
+    np.testing.assert_allclose(out["t"][0].numpy(), k * np.array([0.1, -0.2, 0.9]))
+    np.testing.assert_allclose(out["size"][0].numpy(), k * np.array([0.1, 0.2, 0.1]))
+    np.testing.assert_allclose(out["t"][1].numpy(), [0.0, 0.1, 1.4])  # the class's only instance: k = 1
+    gained = ScaleBlindOracle(1.1).fit(np.array([1, 1, 3]), sizes)(batch)
+    np.testing.assert_allclose(gained["t"].numpy(), 1.1 * out["t"].numpy())
+    with pytest.raises(ValueError, match="positive"):
+        ScaleBlindOracle(0.0)
+
+
+def test_cli_scale_blind_boxes_project_onto_the_ground_truth(tmp_path, dataset, capsys):
+    """Every predicted box corner projects to the pixel of the ground truth's corner (a pinhole
+    image cannot tell the scale), while the depth is off by the size guess."""
+    out = tmp_path / "sb"
+    assert main(["--data", str(dataset), "--split", "val", "--model", "scale-blind", "--scale-gain", "1.2",
+                 "--no-progress", "--n-points", "32", "--out", str(out)]) == 0
+    info = json.loads((out / "predict.json").read_text())
+    assert info["model"] == "scale-blind" and info["scale_gain"] == 1.2
+    ratios = []
+    for frame in load_results(out):
+        assert len(frame.pred_class_ids) == len(frame.gt_class_ids) > 0
+        pred = box_corners_cam(frame.pred_RTs, frame.pred_scales)
+        gt = box_corners_cam(frame.gt_RTs, frame.gt_scales)
+        # float32 labels in the batch: 1e-6 in normalised coordinates is ~1e-3 px
+        np.testing.assert_allclose(pred[..., :2] / pred[..., 2:], gt[..., :2] / gt[..., 2:], atol=1e-6)
+        ratios.append(frame.pred_RTs[:, 2, 3] / frame.gt_RTs[:, 2, 3])
+    assert not np.allclose(np.concatenate(ratios), 1.0)
+    assert main(["--data", str(dataset), "--model", "scale-blind", "--scale-gain", "-1", "--no-progress",
+                 "--out", str(tmp_path / "bad")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("nocsforge predict: scale gain must be a positive number") and "\n" not in err
 
 
 def test_few_pixel_instances_stay_in_the_ground_truth_unpredicted(tmp_path, dataset):

@@ -17,8 +17,9 @@ NOCS and SPD ``results_*.pkl`` files read as they are (with
 :func:`nocsforge.camera25.load_pickle`, Python 2 pickles included).
 
 Outputs in ``--out``: ``metrics.json`` (every AP, per class and mean, curves included),
-``metrics.md`` (the tables, one per IoU method, labelled) and ``ap_curves.png`` (AP against
-the IoU, rotation and translation thresholds, per class and mean).
+``metrics.md`` (the tables, one per IoU method, labelled, and the depth errors of
+training.metrics.depth_errors, the diagnostic of an RGB-only model) and ``ap_curves.png`` (AP
+against the IoU, rotation and translation thresholds, per class and mean).
 """
 from __future__ import annotations
 
@@ -35,8 +36,8 @@ import numpy as np
 from nocsforge.camera25 import load_pickle
 from nocsforge.categories import CATEGORY_NAMES
 from nocsforge.files import to_jsonable
-from training.metrics import (IOU_METHOD_LABELS, IOU_METHODS, METRICS, APResult, FrameResult,
-                              compute_ap_tables)
+from training.metrics import (DEPTH_STATS, IOU_METHOD_LABELS, IOU_METHODS, METRICS, APResult, FrameResult,
+                              compute_ap_tables, depth_error_table)
 
 REQUIRED_KEYS = ("gt_class_ids", "gt_RTs", "gt_scales", "pred_class_ids", "pred_RTs", "pred_scales", "pred_scores")
 RESULTS_PATTERN = "results_*.pkl"
@@ -128,6 +129,7 @@ def evaluate(frames: Sequence[FrameResult], out_dir: str | Path,
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     summary = _summary(frames, results)
+    summary["depth"] = _rounded(depth_error_table(frames))
     (out / "metrics.json").write_text(to_json(summary))
     (out / "metrics.md").write_text(markdown_report(summary))
     plot_ap_curves(results, out / "ap_curves.png")
@@ -212,6 +214,8 @@ def markdown_report(summary: dict) -> str:
             label = f"**{row}**" if row == "mean" else row
             lines.append(f"| {label} | " + " | ".join(cells) + " |")
         lines.append("")
+    if "depth" in summary:
+        lines += _depth_lines(summary["depth"])
     lines += [
         "Notes",
         "",
@@ -227,6 +231,20 @@ def markdown_report(summary: dict) -> str:
         "",
     ]
     return "\n".join(lines)
+
+
+def _depth_lines(depth: dict) -> list[str]:
+    """The depth-error table of metrics.md (training.metrics.depth_errors), in percent."""
+    heads = ["median abs error", "median error (> 0: too far)", *(f"within {k.split('_')[1]} %" for k in DEPTH_STATS[2:])]
+    lines = ["## Depth of the predictions that point at an object", "",
+             "Relative error z_pred / z_gt - 1 of the box centres' camera z, for each prediction whose centre's ray "
+             "lies within its ground truth's angular radius (the diagnostic of an RGB-only model).", "",
+             "| class | pairs | unpaired gt | " + " | ".join(heads) + " |", "|---" * (len(heads) + 3) + "|"]
+    fmt = lambda v: "-" if v is None else f"{100 * v:.1f}"  # noqa: E731
+    for name, row in depth["classes"].items():
+        lines.append(f"| {name} | {row['pairs']} | {row['unpaired_gt']} | " + " | ".join(fmt(row[k]) for k in DEPTH_STATS) + " |")
+    lines += ["| **mean** | | | " + " | ".join(fmt(depth["mean"][k]) for k in DEPTH_STATS) + " |", ""]
+    return lines
 
 
 def plot_ap_curves(results: dict[str, APResult], path: str | Path) -> None:
@@ -299,6 +317,11 @@ def run(args: argparse.Namespace) -> int:
         means = summary["methods"][method]["metrics"]
         print(f"{method:>11}: " + " ".join(
             f"{'-' if means[k]['mean'] is None else format(100 * means[k]['mean'], '.1f'):>9}" for k in METRICS))
+    depth = summary["depth"]["mean"]
+    if depth["median_abs"] is not None:
+        print(f"depth of the predictions that point at an object (class means): median |z / z_gt - 1| "
+              f"{100 * depth['median_abs']:.1f} % (signed median {100 * depth['median']:+.1f} %), within 5 % "
+              f"{100 * depth['within_5']:.1f} %, within 10 % {100 * depth['within_10']:.1f} %")
     print(f"wrote {out / 'metrics.json'}, {out / 'metrics.md'}, {out / 'ap_curves.png'}")
     return 0
 

@@ -19,7 +19,9 @@ pixels gets no prediction (it stays in the ground truth and counts as missed); S
 
 Predictors: ``--checkpoint OUT/checkpoint.pt`` (a trained model; ``--pose-source nocs`` fits
 the pose to the model's NOCS head output with Umeyama, keeping the direct size head's aspect
-ratio), or ``--model trivial`` (training.models.trivial, fitted on the labels of ``--fit-split``).
+ratio), ``--model trivial`` (training.models.trivial, fitted on the labels of ``--fit-split``) or
+``--model scale-blind`` (training.models.oracle: the ground truth at the category's mean training
+diagonal, the ceiling of an RGB-only model; ``--scale-gain`` scales that diagonal).
 Points per instance are drawn with ``np.random.default_rng([seed, frame index])``. A
 checkpoint's model gets the inputs it declares, as in training: the RGB crop (the training
 config's ``data.crop_size``), the frame's intrinsics ``K`` and the category prior the
@@ -44,6 +46,7 @@ from training.inference import (apparent_sizes, checkpoint_prior, fit_poses_to_n
                                 nocs_poses, resolve_device)
 from training.instances import extract_instances, make_sample
 from training.models import TrivialPredictor
+from training.models.oracle import ScaleBlindOracle
 from training.models.trivial import TRANSLATIONS
 from training.readers import FrameRecord, open_dataset
 
@@ -147,13 +150,25 @@ def predict_split(predictor: torch.nn.Module, root: str | Path, out_dir: str | P
     return written
 
 
+def _label_set(root: str | Path, layout: str, split: str, cache_dir):
+    """The kept instances of a split, for fitting a non-learned predictor to its labels."""
+    return build_dataset([{"layout": layout, "root": root, "split": split}], n_points=1, n_model_points=0,
+                         cache_dir=cache_dir)[0]
+
+
 def fit_trivial(root: str | Path, layout: str = "auto", split: str = "train", cache_dir=None,
                 rotation: str = "mean", translation: str = "centroid") -> TrivialPredictor:
     """The trivial predictor fitted on the kept instances of a training split."""
-    train_set, _ = build_dataset([{"layout": layout, "root": root, "split": split}], n_points=1,
-                                 n_model_points=0, cache_dir=cache_dir)
+    train_set = _label_set(root, layout, split, cache_dir)
     apparent = apparent_sizes(train_set) if translation == "box" else None
     return TrivialPredictor(rotation, translation).fit(*label_arrays(train_set), apparent=apparent)
+
+
+def fit_scale_blind(root: str | Path, layout: str = "auto", split: str = "train", cache_dir=None,
+                    gain: float = 1.0) -> ScaleBlindOracle:
+    """The scale-blind oracle with the mean diagonals of a training split's kept instances."""
+    cls_ids, sizes, _ = label_arrays(_label_set(root, layout, split, cache_dir))
+    return ScaleBlindOracle(gain).fit(cls_ids, sizes)
 
 
 # -- CLI -----------------------------------------------------------------------------------
@@ -164,12 +179,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, help="folder for results_*.pkl")
     which = parser.add_mutually_exclusive_group(required=True)
     which.add_argument("--checkpoint", help="a training checkpoint (OUT/checkpoint.pt of nocsforge train)")
-    which.add_argument("--model", choices=["trivial"], help="a non-learned predictor")
-    parser.add_argument("--fit-split", default="train", help="--model trivial: split whose labels it is fitted on")
+    which.add_argument("--model", choices=["trivial", "scale-blind"],
+                       help="a non-learned predictor: trivial (the floor), or scale-blind (the ground truth at the "
+                            "category's mean training diagonal about the camera centre: the ceiling of an RGB-only model)")
+    parser.add_argument("--fit-split", default="train", help="--model trivial / scale-blind: split whose labels it "
+                                                             "is fitted on")
     parser.add_argument("--trivial-rotation", default="mean", choices=["mean", "identity"])
     parser.add_argument("--trivial-translation", default="centroid", choices=list(TRANSLATIONS),
                         help="--model trivial: centroid of the depth points, or box: RGB only (the box's centre "
                              "at the category's apparent-size depth; the floor of an RGB-only model)")
+    parser.add_argument("--scale-gain", type=float, default=1.0,
+                        help="--model scale-blind: factor on the category's mean diagonal (> 0)")
     parser.add_argument("--cache-dir", default=None, help="extraction cache (as data.cache_dir in training)")
     parser.add_argument("--pose-source", default="direct", choices=["direct", "nocs"])
     parser.add_argument("--n-points", type=int, default=None, help="points per instance (default: the checkpoint's)")
@@ -190,6 +210,11 @@ def run(args: argparse.Namespace) -> int:
                       "fit_split": args.fit_split}
             # "box" reads the crop's box and K, not the colour: the smallest crop will do.
             inputs = model_inputs(predictor, {"data": {"crop_size": 8}}, None)
+        elif args.model == "scale-blind":
+            predictor = fit_scale_blind(args.data, args.layout, args.fit_split, args.cache_dir, args.scale_gain)
+            n_points = args.n_points or 1024
+            source = {"model": "scale-blind", "scale_gain": args.scale_gain, "fit_split": args.fit_split}
+            inputs = model_inputs(predictor, None, None)
         else:
             predictor, cfg = load_checkpoint_model(args.checkpoint)
             inputs = model_inputs(predictor, cfg, checkpoint_prior(args.checkpoint))

@@ -2,8 +2,8 @@
 
 Modules: :mod:`~training.metrics.frames` (the results of a frame), :mod:`~training.metrics.iou`
 (with :mod:`~training.metrics.box_intersection`), :mod:`~training.metrics.pose_errors`,
-:mod:`~training.metrics.matching` and :mod:`~training.metrics.ap`; every public name is
-imported here.
+:mod:`~training.metrics.matching`, :mod:`~training.metrics.ap` and the monocular diagnostic
+:mod:`~training.metrics.depth_errors`; every public name is imported here.
 
 This is the protocol behind the published REAL275 / CAMERA25 tables: the NOCS evaluation
 code (Wang et al., "Normalized Object Coordinate Space for Category-Level 6D Object Pose and
@@ -38,6 +38,7 @@ et al., IJCV 2010); mAP = mean over the six classes.
 from training.metrics.ap import (DEGREE_THRESHOLDS, IOU_THRESHOLDS, METRICS, POSE_IOU_THRESHOLD, SHIFT_THRESHOLDS,
                                  APResult, ap_from_matches, compute_ap_tables, voc_ap)
 from training.metrics.box_intersection import intersection_volume
+from training.metrics.depth_errors import DEPTH_STATS, DEPTH_TOLERANCES, depth_error_table, depth_errors, pair_by_ray
 from training.metrics.frames import N_CLASSES, FrameResult, valid_similarity
 from training.metrics.iou import (IOU_METHOD_LABELS, IOU_METHODS, N_SYMMETRY_ROTATIONS, IoUMethod, box_corners_cam,
                                   iou_3d, iou_3d_batch)
@@ -45,7 +46,8 @@ from training.metrics.matching import match_by_iou, match_by_pose
 from training.metrics.pose_errors import rot_trans_error, rot_trans_error_batch
 
 __all__ = ["DEGREE_THRESHOLDS", "IOU_THRESHOLDS", "METRICS", "POSE_IOU_THRESHOLD", "SHIFT_THRESHOLDS", "APResult",
-           "ap_from_matches", "compute_ap_tables", "voc_ap", "intersection_volume", "N_CLASSES", "FrameResult",
+           "ap_from_matches", "compute_ap_tables", "voc_ap", "intersection_volume", "DEPTH_STATS", "DEPTH_TOLERANCES",
+           "depth_error_table", "depth_errors", "pair_by_ray", "N_CLASSES", "FrameResult",
            "valid_similarity", "IOU_METHOD_LABELS", "IOU_METHODS", "N_SYMMETRY_ROTATIONS", "IoUMethod",
            "box_corners_cam", "iou_3d", "iou_3d_batch", "match_by_iou", "match_by_pose", "rot_trans_error",
            "rot_trans_error_batch"]
