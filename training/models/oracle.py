@@ -10,8 +10,9 @@ centre: rotation exact, ``t' = k t`` and ``size' = k size`` with ``k = gain d_c 
 (metres, OpenCV camera frame). Every box it predicts projects onto the ground truth's pixels.
 
 Where object sizes are drawn independently of appearance (nocsforge's ``objects.diagonal_m``
-ranges), nothing in a crop tells the scale, so a model's IoU, which compares metric boxes, is
-bounded by this oracle's up to the choice of ``d_c``: ``nocsforge predict --model scale-blind
+ranges), nothing in a crop tells the scale, so a model's IoU, which compares metric boxes,
+can at most reach about this oracle's at the best ``d_c`` (a model with a better size guess
+than the mean may pass the oracle at gain 1): ``nocsforge predict --model scale-blind
 --scale-gain G`` sweeps it. It reads the batch's labels (``R``, ``t``, ``size``, ``cls_id``), so
 it is a diagnostic, never a model to train.
 """
