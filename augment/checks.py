@@ -1,5 +1,5 @@
 """Argument checks shared by the torch-free modules (:mod:`augment.depth`) and the torch ones
-(:mod:`augment.torch_ops` re-exports them); numpy only."""
+(:mod:`augment.step` re-exports them); numpy only."""
 from __future__ import annotations
 
 from typing import Any

@@ -28,9 +28,9 @@ from matplotlib.patches import Rectangle
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
-from nocsforge.categories import BY_ID
+from nocsforge_core.categories import BY_ID
 from augment.points import resample_indices
-from augment.torch_ops import check_rng, check_sample, from_batch
+from augment.step import check_rng, check_sample, from_batch
 
 # Coarse stand-ins of the six categories (profiles of revolution and boxes, arbitrary units) for
 # audits, tests and benchmarks: enough to show what a deformation does to a bowl or a mug (its

@@ -12,7 +12,7 @@
 
 Only the colour changes: points, NOCS, pose, size, the mask and ``choose`` stay, so every label
 stays exact. ``rgb`` is (3, H, W) for a sample, (B, 3, H, W) for a batch, float in [0, 1]
-(training's crops, ``training/instances.py``).
+(training's crops, ``nocsforge_readers/instances.py``).
 """
 from __future__ import annotations
 
@@ -25,7 +25,7 @@ from pydantic import Field
 
 from augment.draws import rand, uniform_numpy
 from augment.layout import update_rows
-from augment.torch_ops import Step, xp_of
+from augment.step import Step, xp_of
 
 # ITU-R BT.601 luma, as torchvision's rgb_to_grayscale.
 LUMA = (0.299, 0.587, 0.114)

@@ -17,7 +17,7 @@ import cv2
 import numpy as np
 from pydantic import Field
 
-from augment.torch_ops import Step, check_rng
+from augment.step import Step, check_rng
 
 
 def _ellipse(radius: int) -> np.ndarray:

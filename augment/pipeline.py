@@ -35,8 +35,8 @@ import numpy as np
 import torch
 from pydantic import Field, TypeAdapter, ValidationError
 
-from nocsforge.errors import ConfigError
-from nocsforge.files import to_jsonable
+from nocsforge_core.errors import ConfigError
+from nocsforge_core.files import to_jsonable
 from augment.depth import DEPTH_MODELS, apply_depth_model, model_params
 from augment.image import ColorJitter
 from augment.masks import BoxJitter, MaskNoise
@@ -44,7 +44,7 @@ from augment.points import Dropout, Jitter, Outliers
 from augment.pose import CanonicalizeSymmetric, Pose
 from augment.shape import BoxCage, BoxScale, NonLinear
 from augment.layout import from_cf, release_cf, to_cf, torch_threads
-from augment.torch_ops import batch_device_dtype, check_batch, check_batch_keys, check_generator, check_rng, Step, symmetric_mask_torch
+from augment.step import batch_device_dtype, check_batch, check_batch_keys, check_generator, check_rng, Step, symmetric_mask_torch
 
 
 class DepthNoise(Step):
@@ -190,7 +190,7 @@ class Pipeline:
         return trace
 
     def apply_numpy(self, sample: Mapping[str, Any], rng: np.random.Generator) -> dict[str, Any]:
-        """One numpy sample (see :mod:`augment.torch_ops` for its keys) -> a new augmented sample."""
+        """One numpy sample (see :mod:`augment.step` for its keys) -> a new augmented sample."""
         trace = self.trace_numpy(sample, rng)
         return trace[-1][2] if trace else dict(sample)
 

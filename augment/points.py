@@ -24,7 +24,7 @@ import torch
 from pydantic import Field, model_validator
 
 from augment.draws import rand, randn, randn_quantized
-from augment.torch_ops import check_rng, check_sample, PER_POINT_KEYS, Step, xp_of
+from augment.step import check_rng, check_sample, PER_POINT_KEYS, Step, xp_of
 
 
 class Jitter(Step):

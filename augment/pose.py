@@ -23,7 +23,7 @@ from pydantic import Field
 
 from augment.draws import rand, uniform_numpy
 from augment.layout import update_rows
-from augment.torch_ops import Step, symmetric_mask_numpy, symmetric_mask_torch, xp_of
+from augment.step import Step, symmetric_mask_numpy, symmetric_mask_torch, xp_of
 
 
 def euler_zyx(angles):

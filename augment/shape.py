@@ -39,10 +39,10 @@ import numpy as np
 import torch
 from pydantic import Field, PrivateAttr, model_validator
 
-from nocsforge.categories import CATEGORY_NAMES
+from nocsforge_core.categories import CATEGORY_NAMES
 from augment.draws import rand, uniform_numpy
 from augment.layout import cf_block, CF_KEYS
-from augment.torch_ops import (
+from augment.step import (
     amax,
     amin,
     class_names_to_ids,

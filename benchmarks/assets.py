@@ -20,7 +20,7 @@ import numpy as np
 
 from datagen.assets.procedural_backgrounds import builtin_background
 from datagen.assets.procedural_meshes import POOL_SIZES, builtin_model
-from datagen.plane import detect_support_plane
+from datagen.support_plane import detect_support_plane
 from generate import machine  # benchmarks/generate.py, beside this script
 
 

@@ -38,8 +38,8 @@ import torch
 from augment import depth as depth_models
 from augment.diagnostics import synthetic_sample
 from augment.pipeline import DEFAULT_PIPELINE, build_pipeline
-from augment.torch_ops import to_batch
-from nocsforge.categories import CAMERA_K
+from augment.step import to_batch
+from nocsforge_core.categories import CAMERA_K
 
 SINGLE_STEPS = [
     {"name": "box_scale", "p": 1.0},
@@ -129,7 +129,7 @@ def compare_hspose(B: int, N: int, M: int, reps: int, threads: tuple[int, ...] =
     sys.path.insert(0, str(Path(__file__).parent))
     from hspose_augment import data_augment, draw_loader_params
 
-    from augment.torch_ops import symmetric_mask_torch
+    from augment.step import symmetric_mask_torch
 
     rng = np.random.default_rng(0)
     samples = [synthetic_sample(rng, 1 + i % 6, N, M, handle_visible=bool(i % 4 < 2)) for i in range(B)]

@@ -21,7 +21,7 @@ import yaml
 from datagen.config import load_scene, scene_from_dict, scene_to_dict
 from datagen.generate import generate
 from generate import machine  # benchmarks/generate.py, beside this script
-from training.fit.command import fit_command
+from studies.fit.command import fit_command
 
 
 def sized(path: str, w: int, h: int) -> dict:

@@ -94,7 +94,7 @@ def export_folders(root: Path, n_meshes: int = 12, n_backgrounds: int = 16) -> d
     paired RGB-D folder (uint16 mm PNG + intrinsics.yaml); returns the scene dict."""
     from datagen.assets.procedural_backgrounds import builtin_background
     from datagen.assets.procedural_meshes import builtin_model
-    from nocsforge.categories import CATEGORY_NAMES
+    from nocsforge_core.categories import CATEGORY_NAMES
 
     meshes, rgbd = root / "meshes", root / "rgbd"
     for c in CATEGORY_NAMES:
@@ -125,7 +125,7 @@ def export_textured_scans(root: Path, per_category: int = 2, faces: int = 40_000
     from trimesh.visual.texture import TextureVisuals
 
     from datagen.assets.procedural_meshes import builtin_model
-    from nocsforge.categories import CATEGORY_NAMES
+    from nocsforge_core.categories import CATEGORY_NAMES
 
     yy, xx = np.mgrid[0:texture_px, 0:texture_px].astype(np.float32) / texture_px
     for c in CATEGORY_NAMES:
@@ -169,7 +169,7 @@ def bench_render(frames: int = 30, objects: int = 4, faces: int = 40_000, textur
     from datagen.assets.procedural_meshes import builtin_model
     from datagen.render import Renderer
     from datagen.sample import FrameSpec, LightSpec, ObjectSpec
-    from nocsforge.categories import CAMERA_K, CATEGORY_NAMES
+    from nocsforge_core.categories import CAMERA_K, CATEGORY_NAMES
 
     builtin = [builtin_model(c, "train", 0) for c in CATEGORY_NAMES]
     yy, xx = np.mgrid[0:texture_px, 0:texture_px].astype(np.float32) / texture_px

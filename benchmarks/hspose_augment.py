@@ -37,7 +37,7 @@ import math
 
 import torch
 
-from nocsforge.categories import BY_NAME
+from nocsforge_core.categories import BY_NAME
 
 CAGE_IDS = (BY_NAME["bowl"].cls_id, BY_NAME["mug"].cls_id)
 

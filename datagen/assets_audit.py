@@ -22,7 +22,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from nocsforge.files import atomic_write_bytes, atomic_write_text
+from nocsforge_core.files import atomic_write_bytes, atomic_write_text
 
 VIEW_PX = 160
 _AXIS_BGR = {"x": (0, 0, 230), "y": (0, 170, 0), "z": (230, 60, 0)}
@@ -182,7 +182,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from nocsforge.errors import ConfigError
+    from nocsforge_core.errors import ConfigError
 
     try:
         audit(args.target, Path(args.out), args.cache)

@@ -8,7 +8,7 @@
 - Labels come only from the exact SEG pass: instance mask of visible pixels, composed depth,
   NOCS from the written depth and the pose, boxes, mug handle visibility.
 
-Frames: depth in metres along the OpenCV camera z axis; NOCS as in :mod:`nocsforge.geometry`.
+Frames: depth in metres along the OpenCV camera z axis; NOCS as in :mod:`nocsforge_core.geometry`.
 """
 from __future__ import annotations
 
@@ -20,9 +20,9 @@ import cv2
 import numpy as np
 
 from datagen.assets.base import Background
-from nocsforge.camera25 import mask_bbox, to_mm
-from nocsforge.images import image_noise_sigma
-from nocsforge.categories import MUG_ID
+from nocsforge_core.camera25 import mask_bbox, to_mm
+from nocsforge_core.images import image_noise_sigma
+from nocsforge_core.categories import MUG_ID
 from datagen.config import HarmonizeConfig, SceneConfig
 from datagen.render import RenderOut
 from datagen.sample import FrameSpec, frame_rng
@@ -78,7 +78,7 @@ def harmonize(obj_rgb: np.ndarray, alpha: np.ndarray, inst: np.ndarray, backgrou
 
     obj_rgb: (H, W, 3) float32 premultiplied colour; alpha: (H, W, 1) coverage; returns the
     new colour and alpha, and the additive noise (H, W, 3) to apply after compositing.
-    noise_sigma: the background's :func:`~nocsforge.images.image_noise_sigma` when the caller
+    noise_sigma: the background's :func:`~nocsforge_core.images.image_noise_sigma` when the caller
     keeps it (measured here when None).
     """
     if hc.color_jitter > 0:

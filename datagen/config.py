@@ -14,9 +14,9 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from datagen.assets.background_folders import BackgroundFolderConfig
 from datagen.assets.mesh_index import MeshFolderConfig
-from nocsforge.categories import CATEGORY_NAMES
-from nocsforge.errors import ConfigError, format_validation_error, read_yaml  # noqa: F401  (ConfigError re-exported)
-from nocsforge.resources import DEFAULT_SCENE, resolve_path
+from nocsforge_core.categories import CATEGORY_NAMES
+from nocsforge_core.errors import ConfigError, format_validation_error, read_yaml  # noqa: F401  (ConfigError re-exported)
+from nocsforge_core.resources import DEFAULT_SCENE, resolve_path
 
 class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)

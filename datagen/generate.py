@@ -22,11 +22,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from datagen.config import SceneConfig, scene_to_dict
-from datagen.run_checks import (assets_digest, check_arguments, check_compatible, check_out_folder,
+from datagen.preflight import (assets_digest, check_arguments, check_compatible, check_out_folder,
                                 ignored_mesh_folders, remove_stale_temporaries)
-from nocsforge.categories import CATEGORY_NAMES
-from nocsforge.camera25 import frame_done
-from nocsforge.files import atomic_write_text
+from nocsforge_core.categories import CATEGORY_NAMES
+from nocsforge_core.camera25 import frame_done
+from nocsforge_core.files import atomic_write_text
 
 MANIFEST_VERSION = 1
 
@@ -215,7 +215,7 @@ def generate(cfg: SceneConfig, out: Path, frames: int = 100, seed: int = 0, work
     prepare: make the asset cache's missing entries ahead of the frames
     (:mod:`datagen.assets.prepare`); None: when the run makes at least ``PREPARE_MIN_FRAMES``.
     ``force``: add to a folder holding frames but no manifest, or one made from other asset
-    files (:mod:`datagen.run_checks`).
+    files (:mod:`datagen.preflight`).
 
     Bad arguments, a bad ``out`` and unusable assets raise ValueError before a frame is made;
     an ``out`` folder this call created is then removed again. Ctrl-C writes the manifest
@@ -320,7 +320,7 @@ def _checked_assets(cfg: SceneConfig, cache_dir, log=print, splits: tuple[str, .
     """This process's AssetLibrary, validated: fail before any frame is rendered when a
     requested category has no usable model or a split (of those the run renders) no background."""
     from datagen.assets.library import AssetLibrary
-    from nocsforge.categories import CATEGORY_NAMES
+    from nocsforge_core.categories import CATEGORY_NAMES
 
     lib = AssetLibrary(cfg, cache_dir=cache_dir)
     wanted = [c for c in CATEGORY_NAMES if cfg.objects.categories.get(c, 0) > 0]

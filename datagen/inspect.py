@@ -8,7 +8,7 @@ Checks per frame (each failure is reported with the frame and the numbers):
   through the inverse label pose, gives the stored NOCS value within 8-bit quantisation;
 - model files exist; their extents match ``bbox.txt`` and the label's NOCS size.
 
-Every file is read through :mod:`nocsforge.camera25`, the one definition of the format.
+Every file is read through :mod:`nocsforge_core.camera25`, the one definition of the format.
 """
 from __future__ import annotations
 
@@ -19,11 +19,11 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from datagen.run_checks import read_manifest
-from nocsforge.camera25 import (decode_coord, frame_done, frame_prefix, mask_bbox, model_dir, read_bbox_extents,
+from datagen.preflight import read_manifest
+from nocsforge_core.camera25 import (decode_coord, frame_done, frame_prefix, mask_bbox, model_dir, read_bbox_extents,
                                 read_color, read_depth_mm, read_label_dict, read_mask, read_meta)
-from nocsforge.categories import BY_ID
-from nocsforge.files import to_jsonable
+from nocsforge_core.categories import BY_ID
+from nocsforge_core.files import to_jsonable
 
 # A NOCS value is stored with 8 bits: rounding error <= 0.5/255; allow float slack on top.
 NOCS_TOLERANCE = 0.5 / 255 + 1e-4

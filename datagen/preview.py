@@ -2,7 +2,7 @@
 
 Per frame one row: colour, NOCS map, colour-mapped depth, and the masks with each label's
 projected 3D box and axes (x red, y green, z blue). Drawn with OpenCV, so the sheet's bytes
-are deterministic. Frames are read through :mod:`nocsforge.camera25`.
+are deterministic. Frames are read through :mod:`nocsforge_core.camera25`.
 """
 from __future__ import annotations
 
@@ -12,10 +12,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from nocsforge.camera25 import (frame_done, frame_label_path, frame_prefix, read_color, read_depth_mm,
+from nocsforge_core.camera25 import (frame_done, frame_label_path, frame_prefix, read_color, read_depth_mm,
                                 read_label_dict, read_mask)
-from nocsforge.files import atomic_write_bytes
-from nocsforge.geometry import box_corners, project
+from nocsforge_core.files import atomic_write_bytes
+from nocsforge_core.geometry import box_corners, project
 
 _EDGES = [(i, j) for i in range(8) for j in range(i + 1, 8) if bin(i ^ j).count("1") == 1]
 

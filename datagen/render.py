@@ -30,7 +30,7 @@ if not hasattr(np, "infty"):  # pyrender 0.1.45 still uses np.infty, removed in 
 import pyrender  # noqa: E402
 
 from datagen.assets.base import ObjectModel  # noqa: E402
-from nocsforge.geometry import CV_TO_GL, make_RT  # noqa: E402
+from nocsforge_core.geometry import CV_TO_GL, make_RT  # noqa: E402
 from datagen.sample import FrameSpec, LightSpec, ObjectSpec  # noqa: E402
 
 # SEG colours: R = instance id (1..254), G = 255 on a mug's handle faces, else 0.

@@ -15,9 +15,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from datagen.config import SceneConfig
-from datagen.skips import FrameSkipped
-from nocsforge.categories import BY_NAME, CATEGORY_NAMES, DISTRACTOR_NAME
-from nocsforge.geometry import rotation_y
+from nocsforge_core.skips import FrameSkipped
+from nocsforge_core.categories import BY_NAME, CATEGORY_NAMES, DISTRACTOR_NAME
+from nocsforge_core.geometry import rotation_y
 
 __all__ = ["FrameSkipped", "FrameSpec", "LightSpec", "ObjectSpec", "frame_rng", "sample_frame"]
 

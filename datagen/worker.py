@@ -17,7 +17,7 @@ from datagen.assets.library import AssetLibrary
 from datagen.compose import Frame, compose
 from datagen.config import SceneConfig
 from datagen.sample import FrameSpec, sample_frame
-from datagen.skips import FrameSkipped
+from nocsforge_core.skips import FrameSkipped
 from datagen.write import write_frame, write_model
 
 

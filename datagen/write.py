@@ -2,7 +2,7 @@
 
 ``DIR/{train,val}/%05d/%04d_{color,coord,depth,mask}.png``, ``_meta.txt``, SPD-style
 ``_label.pkl`` and its ``_label.json`` twin; ``DIR/obj_models/{split}/<synset>/<model_id>/``
-``model.obj`` + ``bbox.txt``; the encodings are :mod:`nocsforge.camera25`.
+``model.obj`` + ``bbox.txt``; the encodings are :mod:`nocsforge_core.camera25`.
 
 Every file is written to a temporary name and renamed, so no half-written file is ever
 visible; ``_meta.txt`` is renamed last and marks a finished frame (resume skips it).
@@ -19,9 +19,9 @@ import numpy as np
 
 from datagen.assets.base import ObjectModel
 from datagen.compose import Frame
-from nocsforge.camera25 import (MetaLine, composed_depth_path, encode_coord, format_bbox_txt, format_meta,
+from nocsforge_core.camera25 import (MetaLine, composed_depth_path, encode_coord, format_bbox_txt, format_meta,
                                 frame_prefix, label_files, make_label, model_dir)
-from nocsforge.files import atomic_write_bytes, atomic_write_text
+from nocsforge_core.files import atomic_write_bytes, atomic_write_text
 
 LAYOUTS = ("nocsforge", "camera25")
 
@@ -48,7 +48,7 @@ def png_params(level: int) -> list[int]:
 
 
 def coord_image(nocs: np.ndarray, valid: np.ndarray) -> np.ndarray:
-    """:func:`nocsforge.camera25.encode_coord` computed on the valid pixels only (objects
+    """:func:`nocsforge_core.camera25.encode_coord` computed on the valid pixels only (objects
     cover a small part of a frame): the same uint8 image, ~10x faster on a typical frame."""
     out = np.zeros(nocs.shape, dtype=np.uint8)
     rows, cols = np.nonzero(valid)

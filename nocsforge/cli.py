@@ -41,12 +41,12 @@ def _evaluate() -> ModuleType:
 
 
 def _audit() -> ModuleType:
-    from training.studies import audit
+    from studies import audit
     return audit
 
 
 def _transfer() -> ModuleType:
-    from training.studies import transfer
+    from studies import transfer
     return transfer
 
 
@@ -61,12 +61,12 @@ def _models() -> ModuleType:
 
 
 def _gap() -> ModuleType:
-    from training.gap import command
+    from studies.gap import command
     return command
 
 
 def _fit() -> ModuleType:
-    from training.fit import command
+    from studies.fit import command
     return command
 
 

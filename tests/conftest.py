@@ -5,23 +5,13 @@ multi-process runs, end-to-end generation) and ``integration`` (runs a whole com
 several stages together). ``pytest -m "not slow"`` is the quick loop; the README's plain
 ``pytest`` runs everything.
 
-Shared constants (``from conftest import ...``): the repository root and the baseline model
-settings of the training tests. Fixture data are written by ``synthetic_data`` (a plain
-module next to this file: ``from synthetic_data import ...``).
+Shared constants and fixture-data writers are in the ``nocsforge_testing`` package next to
+this file (``from nocsforge_testing import REPO``); this file holds fixtures only.
 """
 from __future__ import annotations
 
-from pathlib import Path
+import pytest
 
-REPO = Path(__file__).resolve().parents[1]
-# The baseline's params for tests that train or run a model: small enough to train in seconds.
-TINY_MODEL = {"n_sample": 32, "width": 8, "centres": [8, 4], "neighbours": [8, 4], "embed_dim": 4}
-# Twice as wide, for the tests that assert learning within a fixed number of steps
-# (test_train, test_model): their thresholds were set with this capacity.
-SMALL_MODEL = {**TINY_MODEL, "n_sample": 64, "width": 16, "centres": [16, 8]}
-
-
-import pytest  # noqa: E402
 
 
 @pytest.fixture(autouse=True)

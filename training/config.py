@@ -42,7 +42,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from nocsforge.errors import ConfigError, format_validation_error, read_yaml
+from nocsforge_core.errors import ConfigError, format_validation_error, read_yaml
 from training.data_config import SourceConfig
 from training.models import MODELS
 from training.priors.build import PriorConfig

@@ -5,7 +5,7 @@ much of the training mix it should make up (the ``data.train`` / ``data.val`` en
 training config). Unknown keys are refused (``extra="forbid"``) so a typo fails at load time,
 naming the key.
 
-Layouts (the readers are in :mod:`training.readers`):
+Layouts (the readers are in :mod:`nocsforge_readers`):
 - ``nocsforge``: what ``nocsforge generate --out DIR`` writes (``DIR/manifest.json``).
 - ``camera25``: ``ROOT/CAMERA/{train,val}`` (+ ``camera_full_depths``, ``obj_models``,
   ``gts/val``), NOCS (Wang et al., CVPR 2019) with SPD's labels (Tian et al., ECCV 2020).

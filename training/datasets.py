@@ -15,7 +15,7 @@ variants on the same data -- open in the time it takes to stat the files. Withou
 Extra sample keys on request: ``K`` (3, 3) float32, the source's OpenCV intrinsics
 (``with_intrinsics``); ``prior`` (P, 3) float32, the NOCS-frame shape prior of the instance's
 category, once a table is set (``set_prior``, :mod:`training.priors`); the RGB keys of
-:mod:`training.instances` (``with_rgb``).
+:mod:`nocsforge_readers.instances` (``with_rgb``).
 
 Points are re-drawn per (seed, source, epoch, index): call ``dataset.set_epoch(e)`` before
 each epoch (DataLoader workers see it when they are started per epoch, the default).
@@ -34,11 +34,11 @@ import numpy as np
 import torch
 from torch.utils.data import ConcatDataset, Dataset, WeightedRandomSampler
 
-from nocsforge.files import atomic_write_bytes, content_key, file_stamp
+from nocsforge_core.files import atomic_write_bytes, content_key, file_stamp
 from training.data_config import SourceConfig
-from training.instances import MAX_BOX_HEIGHT, MAX_BOX_WIDTH, MIN_PIXELS, make_sample, packed_instance, unpack_frame
-from training.readers import CACHE_VERSION, DatasetIndex, open_dataset
-from training.shards import extract_shard, read_shard
+from nocsforge_readers.instances import MAX_BOX_HEIGHT, MAX_BOX_WIDTH, MIN_PIXELS, make_sample, packed_instance, unpack_frame
+from nocsforge_readers import CACHE_VERSION, DatasetIndex, open_dataset
+from training.instance_shards import extract_shard, read_shard
 
 __all__ = ["SourceConfig", "InstanceDataset", "MixedDataset", "MixSamplerFactory", "MixSampler", "build_dataset",
            "collate", "to_device", "format_stats"]
@@ -49,9 +49,9 @@ _OPEN_SHARDS = 16  # shards kept open (memory-mapped) per process
 
 
 class InstanceDataset(Dataset):
-    """The kept instances of one :class:`~training.readers.DatasetIndex`.
+    """The kept instances of one :class:`~nocsforge_readers.DatasetIndex`.
 
-    ``ds[i]`` -> a sample dict (numpy, the instance contract; see :mod:`training.instances`)
+    ``ds[i]`` -> a sample dict (numpy, the instance contract; see :mod:`nocsforge_readers.instances`)
     with ``n_points`` points drawn by ``np.random.default_rng([seed, stream, epoch, i])``.
     ``ds.stats()`` -> frames and instances kept and dropped, by reason. ``ds.items`` (len, 2)
     (frame position, instance slot in the frame) of each item; ``ds.cls_ids`` (len,) int64;
@@ -175,7 +175,7 @@ class InstanceDataset(Dataset):
         return self._open[s]
 
     def frame_instances(self, f: int):
-        """The extracted :class:`~training.instances.FrameInstances` of frame position ``f``."""
+        """The extracted :class:`~nocsforge_readers.instances.FrameInstances` of frame position ``f``."""
         s = int(f) // self.frames_per_shard
         arrays, header = self._shard(s)
         return unpack_frame(arrays, header, int(f) - self._ranges[s][0])

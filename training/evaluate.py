@@ -14,7 +14,7 @@ dict (or a list of such dicts, as SPD also accepts) with
 
 Other keys (``gt_bboxes``, ``pred_bboxes``, ``image_path``, ...) are ignored. The published
 NOCS and SPD ``results_*.pkl`` files read as they are (with
-:func:`nocsforge.camera25.load_pickle`, Python 2 pickles included).
+:func:`nocsforge_core.camera25.load_pickle`, Python 2 pickles included).
 
 Outputs in ``--out``: ``metrics.json`` (every AP, per class and mean, curves included),
 ``metrics.md`` (the tables, one per IoU method, labelled, and the depth errors of
@@ -33,9 +33,9 @@ from typing import Sequence
 
 import numpy as np
 
-from nocsforge.camera25 import load_pickle
-from nocsforge.categories import CATEGORY_NAMES
-from nocsforge.files import to_jsonable
+from nocsforge_core.camera25 import load_pickle
+from nocsforge_core.categories import CATEGORY_NAMES
+from nocsforge_core.files import to_jsonable
 from training.metrics import (DEPTH_STATS, IOU_METHOD_LABELS, IOU_METHODS, METRICS, APResult, FrameResult,
                               compute_ap_tables, depth_error_table)
 
@@ -152,7 +152,7 @@ def parse_iou_methods(methods: str | Sequence[str]) -> list[str]:
 
 
 def _rounded(x, digits: int = 6):
-    """A copy of plain JSON data (nocsforge.files.to_jsonable) with every float rounded."""
+    """A copy of plain JSON data (nocsforge_core.files.to_jsonable) with every float rounded."""
     if isinstance(x, dict):
         return {k: _rounded(v, digits) for k, v in x.items()}
     if isinstance(x, list):

@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from nocsforge.errors import ConfigError
-from nocsforge.geometry import make_RT, umeyama
+from nocsforge_core.errors import ConfigError
+from nocsforge_core.geometry import make_RT, umeyama
 from training.models import PoseModel, build_model
 from training.models.trivial import box_apparent_size
 
@@ -99,7 +99,7 @@ def label_arrays(dataset) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 def apparent_sizes(dataset) -> np.ndarray:
     """(K,) ``z side / f`` in metres of every instance, in :func:`label_arrays`' order: the
     label's depth z, the longer edge of its box (pixels, the side of the square crop that
-    training.instances cuts around it) and the focal length of its source's K."""
+    nocsforge_readers.instances cuts around it) and the focal length of its source's K."""
     out = []
     for d, labels in _labels_by_source(dataset):
         if labels:

@@ -9,7 +9,7 @@ import io
 import sys
 from pathlib import Path
 
-from nocsforge.files import atomic_write_text
+from nocsforge_core.files import atomic_write_text
 
 
 class Logs:

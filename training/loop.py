@@ -7,7 +7,7 @@
   state is checkpointed, so a resumed run continues bit-exactly. An epoch is as many draws
   as there are training instances.
 - Checkpoints: ``OUT/checkpoint.pt`` after every epoch and when ``max_steps`` stops a run
-  (written to a temporary file, then renamed: nocsforge.files.atomic_write), with model,
+  (written to a temporary file, then renamed: nocsforge_core.files.atomic_write), with model,
   optimiser, scheduler and augmentation-generator states, the position in the epoch and the
   config.
 - Resume: automatic when ``OUT/checkpoint.pt`` exists and its config matches (everything but
@@ -15,7 +15,7 @@
   ``fresh`` starts over. A mismatching config is an error naming the first differing key.
 - Logs (rank 0 only, :mod:`training.logs`): ``train_log.csv`` (step, lr, losses, samples/s,
   time shares of data loading / augmentation / optimisation), ``val_log.csv`` (per
-  validation, :mod:`training.validation`: losses, per-instance errors, NOCS mAP), TensorBoard
+  validation, :mod:`training.val_epoch`: losses, per-instance errors, NOCS mAP), TensorBoard
   under ``OUT/tb`` when the ``tensorboard`` package is installed, a tqdm progress bar,
   ``summary.json`` at the end.
 - Devices and data parallelism: :mod:`training.distributed` (torchrun; DDP averages the
@@ -24,7 +24,7 @@
 - Augmentation: the config's ``augment`` block (augment.pipeline.build_pipeline) is applied
   per batch on the training device after the batch is moved there. A model that declares its
   own ``symmetric_ids`` gets ``batch["symmetric"]`` (B,) bool from it first, which the
-  augmentation's symmetric steps follow; otherwise they use the nocsforge.categories rule.
+  augmentation's symmetric steps follow; otherwise they use the nocsforge_core.categories rule.
 - Optimiser and LR schedule: :mod:`training.optim` (``optim.kind``, ``schedule.kind``);
   ``model.set_epoch(epoch)`` is called at the start of every epoch (0-based, also on resume).
 - Inputs the model declares (``data.with_rgb``, ``with_intrinsics``, ``prior``) are added to
@@ -51,7 +51,7 @@ from torch.utils.data import DataLoader
 from tqdm import tqdm
 
 from augment.pipeline import build_pipeline
-from nocsforge.files import atomic_write
+from nocsforge_core.files import atomic_write
 from training.config import ConfigError, TrainConfig, first_difference
 from training.datasets import build_dataset, collate, to_device
 from training.distributed import Dist, weights_digest
@@ -61,7 +61,7 @@ from training.models import PoseModel, build_model, category_means
 from training.optim import make_optimizer
 from training.optim import make_scheduler as make_lr_scheduler
 from training.priors.build import cached_priors
-from training.validation import validate
+from training.val_epoch import validate
 
 CHECKPOINT = "checkpoint.pt"
 RUN_FILES = (CHECKPOINT, "train_log.csv", "val_log.csv", "summary.json", "tb")  # what ``fresh`` deletes

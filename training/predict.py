@@ -39,16 +39,16 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from nocsforge.files import atomic_write_bytes
-from nocsforge.geometry import make_RT
+from nocsforge_core.files import atomic_write_bytes
+from nocsforge_core.geometry import make_RT
 from training.datasets import build_dataset, collate, to_device
 from training.inference import (apparent_sizes, checkpoint_prior, fit_poses_to_nocs, label_arrays, load_checkpoint_model,
                                 nocs_poses, resolve_device)
-from training.instances import extract_instances, make_sample
+from nocsforge_readers.instances import extract_instances, make_sample
 from training.models import TrivialPredictor
 from training.models.oracle import ScaleBlindOracle
 from training.models.trivial import TRANSLATIONS
-from training.readers import FrameRecord, open_dataset
+from nocsforge_readers import FrameRecord, open_dataset
 
 PRED_MIN_PIXELS = 32  # instances with fewer valid depth pixels are not predicted
 NO_BOX_LIMIT = 10**6  # the extraction's box filter, switched off for evaluation

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 
 from augment.checks import check_rng
-from augment.depth.common import check_depth, check_range, valid_min_max
+from augment.depth.pixels import check_depth, check_range, valid_min_max
 
 
 def random_dropout(depth_m: np.ndarray, rng: np.random.Generator, p: float = 0.01) -> np.ndarray:

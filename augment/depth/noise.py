@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 
 from augment.checks import check_rng
-from augment.depth.common import check_depth, check_range
+from augment.depth.pixels import check_depth, check_range
 
 
 def gaussian_noise(depth_m: np.ndarray, rng: np.random.Generator, sigma_m: float = 0.002) -> np.ndarray:

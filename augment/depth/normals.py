@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from augment.depth.common import check_depth, check_K, rays
+from augment.depth.pixels import check_depth, check_K, rays
 
 
 def _depth_gradients(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

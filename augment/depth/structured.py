@@ -11,7 +11,7 @@ import cv2
 import numpy as np
 
 from augment.checks import check_rng
-from augment.depth.common import check_depth, check_K, check_range, shift_pixels
+from augment.depth.pixels import check_depth, check_K, check_range, shift_pixels
 from augment.depth.normals import ray_angle
 
 

@@ -7,7 +7,7 @@ import cv2
 import numpy as np
 
 from augment.checks import check_rng
-from augment.depth.common import check_depth, check_K, check_range, rays, shift_pixels, valid_min_max
+from augment.depth.pixels import check_depth, check_K, check_range, rays, shift_pixels, valid_min_max
 
 
 def tof(

@@ -56,7 +56,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from datagen.assets.background_readers import (BG_SKIP_REASONS, EXR_DEPTH_CHANNELS, BackgroundSkipped, IntrinsicsError,
                                                decode_image, read_depth, read_intrinsics)
 from datagen.assets.base import Background
-from nocsforge.files import content_key, file_stamp
+from nocsforge_core.files import content_key, file_stamp
 from datagen.assets.cache import StampedManifest
 
 __all__ = ["BackgroundFolderConfig", "BackgroundLibrary", "BackgroundSkipped", "BackgroundReport",

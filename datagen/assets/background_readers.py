@@ -8,7 +8,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from nocsforge.errors import parse_yaml
+from nocsforge_core.errors import parse_yaml
 
 __all__ = ["BG_SKIP_REASONS", "EXR_DEPTH_CHANNELS", "IntrinsicsError", "BackgroundSkipped", "read_intrinsics",
            "decode_image", "read_depth"]

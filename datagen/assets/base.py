@@ -25,7 +25,7 @@ class ObjectModel:
     """
 
     model_id: str  # unique and filesystem-safe: becomes obj_models/<split>/<synset>/<model_id>/
-    category: str  # one of nocsforge.categories.CATEGORY_NAMES, or "distractor"
+    category: str  # one of nocsforge_core.categories.CATEGORY_NAMES, or "distractor"
     cls_id: int  # 1-based class id; 0 for distractors
     synset: str  # ShapeNet synset id written to _meta.txt
     mesh: trimesh.Trimesh

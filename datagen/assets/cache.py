@@ -1,6 +1,6 @@
 """Content-keyed on-disk caches: an npz / JSON store and a manifest of stamped records.
 
-Keys and atomic writes are :mod:`nocsforge.files` (``content_key``, ``atomic_write_bytes``).
+Keys and atomic writes are :mod:`nocsforge_core.files` (``content_key``, ``atomic_write_bytes``).
 A key is the sha256 of everything a cached result depends on (the bytes of the source files
 and the settings that change the result), so an entry never goes stale: an edited file or a
 changed setting gives a new key, and an old entry is simply never asked for again. Writes go
@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from nocsforge.files import atomic_write_bytes, content_key
+from nocsforge_core.files import atomic_write_bytes, content_key
 
 log = logging.getLogger(__name__)
 
@@ -123,7 +123,7 @@ class StampedManifest:
     """A JSON file of ``key -> record`` whose records hold while their files are unchanged.
 
     Used for verdicts that are costly to find and cheap to reuse (which files a validation
-    found unusable): each record carries the :func:`nocsforge.files.file_stamp` of its files,
+    found unusable): each record carries the :func:`nocsforge_core.files.file_stamp` of its files,
     and a record whose files changed since is ignored. Updates are read-modify-write with an
     atomic replace; two concurrent writers may lose one another's update, which only costs a
     re-check later.

@@ -5,8 +5,8 @@ An :class:`AssetLibrary` answers: which model ids a category has in a split, the
 backgrounds a split has, a background, its intrinsics, its statistics and its detected
 support plane. It draws from one :class:`~datagen.assets.sources.MeshSource` and one
 :class:`~datagen.assets.sources.BackgroundSource` (built-in or folders, as the scene says),
-keeps planes in a :class:`~datagen.assets.planes.PlaneCache`, and turns an unusable asset
-into a counted :class:`~datagen.skips.FrameSkipped`. Everything is loaded lazily and kept
+keeps planes in a :class:`~datagen.assets.plane_cache.PlaneCache`, and turns an unusable asset
+into a counted :class:`~nocsforge_core.skips.FrameSkipped`. Everything is loaded lazily and kept
 per process: build one library per process and reuse it for every frame.
 """
 from __future__ import annotations
@@ -21,13 +21,13 @@ from datagen.assets.base import Background, ObjectModel
 from datagen.assets.cache import DiskCache
 from datagen.assets.mesh_clean import MeshSkipped
 from datagen.assets.mesh_folders import MeshLibrary
-from datagen.assets.planes import PlaneCache
+from datagen.assets.plane_cache import PlaneCache
 from datagen.assets.sources import BackgroundSource, BuiltinBackgrounds, BuiltinMeshes, MeshSource
 from datagen.config import SceneConfig
-from datagen.plane import SupportPlane
-from datagen.skips import FrameSkipped
-from nocsforge.categories import CAMERA_K, DISTRACTOR_NAME, REAL_K
-from nocsforge.images import image_noise_sigma
+from datagen.support_plane import SupportPlane
+from nocsforge_core.skips import FrameSkipped
+from nocsforge_core.categories import CAMERA_K, DISTRACTOR_NAME, REAL_K
+from nocsforge_core.images import image_noise_sigma
 
 AUG_SEP = "~"  # model ids of deformed instances: <base id>~<seed>
 MODELS_IN_MEMORY = 512
@@ -176,7 +176,7 @@ class AssetLibrary:
         return {"brightness": self._brightness[bg_id], **bg.info}
 
     def noise_sigma(self, bg_id: str) -> float:
-        """The background's image noise (grey levels, :func:`nocsforge.images.image_noise_sigma`)."""
+        """The background's image noise (grey levels, :func:`nocsforge_core.images.image_noise_sigma`)."""
         if bg_id not in self._noise_sigma:
             self._noise_sigma[bg_id] = image_noise_sigma(self.background(bg_id).rgb)
         return self._noise_sigma[bg_id]

@@ -29,8 +29,8 @@ from datagen.assets.mesh_clean import SKIP_REASONS, MeshSkipped
 from datagen.assets.mesh_index import (MESH_SUFFIXES, PLAIN_DISTRACTOR_SYNSET, SPLITS, MeshEntry, MeshFolderConfig,
                                        MeshOverride, assign_splits, detect_mesh_layout, index_folder, sanitise,
                                        seeded_val_ids)
-from nocsforge.categories import CATEGORY_NAMES, DISTRACTOR_NAME, MUG_ID
-from nocsforge.files import content_key, file_stamp, sha256_bytes, sha256_file
+from nocsforge_core.categories import CATEGORY_NAMES, DISTRACTOR_NAME, MUG_ID
+from nocsforge_core.files import content_key, file_stamp, sha256_bytes, sha256_file
 
 __all__ = ["MeshFolderConfig", "MeshOverride", "MeshLibrary", "MeshEntry", "MeshSkipped", "SkipReport", "NoUsableMeshError",
            "MESH_SUFFIXES", "PLAIN_DISTRACTOR_SYNSET", "detect_mesh_layout", "sanitise", "seeded_val_ids",

@@ -38,8 +38,8 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from datagen.assets.mesh_clean import canonical_rotation
-from nocsforge.categories import BY_NAME, BY_SYNSET, CATEGORY_NAMES, DISTRACTOR_ID, DISTRACTOR_NAME
-from nocsforge.errors import ConfigError, format_validation_error, read_yaml
+from nocsforge_core.categories import BY_NAME, BY_SYNSET, CATEGORY_NAMES, DISTRACTOR_ID, DISTRACTOR_NAME
+from nocsforge_core.errors import ConfigError, format_validation_error, read_yaml
 
 log = logging.getLogger(__name__)
 

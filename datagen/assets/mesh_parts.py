@@ -2,7 +2,7 @@
 RGBA vertex colours, and the 2-D profile tools that shape them.
 
 Every part is built in the NOCS axis convention (+y up, front -z, see
-:mod:`nocsforge.geometry`) but in free "build units"; :func:`assemble` concatenates the shells
+:mod:`nocsforge_core.geometry`) but in free "build units"; :func:`assemble` concatenates the shells
 and applies the NOCS normalisation of Wang et al. (CVPR 2019): tight box centred at the
 origin, space diagonal 1. Shells may overlap (a handle sunk into a mug wall): each one is
 watertight on its own, so no boolean union is needed.

@@ -19,8 +19,8 @@ from dataclasses import dataclass
 
 from datagen.assets.sources import BuiltinBackgrounds, BuiltinMeshes
 from datagen.config import SceneConfig
-from datagen.skips import FrameSkipped
-from nocsforge.categories import CATEGORY_NAMES, DISTRACTOR_NAME
+from nocsforge_core.skips import FrameSkipped
+from nocsforge_core.categories import CATEGORY_NAMES, DISTRACTOR_NAME
 
 _LIB = None  # the AssetLibrary of a preparation process
 # Runs this long prepare by default: a full pool costs ~1 min of CPU once per machine, which a

@@ -32,8 +32,8 @@ import augment.depth
 from datagen.assets import procedural_backgrounds, procedural_meshes
 from datagen.assets.base import Background, ObjectModel
 from datagen.assets.cache import DiskCache, code_digest
-from nocsforge.categories import CATEGORY_NAMES, DISTRACTOR_NAME
-from nocsforge.files import atomic_write_bytes, content_key, to_jsonable
+from nocsforge_core.categories import CATEGORY_NAMES, DISTRACTOR_NAME
+from nocsforge_core.files import atomic_write_bytes, content_key, to_jsonable
 
 __all__ = ["MeshSource", "BackgroundSource", "Report", "BuiltinMeshes", "BuiltinBackgrounds",
            "parse_builtin_model_id", "parse_builtin_background_id"]

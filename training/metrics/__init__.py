@@ -16,7 +16,7 @@ Conventions
   frame (+y up, front -z, unit box diagonal) to the OpenCV camera frame (x right, y down,
   z forward). ``scales``: (3,) NOCS box extents (norm 1). The box of an instance is the
   axis-aligned box of extents ``scales`` centred at the NOCS origin, mapped by ``RT``.
-- Class ids are 1-based (1 bottle ... 6 mug, :mod:`nocsforge.categories`). Bottle, bowl and
+- Class ids are 1-based (1 bottle ... 6 mug, :mod:`nocsforge_core.categories`). Bottle, bowl and
   can are symmetric about their y axis; a mug only when its handle is not visible.
 - In pair functions, argument 1 is the prediction and 2 the ground truth: for symmetric
   classes it is the prediction that is rotated about its own y axis.

@@ -8,7 +8,7 @@ from typing import Sequence
 
 import numpy as np
 
-from nocsforge.categories import CATEGORY_NAMES, MUG_ID, SYMMETRIC_IDS
+from nocsforge_core.categories import CATEGORY_NAMES, MUG_ID, SYMMETRIC_IDS
 from training.metrics.frames import N_CLASSES, FrameResult
 from training.metrics.iou import IoUMethod, check_iou_method, iou_3d_batch
 from training.metrics.matching import match_by_iou, match_by_pose

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError
 
-from nocsforge.geometry import box_corners
+from nocsforge_core.geometry import box_corners
 
 BOX_SIGNS = box_corners(np.full(3, 2.0))  # (8, 3) corner signs in {-1, +1}
 # The 12 box edges as (start, end) corner indices: corners differing in exactly one sign.

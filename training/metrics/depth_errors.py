@@ -18,7 +18,7 @@ from typing import Sequence
 
 import numpy as np
 
-from nocsforge.categories import CATEGORY_NAMES
+from nocsforge_core.categories import CATEGORY_NAMES
 from training.metrics.frames import N_CLASSES, FrameResult
 
 DEPTH_TOLERANCES = (0.05, 0.10)

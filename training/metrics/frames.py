@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from nocsforge.categories import CATEGORIES
+from nocsforge_core.categories import CATEGORIES
 
 N_CLASSES = len(CATEGORIES)
 

@@ -8,8 +8,8 @@ from typing import Literal
 
 import numpy as np
 
-from nocsforge.categories import is_symmetric
-from nocsforge.geometry import rotation_y
+from nocsforge_core.categories import is_symmetric
+from nocsforge_core.geometry import rotation_y
 from training.metrics.box_intersection import BOX_SIGNS, intersection_volume
 from training.metrics.frames import as_shape, valid_similarity
 
@@ -25,7 +25,7 @@ N_SYMMETRY_ROTATIONS = 20  # rotations of the prediction about its y axis for sy
 
 def box_corners_cam(RTs: np.ndarray, scales: np.ndarray) -> np.ndarray:
     """Camera-frame corners (N, 8, 3) of the boxes of extents ``scales`` (N, 3) under ``RTs``
-    (N, 4, 4); corner order of :func:`nocsforge.geometry.box_corners`."""
+    (N, 4, 4); corner order of :func:`nocsforge_core.geometry.box_corners`."""
     local = BOX_SIGNS[None] * (scales[:, None, :] / 2.0)
     return local @ np.swapaxes(RTs[:, :3, :3], 1, 2) + RTs[:, None, :3, 3]
 
@@ -78,7 +78,7 @@ def iou_3d_batch(RT1: np.ndarray, RT2: np.ndarray, scales1: np.ndarray, scales2:
     """3D IoU (N,) of predictions 1 and ground truths 2.
 
     RT1, RT2: (N, 4, 4) s R | t; scales1, scales2: (N, 3) NOCS extents; symmetric: (N,) bool
-    (see :func:`nocsforge.categories.is_symmetric`). For symmetric pairs the IoU is the max over
+    (see :func:`nocsforge_core.categories.is_symmetric`). For symmetric pairs the IoU is the max over
     ``RT1 @ Ry(2 pi i / 20)``, i = 0..19. Legacy keeps NOCS's quirks: a NaN rotation is
     ignored by the max (which starts at 0, as Python's ``max`` does there), a NaN of an
     asymmetric pair is returned. A prediction that is not a similarity gets NaN.

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from nocsforge.categories import is_symmetric
+from nocsforge_core.categories import is_symmetric
 from training.metrics.frames import as_shape
 
 

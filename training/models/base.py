@@ -9,7 +9,7 @@ import torch
 from pydantic import BaseModel
 from torch import nn
 
-from nocsforge.categories import CATEGORIES, is_symmetric
+from nocsforge_core.categories import CATEGORIES, is_symmetric
 
 N_CLASSES = len(CATEGORIES)  # ids 1..6; index 0 of the per-class tables is unused
 
@@ -29,7 +29,7 @@ def default_mean_sizes() -> torch.Tensor:
 
 
 def symmetric_mask(cls_id: torch.Tensor, handle_visible: torch.Tensor | None) -> torch.Tensor:
-    """(B,) bool: rotation about NOCS y is unobservable (nocsforge.categories.is_symmetric)."""
+    """(B,) bool: rotation about NOCS y is unobservable (nocsforge_core.categories.is_symmetric)."""
     ids = range(N_CLASSES + 1)
     if_visible = torch.tensor([is_symmetric(c, True) for c in ids], device=cls_id.device)
     if_hidden = torch.tensor([is_symmetric(c, False) for c in ids], device=cls_id.device)
@@ -53,7 +53,7 @@ class PoseModel(nn.Module):
     needs_intrinsics: ClassVar[bool] = False   # batch["K"] (B, 3, 3)
     needs_model_points: ClassVar[bool] = False  # batch["model_points"] (B, M, 3)
     # Category ids whose rotation about NOCS y the model treats as unobservable; None keeps
-    # the nocsforge.categories rule (bottle, bowl, can; a mug when its handle is hidden).
+    # the nocsforge_core.categories rule (bottle, bowl, can; a mug when its handle is hidden).
     symmetric_ids: ClassVar[frozenset[int] | None] = None
     reference: ClassVar[str] = ""              # the paper (and public code) it follows
     faithful: ClassVar[str] = "yes"            # "yes" | "partial" (then ``departures`` says where)
@@ -72,7 +72,7 @@ class PoseModel(nn.Module):
 
     def symmetric(self, batch: dict) -> torch.Tensor:
         """(B,) bool: the instances whose rotation about NOCS y this model treats as
-        unobservable: ``cls_id`` in ``symmetric_ids``, or the nocsforge.categories rule
+        unobservable: ``cls_id`` in ``symmetric_ids``, or the nocsforge_core.categories rule
         (:func:`symmetric_mask`, mugs by ``handle_visible``) when that is None."""
         cls_id = batch["cls_id"]
         if self.symmetric_ids is None:

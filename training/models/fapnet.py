@@ -49,7 +49,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from torch import nn
 from torch.nn import functional as F
 
-from nocsforge.categories import SYMMETRIC_IDS
+from nocsforge_core.categories import SYMMETRIC_IDS
 from training.models.base import PoseModel
 from training.models.gcn3d import gather_rows, knn_index
 from training.models.layers import rotation_from_6d

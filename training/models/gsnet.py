@@ -35,7 +35,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
 from torch.nn import functional as F
 
-from nocsforge.categories import SYMMETRIC_IDS
+from nocsforge_core.categories import SYMMETRIC_IDS
 from training.models.base import PoseModel, symmetric_mask
 from training.models.gcn3d import GraphConv, SurfaceConv, conv_points
 from training.models.pose_fit import fit_poses, points_seed, refine_to_model, umeyama_batch

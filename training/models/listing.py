@@ -15,7 +15,7 @@ import sys
 
 import torch
 
-from nocsforge.categories import BY_ID, MUG_ID, SYMMETRIC_IDS
+from nocsforge_core.categories import BY_ID, MUG_ID, SYMMETRIC_IDS
 from training.models.registry import MODELS
 
 

@@ -15,9 +15,9 @@ import hashlib
 import numpy as np
 import torch
 
-from nocsforge.files import stable_seed
-from nocsforge.geometry import umeyama
-from training.readers.pose_recovery import RANSAC, ransac_umeyama
+from nocsforge_core.files import stable_seed
+from nocsforge_core.geometry import umeyama
+from nocsforge_readers.pose_recovery import RANSAC, ransac_umeyama
 
 
 @torch.no_grad()
@@ -27,7 +27,7 @@ def umeyama_batch(source: torch.Tensor, target: torch.Tensor,
 
     source, target: (B, N, 3); weights: (B, N) >= 0 per point (None: all 1; each row needs a
     positive sum). Returns s (B,), R (B, 3, 3) (det +1: the reflection case flips the last
-    singular direction, as :func:`nocsforge.geometry.umeyama`), t (B, 3), in the input dtype.
+    singular direction, as :func:`nocsforge_core.geometry.umeyama`), t (B, 3), in the input dtype.
     Solved in float64; no gradient.
     """
     x, y = source.double(), target.double()
@@ -80,7 +80,7 @@ def refine_to_model(s: torch.Tensor, R: torch.Tensor, t: torch.Tensor, points: t
 
 
 def ransac_fit(nocs: np.ndarray, points: np.ndarray, seed: int) -> tuple[float, np.ndarray, np.ndarray]:
-    """SPD's robust similarity (:func:`training.readers.pose_recovery.ransac_umeyama`, its
+    """SPD's robust similarity (:func:`nocsforge_readers.pose_recovery.ransac_umeyama`, its
     5-point samples, 0.1-diameter threshold, 128 iterations) of NOCS (M, 3) to camera
     points (M, 3); a plain Umeyama fit on all points when RANSAC finds no hypothesis."""
     fit = None

@@ -51,7 +51,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from torch import nn
 from torch.nn import functional as F
 
-from nocsforge.categories import BY_NAME
+from nocsforge_core.categories import BY_NAME
 from training.models.base import N_CLASSES, PoseModel
 from training.models.layers import rotation_from_6d
 from training.models.pointnet2 import NPOINTS, NSAMPLES, RADII, SA_MLPS, Pointnet2MSG

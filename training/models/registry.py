@@ -2,7 +2,7 @@
 
 Contract (what :class:`~training.models.base.PoseModel` subclasses implement):
 
-- Input: the batch dict of the instance contract (:mod:`training.instances`, stacked by
+- Input: the batch dict of the instance contract (:mod:`nocsforge_readers.instances`, stacked by
   :func:`training.datasets.collate` and moved to the device). Always: ``points`` (B, N, 3)
   float32 metres in the OpenCV camera frame, ``cls_id`` (B,) int64 1-based, ``handle_visible``
   (B,) bool; during training also the labels ``R`` (B, 3, 3), ``t`` (B, 3) m, ``size`` (B, 3) m

@@ -33,7 +33,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from torch import nn
 from torch.nn import functional as F
 
-from nocsforge.categories import BY_NAME
+from nocsforge_core.categories import BY_NAME
 from training.models.base import N_CLASSES, PoseModel
 from training.models.pointnet2 import Pointnet2MSG
 from training.models.pose_fit import canonical_y_rotation, fit_poses, squared_chamfer
@@ -165,7 +165,7 @@ class SGPAModel(PoseModel):
         ("deformation head: the last bias starts at 0 (the code keeps torch's U(+-1/16) default, a constant "
          "shift of up to 0.06 NOCS at initialisation)"),
         "prediction: a RANSAC failure falls back to a plain Umeyama fit (SPD writes an identity pose)",
-        "RANSAC draws its 5-point samples without replacement (training.readers.pose_recovery)",
+        "RANSAC draws its 5-point samples without replacement (nocsforge_readers.pose_recovery)",
         "R, t, size are fitted in every forward (batched Umeyama while training); the code fits only at evaluation",
     )
 

@@ -31,8 +31,8 @@ import numpy as np
 import torch
 from pydantic import BaseModel, ConfigDict, Field
 
-from nocsforge.categories import CATEGORIES
-from nocsforge.files import atomic_write_bytes, content_key
+from nocsforge_core.categories import CATEGORIES
+from nocsforge_core.files import atomic_write_bytes, content_key
 from training.priors.autoencoder import chamfer, train_autoencoder
 
 PRIOR_KINDS = ("mean_embedding", "medoid", "random")

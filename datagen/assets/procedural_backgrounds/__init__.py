@@ -28,7 +28,7 @@ from datagen.assets.base import Background
 from datagen.assets.procedural_backgrounds.raycast import SURFACES
 from datagen.assets.procedural_backgrounds.scene import FLOOR_TEXTURES, TABLE_TEXTURES, WALL_TEXTURES, sample_scene
 from datagen.assets.procedural_backgrounds.shading import render_scene
-from nocsforge.categories import CAMERA_K
+from nocsforge_core.categories import CAMERA_K
 
 __all__ = ["POOL_SIZES", "SURFACES", "TABLE_TEXTURES", "FLOOR_TEXTURES", "WALL_TEXTURES", "builtin_background"]
 
@@ -57,7 +57,7 @@ def builtin_background(split: str, index: int, width: int = 640, height: int = 4
 
     Returns a :class:`Background` with rgb (height, width, 3) uint8, depth (height, width)
     float32 metres, sensor-like (structured-light noise, quantisation and holes; 0 = no
-    measurement), and K (3, 3) (default :data:`nocsforge.categories.CAMERA_K`). Deterministic:
+    measurement), and K (3, 3) (default :data:`nocsforge_core.categories.CAMERA_K`). Deterministic:
     the same arguments give the same bytes; train and val scenes come from distinct seeds.
     bg_id "nf-bg-<split>-<index:04d>" names the scene; its pixels also depend on width,
     height and K.

@@ -9,7 +9,7 @@ import numpy as np
 
 from datagen.assets.procedural_backgrounds.raycast import Prim, column, intersect, mat3, pixel_rays, rot_z, table_top_hit
 from datagen.assets.procedural_backgrounds.textures import make_material, random_colour
-from nocsforge.geometry import look_at_rotation
+from nocsforge_core.geometry import look_at_rotation
 
 TABLE_TEXTURES = ("wood", "tablecloth", "marble", "painted", "speckle")
 FLOOR_TEXTURES = ("planks", "carpet", "tiles", "concrete")

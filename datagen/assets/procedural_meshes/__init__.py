@@ -31,11 +31,11 @@ import numpy as np
 
 from datagen.assets import mesh_parts as mp
 from datagen.assets.base import ObjectModel
-from datagen.assets.procedural_meshes.common import pick
+from datagen.assets.procedural_meshes.palettes import pick
 from datagen.assets.procedural_meshes.containers import make_bottle, make_bowl, make_can, make_mug
 from datagen.assets.procedural_meshes.devices import make_camera, make_laptop
 from datagen.assets.procedural_meshes.distractors import make_distractor
-from nocsforge.categories import BY_NAME, CATEGORY_NAMES, DISTRACTOR_ID, DISTRACTOR_NAME
+from nocsforge_core.categories import BY_NAME, CATEGORY_NAMES, DISTRACTOR_ID, DISTRACTOR_NAME
 
 POOL_SIZES: dict[str, dict[str, int]] = {name: {"train": 400, "val": 60} for name in CATEGORY_NAMES}
 POOL_SIZES[DISTRACTOR_NAME] = {"train": 480, "val": 80}
@@ -140,7 +140,7 @@ def build_instance(category: str, split: str, index: int) -> BuiltInstance:
 def builtin_model(category: str, split: str, index: int) -> ObjectModel:
     """Instance ``index`` of the built-in ``category`` pool of ``split``.
 
-    category: one of nocsforge.categories.CATEGORY_NAMES or "distractor"; split: "train" or
+    category: one of nocsforge_core.categories.CATEGORY_NAMES or "distractor"; split: "train" or
     "val"; 0 <= index < POOL_SIZES[category][split]. Deterministic: the same arguments give
     byte-identical vertices, faces and colours; train and val instances are distinct shapes
     (their generators are seeded from (category, split, index)). ValueError on bad arguments.

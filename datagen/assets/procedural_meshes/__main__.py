@@ -9,7 +9,7 @@ import numpy as np
 
 from datagen.assets.procedural_meshes import SPLITS, builtin_model
 from datagen.assets.procedural_meshes.sheet import contact_sheet
-from nocsforge.categories import CATEGORY_NAMES, DISTRACTOR_NAME
+from nocsforge_core.categories import CATEGORY_NAMES, DISTRACTOR_NAME
 
 
 def main() -> None:

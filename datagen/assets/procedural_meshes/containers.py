@@ -10,10 +10,10 @@ from __future__ import annotations
 import numpy as np
 
 from datagen.assets import mesh_parts as mp
-from datagen.assets.procedural_meshes.common import (
+from datagen.assets.procedural_meshes.palettes import (
     grey, vivid, pastel, any_grey, pick, from_table, contrast, lathe, tag_grid, GLASS, PET, METAL, CERAMIC, FOIL, EPS,
 )
-from nocsforge.geometry import rotation_y
+from nocsforge_core.geometry import rotation_y
 
 
 # --- bottle -----------------------------------------------------------------------------

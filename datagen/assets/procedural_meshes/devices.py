@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 
 from datagen.assets import mesh_parts as mp
-from datagen.assets.procedural_meshes.common import (
+from datagen.assets.procedural_meshes.palettes import (
     grey, vivid, pastel, pick, from_table, contrast, lathe, tag_grid, METAL, DEVICE,
 )
 

@@ -8,8 +8,8 @@ from __future__ import annotations
 import numpy as np
 
 from datagen.assets import mesh_parts as mp
-from datagen.assets.procedural_meshes.common import grey, vivid, pick, contrast, lathe, tag_grid, SECTIONS
-from nocsforge.geometry import rotation_y
+from datagen.assets.procedural_meshes.palettes import grey, vivid, pick, contrast, lathe, tag_grid, SECTIONS
+from nocsforge_core.geometry import rotation_y
 
 
 # --- distractors ------------------------------------------------------------------------

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 
 from datagen.assets.procedural_meshes import build_instance
-from nocsforge.categories import CATEGORY_NAMES, DISTRACTOR_NAME
-from nocsforge.geometry import rotation_y
+from nocsforge_core.categories import CATEGORY_NAMES, DISTRACTOR_NAME
+from nocsforge_core.geometry import rotation_y
 
 
 _DECALS = ("screen", "keys", "touchpad", "logo", "panel", "flash", "windows", "finder", "slot", "buttons", "pad")

@@ -1,0 +1,197 @@
+"""What a generation run checks before it makes a frame, so bad input ends in one line.
+
+- the arguments (``--frames``, ``--workers``, ``--layout``, ``--executor``) and the output
+  folder (a folder, writable), before anything is created;
+- that ``--out`` is a dataset this run may add to: one made with the same scene, seed,
+  layout and asset contents (:func:`assets_digest`, recorded in ``manifest.json``), and not a
+  folder holding frames without a manifest (refused unless ``--force``);
+- the stale temporary files of a killed run: only nocsforge's own
+  (:func:`nocsforge_core.files.is_own_tmp`), never a user's ``.*.tmp``.
+"""
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+
+from datagen.config import SceneConfig, scene_to_dict
+from nocsforge_core.files import TMP_PREFIX, TMP_SUFFIX, content_key, file_stamp, is_own_tmp, sha256_file
+
+# A temporary file in a cache shared by concurrent runs may still be in flight: only those
+# older than this are stale (a cache entry takes seconds to write).
+STALE_CACHE_TMP_S = 3600.0
+
+
+def check_arguments(frames: int, workers: int, layout: str, executor: str) -> None:
+    """ValueError naming the option for an argument no run can use."""
+    if frames < 1:
+        raise ValueError(f"--frames must be >= 1, got {frames}")
+    if workers < 1:
+        raise ValueError(f"--workers must be >= 1, got {workers}")
+    if layout not in ("nocsforge", "camera25"):
+        raise ValueError(f"--layout must be nocsforge or camera25, got {layout!r}")
+    if executor not in ("local", "ray"):
+        raise ValueError(f"--executor must be local or ray, got {executor!r}")
+
+
+def check_out_folder(out: Path) -> None:
+    """``--out`` is a folder (or can be made) and is writable; else ValueError naming it."""
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out}: exists and is not a folder")
+    probe = out
+    while not probe.exists():
+        probe = probe.parent
+    if not probe.is_dir():
+        raise ValueError(f"--out {out}: {probe} is a file, not a folder")
+    if not os.access(probe, os.W_OK | os.X_OK):
+        raise ValueError(f"--out {out}: {probe} is not writable")
+
+
+def frames_without_manifest(out: Path) -> str | None:
+    """What ``out`` holds of a dataset when it has no ``manifest.json`` (None: nothing)."""
+    if (out / "manifest.json").exists():
+        return None
+    for split in ("train", "val"):
+        hit = next((out / split).glob("*/*_meta.txt"), None) if (out / split).is_dir() else None
+        if hit is not None:
+            return f"frames (e.g. {hit.relative_to(out)})"
+    if (out / "obj_models").is_dir() and any((out / "obj_models").iterdir()):
+        return "obj_models/"
+    return None
+
+
+def read_manifest(path: Path) -> dict:
+    """The manifest of a dataset as a dict; ValueError naming the file otherwise."""
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (ValueError, OSError) as err:  # JSONDecodeError and UnicodeDecodeError are ValueErrors
+        raise ValueError(f"{path}: not a readable manifest ({type(err).__name__}: {err}); "
+                         f"remove it or choose another --out") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: expected a JSON object, got {type(data).__name__}; remove it or choose another --out")
+    return data
+
+
+def check_compatible(out: Path, cfg: SceneConfig, seed: int, layout: str, float_maps: bool, assets: str,
+                     force: bool = False) -> None:
+    """Refuse to add frames to ``out`` when that would mix datasets: a manifest of another
+    scene, seed, layout or asset contents (``assets``: the :func:`assets_digest`, None: not
+    compared), or frames without a manifest (``force``: add anyway; the scene, seed and layout
+    must still match)."""
+    mpath = out / "manifest.json"
+    if not mpath.is_file():
+        found = frames_without_manifest(out)
+        if found and not force:
+            raise ValueError(f"{out} holds {found} but no manifest.json, so what made them is unknown; "
+                             f"use a new --out, or --force to add to it")
+        return
+    old = read_manifest(mpath)
+    mine = {"scene": scene_to_dict(cfg), "seed": int(seed), "layout": layout, "float_maps": bool(float_maps)}
+    diff = [k for k, v in mine.items() if old.get(k) != v]
+    if diff:
+        raise ValueError(f"{out} holds a dataset made with another {', '.join(diff)}; "
+                         f"use a new --out or the same settings to resume it")
+    # Manifests written before the digest was recorded carry none: nothing to compare.
+    if assets is not None and old.get("assets_digest") not in (None, assets) and not force:
+        raise ValueError(f"{out} was made from other asset files (the mesh or background files changed since: "
+                         f"assets_digest {str(old['assets_digest'])[:12]}... != {assets[:12]}...); "
+                         f"use a new --out, or --force to add frames from the new files")
+
+
+def ignored_mesh_folders(cfg: SceneConfig) -> list[str]:
+    """Sub-folders of the scene's ``plain`` mesh folders (without a ``categories`` mapping)
+    whose name is no category, so their meshes are not used: a misspelt ``botle/`` would
+    otherwise vanish without a word. The run warns and counts them in the manifest."""
+    from datagen.assets.mesh_index import detect_mesh_layout
+    from nocsforge_core.categories import CATEGORY_NAMES, DISTRACTOR_NAME
+
+    known = {*CATEGORY_NAMES, DISTRACTOR_NAME}
+    out = []
+    if cfg.objects.source != "folders":
+        return out
+    for f in cfg.objects.folders:
+        root = Path(f.path).expanduser()
+        if f.categories is not None or not root.is_dir():
+            continue
+        if (f.layout if f.layout != "auto" else detect_mesh_layout(root)) != "plain":
+            continue
+        out += [str(root / d.name) for d in sorted(root.iterdir())
+                if d.is_dir() and not d.name.startswith(".") and d.name not in known]
+    return out
+
+
+def _folder_files(root: Path) -> list[Path]:
+    return sorted(p for p in root.rglob("*") if p.is_file() and not any(part.startswith(".") for part in
+                                                                         p.relative_to(root).parts))
+
+
+def assets_digest(cfg: SceneConfig, cache_dir=None) -> str:
+    """A digest of the contents of the scene's asset files: every file under its mesh and
+    background folders (and intrinsics files), or the code of the built-in generators. The
+    sha256 of a file is remembered per (path, mtime, size) in ``cache_dir``, so an unchanged
+    library is not read again."""
+    from datagen.assets import procedural_backgrounds, procedural_meshes
+    from datagen.assets.cache import StampedManifest, code_digest
+
+    memo = StampedManifest(Path(cache_dir) / "asset_digests.json") if cache_dir is not None else None
+    records = memo.read() if memo is not None else {}
+    changes: dict = {}
+
+    def file_digest(p: Path) -> str:
+        stamp = file_stamp(p)
+        rec = StampedManifest.valid(records, str(p.resolve()), stamp)
+        if rec is None:
+            rec = changes[str(p.resolve())] = {"stamp": stamp, "sha256": sha256_file(p)}
+        return rec["sha256"]
+
+    def folder(path: str) -> list:
+        root = Path(path)
+        if root.is_file():
+            return [[root.name, file_digest(root)]]
+        return [[str(p.relative_to(root)), file_digest(p)] for p in _folder_files(root)] if root.is_dir() else []
+
+    parts: list = []
+    if cfg.objects.source == "builtin":
+        parts.append(["meshes", code_digest(procedural_meshes)])
+    else:
+        parts += [["meshes", f.path, folder(f.path)] for f in cfg.objects.folders]
+    if cfg.backgrounds.source == "builtin":
+        parts.append(["backgrounds", code_digest(procedural_backgrounds)])
+    else:
+        for f in cfg.backgrounds.folders:
+            parts.append(["backgrounds", f.path, folder(f.path), folder(f.intrinsics) if f.intrinsics else []])
+    if memo is not None and changes:
+        try:
+            memo.update(changes)
+        except OSError:
+            pass  # a read-only cache only costs re-hashing next time
+    return content_key(*parts)
+
+
+def remove_stale_temporaries(out: Path, cache_dir=None, now: float | None = None, out_too: bool = True) -> int:
+    """Delete the temporary files a killed run left: nocsforge's own names only
+    (``.nocsforge-<name>.<random>.tmp``), every one in ``out`` when ``out_too`` (no other run
+    writes there without ``--shard``), and in a ``cache_dir`` outside ``out`` (which
+    concurrent runs may share) those older than :data:`STALE_CACHE_TMP_S`. Returns how many
+    were removed."""
+    now = time.time() if now is None else now
+    out = Path(out).resolve()
+    places = [(out, 0.0)] if out_too else []
+    if cache_dir is not None:
+        cache = Path(cache_dir).resolve()
+        if not out_too or (cache != out and out not in cache.parents):
+            places.append((cache, STALE_CACHE_TMP_S))
+    n = 0
+    for root, min_age in places:
+        if not root.is_dir():
+            continue
+        for p in root.rglob(TMP_PREFIX + "*" + TMP_SUFFIX):
+            try:
+                if is_own_tmp(p.name) and p.is_file() and now - p.stat().st_mtime >= min_age:
+                    p.unlink()
+                    n += 1
+            except FileNotFoundError:  # removed by another run meanwhile
+                pass
+    return n

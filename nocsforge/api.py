@@ -1,0 +1,67 @@
+"""The Python face of nocsforge: the few calls a notebook needs, each a thin wrapper over the
+package that does the work (BlenderProc's ``api`` style). Nothing here holds logic of its own.
+
+- :func:`generate`: a CAMERA25-style dataset from a scene (:func:`datagen.generate.generate`).
+- :func:`load_scene`: a scene YAML as a validated :class:`datagen.config.SceneConfig`.
+- :class:`Pipeline` / :func:`build_pipeline`: an augment block validated into steps
+  (:mod:`augment.pipeline`), applied to numpy samples or batched torch tensors.
+- :func:`read_dataset`: the frames of one split of a nocsforge / CAMERA25 / REAL275 folder
+  (:func:`nocsforge_readers.open_dataset`); ``index.read(i)`` decodes a frame.
+- :func:`train`: a training run from a config file (:func:`training.loop.train`).
+- :func:`evaluate`: the NOCS metric of a folder of NOCS-format results (:mod:`training.evaluate`).
+"""
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+from augment.pipeline import Pipeline, build_pipeline
+from datagen.config import SceneConfig, load_scene
+from nocsforge_readers import DatasetIndex, open_dataset
+
+__all__ = ["generate", "load_scene", "Pipeline", "build_pipeline", "read_dataset", "evaluate", "train"]
+
+
+def generate(scene: str | Path | SceneConfig | None = None, out: str | Path = "out/demo", frames: int = 100,
+             seed: int = 0, workers: int = 1, **options):
+    """Make (or complete) the dataset ``out`` from ``scene`` (a YAML path, a loaded
+    :class:`SceneConfig`, or None for the built-in default scene). ``options`` are those of
+    :func:`datagen.generate.generate` (``val_frames``, ``layout``, ``float_maps``, ``progress``,
+    ``preview``, ``cache_dir``, ...). Returns the run's :class:`datagen.generate.RunSummary`."""
+    from datagen.generate import generate as _generate
+
+    cfg = scene if isinstance(scene, SceneConfig) else load_scene(scene)
+    return _generate(cfg, Path(out), frames=frames, seed=seed, workers=workers, **options)
+
+
+def read_dataset(root: str | Path, split: str = "train", layout: str = "auto", **options) -> DatasetIndex:
+    """The frames of ``split`` under ``root``; ``layout``: auto | nocsforge | camera25 | real275.
+    ``options``: ``depth``, ``cache_dir``, ``max_frames`` of :func:`nocsforge_readers.open_dataset`.
+    ``len(index)`` frames; ``index.read(i)`` -> a :class:`nocsforge_readers.FrameRecord`
+    (images, and per instance the pose in the OpenCV camera frame, metres)."""
+    return open_dataset(root, layout, split, **options)
+
+
+def train(config: str | Path, recipe: str | None = None, **overrides) -> dict:
+    """Train as the YAML ``config`` says (``recipe``: which of a model file's recipes);
+    ``overrides`` replace top-level config keys (e.g. ``out_dir``). Returns the run's summary."""
+    from training.config import load_config
+    from training.loop import train as _train
+
+    cfg = load_config(config, recipe)
+    if overrides:
+        cfg = cfg.model_copy(update=overrides)
+    return _train(cfg)
+
+
+def evaluate(results: str | Path | Sequence[str | Path], out: str | Path | None = None,
+             iou: str | Sequence[str] | None = None) -> dict:
+    """The NOCS metric (mAP at the 3D IoU and rotation / translation thresholds) of a results
+    folder or pickle files; writes ``metrics.json``, ``metrics.md`` and ``ap_curves.png`` to
+    ``out`` (default: ``<results>/evaluation``) and returns the metrics."""
+    from training.evaluate import DEFAULT_IOU_METHODS, evaluate as _evaluate, load_results
+
+    paths = [results] if isinstance(results, (str, Path)) else list(results)
+    first = Path(paths[0])
+    out = Path(out) if out is not None else (first if first.is_dir() else first.parent) / "evaluation"
+    return _evaluate(load_results(paths), out, DEFAULT_IOU_METHODS if iou is None else iou)

@@ -1,0 +1,167 @@
+"""``nocsforge fit TARGET --scene SCENE --out FIT_DIR``: tune a scene's depth sensor and
+harmonisation to a target camera's unlabelled RGB-D frames.
+
+TARGET: a dataset of the training readers (``PATH[:LAYOUT[:SPLIT]]``, as ``nocsforge gap``
+takes it; only depth, colour and K are read, never labels), else any RGB-D folder the
+backgrounds reader takes (:mod:`datagen.assets.background_folders`: REAL275-like, ``*_color`` /
+``*_depth`` pairs, ``rgb/`` + ``depth/``; intrinsics file in or above the frames' folder).
+At most ``--max-frames`` target frames are measured, drawn by ``np.random.default_rng(seed)``.
+
+Writes ``FIT_DIR/scene.yaml`` (SCENE with the fitted ``output.depth_sensor`` and
+``harmonize`` blocks; ``nocsforge generate --scene FIT_DIR/scene.yaml`` takes it),
+``FIT_DIR/fit.json`` (parameters before and after, per-statistic distances before and after,
+the search trace; same inputs and seed give the same bytes), ``FIT_DIR/report.html`` (and
+``report.md``, figures) and ``FIT_DIR/timings.json`` (wall seconds, kept apart from fit.json).
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from nocsforge_core.errors import ConfigError
+from nocsforge_core.files import atomic_write_text
+from studies.fit.measures import FitStats, measure_frame
+from studies.fit.space import MODELS, space
+from studies.gap.measure import GapConfig, open_spec, parse_dataset_spec, sample_frames
+from nocsforge_core.report import write_json
+
+
+def measure_target(text: str, max_frames: int, seed: int, gap_cfg: GapConfig, progress: bool = False) -> FitStats:
+    """Measure up to ``max_frames`` frames of the target (module docstring)."""
+    rng = np.random.default_rng(seed)
+    frames = _target_frames(text)
+    n = len(frames)
+    picks = sample_frames(n, max_frames, rng)
+    if progress:
+        from tqdm import tqdm
+
+        picks = tqdm(picks, desc="fit: measuring target", unit="frame")
+    s = FitStats()
+    for i in picks:
+        depth, rgb, K = frames[int(i)]
+        measure_frame(depth, rgb, K, gap_cfg, s)
+    return s.finish()
+
+
+class _Frames:
+    """Indexable (depth m, rgb, K) frames of a target, read on access."""
+
+    def __init__(self, n, read):
+        self.n, self.read = n, read
+
+    def __len__(self):
+        return self.n
+
+    def __getitem__(self, i):
+        return self.read(i)
+
+
+def _target_frames(text: str) -> _Frames:
+    try:
+        index = open_spec(parse_dataset_spec(text))
+    except (ValueError, FileNotFoundError) as err_reader:
+        from datagen.assets.background_folders import BackgroundFolderConfig, BackgroundLibrary
+
+        path = Path(text)
+        if not path.is_dir():
+            raise ValueError(f"{text}: target folder does not exist") from None
+        try:
+            lib = BackgroundLibrary([BackgroundFolderConfig(path=str(path))])
+        except (ValueError, FileNotFoundError) as err:
+            raise ValueError(f"{text}: neither a dataset ({err_reader}) nor an RGB-D folder ({err})") from None
+        ids = sorted(set(lib.ids("train")) | set(lib.ids("val")))
+
+        def read_bg(i):
+            bg = lib.load(ids[i])
+            return bg.depth.astype(np.float32), bg.rgb, np.asarray(bg.K, np.float64)
+
+        return _Frames(len(ids), read_bg)
+
+    def read_rec(i):
+        rec = index.read(i)
+        return rec.depth_m.astype(np.float32), rec.rgb, np.asarray(rec.K, np.float64)
+
+    return _Frames(len(index), read_rec)
+
+
+def fit_command(target: str, scene_path: str, out: Path, *, model: str = "structured_light", frames: int = 24,
+                max_frames: int = 200, seed: int = 0, budget: int = 60, harmonize: bool = True,
+                only: list[str] | None = None, background: bool | None = None, cache_dir=None,
+                progress: bool = False, base=None, log=print) -> dict:
+    """Run the fit and write FIT_DIR; returns the ``fit.json`` dict. ``base``: the scene
+    config to tune when it is not ``scene_path`` as is (e.g. with a study's overrides)."""
+    from datagen.config import load_scene, scene_to_dict
+    from studies.fit.report import fit_json, write_fit_report
+    from studies.fit.search import fit, render_frames
+
+    cfg = load_scene(scene_path) if base is None else base
+    space(model, harmonize, only)  # a bad parameter name fails before any work
+    gap_cfg = GapConfig(max_frames=max_frames, seed=seed)
+    t0 = time.perf_counter()
+    tgt = measure_target(target, max_frames, seed, gap_cfg, progress)
+    t1 = time.perf_counter()
+    log(f"fit: measured {tgt.frames} target frames in {t1 - t0:.1f} s")
+    cache = render_frames(cfg, frames, seed, cache_dir=cache_dir, progress=progress)
+    t2 = time.perf_counter()
+    log(f"fit: rendered {len(cache)} source frames in {t2 - t1:.1f} s")
+    res = fit(tgt, cfg, cache, model=model, seed=seed, budget=budget, harmonize=harmonize, only=only,
+              on_background=background, gap_cfg=gap_cfg, log=log)
+    out.mkdir(parents=True, exist_ok=True)
+    data = scene_to_dict(res.scene)
+    doc = fit_json(res, tgt, gap_cfg, target_spec=target, scene=str(scene_path), frames=len(cache), seed=seed, budget=budget)
+    write_json(out / "fit.json", doc)
+    write_fit_report(out, res, tgt, gap_cfg, doc)
+    timings = {"measure_target_s": t1 - t0, "render_source_s": t2 - t1, **{f"{k}_s": v for k, v in res.seconds.items()},
+               "total_s": time.perf_counter() - t0, "target_frames": tgt.frames, "source_frames": len(cache),
+               "evaluations": res.evaluations}
+    write_json(out / "timings.json", timings)
+    # last: a scene.yaml marks a finished fit (a study step skips the fit when it is there)
+    atomic_write_text(out / "scene.yaml", f"# fitted by nocsforge fit to {target} from {scene_path} (seed {seed})\n"
+                      + yaml.safe_dump(data, sort_keys=False))
+    log(f"fit: {res.evaluations} evaluations, total {timings['total_s']:.1f} s; wrote {out}/scene.yaml, fit.json, "
+        "report.html")
+    return doc
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("target", help="the target's RGB-D frames: a dataset PATH[:LAYOUT[:SPLIT]] or an RGB-D folder")
+    p.add_argument("--scene", required=True, help="the scene YAML to tune")
+    p.add_argument("--out", required=True, type=Path, help="output folder FIT_DIR")
+    p.add_argument("--model", choices=MODELS, default="structured_light", help="depth-sensor model to fit")
+    p.add_argument("--frames", type=int, default=24, help="scene frames rendered once and re-composed per candidate")
+    p.add_argument("--max-frames", type=int, default=200, help="target frames measured at most")
+    p.add_argument("--budget", type=int, default=60, help="candidate evaluations at most")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--params", nargs="+", default=None, help="fit only these parameters (others stay the scene's)")
+    p.add_argument("--no-harmonize", action="store_true", help="leave the harmonize block as it is")
+    p.add_argument("--objects-only", action="store_true",
+                   help="apply the sensor to the objects only (default: the whole frame with built-in backgrounds)")
+    p.add_argument("--cache-dir", default=None)
+    p.add_argument("--progress", action="store_true")
+
+
+def run(args: argparse.Namespace) -> int:
+    for name in ("frames", "max_frames", "budget"):
+        if getattr(args, name) < 1:
+            print(f"error: --{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}", file=sys.stderr)
+            return 2
+    try:
+        fit_command(args.target, args.scene, args.out, model=args.model, frames=args.frames,
+                    max_frames=args.max_frames, seed=args.seed, budget=args.budget, harmonize=not args.no_harmonize,
+                    only=args.params, background=False if args.objects_only else None, cache_dir=args.cache_dir,
+                    progress=args.progress)
+    except (ConfigError, ValueError, FileNotFoundError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    return 0
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="nocsforge fit", description=__doc__.splitlines()[0])
+    add_arguments(p)
+    return run(p.parse_args(argv))

@@ -1,0 +1,188 @@
+"""Fitting a scene's depth sensor and harmonisation to a target's statistics.
+
+Frames of the scene are sampled and rendered once, with clean depth (:func:`render_frames`);
+each candidate composes them again with its ``output.depth_sensor`` and ``harmonize`` blocks
+(:func:`datagen.compose.compose`, the generator's own composition, so a candidate's frames are
+byte for byte those ``nocsforge generate`` writes with its scene and seed) and is scored by
+the distances of :mod:`studies.fit.measures` to the target, each divided by its value before
+the fit (floored), summed.
+
+Optimiser: SciPy's ``differential_evolution`` (Storn & Price, J. Global Optim. 1997) on the
+unit cube of :mod:`studies.fit.space`, seeded, with a Latin-hypercube initial population (the
+scene's own values as its first member) and ``maxiter`` set so that population x (maxiter + 1)
+evaluations stay within two thirds of the budget; the rest refines the best point with SciPy's
+bounded Nelder-Mead (deterministic, derivative-free; DE alone lands near, not on, the optimum
+within a small budget). Why DE: the objective is piecewise
+constant in the quantisation step and the dot-window test and noisy in the rest, which stalls
+simplex and gradient methods; DE needs only function values, handles bounds natively, and is
+deterministic for a seed. Every candidate sees the same frames and the same sensor noise (the
+generator seeds noise per frame), so candidates differ only by their parameters.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import differential_evolution, minimize
+from scipy.stats import qmc
+
+from datagen.compose import Frame, compose
+from datagen.config import SceneConfig, scene_from_dict, scene_to_dict
+from datagen.generate import plan_frames
+from datagen.sample import sample_frame
+from nocsforge_core.skips import FrameSkipped
+from studies.fit.measures import STATISTICS, FitStats, distances, measure_frame
+from studies.fit.space import Param, fitted_scene, scene_values, space, values_from_unit
+from studies.gap.measure import GapConfig
+
+MISSING_PENALTY = 3.0  # a statistic a candidate leaves without data counts as 3x its distance before
+
+
+@dataclass
+class CachedFrame:
+    """What composing a frame needs: its background, the objects' render, the sampled spec
+    and the background's image noise."""
+
+    background: object
+    render: object
+    spec: object
+    noise_sigma: float
+
+
+def clean_scene(cfg: SceneConfig) -> SceneConfig:
+    data = scene_to_dict(cfg)
+    data["output"] = {**data["output"], "depth_sensor": [], "depth_sensor_on_background": False}
+    return scene_from_dict(data, "clean scene")
+
+
+def render_frames(cfg: SceneConfig, frames: int, seed: int, cache_dir=None, progress: bool = False) -> list[CachedFrame]:
+    """Sample and render the first ``frames`` frames that ``nocsforge generate --scene cfg
+    --frames frames --seed seed`` makes (same splits, attempts and skips as
+    :meth:`datagen.worker.FrameWorker.make`), keeping what composition needs."""
+    from datagen.assets.library import AssetLibrary
+    from datagen.render import Renderer
+
+    cfg = clean_scene(cfg)
+    assets = AssetLibrary(cfg, cache_dir=cache_dir)
+    renderer = Renderer(cfg.camera.width, cfg.camera.height)
+    tasks = plan_frames(cfg, frames).frames()
+    if progress:
+        from tqdm import tqdm
+
+        tasks = tqdm(tasks, desc="fit: rendering source frames", unit="frame")
+    out: list[CachedFrame] = []
+    try:
+        for split, index in tasks:
+            for attempt in range(cfg.render.max_attempts):
+                try:
+                    spec = sample_frame(cfg, seed, split, index, assets, attempt=attempt)
+                    models = {o.model_id: assets.model(o.model_id) for o in spec.objects}
+                    bg = assets.background(spec.background_id)
+                except FrameSkipped:
+                    continue
+                render = renderer.render(spec, models, bg.K)
+                item = CachedFrame(bg, render, spec, assets.noise_sigma(spec.background_id))
+                if any(i.cls_id > 0 for i in compose_one(item, cfg).instances):
+                    out.append(item)
+                    break
+    finally:
+        renderer.close()
+    if not out:
+        raise ValueError("fit: no frame of the scene could be made (see `nocsforge generate` for the skip reasons)")
+    return out
+
+
+def compose_one(item: CachedFrame, cfg: SceneConfig) -> Frame:
+    hc = cfg.harmonize
+    sigma = item.noise_sigma if hc.enabled and hc.match_noise else None
+    return compose(item.background, item.render, item.spec, cfg, noise_sigma=sigma)
+
+
+def measure_frames(cache: list[CachedFrame], cfg: SceneConfig, gap_cfg: GapConfig) -> FitStats:
+    """The statistics of the cached frames composed with ``cfg``."""
+    s = FitStats()
+    for item in cache:
+        f = compose_one(item, cfg)
+        measure_frame(f.depth_mm.astype(np.float32) / 1000.0, f.rgb, f.K, gap_cfg, s)
+    return s.finish()
+
+
+def objective(d: dict, scale: dict) -> float:
+    return float(sum(MISSING_PENALTY if d[k] is None else d[k] / scale[k] for k in STATISTICS))
+
+
+@dataclass
+class FitResult:
+    model: str
+    params: tuple[Param, ...]
+    start: dict
+    fitted: dict
+    scene: SceneConfig
+    before: dict
+    after: dict
+    stats_before: FitStats
+    stats_after: FitStats
+    trace: list = field(default_factory=list)
+    evaluations: int = 0
+    seconds: dict = field(default_factory=dict)
+    improved: bool = True  # False: no candidate beat the scene as given, which is kept
+
+
+def fit(target: FitStats, cfg: SceneConfig, cache: list[CachedFrame], *, model: str = "structured_light",
+        seed: int = 0, budget: int = 60, harmonize: bool = True, only: list[str] | None = None,
+        on_background: bool | None = None, gap_cfg: GapConfig | None = None, log=None) -> FitResult:
+    """Search ``model``'s (and harmonize's) parameters so that ``cache`` composed with them
+    matches ``target``. ``on_background``: run the sensor on the background depth too (default:
+    when the backgrounds are built-in). ``budget``: at most this many candidate evaluations."""
+    gap_cfg = gap_cfg or GapConfig()
+    if on_background is None:
+        on_background = cfg.backgrounds.source == "builtin"
+    params = space(model, harmonize, only)
+    if not params:
+        raise ValueError("fit: no parameter to search")
+    t0 = time.perf_counter()
+    stats_before = measure_frames(cache, cfg, gap_cfg)
+    before = distances(stats_before, target, gap_cfg)
+    scale = {k: max(before[k] if before[k] is not None else 0.0, STATISTICS[k][1]) for k in STATISTICS}
+    start = scene_values(cfg, model)
+    trace: list[dict] = []
+
+    def f(u: np.ndarray) -> float:
+        values = values_from_unit(params, u)
+        cand = fitted_scene(cfg, model, values, on_background=on_background)
+        d = distances(measure_frames(cache, cand, gap_cfg), target, gap_cfg)
+        obj = objective(d, scale)
+        trace.append({"evaluation": len(trace), "params": values, "objective": obj})
+        if log is not None and len(trace) % 10 == 0:
+            log(f"fit: {len(trace)} evaluations, best objective {min(t['objective'] for t in trace):.3f}")
+        return obj
+
+    dim = len(params)
+    # the last third refines the best point locally, when it affords Nelder-Mead's first simplex
+    global_budget = budget - budget // 3 if budget // 3 > dim + 1 else budget
+    pop = int(max(5, min(4 * dim, global_budget // 3)))
+    maxiter = max(global_budget // pop - 1, 0)
+    init = qmc.LatinHypercube(d=dim, seed=np.random.default_rng(seed)).random(pop)
+    init[0] = [p.to_unit(start[p.name]) for p in params]
+    t1 = time.perf_counter()
+    differential_evolution(f, [(0.0, 1.0)] * dim, maxiter=maxiter, popsize=pop, init=init, seed=seed,
+                           polish=False, tol=0.0, atol=0.0, updating="immediate", workers=1)
+    rest = budget - len(trace)
+    if rest > dim + 1:
+        best_u = [p.to_unit(v) for p, v in zip(params, min(trace, key=lambda t: t["objective"])["params"].values())]
+        minimize(f, best_u, method="Nelder-Mead", bounds=[(0.0, 1.0)] * dim,
+                 options={"maxfev": rest, "xatol": 1e-4, "fatol": 1e-6})
+    t2 = time.perf_counter()
+    best = min(trace, key=lambda t: t["objective"])
+    improved = best["objective"] < objective(before, scale)
+    if improved:
+        fitted = {**start, **best["params"]}
+        scene = fitted_scene(cfg, model, best["params"], on_background=on_background)
+        stats_after = measure_frames(cache, scene, gap_cfg)
+    else:  # no candidate beat the scene as given (too small a budget): keep it
+        fitted, scene, stats_after = dict(start), cfg, stats_before
+    after = distances(stats_after, target, gap_cfg)
+    return FitResult(model, params, start, fitted, scene, before, after, stats_before, stats_after, trace,
+                     len(trace), {"measure_before": t1 - t0, "search": t2 - t1,
+                                  "measure_after": time.perf_counter() - t2}, improved)

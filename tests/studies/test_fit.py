@@ -1,0 +1,178 @@
+"""nocsforge fit: the statistics, the parameter space, the background option, and identifiability
+(a target made with known sensor parameters is fitted back from other ones)."""
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+import yaml
+
+from datagen.config import ConfigError, load_scene, scene_from_dict, scene_to_dict
+from studies.fit.measures import STATISTICS, FitStats, distances, measure_frame
+from studies.fit.space import SPACES, fitted_scene, scene_values, space
+from studies.gap.measure import GapConfig
+
+W, H = 160, 120
+TRUE = {"baseline_m": 0.12, "disparity_step_px": 0.0625, "noise_scale": 2.5}
+# Tolerances, relative, for 3 frames of 160 x 120 px and 72 evaluations: baseline (projector
+# shadow width) and noise come back within ~7 %, the step within ~20 %: depth stored in whole
+# millimetres resolves the few-mm depth levels of a small image coarsely, and the step enters
+# the quantisation only as step / baseline.
+TOL = {"baseline_m": 0.2, "disparity_step_px": 0.3, "noise_scale": 0.2}
+
+
+def small_scene(**output) -> dict:
+    d = scene_to_dict(load_scene())
+    d["camera"] = {"width": W, "height": H, "intrinsics": {"fx": 144.0, "fy": 144.0, "cx": 80.0, "cy": 60.0}}
+    d["output"].update(output)
+    return d
+
+
+def plane_depth(h=96, w=128, z0=1.0, slope=0.2):
+    yy, xx = np.mgrid[0:h, 0:w]
+    return (z0 + slope * (xx - w / 2) / w).astype(np.float32)
+
+
+def test_measures_see_quantisation_holes_and_flying_pixels():
+    K = np.array([[120.0, 0, 64], [0, 120.0, 48], [0, 0, 1]])
+    cfg = GapConfig(min_windows_per_bin=1)
+    z = plane_depth()
+    coarse = np.round(z / 0.004) * 0.004  # 4 mm levels
+    holed = z.copy()
+    holed[:, :40] = 0
+    a, b, c = FitStats(), FitStats(), FitStats()
+    measure_frame(z, None, K, cfg, a)
+    measure_frame(coarse.astype(np.float32), None, K, cfg, b)
+    measure_frame(holed, None, K, cfg, c)
+    a, b, c = a.finish(), b.finish(), c.finish()
+    assert np.median(b.quant_s) == pytest.approx(0.004, abs=2e-4)
+    assert np.median(a.quant_s) < 0.002
+    d = distances(a, c, cfg)
+    assert d["hole_rate"] == pytest.approx(40 / 128, abs=1e-9)
+    assert distances(a, a, cfg)["noise_vs_distance"] == 0.0
+    # a step edge: mixed pixels between the two surfaces are flying, a clean step has none
+    step = np.where(np.arange(128)[None, :] < 64, 1.0, 1.5).astype(np.float32).repeat(96, 0)
+    mixed = step.copy()
+    mixed[::2, 64] = 1.25
+    s1, s2 = FitStats(), FitStats()
+    measure_frame(step, None, K, cfg, s1)
+    measure_frame(mixed, None, K, cfg, s2)
+    s1, s2 = s1.finish(), s2.finish()
+    assert s1.counts["flying"] == 0 and s2.counts["flying"] == 48
+
+
+def test_space_round_trip_and_fitted_scene_loads():
+    for model in SPACES:
+        for p in space(model):
+            for u in (0.0, 0.3, 1.0):
+                v = p.from_unit(u)
+                assert p.lo <= v <= p.hi
+                if not p.integer:
+                    assert p.to_unit(v) == pytest.approx(u, abs=1e-9)
+    cfg = scene_from_dict(small_scene())
+    fitted = fitted_scene(cfg, "structured_light", {"noise_scale": 2.0, "edge_dropout_p": 0.5,
+                                                    "blur_sigma_max_px": 1.5}, on_background=True)
+    again = scene_from_dict(yaml.safe_load(yaml.safe_dump(scene_to_dict(fitted))))
+    assert again == fitted
+    assert again.output.depth_sensor[0]["params"]["noise_scale"] == 2.0
+    assert again.output.depth_sensor[1]["model"] == "edge_dropout"
+    assert again.harmonize.blur_sigma_px == (0.0, 1.5)
+    assert scene_values(again, "structured_light")["noise_scale"] == 2.0
+    with pytest.raises(ValueError, match="unknown fit parameter"):
+        space("tof", only=["baseline_m"])
+
+
+def test_background_option_needs_builtin_backgrounds(tmp_path):
+    d = small_scene(depth_sensor_on_background=True)
+    d["backgrounds"] = {"source": "folders", "folders": [{"path": str(tmp_path)}]}
+    with pytest.raises(ConfigError, match="depth_sensor_on_background"):
+        scene_from_dict(d)
+
+
+@pytest.fixture(scope="module")
+def cache():
+    from studies.fit.search import render_frames
+
+    return render_frames(scene_from_dict(small_scene()), 3, seed=0)
+
+
+@pytest.mark.slow
+def test_background_option_changes_only_the_background_depth(cache):
+    from studies.fit.search import compose_one
+
+    block = [{"name": "depth", "model": "structured_light", "p": 1.0}]
+    off = scene_from_dict(small_scene(depth_sensor=block))
+    on = scene_from_dict(small_scene(depth_sensor=block, depth_sensor_on_background=True))
+    plain = scene_from_dict(small_scene())
+    for item in cache:
+        f0, f1, f2 = compose_one(item, plain), compose_one(item, off), compose_one(item, on)
+        near = cv2.dilate((f1.mask < 255).astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+        assert np.array_equal(f1.depth_mm[~near], f0.depth_mm[~near])  # option off: background untouched
+        assert not np.array_equal(f2.depth_mm[~near], f0.depth_mm[~near])
+        assert np.array_equal(f2.rgb, f1.rgb) and np.array_equal(f2.nocs, f1.nocs) and np.array_equal(f2.mask, f1.mask)
+
+
+def _write_target(cache, cfg, root):
+    from studies.fit.search import compose_one
+
+    root.mkdir()
+    K = None
+    for i, item in enumerate(cache):
+        f = compose_one(item, cfg)
+        cv2.imwrite(str(root / f"{i:04d}_color.png"), f.rgb[:, :, ::-1])
+        cv2.imwrite(str(root / f"{i:04d}_depth.png"), f.depth_mm)
+        K = f.K
+    (root / "intrinsics.yaml").write_text(yaml.safe_dump({"fx": float(K[0, 0]), "fy": float(K[1, 1]),
+                                                          "cx": float(K[0, 2]), "cy": float(K[1, 2])}))
+
+
+@pytest.mark.slow
+def test_fit_recovers_known_sensor_parameters(cache, tmp_path):
+    from studies.fit.command import fit_command
+
+    src = small_scene()
+    (tmp_path / "source.yaml").write_text(yaml.safe_dump(src))
+    truth = scene_from_dict(small_scene(depth_sensor=[{"name": "depth", "model": "structured_light", "p": 1.0,
+                                                       "params": TRUE}], depth_sensor_on_background=True))
+    _write_target(cache, truth, tmp_path / "target")
+    runs = []
+    for k in range(2):
+        out = tmp_path / f"fit{k}"
+        fit_command(str(tmp_path / "target"), str(tmp_path / "source.yaml"), out, frames=3, seed=0, budget=72,
+                    harmonize=False, only=list(TRUE), log=lambda s: None)
+        runs.append(out)
+    doc = json.loads((runs[0] / "fit.json").read_text())
+    assert doc["improved"]
+    assert (runs[0] / "fit.json").read_bytes() == (runs[1] / "fit.json").read_bytes()  # same seed, same fit
+    for name, value in TRUE.items():
+        assert doc["params_fitted"][name] == pytest.approx(value, rel=TOL[name]), name
+    for k, d in doc["distances"].items():
+        if d["before"] is not None and d["before"] > STATISTICS[k][1]:
+            assert d["after"] is not None and d["after"] < d["before"], k
+    scene = load_scene(runs[0] / "scene.yaml")  # nocsforge generate --scene takes it
+    assert scene.output.depth_sensor_on_background and scene.output.depth_sensor[0]["model"] == "structured_light"
+    assert (runs[0] / "report.html").read_text().count("<img") >= 5
+
+
+def test_study_generate_block_takes_a_fitted_scene(tmp_path):
+    from studies.config import GenerateSpec
+    from studies.data import generated_complete
+
+    (tmp_path / "scene.yaml").write_text(yaml.safe_dump(small_scene()))
+    g = GenerateSpec(scene=tmp_path / "scene.yaml", out=tmp_path / "data" / "src", frames=4,
+                     fit={"target": str(tmp_path / "target:nocsforge:val"), "budget": 5})
+    assert g.generated_scene() is None and not generated_complete(g)  # the fit has not run
+    assert g.fit_dir.parent == tmp_path / "data" and g.fit_dir.name.startswith("src_fit-")
+    other = GenerateSpec(scene=tmp_path / "scene.yaml", out=tmp_path / "data" / "src", frames=4,
+                         fit={"target": str(tmp_path / "target:nocsforge:val"), "budget": 6})
+    assert other.fit_dir != g.fit_dir  # another fit block fits again
+    fitted = fitted_scene(g.scene_config(), "structured_light", {"noise_scale": 1.5}, on_background=True)
+    g.fit_dir.mkdir(parents=True)
+    (g.fit_dir / "scene.yaml").write_text(yaml.safe_dump(scene_to_dict(fitted)))
+    assert g.generated_scene() == fitted
+    plain = GenerateSpec(scene=tmp_path / "scene.yaml", out=tmp_path / "data" / "plain", frames=4)
+    assert plain.generated_scene() == plain.scene_config()
+    with pytest.raises(ValueError, match="budget"):
+        GenerateSpec(scene=tmp_path / "scene.yaml", out=tmp_path / "x", frames=4, fit={"target": "t", "budget": 0})
