@@ -1,41 +1,27 @@
 """The statistics a sensor fit matches, measured on unlabelled RGB-D frames, and their distances.
 
-Depth measures are those of the gap report (:mod:`studies.gap.depth`): local plane-fit
+Depth measures are those of :func:`studies.gap.depth.measure_depth` with ``sensor=True`` (the gap
+report's, without mask borders as edges, plus three of the fit's own): local plane-fit
 residuals (noise) against distance and against the incidence angle, hole rate overall, within
-``edge_band_px`` of a depth edge and against distance, plus two the report does not have:
-
-- quantisation step: in each plane window, the smallest positive difference between the
-  distinct depths it holds (mm; depth stored in whole millimetres reads >= 1 mm), its median
-  per distance bin. A disparity-quantised sensor steps by ``z^2 step / (f b)``.
-- flying pixels: among pixels on a depth discontinuity (the 3x3 valid depths spread by more
-  than ``depth_edge_rel`` x the depth), the fraction whose depth lies inside the jump, more
-  than a quarter of the spread from both ends (a mixed return between two surfaces, ToF).
+``edge_band_px`` of a depth edge and against distance, the quantisation step (mm, its median
+per distance bin) and the flying-pixel rate; that module's docstring says how each is measured.
 
 Image measures: :func:`studies.gap.images.image_statistics` per frame (brightness, colour,
 saturation, sharpness, noise), compared by Wasserstein-1 distance. No label is used: depth
 edges are depth jumps only (no instance mask), so the target needs no annotation.
-
-Incidence angle: between the window's mean camera ray and the surface normal, from
-:func:`augment.depth.normals_from_depth` of the 5x5 median-filtered depth (filtered so that
-the sensor noise does not tilt the normals), averaged over the window (degrees).
 """
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-import cv2
 import numpy as np
 from scipy import stats
 
-from augment.depth import normals_from_depth
-from augment.depth.pixels import valid_min_max
-from augment.depth.normals import ray_angle
-from studies.gap.depth import binned, depth_edges, hole_windows, plane_fit_residuals
+from studies.gap.depth import binned, measure_depth
 from studies.gap.images import IMAGE_KEYS, image_statistics
 from studies.gap.measure import GapConfig
 
 ANGLE_EDGES_DEG = np.arange(0.0, 81.0, 10.0)
-FLYING_MARGIN = 0.25  # fraction of the jump a flying pixel keeps from both surfaces
 
 # statistic -> (unit, floor of its normalising scale in that unit)
 STATISTICS: dict[str, tuple[str, float]] = {
@@ -74,51 +60,23 @@ class FitStats:
         return self
 
 
-def _window_steps(depth_m: np.ndarray, n: int, exclude: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Per full, edge-free ``n x n`` window with 2+ distinct depths: (mean depth, smallest step), m."""
-    h, w = depth_m.shape[0] // n * n, depth_m.shape[1] // n * n
-    Z = depth_m[:h, :w].reshape(h // n, n, w // n, n).swapaxes(1, 2).reshape(-1, n * n).astype(np.float64)
-    E = exclude[:h, :w].reshape(h // n, n, w // n, n).swapaxes(1, 2).reshape(-1, n * n)
-    Z = Z[(Z > 0).all(1) & ~E.any(1)]
-    srt = np.sort(Z, axis=1)
-    diff = np.diff(srt, axis=1)
-    diff = np.where(diff > 1e-7, diff, np.inf)
-    step = diff.min(1)
-    ok = np.isfinite(step)
-    return Z.mean(1)[ok], step[ok]
-
-
 def measure_frame(depth_m: np.ndarray, rgb: np.ndarray | None, K: np.ndarray, cfg: GapConfig, out: FitStats) -> None:
     """Add one frame (depth (H, W) metres, 0 = none; rgb (H, W, 3) uint8; K (3, 3)) to ``out``."""
-    depth_m = depth_m.astype(np.float32)
-    edges = depth_edges(depth_m, None, cfg.depth_edge_rel)
-    smooth = cv2.medianBlur(depth_m, 5)
-    smooth = np.where(depth_m > 0, smooth, 0).astype(np.float32)
-    angle = np.degrees(ray_angle(smooth, K, normals_from_depth(smooth, K)))
-    d, r, a = plane_fit_residuals(depth_m, cfg.window, cfg.plane_min_valid, exclude=edges, extra=angle)
-    out.plane_d.append(d)
-    out.plane_r.append(r)
-    out.plane_a.append(a)
-    qd, qs = _window_steps(depth_m, cfg.window, edges)
-    out.quant_d.append(qd)
-    out.quant_s.append(qs)
-    hole = depth_m <= 0
-    band = cv2.dilate(edges.astype(np.uint8), np.ones((2 * cfg.edge_band_px + 1,) * 2, np.uint8)).astype(bool)
+    dm = measure_depth(depth_m.astype(np.float32), K, cfg, sensor=True)
+    out.plane_d.append(dm.plane_distance_m)
+    out.plane_r.append(dm.plane_residual_m)
+    out.plane_a.append(dm.plane_angle_deg)
+    out.quant_d.append(dm.quant_distance_m)
+    out.quant_s.append(dm.quant_step_m)
     c = out.counts
-    c["pixels"] += hole.size
-    c["holes"] += int(hole.sum())
-    c["band_pixels"] += int(band.sum())
-    c["band_holes"] += int((hole & band).sum())
-    hd, hr, _ = hole_windows(depth_m, cfg.hole_window)
-    out.hole_d.append(hd)
-    out.hole_r.append(hr)
-    valid = depth_m > 0
-    lo, hi = valid_min_max(depth_m, valid, 3)
-    spread = hi - lo
-    jump = valid & (spread > cfg.depth_edge_rel * np.maximum(lo, 1e-6))
-    inside = (depth_m - lo > FLYING_MARGIN * spread) & (hi - depth_m > FLYING_MARGIN * spread)
-    c["edge_pixels"] += int(jump.sum())
-    c["flying"] += int((jump & inside).sum())
+    c["pixels"] += dm.pixels
+    c["holes"] += dm.holes
+    c["band_pixels"] += dm.band_pixels
+    c["band_holes"] += dm.band_holes
+    out.hole_d.append(dm.hole_distance_m)
+    out.hole_r.append(dm.hole_rate)
+    c["edge_pixels"] += dm.edge_pixels
+    c["flying"] += dm.flying
     if rgb is not None:
         for k, v in image_statistics(rgb).items():
             out.images[k].append(v)

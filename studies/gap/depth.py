@@ -1,8 +1,33 @@
-"""Depth measures of the gap report: depth edges, local plane fits (depth noise against
-distance, after Nguyen, Izadi & Lovell, 3DIMPVT 2012) and hole windows."""
+"""The depth measures of unlabelled RGB-D frames, shared by the gap report (:mod:`studies.gap.measure`)
+and the sensor fit (:mod:`studies.fit.measures`): depth edges, local plane fits (depth noise
+against distance, after Nguyen, Izadi & Lovell, 3DIMPVT 2012), hole windows and, for the fit
+(:func:`measure_depth` with ``sensor=True``), three more:
+
+- incidence angle: between the window's mean camera ray and the surface normal, from
+  :func:`augment.depth.normals_from_depth` of the 5x5 median-filtered depth (filtered so that
+  the sensor noise does not tilt the normals), averaged over the window (degrees).
+- quantisation step: in each plane window, the smallest positive difference between the
+  distinct depths it holds (depth stored in whole millimetres reads >= 1 mm). A
+  disparity-quantised sensor steps by ``z^2 step / (f b)``.
+- flying pixels: among pixels on a depth discontinuity (the 3x3 valid depths spread by more
+  than ``depth_edge_rel`` x the depth), those whose depth lies inside the jump, more than
+  :data:`FLYING_MARGIN` of the spread from both ends (a mixed return between two surfaces, ToF).
+
+Depth maps are (H, W) metres, 0 = no measurement; K (3, 3) OpenCV intrinsics; windows are
+non-overlapping and row-major.
+"""
 from __future__ import annotations
 
+from dataclasses import dataclass
+
+import cv2
 import numpy as np
+
+from augment.depth import normals_from_depth
+from augment.depth.normals import ray_angle
+from augment.depth.pixels import valid_min_max
+
+FLYING_MARGIN = 0.25  # fraction of the jump a flying pixel keeps from both surfaces
 
 
 def _blocks(a: np.ndarray, n: int) -> np.ndarray:
@@ -108,3 +133,79 @@ def binned(x: np.ndarray, y: np.ndarray, edges: np.ndarray, reduce,
             out[k] = reduce(sel)
     return out, counts
 
+
+
+def window_steps(depth_m: np.ndarray, n: int, exclude: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per full, edge-free ``n x n`` window with 2+ distinct depths: (mean depth, smallest step), m."""
+    Z = _blocks(depth_m, n).astype(np.float64)
+    E = _blocks(exclude, n)
+    Z = Z[(Z > 0).all(1) & ~E.any(1)]
+    srt = np.sort(Z, axis=1)
+    diff = np.diff(srt, axis=1)
+    diff = np.where(diff > 1e-7, diff, np.inf)
+    step = diff.min(1)
+    ok = np.isfinite(step)
+    return Z.mean(1)[ok], step[ok]
+
+
+def incidence_angle_deg(depth_m: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """(H, W) degrees between each pixel's camera ray and the surface normal of the 5x5
+    median-filtered depth (float32 depth; holes stay holes)."""
+    smooth = cv2.medianBlur(depth_m, 5)
+    smooth = np.where(depth_m > 0, smooth, 0).astype(np.float32)
+    return np.degrees(ray_angle(smooth, K, normals_from_depth(smooth, K)))
+
+
+def flying_pixels(depth_m: np.ndarray, rel_jump: float) -> tuple[int, int]:
+    """(pixels on a depth discontinuity, those of them flying), see the module docstring."""
+    valid = depth_m > 0
+    lo, hi = valid_min_max(depth_m, valid, 3)
+    spread = hi - lo
+    jump = valid & (spread > rel_jump * np.maximum(lo, 1e-6))
+    inside = (depth_m - lo > FLYING_MARGIN * spread) & (hi - depth_m > FLYING_MARGIN * spread)
+    return int(jump.sum()), int((jump & inside).sum())
+
+
+@dataclass
+class FrameDepth:
+    """The depth measurements of one frame (:func:`measure_depth`); distances in metres."""
+
+    plane_distance_m: np.ndarray  # (W,) plane windows' mean depth
+    plane_residual_m: np.ndarray  # (W,) their residual std
+    hole_distance_m: np.ndarray  # (V,) hole windows' median valid depth
+    hole_rate: np.ndarray  # (V,)
+    empty_windows: int  # hole windows without any depth
+    pixels: int
+    holes: int
+    band_pixels: int  # within edge_band_px of a depth edge (or mask border)
+    band_holes: int
+    plane_angle_deg: np.ndarray | None = None  # (W,) sensor=True: mean incidence angle
+    quant_distance_m: np.ndarray | None = None  # sensor=True: windows' mean depth
+    quant_step_m: np.ndarray | None = None  # sensor=True: their smallest depth step
+    edge_pixels: int = 0  # sensor=True: pixels on a depth discontinuity
+    flying: int = 0  # sensor=True: those of them flying
+
+
+def measure_depth(depth_m: np.ndarray, K: np.ndarray, cfg, mask: np.ndarray | None = None,
+                  sensor: bool = False) -> FrameDepth:
+    """The depth measures of one frame.
+
+    depth_m: (H, W) metres, 0 = none (float32 for ``sensor``: the median filter needs it);
+    K: (3, 3); cfg: a :class:`studies.gap.measure.GapConfig` (window, plane_min_valid,
+    depth_edge_rel, edge_band_px, hole_window); mask: optional (H, W) instance mask whose
+    borders count as edges (the gap report's); sensor: also the incidence angle, quantisation
+    steps and flying pixels (the sensor fit's).
+    """
+    edges = depth_edges(depth_m, mask, cfg.depth_edge_rel)
+    angle = incidence_angle_deg(depth_m, K) if sensor else None
+    plane = plane_fit_residuals(depth_m, cfg.window, cfg.plane_min_valid, exclude=edges, extra=angle)
+    hole = depth_m <= 0
+    band = cv2.dilate(edges.astype(np.uint8), np.ones((2 * cfg.edge_band_px + 1,) * 2, np.uint8)).astype(bool)
+    hd, hr, empty = hole_windows(depth_m, cfg.hole_window)
+    out = FrameDepth(plane[0], plane[1], hd, hr, empty, hole.size, int(hole.sum()), int(band.sum()),
+                     int((hole & band).sum()))
+    if sensor:
+        out.plane_angle_deg = plane[2]
+        out.quant_distance_m, out.quant_step_m = window_steps(depth_m, cfg.window, edges)
+        out.edge_pixels, out.flying = flying_pixels(depth_m, cfg.depth_edge_rel)
+    return out

@@ -5,11 +5,10 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from nocsforge_core.files import stable_seed
-from studies.gap.depth import depth_edges, hole_windows, plane_fit_residuals
+from studies.gap.depth import measure_depth
 from studies.gap.images import IMAGE_KEYS, image_statistics
 from studies.gap.instances import INSTANCE_KEYS, box_visible_fraction, elevation_deg, inplane_deg
 from nocsforge_readers.instances import extract_instances, make_sample
@@ -140,23 +139,20 @@ class SetMeasures:
 
 
 def measure_frame(frame: FrameRecord, cfg: GapConfig, out: SetMeasures) -> None:
-    """Add one frame's depth, hole, instance and image measurements to ``out``."""
-    depth, mask, K = frame.depth_m, frame.mask, frame.K
-    edges = depth_edges(depth, mask, cfg.depth_edge_rel)
-    d, r = plane_fit_residuals(depth, cfg.window, cfg.plane_min_valid, exclude=edges)
-    out.plane["distance_m"].append(d)
-    out.plane["residual_m"].append(r)
-    hole = depth <= 0
-    band = cv2.dilate(edges.astype(np.uint8), np.ones((2 * cfg.edge_band_px + 1,) * 2, np.uint8)).astype(bool)
+    """Add one frame's depth and hole measurements (:func:`studies.gap.depth.measure_depth`, mask
+    borders counting as edges), instance and image measurements to ``out``."""
+    mask, K = frame.mask, frame.K
+    dm = measure_depth(frame.depth_m, K, cfg, mask=mask)
+    out.plane["distance_m"].append(dm.plane_distance_m)
+    out.plane["residual_m"].append(dm.plane_residual_m)
     h = out.holes
-    h["pixels"] += hole.size
-    h["holes"] += int(hole.sum())
-    h["band_pixels"] += int(band.sum())
-    h["band_holes"] += int((hole & band).sum())
-    hd, hr, empty = hole_windows(depth, cfg.hole_window)
-    h["distance_m"].append(hd)
-    h["rate"].append(hr)
-    h["empty_windows"] += empty
+    h["pixels"] += dm.pixels
+    h["holes"] += dm.holes
+    h["band_pixels"] += dm.band_pixels
+    h["band_holes"] += dm.band_holes
+    h["distance_m"].append(dm.hole_distance_m)
+    h["rate"].append(dm.hole_rate)
+    h["empty_windows"] += dm.empty_windows
     pixels = np.bincount(mask.ravel(), minlength=256)
     inst = out.instances
     for lab in frame.instances:
