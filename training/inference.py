@@ -11,8 +11,8 @@ import torch
 
 from nocsforge_core.errors import ConfigError
 from nocsforge_core.geometry import make_RT, umeyama
+from training.boxes import box_apparent_size
 from training.models import PoseModel, build_model
-from training.models.trivial import box_apparent_size
 
 
 def resolve_device(name: str) -> torch.device:

@@ -50,6 +50,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from nocsforge_core.categories import SYMMETRIC_IDS
+from training.boxes import box_depth, box_ray
 from training.models.base import PoseModel
 from training.models.gcn3d import gather_rows, knn_index
 from training.models.layers import rotation_from_6d
@@ -62,7 +63,6 @@ from training.models.pointnet2 import (
     Pointnet2MSG,
 )
 from training.models.resnet_psp import ResNetPSP
-from training.models.trivial import box_depth, box_ray
 
 
 class FAPNetConfig(BaseModel):

@@ -9,7 +9,8 @@ category (the chordal L2 mean of the category's training rotations, Hartley et a
 test time: the instance's box and the intrinsics only. Depth is the category's apparent size
 over the box: ``z = a_c f / side`` with ``side`` the box's longer edge (pixels), ``f = (fx +
 fy) / 2`` and ``a_c`` the median of ``z side / f`` over the category's training instances
-(metres); x and y back-project the box centre at that depth (OpenCV camera frame). Comparing
+(metres); x and y back-project the box centre at that depth (OpenCV camera frame; the
+geometry is :mod:`training.boxes`). Comparing
 an RGB-only model with the depth centroid would measure the depth it is denied, not the
 model. It takes the same batch dict as a model and returns the
 same prediction keys, so ``nocsforge predict --model trivial`` goes through the same writer
@@ -24,6 +25,7 @@ import torch
 from scipy.spatial.transform import Rotation
 from torch import nn
 
+from training.boxes import box_translation
 from training.models.base import N_CLASSES, default_mean_sizes
 
 
@@ -76,7 +78,7 @@ class TrivialPredictor(nn.Module):
     def fit(self, cls_ids: np.ndarray, sizes: np.ndarray, rotations: np.ndarray,
             apparent: np.ndarray | None = None) -> "TrivialPredictor":
         """Set the tables from training instances: cls_ids (K,), sizes (K, 3) m, rotations
-        (K, 3, 3); apparent (K,) ``z side / f`` in metres (:func:`box_apparent_size`), needed
+        (K, 3, 3); apparent (K,) ``z side / f`` in metres (:func:`training.boxes.box_apparent_size`), needed
         for ``translation="box"``."""
         mean_size, mean_R = category_means(cls_ids, sizes, rotations if self.rotation == "mean" else None)
         self.mean_size.copy_(torch.as_tensor(mean_size, dtype=torch.float32))
@@ -104,36 +106,3 @@ class TrivialPredictor(nn.Module):
 
 
 TRANSLATIONS = ("centroid", "box")
-
-
-def box_apparent_size(z: np.ndarray, side: np.ndarray, K: np.ndarray) -> np.ndarray:
-    """``z side / f`` (metres): an instance's depth z (K,) m times its box's longer edge side
-    (K,) pixels over the focal length ``f = (fx + fy) / 2`` of K (3, 3) or (K, 3, 3)."""
-    K = np.asarray(K, np.float64)
-    f = (K[..., 0, 0] + K[..., 1, 1]) / 2.0
-    return np.asarray(z, np.float64) * np.asarray(side, np.float64) / f
-
-
-def box_depth(crop_box: torch.Tensor, K: torch.Tensor, apparent: torch.Tensor) -> torch.Tensor:
-    """(B,) m: ``apparent f / side``, the depth at which an apparent size (B,) m (the inverse of
-    :func:`box_apparent_size`) spans the longer edge ``side`` (pixels) of crop_box (B, 4)
-    (y1 x1 y2 x2), with ``f = (fx + fy) / 2`` of K (B, 3, 3)."""
-    y1, x1, y2, x2 = crop_box.unbind(dim=1)
-    side = torch.maximum(y2 - y1, x2 - x1).clamp_min(1.0)
-    return apparent * (K[:, 0, 0] + K[:, 1, 1]) / 2.0 / side
-
-
-def box_translation(crop_box: torch.Tensor, K: torch.Tensor, apparent: torch.Tensor) -> torch.Tensor:
-    """(B, 3) m: the centre of crop_box (B, 4) (y1 x1 y2 x2, pixel edges) back-projected with K
-    (B, 3, 3) at :func:`box_depth` (apparent (B,) m)."""
-    return box_ray(crop_box, K) * box_depth(crop_box, K, apparent)[:, None]
-
-
-def box_ray(crop_box: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
-    """(B, 3): the ray ``((u - cx) / fx, (v - cy) / fy, 1)`` through the centre (u, v) of
-    crop_box (B, 4) (y1 x1 y2 x2, pixel edges) with K (B, 3, 3); times a depth z (m) it is the
-    camera point (OpenCV camera frame) that projects to the box centre."""
-    y1, x1, y2, x2 = crop_box.unbind(dim=1)
-    # Pixel edges -> OpenCV's pixel-centre coordinates: the centre of pixel c is at c + 0.5.
-    u, v = (x1 + x2) / 2.0 - 0.5, (y1 + y2) / 2.0 - 0.5
-    return torch.stack([(u - K[:, 0, 2]) / K[:, 0, 0], (v - K[:, 1, 2]) / K[:, 1, 1], torch.ones_like(u)], dim=1)
