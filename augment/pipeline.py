@@ -25,15 +25,20 @@ back-projection), ``mask_noise`` / ``box_jitter`` on instance masks and 2D boxes
 (:meth:`Pipeline.apply_mask` / :meth:`Pipeline.apply_box`, for a loader that crops itself;
 training's ``augment`` block refuses them, as it reads its crops from the instance cache). An
 unknown name or parameter fails at load time with the entry, the key and the allowed values.
+
+In a config model the block is an :class:`AugmentBlock` field: validated and built into its
+:class:`Pipeline` once, when the config loads, and written back as the entries it was given.
 """
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from typing import Annotated, Any, ClassVar, Literal, Union
 
 import numpy as np
 import torch
-from pydantic import Field, TypeAdapter, ValidationError
+from pydantic import Field, GetCoreSchemaHandler, TypeAdapter, ValidationError
+from pydantic_core import core_schema
 
 from nocsforge_core.errors import ConfigError
 from nocsforge_core.files import to_jsonable
@@ -68,8 +73,7 @@ STEP_TYPES: tuple[type[Step], ...] = (BoxScale, BoxCage, NonLinear, Pose, Jitter
 STEP_NAMES: tuple[str, ...] = tuple(t.model_fields["name"].default for t in STEP_TYPES)
 _BY_NAME = dict(zip(STEP_NAMES, STEP_TYPES))
 AnyStep = Annotated[Union[tuple(STEP_TYPES)], Field(discriminator="name")]
-AugmentBlock = list[AnyStep]  # embed in a scene / training config model: ``augment: AugmentBlock = []``
-_BLOCK = TypeAdapter(AugmentBlock)
+_BLOCK = TypeAdapter(list[AnyStep])
 
 # The kinds that run on samples and batches (apply_numpy / apply_torch), i.e. in training.
 SAMPLE_KINDS = ("shape", "pose", "points", "image")
@@ -294,6 +298,72 @@ class Pipeline:
         for step in self.of_kind("box"):
             out = step.apply_box(out, rng, image_size)
         return out
+
+
+class AugmentBlock(Sequence):
+    """A validated augment block: the entries as written and the :class:`Pipeline` built from
+    them, once.
+
+    As a sequence it is its entries (the dicts as loaded from YAML, read-only by convention:
+    build a new block to change one), so reports and logs read ``block[i]["name"]``;
+    ``block.pipeline`` is what applies them. As a pydantic field type
+    (``augment: AugmentBlock = Field(default_factory=AugmentBlock)``) it validates a list of
+    entries into a block (a block passes as it is, so a validated block handed to another
+    config is not built again) and serialises back to the entries as given, not
+    :meth:`Pipeline.to_block`'s spelled-out defaults: the configs, identities and cache keys
+    written from it stay those of the block as written. Errors name ``where`` (``augment``;
+    :class:`BlockKey` names another key).
+    """
+
+    __slots__ = ("entries", "pipeline")
+
+    def __init__(self, entries: Sequence[Mapping[str, Any]] | Mapping[str, Any] | None = None, where: str = "augment"):
+        self.pipeline: Pipeline = build_pipeline(entries, where=where)
+        if isinstance(entries, Mapping):  # {augment: [...]}, which build_pipeline accepts too
+            entries = entries["augment"]
+        self.entries: list[dict[str, Any]] = [dict(e) for e in entries or []]
+
+    def __getitem__(self, i):
+        return self.entries[i]
+
+    def __len__(self) -> int:
+        return len(self.entries)
+
+    def __eq__(self, other: object) -> bool:
+        return self.entries == other.entries if isinstance(other, AugmentBlock) else NotImplemented
+
+    __hash__ = None  # mutable entries, like the list it replaces
+
+    def __repr__(self) -> str:
+        return f"AugmentBlock({self.entries!r})"
+
+    @classmethod
+    def __get_pydantic_core_schema__(cls, source: Any, handler: GetCoreSchemaHandler) -> core_schema.CoreSchema:
+        return _block_schema("augment")
+
+
+@dataclass(frozen=True)
+class BlockKey:
+    """Pydantic metadata naming the key an :class:`AugmentBlock` field's errors start with:
+    ``depth_augment: Annotated[AugmentBlock, BlockKey("depth_augment")]``."""
+
+    where: str
+
+    def __get_pydantic_core_schema__(self, source: Any, handler: GetCoreSchemaHandler) -> core_schema.CoreSchema:
+        return _block_schema(self.where)
+
+
+def _block_schema(where: str) -> core_schema.CoreSchema:
+    # The entries validate as the list[dict[str, Any]] field did (same errors for a non-list);
+    # then the block is built, its errors raised as ValueError for pydantic to place.
+    entries = core_schema.list_schema(core_schema.dict_schema(core_schema.str_schema(), core_schema.any_schema()))
+
+    def validate(value: Any, handler: core_schema.ValidatorFunctionWrapHandler) -> AugmentBlock:
+        return value if isinstance(value, AugmentBlock) else AugmentBlock(handler(value), where)
+
+    return core_schema.no_info_wrap_validator_function(
+        validate, entries,
+        serialization=core_schema.plain_serializer_function_ser_schema(lambda b: b.entries, return_schema=entries))
 
 
 def default_pipeline() -> Pipeline:

@@ -90,7 +90,6 @@ def bench_model(name: str, steps: int, batch_size: int, recipe: str, root: Path,
     """Time ``steps`` training steps of one model phase by phase (see the module docstring)."""
     from torch.utils.data import DataLoader
 
-    from augment.pipeline import build_pipeline
     from training.datasets import collate
     from training.loop import build_datasets, make_model
 
@@ -98,7 +97,7 @@ def bench_model(name: str, steps: int, batch_size: int, recipe: str, root: Path,
     train_set, factory, _ = build_datasets(cfg, with_val=False)
     model = make_model(cfg)
     opt = torch.optim.AdamW(model.parameters(), lr=1e-4)
-    pipeline = build_pipeline(cfg.augment)
+    pipeline = cfg.augment.pipeline
     gen = torch.Generator().manual_seed(0)
     order = list(factory(num_samples=(steps + 1) * batch_size))
     loader = iter(DataLoader(train_set, batch_size=batch_size, sampler=order, collate_fn=collate, drop_last=True))

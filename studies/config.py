@@ -14,6 +14,7 @@ from typing import Any, Callable, Literal, Sequence
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from augment.pipeline import AugmentBlock
 from nocsforge_core.errors import format_validation_error, read_yaml
 from training.config import ConfigError, LogConfig, ModelConfig, OptimConfig, ScheduleConfig, TrainConfig, parse_config, trainable_block
 from training.data_config import DepthMode, Layout, SourceConfig
@@ -262,12 +263,12 @@ class StudyConfig(_Strict):
 class VariantConfig(_Strict):
     label: str | None = None
     description: str = ""
-    augment: list[dict[str, Any]] = Field(default_factory=list)
+    augment: AugmentBlock = Field(default_factory=AugmentBlock)
     sources: list[DataSpec] | None = Field(None, min_length=1, description="this variant's training data")
 
     @field_validator("augment")
     @classmethod
-    def _trainable_steps(cls, block: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    def _trainable_steps(cls, block: AugmentBlock) -> AugmentBlock:
         return trainable_block(block)
 
 
@@ -385,11 +386,11 @@ def read_study_yaml(path: str | Path) -> Any:
     return read_yaml(path, "study config")  # invalid YAML, a binary file, a duplicate key: ConfigError
 
 
-def training_setups(cfg: StudyConfig) -> list[tuple[str, list[DataSpec], list[dict]]]:
+def training_setups(cfg: StudyConfig) -> list[tuple[str, list[DataSpec], AugmentBlock]]:
     """(name, training data, augment block) of each distinct training setup of a study."""
     if isinstance(cfg, AuditConfig):
         return [(f"variants.{n}", v.sources or cfg.sources, v.augment) for n, v in cfg.variants.items()]
-    return [("training", cfg.sources, getattr(cfg, "augment", []))]
+    return [("training", cfg.sources, getattr(cfg, "augment", AugmentBlock()))]
 
 
 def all_data(cfg: StudyConfig) -> list[tuple[str, DataSpec]]:
@@ -418,9 +419,10 @@ def check_generate_outs(cfg: StudyConfig, source: str) -> None:
         seen.setdefault(out, (key, ident))
 
 
-def train_config(cfg: StudyConfig, sources: Sequence[DataSpec], augment: list[dict], seed: int, run_dir: Path,
+def train_config(cfg: StudyConfig, sources: Sequence[DataSpec], augment: AugmentBlock, seed: int, run_dir: Path,
                  where: str) -> TrainConfig:
-    """The training.config.TrainConfig of one run (validated; errors name ``where``)."""
+    """The training.config.TrainConfig of one run (validated; errors name ``where``); the
+    study's validated ``augment`` block is handed on, not built again."""
     t = cfg.train
     data = {"train": [s.source().model_dump(mode="json") for s in sources], "val": [],
             "cache_dir": str(cfg.cache), **t.data}
@@ -428,9 +430,7 @@ def train_config(cfg: StudyConfig, sources: Sequence[DataSpec], augment: list[di
          "augment": augment, "model": t.model.model_dump(mode="json"), "optim": t.optim.model_dump(mode="json"),
          "schedule": t.schedule.model_dump(mode="json"), "log": t.log.model_dump(mode="json")}
     tc = parse_config(d, where)
-    from augment.pipeline import build_pipeline
-
-    if tc.data.n_model_points == 0 and build_pipeline(augment).of_kind("shape"):
+    if tc.data.n_model_points == 0 and tc.augment.pipeline.of_kind("shape"):
         raise ConfigError(f"{where}: shape augmentation needs model points: set train.data.n_model_points > 0")
     return tc
 

@@ -27,11 +27,12 @@ import argparse
 import sys
 import time
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Sequence
 
 import numpy as np
 from pydantic import Field, field_validator, model_validator
 
+from augment.pipeline import AugmentBlock
 from training.config import ConfigError
 from training.metrics import METRICS
 from nocsforge_core.report import (Report, curves_figure, heatmap_figure, mean_std, seed_points_figure, signed_interval,
@@ -50,7 +51,7 @@ MODEL = "model"  # the one "variant" of a transfer study
 class TransferConfig(StudyConfig):
     source_val: DataSpec
     targets: dict[str, DataSpec] = Field(min_length=1)
-    augment: list[dict[str, Any]] = Field(default_factory=list)
+    augment: AugmentBlock = Field(default_factory=AugmentBlock)
     checkpoints: list[Path] | None = Field(None, min_length=1)
 
     @field_validator("augment")

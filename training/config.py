@@ -26,7 +26,8 @@ data:
   with_intrinsics: false     # batch K (B, 3, 3) float32: the source's OpenCV intrinsics
   prior: null                # {kind: mean_embedding | medoid | random, points: 1024, seed: 0}:
                              # batch prior (B, P, 3) NOCS points of the category (training.priors)
-augment: []                  # the augment.pipeline block (list of dicts); [] = none
+augment: []                  # the augment.pipeline block (list of dicts); [] = none. Built once
+                             # at load: cfg.augment.pipeline (augment.pipeline.AugmentBlock)
 model: {name: baseline, params: {}}   # a key of training.models.MODELS and its Config
 optim: {kind: adamw, lr: 1.0e-3, weight_decay: 1.0e-4, grad_clip: 5.0}   # adamw | adam | ranger
 schedule: {epochs: 10, kind: cosine, warmup_steps: 0}   # cosine | constant | step | flat_anneal | onecycle
@@ -42,6 +43,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from augment.pipeline import SAMPLE_KINDS, AugmentBlock
 from nocsforge_core.errors import ConfigError, format_validation_error, read_yaml
 from training.data_config import SourceConfig
 from training.models import MODELS
@@ -134,13 +136,14 @@ class ValConfig(_Strict):
     max_batches: int | None = Field(None, ge=1)
 
 
-def trainable_block(block: list[dict[str, Any]], where: str = "augment") -> list[dict[str, Any]]:
-    """Validate an augment block for training: only the kinds training applies to its batches
-    (augment.pipeline.SAMPLE_KINDS); a depth, mask or box step would silently do nothing, as
-    the loader reads back-projected points and crops from the instance cache."""
-    from augment.pipeline import SAMPLE_KINDS, build_pipeline  # the augment engineer's validator
-
-    for i, step in enumerate(build_pipeline(block, where=where).steps):
+def trainable_block(block: AugmentBlock | list[dict[str, Any]], where: str = "augment") -> AugmentBlock:
+    """Check an augment block for training (a list of entries is built first): only the kinds
+    training applies to its batches (augment.pipeline.SAMPLE_KINDS); a depth, mask or box step
+    would silently do nothing, as the loader reads back-projected points and crops from the
+    instance cache. Returns the block."""
+    if not isinstance(block, AugmentBlock):
+        block = AugmentBlock(block, where)
+    for i, step in enumerate(block.pipeline.steps):
         if step.kind == "depth":
             raise ValueError(f"{where}[{i}] ({step.name}): a depth step runs on a source's depth images before "
                              "back-projection: in a training config give the source depth_augment: [...] "
@@ -158,7 +161,7 @@ class TrainConfig(_Strict):
     threads: int | None = Field(None, ge=1, description="torch CPU threads per process (None: torch's default)")
     out_dir: Path = Path("out/runs/default")
     data: DataConfig
-    augment: list[dict[str, Any]] = Field(default_factory=list)
+    augment: AugmentBlock = Field(default_factory=AugmentBlock)
     model: ModelConfig = Field(default_factory=ModelConfig)
     optim: OptimConfig = Field(default_factory=OptimConfig)
     schedule: ScheduleConfig = Field(default_factory=ScheduleConfig)
@@ -167,7 +170,7 @@ class TrainConfig(_Strict):
 
     @field_validator("augment")
     @classmethod
-    def _augment_builds(cls, block: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    def _augment_trains(cls, block: AugmentBlock) -> AugmentBlock:
         return trainable_block(block)
 
     @model_validator(mode="after")
@@ -180,9 +183,7 @@ class TrainConfig(_Strict):
         missing = [what for bad, what in need if bad]
         if missing:
             raise ValueError(f"model.name: {self.model.name} needs {', '.join(missing)}")
-        from augment.pipeline import build_pipeline
-
-        for i, step in enumerate(build_pipeline(self.augment).steps):
+        for i, step in enumerate(self.augment.pipeline.steps):
             if "rgb" in step.needs and not self.data.with_rgb:
                 raise ValueError(f"augment[{i}] ({step.name}): jitters the RGB crops; needs data.with_rgb: true "
                                  f"(a model that reads colour: {', '.join(n for n, c in MODELS.items() if c.needs_rgb)})")

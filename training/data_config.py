@@ -16,9 +16,11 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+from augment.pipeline import AugmentBlock, BlockKey
 
 Layout = Literal["auto", "nocsforge", "camera25", "real275"]
 DepthMode = Literal["auto", "composed", "object_only"]
@@ -49,17 +51,15 @@ class SourceConfig(BaseModel):
     # augment block of depth steps (augment/depth/ models), drawn once per frame from a
     # seed of the frame id and cached with the extracted instances (a sensor-like copy of the
     # source, e.g. clean synthetic depth made to look like a structured-light camera's).
-    depth_augment: list[dict[str, Any]] = Field(default_factory=list)
+    # Built once at load (``depth_augment.pipeline``).
+    depth_augment: Annotated[AugmentBlock, BlockKey("depth_augment")] = Field(default_factory=AugmentBlock)
 
     @field_validator("depth_augment")
     @classmethod
-    def _depth_steps(cls, block):
-        if block:
-            from augment.pipeline import build_pipeline
-
-            bad = [s.name for s in build_pipeline(block, where="depth_augment").steps if s.kind != "depth"]
-            if bad:
-                raise ValueError(f"depth_augment takes depth steps only ({{name: depth, model: ...}}), got {bad}")
+    def _depth_steps(cls, block: AugmentBlock) -> AugmentBlock:
+        bad = [s.name for s in block.pipeline.steps if s.kind != "depth"]
+        if bad:
+            raise ValueError(f"depth_augment takes depth steps only ({{name: depth, model: ...}}), got {bad}")
         return block
 
     @field_validator("weight")

@@ -34,6 +34,7 @@ import numpy as np
 import torch
 from torch.utils.data import ConcatDataset, Dataset, WeightedRandomSampler
 
+from augment.pipeline import AugmentBlock
 from nocsforge_core.files import atomic_write_bytes, content_key, file_stamp
 from training.data_config import SourceConfig
 from nocsforge_readers.instances import MAX_BOX_HEIGHT, MAX_BOX_WIDTH, MIN_PIXELS, make_sample, packed_instance, unpack_frame
@@ -63,7 +64,8 @@ class InstanceDataset(Dataset):
                  stream: int = 0, cache_dir=None, with_rgb: bool = False, crop_size: int = 192,
                  min_pixels: int = MIN_PIXELS, max_cached_points: int | None = 4096,
                  frames_per_shard: int = FRAMES_PER_SHARD, workers: int = 0, progress: bool = False,
-                 name: str | None = None, depth_augment: list | None = None, with_intrinsics: bool = False):
+                 name: str | None = None, depth_augment: AugmentBlock | list | None = None,
+                 with_intrinsics: bool = False):
         if n_points < 1 or n_model_points < 0 or seed < 0 or stream < 0 or frames_per_shard < 1:
             raise ValueError(f"need n_points >= 1, n_model_points >= 0, seed >= 0, stream >= 0, frames_per_shard "
                              f">= 1; got {n_points}, {n_model_points}, {seed}, {stream}, {frames_per_shard}")
@@ -79,8 +81,15 @@ class InstanceDataset(Dataset):
         cap = None if max_cached_points is None else max(int(max_cached_points), self.n_points)
         self.params = {"min_pixels": int(min_pixels), "max_box_width": MAX_BOX_WIDTH, "max_box_height": MAX_BOX_HEIGHT,
                        "with_rgb": bool(with_rgb), "crop_size": int(crop_size), "max_points": cap}
-        if depth_augment:  # only when set, so the cache keys of plain sources stay as they were
+        # Depth steps on each frame before extraction, built once here (a SourceConfig's block
+        # comes built); the entries as written join the cache key, only when set, so the cache
+        # keys of plain sources stay as they were.
+        self.depth_pipeline = None
+        if depth_augment:
+            if not isinstance(depth_augment, AugmentBlock):
+                depth_augment = AugmentBlock(depth_augment, "depth_augment")
             self.params["depth_augment"] = list(depth_augment)
+            self.depth_pipeline = depth_augment.pipeline
         self._mem: dict[int, tuple[dict, dict]] = {}
         # The shards open (memory-mapped) in this process, least recently used first, at most
         # _OPEN_SHARDS. Not functools.lru_cache: it would be shared by every dataset of the
@@ -114,8 +123,8 @@ class InstanceDataset(Dataset):
                     if (self._shard_dir(s) / "header.json").is_file():
                         heads[s] = _summary(json.loads((self._shard_dir(s) / "header.json").read_text()))
         todo = [s for s in range(n) if heads[s] is None]
-        jobs = [(ix, self._ranges[s], self.params, self._shard_dir(s) if self.cache_dir is not None else None)
-                for s in todo]
+        jobs = [(ix, self._ranges[s], self.params, self._shard_dir(s) if self.cache_dir is not None else None,
+                 self.depth_pipeline) for s in todo]
         if workers > 1 and len(jobs) > 1:
             with ProcessPoolExecutor(min(workers, len(jobs)), mp_context=mp.get_context("spawn")) as ex:
                 results = list(_progress(ex.map(extract_shard, jobs), len(jobs), progress, self.name))
@@ -168,7 +177,7 @@ class InstanceDataset(Dataset):
             return self._open[s]
         path = self._shard_dir(s)
         if not (path / "header.json").is_file():  # removed since the scan: rebuild it
-            extract_shard((self.index, self._ranges[s], self.params, path))
+            extract_shard((self.index, self._ranges[s], self.params, path, self.depth_pipeline))
         self._open[s] = read_shard(path)
         if len(self._open) > _OPEN_SHARDS:
             self._open.popitem(last=False)

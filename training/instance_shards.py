@@ -53,11 +53,12 @@ def read_shard(path: Path) -> tuple[dict[str, np.ndarray], dict]:
 
 def extract_shard(args):
     """Extract frames ``start:stop`` of ``index`` into one pack; write it to ``path`` (and
-    return only its header) or return (arrays, header) when path is None."""
-    index, (start, stop), params, path = args
-    params = dict(params)
-    block = params.pop("depth_augment", None)
-    frames = [extract_instances(augment_depth(index.read(i, rgb=params["with_rgb"]), block), **params)
+    return only its header) or return (arrays, header) when path is None. ``params`` are the
+    extraction parameters of the cache key (its ``depth_augment`` entries are what ``depth``,
+    the built Pipeline or None, applies)."""
+    index, (start, stop), params, path, depth = args
+    params = {k: v for k, v in params.items() if k != "depth_augment"}
+    frames = [extract_instances(augment_depth(index.read(i, rgb=params["with_rgb"]), depth), **params)
               for i in range(start, stop)]
     arrays, header = pack_frames(frames)
     if path is None:
@@ -66,13 +67,12 @@ def extract_shard(args):
     return None, header
 
 
-def augment_depth(frame, block):
-    """The frame with its depth passed through the depth steps of ``block`` (seeded by the
-    frame id, so every extraction of a frame gives the same depth)."""
-    if not block:
+def augment_depth(frame, pipeline):
+    """The frame with its depth passed through the depth steps of ``pipeline`` (an
+    augment.pipeline.Pipeline, or None for none), seeded by the frame id, so every extraction
+    of a frame gives the same depth."""
+    if pipeline is None:
         return frame
-    from augment.pipeline import build_pipeline
-
     rng = np.random.default_rng(stable_seed("depth_augment", frame.frame_id))
-    frame.depth_m = build_pipeline(block, where="depth_augment").apply_depth(frame.depth_m, frame.K, rng)
+    frame.depth_m = pipeline.apply_depth(frame.depth_m, frame.K, rng)
     return frame

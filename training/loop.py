@@ -21,10 +21,11 @@
 - Devices and data parallelism: :mod:`training.distributed` (torchrun; DDP averages the
   gradients, ``batch_size`` is per process; only rank 0 writes files and validates; at the
   end the ranks compare SHA-256 digests of their weights in ``summary.json``).
-- Augmentation: the config's ``augment`` block (augment.pipeline.build_pipeline) is applied
-  per batch on the training device after the batch is moved there. A model that declares its
-  own ``symmetric_ids`` gets ``batch["symmetric"]`` (B,) bool from it first, which the
-  augmentation's symmetric steps follow; otherwise they use the nocsforge_core.categories rule.
+- Augmentation: the config's ``augment`` block (``cfg.augment.pipeline``, built when the
+  config loaded) is applied per batch on the training device after the batch is moved there.
+  A model that declares its own ``symmetric_ids`` gets ``batch["symmetric"]`` (B,) bool from
+  it first, which the augmentation's symmetric steps follow; otherwise they use the
+  nocsforge_core.categories rule.
 - Optimiser and LR schedule: :mod:`training.optim` (``optim.kind``, ``schedule.kind``);
   ``model.set_epoch(epoch)`` is called at the start of every epoch (0-based, also on resume).
 - Inputs the model declares (``data.with_rgb``, ``with_intrinsics``, ``prior``) are added to
@@ -50,7 +51,6 @@ import torch
 from torch.utils.data import DataLoader
 from tqdm import tqdm
 
-from augment.pipeline import build_pipeline
 from nocsforge_core.files import atomic_write
 from training.config import ConfigError, TrainConfig, first_difference
 from training.datasets import build_dataset, collate, to_device
@@ -252,7 +252,7 @@ def _build_run(cfg: TrainConfig, ctx: Dist, data: _Data, state: dict | None) -> 
         model = torch.nn.parallel.DistributedDataParallel(core, device_ids=[device.index] if device.type == "cuda" else None)
     opt = make_optimizer(core.parameters(), cfg.optim)
     sched = make_scheduler(opt, cfg, data.steps_per_epoch * cfg.schedule.epochs, data.steps_per_epoch)
-    run = _Run(model, core, opt, sched, build_pipeline(cfg.augment), torch.Generator(device=device))
+    run = _Run(model, core, opt, sched, cfg.augment.pipeline, torch.Generator(device=device))
     table = data.train_set.datasets[0].prior_table
     run.prior = None if table is None else torch.from_numpy(np.array(table))
     if state is not None:

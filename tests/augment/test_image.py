@@ -78,7 +78,7 @@ def _train_config(augment, with_rgb=True, model="fapnet"):
 
 
 def test_training_refuses_steps_it_would_not_apply():
-    assert _train_config([{"name": "color_jitter"}]).augment == [{"name": "color_jitter"}]
+    assert list(_train_config([{"name": "color_jitter"}]).augment) == [{"name": "color_jitter"}]
     for entry, says in (({"name": "box_jitter"}, "not applied by training"), ({"name": "mask_noise"}, "not applied by training"),
                         ({"name": "depth", "model": "tof"}, "depth_augment")):
         with pytest.raises(ValueError, match=says):

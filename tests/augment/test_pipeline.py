@@ -1,12 +1,17 @@
-"""Pipelines from the YAML block: validation, order and skip_if, numpy/torch agreement step by
-step, seeded repeats, label consistency of the default mix, depth / mask / box / mesh entries."""
+"""Pipelines from the YAML block: validation, order and skip_if, the block as a config field,
+numpy/torch agreement step by step, seeded repeats, label consistency of the default mix,
+depth / mask / box / mesh entries."""
+from typing import Annotated
+
 import numpy as np
 import pytest
 import torch
 import yaml
+from pydantic import BaseModel, Field, ValidationError
 
 from augment.diagnostics import audit_pipeline, label_consistency_error, synthetic_sample
-from augment.pipeline import DEFAULT_PIPELINE, STEP_NAMES, AugmentConfigError, Pipeline, build_pipeline, default_pipeline
+from augment.pipeline import (DEFAULT_PIPELINE, STEP_NAMES, AugmentBlock, AugmentConfigError, BlockKey, Pipeline,
+                              build_pipeline, default_pipeline)
 from augment.layout import from_cf, to_cf
 from augment.step import from_batch, stack_params, to_batch
 from nocsforge_core.categories import CAMERA_K
@@ -38,6 +43,27 @@ def test_yaml_block_builds_and_round_trips():
     assert again.to_block() == pipe.to_block()
     assert build_pipeline(list(DEFAULT_PIPELINE)).to_block() == default_pipeline().to_block()
     assert build_pipeline(None).steps == () and build_pipeline([]).steps == ()
+
+
+def test_augment_block_field_builds_once_and_writes_back_the_entries_as_given():
+    class Cfg(BaseModel):
+        augment: AugmentBlock = Field(default_factory=AugmentBlock)
+        sensor: Annotated[AugmentBlock, BlockKey("sensor")] = Field(default_factory=AugmentBlock)
+
+    entries = [{"name": "box_scale", "p": 0.3, "range": [0.8, 1.2]}, {"name": "jitter"}]
+    cfg = Cfg(augment=entries)
+    assert [s.name for s in cfg.augment.pipeline.steps] == ["box_scale", "jitter"]
+    assert list(cfg.augment) == entries and cfg.augment[1]["name"] == "jitter" and len(cfg.augment) == 2
+    # The entries as written, not Pipeline.to_block's spelled-out defaults (configs, checkpoint
+    # identities and cache keys are written from the dump).
+    assert cfg.model_dump(mode="json") == {"augment": entries, "sensor": []}
+    assert Cfg.model_validate_json(cfg.model_dump_json()) == cfg
+    assert Cfg(augment=cfg.augment).augment is cfg.augment  # a built block is handed on, not rebuilt
+    assert not Cfg().augment and Cfg().augment.pipeline.steps == ()
+    with pytest.raises(ValidationError, match=r"sensor\[0\] \(nope\): unknown step name 'nope'"):
+        Cfg(sensor=[{"name": "nope"}])
+    with pytest.raises(ValidationError, match="Input should be a valid list"):
+        Cfg(augment="jitter")
 
 
 @pytest.mark.parametrize(

@@ -95,6 +95,31 @@ def test_config_file_errors(tmp_path):
         parse_config([1, 2], "list.yaml")
 
 
+def test_augment_blocks_are_built_once_at_load_and_handed_on(tmp_path, dataset, monkeypatch):
+    import augment.pipeline
+
+    built, real = [], augment.pipeline.build_pipeline
+
+    def counting(block, where="augment"):
+        if block:
+            built.append((where, [e["name"] for e in block]))
+        return real(block, where)
+
+    monkeypatch.setattr(augment.pipeline, "build_pipeline", counting)
+    depth = [{"name": "depth", "model": "gaussian", "p": 1.0, "params": {"sigma_m": 0.005}}]
+    raw = tiny_config(dataset, tmp_path / "run", data__train=[{"layout": "nocsforge", "root": str(dataset),
+                                                                "split": "train", "depth_augment": depth}])
+    cfg = parse_config(raw)
+    assert built == [("depth_augment", ["depth"]), ("augment", ["jitter", "pose"])]
+    assert [s.name for s in cfg.augment.pipeline.steps] == ["jitter", "pose"]
+    dumped = cfg.model_dump(mode="json")  # the blocks as written (the run's identity and cache keys)
+    assert dumped["augment"] == raw["augment"] and dumped["data"]["train"][0]["depth_augment"] == depth
+    again = parse_config({**raw, "augment": cfg.augment, "data": {**raw["data"], "train": cfg.data.train}})
+    assert again.augment is cfg.augment and again.identity() == cfg.identity()
+    ds, _ = build_dataset(cfg.data.train, n_points=64, n_model_points=0)
+    assert len(ds) > 0 and built == [("depth_augment", ["depth"]), ("augment", ["jitter", "pose"])]
+
+
 def test_shipped_configs_validate():
     paths = sorted((REPO / "configs").glob("*.yaml"))
     assert REPO / "configs" / "quick.yaml" in paths
