@@ -63,6 +63,31 @@ def test_measures_see_quantisation_holes_and_flying_pixels():
     assert s1.counts["flying"] == 0 and s2.counts["flying"] == 48
 
 
+def test_fit_and_gap_read_one_depth_measure():
+    """The fit's plane and hole numbers are the gap report's (studies.gap.depth.measure_depth)
+    for a frame without instance mask; the sensor extras come on top."""
+    from types import SimpleNamespace
+
+    from studies.gap.measure import SetMeasures
+    from studies.gap.measure import measure_frame as gap_frame
+
+    K = np.array([[120.0, 0, 64], [0, 120.0, 48], [0, 0, 1]])
+    cfg = GapConfig()
+    z = plane_depth() + np.random.default_rng(0).normal(0, 0.002, (96, 128)).astype(np.float32)
+    z[:, :20] = 0
+    fit, gap = FitStats(), SetMeasures("a", "a", "nocsforge", "val", 1)
+    measure_frame(z, None, K, cfg, fit)
+    no_instances = np.zeros(z.shape, np.uint8)  # no mask border: the edges are the depth jumps only
+    gap_frame(SimpleNamespace(depth_m=z, mask=no_instances, K=K, instances=[], rgb=None), cfg, gap)
+    fit, _ = fit.finish(), gap.finish()
+    assert len(fit.plane_d) > 50 and len(fit.plane_a) == len(fit.plane_d) and len(fit.quant_s) > 0
+    assert np.array_equal(fit.plane_d, gap.plane["distance_m"]) and np.array_equal(fit.plane_r, gap.plane["residual_m"])
+    assert np.array_equal(fit.hole_d, gap.holes["distance_m"]) and np.array_equal(fit.hole_r, gap.holes["rate"])
+    assert {k: fit.counts[k] for k in ("pixels", "holes", "band_pixels", "band_holes")} == \
+        {k: gap.holes[k] for k in ("pixels", "holes", "band_pixels", "band_holes")}
+    assert fit.counts["holes"] == 96 * 20
+
+
 def test_space_round_trip_and_fitted_scene_loads():
     for model in SPACES:
         for p in space(model):
