@@ -1,11 +1,14 @@
-"""Report writers shared by ``nocsforge audit``, ``nocsforge transfer`` and ``nocsforge gap``.
+"""The one report writer: ``nocsforge evaluate`` (metrics.md / .html), ``nocsforge assets``
+(index.md / .html), the studies (``audit``, ``transfer``, the estimators study), ``gap`` and ``fit``.
 
-A :class:`Report` is a list of blocks (headings, paragraphs, bullet lists, tables, figures)
-rendered two ways from the same content: Markdown (figures as PNG files in ``figures/``
-next to it) and one self-contained HTML page (the same PNGs embedded as base64, inline CSS,
-no scripts, nothing fetched). Figures are drawn with matplotlib's object API on the Agg
-canvas (no pyplot, no global state); :func:`png_bytes` turns one into the bytes a figure
-block holds. :func:`write_csv` / :func:`write_json` store every number (JSON: NaN as null).
+A :class:`Report` is a list of blocks (headings, paragraphs, bullet lists, tables, figures,
+galleries of cards) rendered two ways from the same content: Markdown (figures as PNG files in
+``figures/`` next to it) and one self-contained HTML page (the same PNGs embedded as base64,
+inline CSS, no scripts, nothing fetched). Figures are drawn with matplotlib's object API on the
+Agg canvas (no pyplot, no global state); :func:`png_bytes` turns one into the bytes a figure
+block holds. :func:`write_csv` / :func:`write_json` store every number (JSON: NaN as null),
+:func:`write_text` any other text file of a report. Every file is written atomically
+(:mod:`nocsforge_core.files`), so an interrupted run never leaves half a report behind.
 
 Numbers are AP in [0, 1] in the data files and percent in the tables and plots.
 """
@@ -20,13 +23,14 @@ import math
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, Mapping, Sequence
 
 import numpy as np
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.figure import Figure
 
-from nocsforge_core.files import to_jsonable
+from nocsforge_core.files import atomic_write_bytes, atomic_write_text, to_jsonable
+
+if TYPE_CHECKING:  # matplotlib is imported where a figure is drawn: writing tables stays cheap to import
+    from matplotlib.figure import Figure
 
 _PALETTE = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink",
             "tab:gray", "tab:olive", "tab:cyan")
@@ -66,31 +70,50 @@ def signed_interval(stats: Mapping[str, Any]) -> str:
     return s
 
 
+def write_text(path: str | Path, text: str) -> Path:
+    """A text file of a report (UTF-8), written atomically; its folder is created."""
+    path = Path(path)
+    atomic_write_text(path, text)
+    return path
+
+
 def write_json(path: str | Path, obj: Any) -> Path:
     """``obj`` as indented JSON (nocsforge_core.files.to_jsonable: numpy to Python, NaN as null)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(to_jsonable(obj), indent=1, allow_nan=False) + "\n")
-    return path
+    return write_text(path, json.dumps(to_jsonable(obj), indent=1, allow_nan=False) + "\n")
 
 
 def write_csv(path: str | Path, rows: Sequence[Mapping[str, Any]]) -> Path:
     """Rows of dicts -> CSV; columns in first-seen order; None / NaN as empty cells."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     fields: dict[str, None] = {}
     for r in rows:
         fields.update(dict.fromkeys(r))
-    with open(path, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(fields))
-        w.writeheader()
-        for r in rows:
-            w.writerow({k: ("" if v is None or (isinstance(v, float) and not math.isfinite(v)) else v)
-                        for k, v in to_jsonable(dict(r)).items()})
-    return path
+    buf = io.StringIO(newline="")  # the csv module's own line ends (\r\n), as a file opened with newline=""
+    w = csv.DictWriter(buf, fieldnames=list(fields))
+    w.writeheader()
+    for r in rows:
+        w.writerow({k: ("" if v is None or (isinstance(v, float) and not math.isfinite(v)) else v)
+                    for k, v in to_jsonable(dict(r)).items()})
+    return write_text(path, buf.getvalue())
 
 
 # ----------------------------------------------------------------------------- documents
+
+@dataclass(frozen=True)
+class Card:
+    """One tile of a :meth:`Report.gallery`: an image with a few lines of facts under it.
+
+    ``name``: the PNG's file name without ``.png`` (as :meth:`Report.figure`); ``png``: its
+    bytes, or None for a card without an image; ``lines``: the facts, one a line; ``note``: a
+    small grey line at the bottom (e.g. the source file); ``flagged``: drawn as a warning
+    (e.g. a skipped mesh)."""
+
+    name: str
+    png: bytes | None
+    lines: Sequence[str]
+    note: str = ""
+    flagged: bool = False
+    alt: str = ""
+
 
 @dataclass
 class Report:
@@ -110,14 +133,24 @@ class Report:
         self.blocks.append(("bullets", list(items)))
 
     def table(self, header: Sequence[str], rows: Sequence[Sequence[Any]], caption: str = "") -> None:
-        self.blocks.append(("table", [str(h) for h in header], [[str(c) for c in r] for r in rows], caption))
+        """Cells are shown as ``str(cell)``; a None cell is left blank (``| |`` in the Markdown)."""
+        self.blocks.append(("table", [str(h) for h in header],
+                            [[None if c is None else str(c) for c in r] for r in rows], caption))
 
-    def figure(self, name: str, png: bytes, caption: str = "", alt: str = "") -> None:
+    def figure(self, name: str, png: bytes, caption: str = "", alt: str = "", linked: bool = True) -> None:
         """A PNG (bytes); ``name`` becomes ``figures/<name>.png`` next to the Markdown.
-        ``alt``: the image's alternative text (default: the caption, else the name)."""
-        if not re.fullmatch(r"[A-Za-z0-9_.+-]+", name):
-            raise ValueError(f"figure name {name!r}: use letters, digits and _ . + - only (it is a file name)")
-        self.blocks.append(("figure", name, png, caption, alt or caption or name))
+        ``alt``: the image's alternative text (default: the caption, else the name).
+        ``linked=False``: the PNG is written and embedded in the HTML but the Markdown does not
+        show it (for a Markdown whose text is fixed, e.g. evaluate's metrics.md)."""
+        _check_name(name)
+        self.blocks.append(("figure", name, png, caption, alt or caption or name, linked))
+
+    def gallery(self, cards: Sequence[Card]) -> None:
+        """Cards side by side (one per item of a library); their PNGs go where figures go."""
+        for c in cards:
+            if c.png is not None:
+                _check_name(c.name)
+        self.blocks.append(("gallery", list(cards)))
 
     def markdown(self, figure_dir: str = "figures") -> str:
         """The document as Markdown, figures linked as ``<figure_dir>/<name>.png`` (next to
@@ -138,18 +171,26 @@ class Report:
                     out += [caption, ""]
                 out.append("| " + " | ".join(_md_cell(h) for h in header) + " |")
                 out.append("|" + "---|" * len(header))
-                out += ["| " + " | ".join(_md_cell(c) for c in r) + " |" for r in rows]
+                out += [_md_row(r) for r in rows]
                 out.append("")
             elif kind == "figure":
-                _, name, _, caption, alt = b
-                out += [f"![{alt}]({prefix}{name}.png)", ""]
-                if caption:
-                    out += [f"*{caption}*", ""]
+                _, name, _, caption, alt, linked = b
+                if linked:
+                    out += [f"![{alt}]({prefix}{name}.png)", ""]
+                    if caption:
+                        out += [f"*{caption}*", ""]
+            elif kind == "gallery":
+                for c in b[1]:
+                    if c.png is not None:
+                        out += [f"![{c.alt or c.name}]({prefix}{c.name}.png)", ""]
+                    out += [f"- {line}" for line in c.lines] + ([f"- {c.note}"] if c.note else []) + [""]
         return "\n".join(out)
 
     def html(self) -> str:
+        # The gallery's rules only where there is a gallery: the other reports' pages stay as they were.
+        css = _CSS + (_GALLERY_CSS if any(b[0] == "gallery" for b in self.blocks) else "")
         parts = [f"<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><title>{html.escape(self.title)}"
-                 f"</title>\n<style>{_CSS}</style></head><body>\n<h1>{html.escape(self.title)}</h1>"]
+                 f"</title>\n<style>{css}</style></head><body>\n<h1>{html.escape(self.title)}</h1>"]
         for b in self.blocks:
             kind = b[0]
             if kind == "heading":
@@ -162,13 +203,20 @@ class Report:
                 _, header, rows, caption = b
                 cap = f"<caption>{_inline(caption)}</caption>" if caption else ""
                 head = "".join(f"<th>{_inline(h)}</th>" for h in header)
-                body = "".join("<tr>" + "".join(f"<td>{_inline(c)}</td>" for c in r) + "</tr>" for r in rows)
+                body = "".join("<tr>" + "".join(f"<td>{_inline(c or '')}</td>" for c in r) + "</tr>" for r in rows)
                 parts.append(f"<table>{cap}<thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>")
             elif kind == "figure":
-                _, name, png, caption, alt = b
-                data = base64.b64encode(png).decode("ascii")
-                parts.append(f"<figure><img alt=\"{html.escape(alt)}\" src=\"data:image/png;base64,{data}\">"
+                _, name, png, caption, alt, _linked = b
+                parts.append(f"<figure>{_img(png, alt)}"
                              + (f"<figcaption>{_inline(caption)}</figcaption>" if caption else "") + "</figure>")
+            elif kind == "gallery":
+                cards = []
+                for c in b[1]:
+                    img = "" if c.png is None else _img(c.png, c.alt or c.name)
+                    facts = "".join(f"<div>{html.escape(line)}</div>" for line in c.lines)  # data, not markup
+                    note = f'<div class="note">{html.escape(c.note)}</div>' if c.note else ""
+                    cards.append(f'<div class="card{" flagged" if c.flagged else ""}">{img}{facts}{note}</div>')
+                parts.append('<div class="gallery">' + "".join(cards) + "</div>")
         parts.append("</body></html>\n")
         return "\n".join(parts)
 
@@ -178,16 +226,15 @@ class Report:
         out = Path(out_dir)
         fig_dir = out / figure_dir if figure_dir else out
         fig_dir.mkdir(parents=True, exist_ok=True)
+        pngs = [(b[1], b[2]) for b in self.blocks if b[0] == "figure"]
+        pngs += [(c.name, c.png) for b in self.blocks if b[0] == "gallery" for c in b[1] if c.png is not None]
         paths = {}
-        for b in self.blocks:
-            if b[0] == "figure":
-                p = fig_dir / f"{b[1]}.png"
-                p.write_bytes(b[2])
-                paths[f"figure:{b[1]}"] = p
-        paths["markdown"] = out / f"{stem}.md"
-        paths["markdown"].write_text(self.markdown(figure_dir))
-        paths["html"] = out / f"{stem}.html"
-        paths["html"].write_text(self.html())
+        for name, png in pngs:
+            p = fig_dir / f"{name}.png"
+            atomic_write_bytes(p, png)
+            paths[f"figure:{name}"] = p
+        paths["markdown"] = write_text(out / f"{stem}.md", self.markdown(figure_dir))
+        paths["html"] = write_text(out / f"{stem}.html", self.html())
         return paths
 
 
@@ -198,8 +245,28 @@ _CSS = ("body{font-family:system-ui,sans-serif;max-width:1100px;margin:2em auto;
         "font-style:italic}code{background:#f3f3f3;padding:0 3px}img{max-width:100%}figcaption{font-style:italic}")
 
 
+_GALLERY_CSS = (".card{display:inline-block;margin:6px;padding:6px;border:1px solid #bbb;vertical-align:top;"
+                "width:490px;font-size:0.85em}.flagged{background:#fee}.note{color:#666;font-size:0.85em;"
+                "word-break:break-all}")
+
+
+def _check_name(name: str) -> None:
+    if not re.fullmatch(r"[A-Za-z0-9_.+-]+", name):
+        raise ValueError(f"figure name {name!r}: use letters, digits and _ . + - only (it is a file name)")
+
+
+def _img(png: bytes, alt: str) -> str:
+    """An ``<img>`` holding the PNG itself (base64): the page needs no file beside it."""
+    return f"<img alt=\"{html.escape(alt)}\" src=\"data:image/png;base64,{base64.b64encode(png).decode('ascii')}\">"
+
+
 def _md_cell(s: str) -> str:
     return s.replace("|", "\\|").replace("\n", " ")
+
+
+def _md_row(cells: Sequence[str | None]) -> str:
+    """``| a | b |``; a blank (None) cell is one space between its bars, as written by hand."""
+    return "|" + "".join(" |" if c is None else f" {_md_cell(c)} |" for c in cells)
 
 
 def _inline(s: str) -> str:
@@ -219,6 +286,9 @@ def png_bytes(fig: Figure, dpi: int = 90) -> bytes:
 
 
 def _figure(width: float, height: float) -> Figure:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
     fig = Figure(figsize=(width, height), layout="constrained")
     FigureCanvasAgg(fig)
     return fig

@@ -18,8 +18,10 @@ NOCS and SPD ``results_*.pkl`` files read as they are (with
 
 Outputs in ``--out``: ``metrics.json`` (every AP, per class and mean, curves included),
 ``metrics.md`` (the tables, one per IoU method, labelled, and the depth errors of
-training.metrics.depth_errors, the diagnostic of an RGB-only model) and ``ap_curves.png`` (AP
-against the IoU, rotation and translation thresholds, per class and mean).
+training.metrics.depth_errors, the diagnostic of an RGB-only model), ``ap_curves.png`` (AP
+against the IoU, rotation and translation thresholds, per class and mean) and ``metrics.html``
+(the tables and the curves in one self-contained page). The Markdown and the HTML are one
+:class:`nocsforge_core.report.Report`.
 """
 from __future__ import annotations
 
@@ -36,6 +38,7 @@ import numpy as np
 from nocsforge_core.camera25 import load_pickle
 from nocsforge_core.categories import CATEGORY_NAMES
 from nocsforge_core.files import to_jsonable
+from nocsforge_core.report import Report, png_bytes, write_text
 from training.metrics import (DEPTH_STATS, IOU_METHOD_LABELS, IOU_METHODS, METRICS, APResult, FrameResult,
                               compute_ap_tables, depth_error_table)
 
@@ -120,8 +123,8 @@ def frame_from_dict(d: dict, source: str) -> FrameResult:
 
 def evaluate(frames: Sequence[FrameResult], out_dir: str | Path,
              iou_methods: Sequence[str] = DEFAULT_IOU_METHODS) -> dict:
-    """Evaluate ``frames`` with each IoU method; write metrics.json, metrics.md, ap_curves.png
-    to ``out_dir`` (created). Returns the JSON content (AP in [0, 1], NaN as None)."""
+    """Evaluate ``frames`` with each IoU method; write metrics.json, metrics.md, metrics.html and
+    ap_curves.png to ``out_dir`` (created). Returns the JSON content (AP in [0, 1], NaN as None)."""
     if not len(frames):
         raise ValueError("evaluate: no frames to evaluate")
     methods = parse_iou_methods(iou_methods)
@@ -130,9 +133,9 @@ def evaluate(frames: Sequence[FrameResult], out_dir: str | Path,
     out.mkdir(parents=True, exist_ok=True)
     summary = _summary(frames, results)
     summary["depth"] = _rounded(depth_error_table(frames))
-    (out / "metrics.json").write_text(to_json(summary))
-    (out / "metrics.md").write_text(markdown_report(summary))
-    plot_ap_curves(results, out / "ap_curves.png")
+    write_text(out / "metrics.json", to_json(summary))
+    # The curves are embedded in metrics.html only: metrics.md keeps its text, ap_curves.png lies beside it.
+    evaluation_report(summary, plot_ap_curves(results)).write(out, stem="metrics", figure_dir="")
     return summary
 
 
@@ -199,57 +202,63 @@ def _summary(frames: Sequence[FrameResult], results: dict[str, APResult]) -> dic
 
 
 def markdown_report(summary: dict) -> str:
-    """The Markdown tables (AP in percent) of a :func:`evaluate` summary, one per IoU method."""
+    """The Markdown tables (AP in percent) of a :func:`evaluate` summary, one per IoU method
+    (the text of metrics.md)."""
+    return evaluation_report(summary).markdown(figure_dir="")
+
+
+def evaluation_report(summary: dict, curves_png: bytes | None = None) -> Report:
+    """The report of a :func:`evaluate` summary: the AP tables (percent), one per IoU method,
+    the depth errors and the notes; ``curves_png`` (ap_curves.png) is shown in the HTML only."""
     names = list(METRICS)
-    lines = ["# NOCS evaluation", "",
-             f"{summary['num_frames']} frames; ground truths / predictions per class: "
+    rep = Report("NOCS evaluation")
+    rep.text(f"{summary['num_frames']} frames; ground truths / predictions per class: "
              + ", ".join(f"{c} {summary['num_gt'][c]}/{summary['num_pred'][c]}" for c in CATEGORY_NAMES)
-             + f"; {summary['num_invalid_pred']} predictions with an invalid pose (never matched).", ""]
+             + f"; {summary['num_invalid_pred']} predictions with an invalid pose (never matched).")
     for method in summary["iou_methods"]:
         m = summary["methods"][method]
-        lines += [f"## IoU: {method} - {m['label']}", "",
-                  "| class | " + " | ".join(names) + " |", "|---" * (len(names) + 1) + "|"]
-        for row in list(CATEGORY_NAMES) + ["mean"]:
-            cells = [("-" if m["metrics"][k][row] is None else f"{100 * m['metrics'][k][row]:.1f}") for k in names]
-            label = f"**{row}**" if row == "mean" else row
-            lines.append(f"| {label} | " + " | ".join(cells) + " |")
-        lines.append("")
+        rep.heading(f"IoU: {method} - {m['label']}")
+        rep.table(["class", *names],
+                  [[f"**{row}**" if row == "mean" else row,
+                    *("-" if m["metrics"][k][row] is None else f"{100 * m['metrics'][k][row]:.1f}" for k in names)]
+                   for row in list(CATEGORY_NAMES) + ["mean"]])
+    if curves_png is not None:
+        rep.figure("ap_curves", curves_png, alt="AP against the IoU, rotation and translation thresholds",
+                   linked=False)
     if "depth" in summary:
-        lines += _depth_lines(summary["depth"])
-    lines += [
-        "Notes",
-        "",
-        "- AP in percent (VOC all-point). IoU25/50/75: 3D IoU > 0.25/0.5/0.75. NdegMcm: rotation error "
+        _depth_section(rep, summary["depth"])
+    rep.text("Notes")
+    rep.bullets([
+        "AP in percent (VOC all-point). IoU25/50/75: 3D IoU > 0.25/0.5/0.75. NdegMcm: rotation error "
         "<= N degrees and translation error <= M cm, among predictions and ground truths matched at "
         f"IoU > {summary['pose_iou_threshold']} with that table's IoU (as NOCS / SPD).",
-        "- **legacy** reproduces NOCS `compute_3d_iou_new` with its reduction over the wrong axis: "
+        "**legacy** reproduces NOCS `compute_3d_iou_new` with its reduction over the wrong axis: "
         "compare it with published tables; it is not a correct IoU. **aligned** is the corrected IoU "
         "(CATRE); **oriented** the exact IoU of the oriented boxes.",
-        "- Bottle, bowl, can (and mugs with hidden handle): IoU maximised over 20 rotations of the "
+        "Bottle, bowl, can (and mugs with hidden handle): IoU maximised over 20 rotations of the "
         "prediction about its y axis; rotation error between y axes only.",
-        "- '-': no ground truth of that class; the mean is over the classes with ground truth.",
-        "",
-    ]
-    return "\n".join(lines)
+        "'-': no ground truth of that class; the mean is over the classes with ground truth.",
+    ])
+    return rep
 
 
-def _depth_lines(depth: dict) -> list[str]:
+def _depth_section(rep: Report, depth: dict) -> None:
     """The depth-error table of metrics.md (training.metrics.depth_errors), in percent."""
     heads = ["median abs error", "median error (> 0: too far)", *(f"within {k.split('_')[1]} %" for k in DEPTH_STATS[2:])]
-    lines = ["## Depth of the predictions that point at an object", "",
-             "Relative error z_pred / z_gt - 1 of the box centres' camera z, for each prediction whose centre's ray "
-             "lies within its ground truth's angular radius (the diagnostic of an RGB-only model).", "",
-             "| class | pairs | unpaired gt | " + " | ".join(heads) + " |", "|---" * (len(heads) + 3) + "|"]
+    rep.heading("Depth of the predictions that point at an object")
+    rep.text("Relative error z_pred / z_gt - 1 of the box centres' camera z, for each prediction whose centre's ray "
+             "lies within its ground truth's angular radius (the diagnostic of an RGB-only model).")
     fmt = lambda v: "-" if v is None else f"{100 * v:.1f}"  # noqa: E731
-    for name, row in depth["classes"].items():
-        lines.append(f"| {name} | {row['pairs']} | {row['unpaired_gt']} | " + " | ".join(fmt(row[k]) for k in DEPTH_STATS) + " |")
-    lines += ["| **mean** | | | " + " | ".join(fmt(depth["mean"][k]) for k in DEPTH_STATS) + " |", ""]
-    return lines
+    rows = [[name, row["pairs"], row["unpaired_gt"], *(fmt(row[k]) for k in DEPTH_STATS)]
+            for name, row in depth["classes"].items()]
+    # The mean row leaves pairs and unpaired gt blank (None), as metrics.md always has.
+    rows.append(["**mean**", None, None, *(fmt(depth["mean"][k]) for k in DEPTH_STATS)])
+    rep.table(["class", "pairs", "unpaired gt", *heads], rows)
 
 
-def plot_ap_curves(results: dict[str, APResult], path: str | Path) -> None:
-    """PNG of AP against IoU, degrees (at the 100 cm sentinel) and cm (at 360 degrees): one
-    row per IoU method, one line per class and the mean (dashed)."""
+def plot_ap_curves(results: dict[str, APResult]) -> bytes:
+    """PNG (bytes) of AP against IoU, degrees (at the 100 cm sentinel) and cm (at 360 degrees):
+    one row per IoU method, one line per class and the mean (dashed)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg  # no pyplot: no global state
     from matplotlib.figure import Figure
 
@@ -278,7 +287,7 @@ def plot_ap_curves(results: dict[str, APResult], path: str | Path) -> None:
             ax.grid(True, alpha=0.4)
         axes[row, 0].set_ylabel(f"AP, % ({method})")
     axes[0, 2].legend(loc="lower right", fontsize="small")
-    fig.savefig(path, dpi=100)
+    return png_bytes(fig, dpi=100)
 
 
 # ----------------------------------------------------------------------------- CLI
@@ -322,7 +331,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"depth of the predictions that point at an object (class means): median |z / z_gt - 1| "
               f"{100 * depth['median_abs']:.1f} % (signed median {100 * depth['median']:+.1f} %), within 5 % "
               f"{100 * depth['within_5']:.1f} %, within 10 % {100 * depth['within_10']:.1f} %")
-    print(f"wrote {out / 'metrics.json'}, {out / 'metrics.md'}, {out / 'ap_curves.png'}")
+    print(f"wrote {out / 'metrics.json'}, {out / 'metrics.md'}, {out / 'metrics.html'}, {out / 'ap_curves.png'}")
     return 0
 
 

@@ -114,6 +114,10 @@ def test_run_writes_json_markdown_png(tmp_path, capsys):
     assert "## Depth of the predictions that point at an object" in md and "| bowl | 0 | 0 | - |" in md
     img = imread(out / "ap_curves.png")
     assert img.shape[0] == 990 and img.shape[1] == 1100  # 3 methods x (IoU, deg, cm) panels
+    # The same tables in one self-contained page, the curves embedded (and not linked from metrics.md).
+    page = (out / "metrics.html").read_text()
+    assert "<h2>IoU: aligned - corrected IoU" in page and "<td>camera</td><td>100.0</td><td>50.0</td>" in page
+    assert page.count("data:image/png;base64,") == 1 and "ap_curves.png" not in md
     printed = capsys.readouterr().out
     assert "3 frames, 4 ground truths, 5 predictions" in printed and "aligned" in printed
 
@@ -123,7 +127,7 @@ def test_outputs_are_deterministic_and_default_folder(tmp_path):
     frames = load_results(res)
     evaluate(frames, tmp_path / "a", ["legacy", "aligned"])
     evaluate(frames, tmp_path / "b", ["legacy", "aligned"])
-    for name in ("metrics.json", "metrics.md", "ap_curves.png"):
+    for name in ("metrics.json", "metrics.md", "metrics.html", "ap_curves.png"):
         assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes(), name
     assert run(cli_args(res, "--iou", "aligned")) == 0
     summary = json.loads((res / "evaluation" / "metrics.json").read_text())
