@@ -8,13 +8,14 @@ a user checks before a long run: category, source file, detected up / front and 
 stable pose, folder, override), the unit guessed, faces before and after simplification,
 texture size, handle found, split, and the skip reason of the skipped ones.
 
-Writes ``DIR/contact_sheet.png`` (all cards), ``DIR/index.html`` (one card per mesh, images in
-``DIR/cards/``) and ``DIR/assets.json`` (the same facts, one record per mesh).
+Writes ``DIR/contact_sheet.png`` (all cards), ``DIR/index.html`` (one card per mesh, the
+images embedded: a self-contained page), ``DIR/index.md`` (the same cards, the images in
+``DIR/cards/``; both written by :class:`nocsforge_core.report.Report`) and ``DIR/assets.json``
+(the same facts, one record per mesh).
 """
 from __future__ import annotations
 
 import argparse
-import html
 import json
 import sys
 from pathlib import Path
@@ -22,7 +23,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from nocsforge_core.files import atomic_write_bytes, atomic_write_text
+from nocsforge_core.files import atomic_write_bytes
+from nocsforge_core.report import Card, Report, write_text
 
 VIEW_PX = 160
 _AXIS_BGR = {"x": (0, 0, 230), "y": (0, 170, 0), "z": (230, 60, 0)}
@@ -82,9 +84,8 @@ def audit(target: str, out: Path, cache_dir=None, log=print) -> list[dict]:
     except NoUsableMeshError as err:
         log(f"warning: {err}")
     out = Path(out)
-    (out / "cards").mkdir(parents=True, exist_ok=True)
     renderer = Renderer(VIEW_PX, VIEW_PX)
-    records, cards = [], []
+    records, cards, pngs = [], [], {}
     try:
         for entry in lib.entries:
             rec = {"model_id": entry.model_id, "category": entry.category, "source": str(entry.path),
@@ -108,20 +109,18 @@ def audit(target: str, out: Path, cache_dir=None, log=print) -> list[dict]:
                        nocs_extents=np.round(model.extents, 4).tolist())
             views = render_views(renderer, model, VIEW_PX)
             strip = np.hstack([_draw(rgba, P, model.extents) for rgba, P in views.values()])
-            name = f"cards/{entry.model_id}.png"
-            ok, png = cv2.imencode(".png", strip)
-            atomic_write_bytes(out / name, png.tobytes())
-            rec["image"] = name
+            pngs[entry.model_id] = cv2.imencode(".png", strip)[1].tobytes()  # written by the report
+            rec["image"] = f"cards/{entry.model_id}.png"
             records.append(rec)
             cards.append((rec, strip))
     finally:
         renderer.close()
     lib_report = lib.report.summary()
-    atomic_write_text(out / "assets.json", json.dumps({"summary": lib_report, "meshes": records}, indent=1))
-    atomic_write_text(out / "index.html", _html(records, lib_report))
+    write_text(out / "assets.json", json.dumps({"summary": lib_report, "meshes": records}, indent=1))
+    _report(records, pngs, lib_report).write(out, stem="index", figure_dir="cards")
     atomic_write_bytes(out / "contact_sheet.png", _sheet(cards))
     log(f"{len(records)} meshes ({lib_report}); wrote {out / 'contact_sheet.png'}, {out / 'index.html'}, "
-        f"{out / 'assets.json'}")
+        f"{out / 'index.md'}, {out / 'assets.json'}")
     return records
 
 
@@ -159,25 +158,19 @@ def _sheet(cards) -> bytes:
     return cv2.imencode(".png", np.vstack(rows))[1].tobytes()
 
 
-def _html(records: list[dict], summary: str) -> str:
-    cards = []
-    for rec in records:
-        img = f'<img src="{html.escape(rec["image"])}" alt="front, side, top">' if rec.get("image") else ""
-        facts = "".join(f"<div>{html.escape(line)}</div>" for line in _lines(rec))
-        src = html.escape(rec["source"])
-        cls = "card skipped" if rec.get("skipped") else "card"
-        cards.append(f'<div class="{cls}">{img}{facts}<div class="src">{src}</div></div>')
-    return ("<!doctype html><meta charset=utf-8><title>nocsforge assets</title><style>"
-            "body{font:13px sans-serif}.card{display:inline-block;margin:6px;padding:6px;border:1px solid #bbb;"
-            "vertical-align:top;width:490px}.skipped{background:#fee}.src{color:#666;font-size:11px;"
-            "word-break:break-all}</style>"
-            f"<h1>mesh audit</h1><p>{html.escape(summary)}. Views: front, side (from +x), top; NOCS axes "
-            "x red, y green, z blue; grey: the tight NOCS box.</p>" + "".join(cards))
+def _report(records: list[dict], pngs: dict[str, bytes], summary: str) -> Report:
+    """The cards page: one card per mesh (``pngs``: model id -> its front / side / top strip)."""
+    rep = Report("nocsforge assets: mesh audit")
+    rep.text(f"{summary}. Views: front, side (from +x), top; NOCS axes x red, y green, z blue; grey: the tight "
+             "NOCS box.")
+    rep.gallery([Card(rec["model_id"], pngs.get(rec["model_id"]), _lines(rec), note=rec["source"],
+                      flagged=bool(rec.get("skipped")), alt="front, side, top") for rec in records])
+    return rep
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("target", help="a scene YAML with objects.folders, or a mesh folder")
-    p.add_argument("--out", required=True, help="folder for contact_sheet.png, index.html, assets.json")
+    p.add_argument("--out", required=True, help="folder for contact_sheet.png, index.html, index.md, assets.json")
     p.add_argument("--cache", default=None, help="asset cache folder (default: the user's, as nocsforge generate)")
 
 

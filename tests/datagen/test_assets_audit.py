@@ -36,6 +36,9 @@ def test_assets_audit_of_a_plain_folder(tmp_path):
     assert sheet is not None and sheet.shape[1] >= card.shape[1]
     page = (out / "index.html").read_text()
     assert page.count('class="card') == 3 and "SKIPPED: flat" in page
+    assert page.count("data:image/png;base64,") == 2 and 'src="cards/' not in page  # self-contained: two images
+    md = (out / "index.md").read_text()
+    assert "](cards/mug-mug.png)" in md and "- SKIPPED: flat" in md
 
 
 def test_assets_audit_bad_target_is_a_one_line_error(tmp_path, capsys):
