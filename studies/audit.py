@@ -71,7 +71,7 @@ import numpy as np
 
 from training.config import ConfigError
 from nocsforge_core.report import (Report, curves_figure, heatmap_figure, mean_std, pct, seed_points_figure,
-                             signed_interval, write_csv, write_json)
+                             signed_interval, write_csv, write_json, write_text)
 from studies.config import (AuditConfig, AuditError, Log, load_audit_config, log_stderr, model_audit,
                                      train_config)
 from studies.data import ensure_data
@@ -138,7 +138,7 @@ def write_audit_outputs(cfg: AuditConfig, records: Sequence[RunRecord], wall_s: 
     write_json(cfg.out / "results.json", results)
     report = audit_report(cfg, records, table, deltas, gaps, wall_s, config_path)
     report.write(cfg.out)
-    (cfg.out / "readme_table.md").write_text(readme_table(cfg, table, deltas, gaps))
+    write_text(cfg.out / "readme_table.md", readme_table(cfg, table, deltas, gaps))
     return results
 
 

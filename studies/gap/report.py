@@ -3,16 +3,14 @@ written by :class:`nocsforge_core.report.Report`: the same sections in both, plo
 Markdown and embedded in the HTML), and ``gap.json`` (every number)."""
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
-from nocsforge_core.files import to_jsonable
 from studies.gap.compare import INSTANCE_NOTES, INSTANCE_SENTENCES
 from studies.gap.features import FD_SPLITS
 from studies.gap.images import IMAGE_KEYS
 from studies.gap.measure import SetMeasures
 from studies.gap.plots import plot_depth, plot_holes, plot_images, plot_instances
-from nocsforge_core.report import Report
+from nocsforge_core.report import Report, write_json
 
 
 def _fmt(v, spec: str = ".3g") -> str:
@@ -120,6 +118,4 @@ def write_report(A: SetMeasures, B: SetMeasures, res: dict, out: Path) -> dict[s
     secs = _sections(res)
     res["sentences"] = [s["sentence"] for s in secs]
     written = build_report(res, secs, figures).write(out, figure_dir="")
-    paths = {"md": written["markdown"], "html": written["html"], "json": out / "gap.json"}
-    paths["json"].write_text(json.dumps(to_jsonable(res), indent=1, allow_nan=False))
-    return paths
+    return {"md": written["markdown"], "html": written["html"], "json": write_json(out / "gap.json", res)}
