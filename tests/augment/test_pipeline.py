@@ -108,11 +108,13 @@ def test_torch_pipeline_agrees_with_numpy_step_by_step(block):
     samples = _samples(12)
     batch = to_batch(samples, dtype=torch.float64)
     rng = np.random.default_rng(3)
-    for step in pipe.of_kind("shape", "pose", "points"):
+    steps = list(pipe.of_kind("shape", "pose", "points"))
+    assert steps, block
+    for step in steps:
         params = [step.draw_numpy(rng, s) for s in samples]
         samples = [step.apply_numpy(s, p) for s, p in zip(samples, params)]
         batch = step.apply_torch(batch, stack_params(params))
-        for s, g in zip(samples, from_batch(batch)):
+        for s, g in zip(samples, from_batch(batch), strict=True):
             for key in ("points", "nocs", "model_points", "R", "t", "size"):
                 np.testing.assert_allclose(g[key], s[key], atol=1e-10, err_msg=f"{step.name} {key}")
 

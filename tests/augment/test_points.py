@@ -141,7 +141,7 @@ def test_torch_path_agrees_with_numpy(step):
     batch["choose"] = torch.as_tensor(np.stack([s["choose"] for s in samples]))
     out = step.apply_torch(batch, stack_params(params))
     got = from_batch(out)
-    for e, g in zip(expected, got):
+    for e, g in zip(expected, got, strict=True):
         for key in ("points", "nocs", "choose"):
             np.testing.assert_allclose(g[key], e[key], atol=1e-12, err_msg=key)
 

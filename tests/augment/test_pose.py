@@ -98,7 +98,7 @@ def test_torch_path_agrees_with_numpy(step):
     params = [step.draw_numpy(rng, s) for s in samples]
     expected = [step.apply_numpy(s, p) for s, p in zip(samples, params)]
     got = from_batch(step.apply_torch(to_batch(samples, dtype=torch.float64), stack_params(params)))
-    for e, g in zip(expected, got):
+    for e, g in zip(expected, got, strict=True):
         for key in ("points", "nocs", "R", "t"):
             np.testing.assert_allclose(g[key], e[key], atol=1e-12, err_msg=key)
 

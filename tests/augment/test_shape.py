@@ -172,12 +172,12 @@ def test_torch_path_agrees_with_numpy(step):
     expected = [step.apply_numpy(s, p) for s, p in zip(samples, params)]
     batch = to_batch(samples, dtype=torch.float64)
     got = from_batch(step.apply_torch(batch, stack_params(params)))
-    for e, g in zip(expected, got):
+    for e, g in zip(expected, got, strict=True):
         for key in ("points", "nocs", "model_points", "R", "t", "size"):
             np.testing.assert_allclose(g[key], e[key], atol=1e-12, err_msg=key)
     # float32 batches agree to float32 precision
     got32 = from_batch(step.apply_torch(to_batch(samples), stack_params(params, dtype=torch.float32)))
-    for e, g in zip(expected, got32):
+    for e, g in zip(expected, got32, strict=True):
         np.testing.assert_allclose(g["points"], e["points"], atol=2e-6)
 
 

@@ -99,6 +99,7 @@ def test_builtin_resources_are_the_user_facing_files():
     for name in ("scenes", "configs"):
         top, builtin = REPO / name, REPO / "nocsforge_core" / "builtin" / name
         top_files = sorted(p.relative_to(top) for p in top.rglob("*.yaml"))
+        assert top_files, f"no {name}/*.yaml"
         assert top_files == sorted(p.relative_to(builtin) for p in builtin.rglob("*.yaml"))
         for rel in top_files:
             assert filecmp.cmp(top / rel, builtin / rel, shallow=False), f"{name}/{rel} differs from its built-in copy"

@@ -91,9 +91,11 @@ def test_preparation_happens_once_and_is_reused(tmp_path, tiny_pools, monkeypatc
 
     monkeypatch.setattr(pm, "builtin_model", no_building)
     monkeypatch.setattr(pb, "builtin_background", no_building)
-    for mid in later.model_ids("mug", "train"):
+    mugs, backgrounds = later.model_ids("mug", "train"), later.background_ids("train")
+    assert mugs and backgrounds
+    for mid in mugs:
         assert later.model(mid).category == "mug"
-    for bg in later.background_ids("train"):
+    for bg in backgrounds:
         later.background(bg)
     assert later.meshes.cache.hits == 2
 

@@ -98,12 +98,13 @@ def test_loader_conventions_recover_the_label_pose_by_umeyama(dataset):
 
 def test_nocs_points_lie_on_the_written_model(dataset):
     """NOCS map, model file and pose agree directly (no z flip, unlike the original CAMERA)."""
-    for split, i, p in frames_of(dataset):
+    n_checked = 0
+    for split, i, p in frames_of(dataset):  # the first frames, until two instances are checked
         coord, mask, depth = read_like_nocs_loaders(p)
         meta = {int(line.split()[0]): line.split() for line in Path(f"{p}_meta.txt").read_text().splitlines()}
         with open(f"{p}_label.pkl", "rb") as f:
             gt = pickle.load(f)
-        for inst_id in gt["instance_ids"][:2]:
+        for inst_id in gt["instance_ids"]:
             _, cls_id, synset, model_id = meta[int(inst_id)]
             mesh = trimesh.load(dataset / "obj_models" / split / synset / model_id / "model.obj", force="mesh")
             pts = coord[(mask == inst_id) & (depth > 0)][::7].astype(np.float64)
@@ -112,7 +113,10 @@ def test_nocs_points_lie_on_the_written_model(dataset):
             _, dist, _ = trimesh.proximity.closest_point(mesh, pts)
             # 8-bit NOCS steps are 1/255 = 0.004: the points lie within a few steps.
             assert np.median(dist) < 0.004 and np.quantile(dist, 0.95) < 0.012, (p, inst_id)
-        return
+            n_checked += 1
+            if n_checked == 2:
+                return
+    pytest.fail(f"only {n_checked} instances with 20 or more NOCS points in the dataset (expected 2)")
 
 
 def test_inspect_catches_a_wrong_label(dataset, tmp_path):

@@ -51,7 +51,9 @@ def test_up_auto_finds_the_symmetry_axis_in_every_convention(tmp_path, category)
             names[name] = (up, unit)
     lib = MeshLibrary([MeshFolderConfig(path=str(tmp_path), split="train")], None)
     assert lib.folders[0].resolved_up("plain") == "auto"  # the plain layout's default
-    for mid in lib.model_ids(category, "train"):
+    mids = lib.model_ids(category, "train")
+    assert len(mids) == len(names), (mids, sorted(names))  # every convention written is read
+    for mid in mids:
         obj = lib.load(mid)
         v = np.asarray(obj.mesh.vertices)
         body = v if obj.handle_faces is None else v[np.unique(obj.mesh.faces[~obj.handle_faces])]

@@ -205,7 +205,9 @@ def test_written_files_get_the_umask_mode(tmp_path, umask, writer):
             atomic_write_bytes(tmp_path / "results_0000.pkl", pickle.dumps({"a": 1}))
     finally:
         os.umask(old)
-    for p in tmp_path.rglob("*"):
+    written = sorted(tmp_path.rglob("*"))
+    assert any(p.is_file() for p in written), f"{writer}: wrote nothing under {tmp_path}"
+    for p in written:
         want = (0o777 if p.is_dir() else 0o666) & ~umask
         assert p.stat().st_mode & 0o777 == want, (p, oct(p.stat().st_mode & 0o777))
 

@@ -144,7 +144,9 @@ def test_generate_from_mesh_and_rgbd_folders(tmp_path):
     assert report.ok, report.text()
     assert set(report.instances) <= {1, 6} and report.instances
     # The z-up source was turned y-up: bottles are tall along NOCS y.
-    for p in out.glob("obj_models/*/02876657/*/bbox.txt"):
+    bottles = sorted(out.glob("obj_models/*/02876657/*/bbox.txt"))
+    assert bottles, "no bottle model written"
+    for p in bottles:
         hi, lo = np.loadtxt(p)
         ext = hi - lo
         assert ext[1] > 1.5 * max(ext[0], ext[2])

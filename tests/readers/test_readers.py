@@ -93,7 +93,8 @@ def test_json_and_pickle_labels_agree(tmp_path, frames):
     write_nocsforge_dataset(tmp_path / "p", {"train": frames[:1]}, labels=("pkl",))
     write_nocsforge_dataset(tmp_path / "j", {"train": frames[:1]}, labels=("json",))
     a, b = open_dataset(tmp_path / "p").read(0), open_dataset(tmp_path / "j").read(0)
-    for la, lb in zip(a.instances, b.instances):
+    assert len(a.instances) == len(b.instances) == 3  # the frame's three instances, in both
+    for la, lb in zip(a.instances, b.instances, strict=True):
         for key in ("inst_id", "cls_id", "model_id", "handle_visible", "s"):
             assert getattr(la, key) == getattr(lb, key)
         np.testing.assert_array_equal(la.R, lb.R)
@@ -129,6 +130,7 @@ def test_camera25_labels_mug_relabel_and_depth_conventions(tmp_path, frames):
     assert np.all(ro.depth_m[bg & (frames[0].object_depth_m == 0)] == 0)  # objects only
     np.testing.assert_array_equal(rc.depth_m[~bg], ro.depth_m[~bg])
     assert comp.frame_files(0)[3].name == "0000_composed.png"
+    assert sorted(lab.inst_id for lab in rc.instances) == [1, 2, 3]
     for lab in rc.instances:
         o = truth(frames[0], lab.inst_id)
         if o.cls_id == 6:  # SPD re-centred mug label -> re-derived from the NOCS map
@@ -176,7 +178,8 @@ def test_camera25_poses_recovered_by_ransac_umeyama(tmp_path, frames, outliers):
             assert rot_deg(lab.R, o.R) < 0.5
             assert abs(lab.s - o.s) < 1e-3  # the box diagonal, metres
     again = open_dataset(tmp_path, "camera25", "train").read(0)  # deterministic: same bits
-    for a, b in zip(ix.read(0).instances, again.instances):
+    assert len(again.instances) == 3
+    for a, b in zip(ix.read(0).instances, again.instances, strict=True):
         assert a.R.tobytes() == b.R.tobytes() and a.t.tobytes() == b.t.tobytes()
 
 
@@ -194,7 +197,8 @@ def test_recovered_poses_are_cached_and_invalidated(tmp_path, frames, monkeypatc
 
     monkeypatch.setattr(pose_recovery, "ransac_umeyama", boom)
     cached = open_dataset(tmp_path / "d", cache_dir=cache).read(0)  # a new index: disk cache
-    for a, b in zip(first.instances, cached.instances):
+    assert len(first.instances) == len(cached.instances) == 3
+    for a, b in zip(first.instances, cached.instances, strict=True):
         np.testing.assert_array_equal(a.R, b.R)
     coord = tmp_path / "d" / "CAMERA" / "train" / "00000" / "0000_coord.png"
     st = coord.stat()
@@ -245,6 +249,7 @@ def test_real275_gts_legacy_depth_and_models(tmp_path, real_frames):
 def test_real275_recovery_uses_the_scanned_scale(tmp_path, real_frames):
     write_real275_dataset(tmp_path, real_frames[:1], split="train", gts=False)
     rec = open_dataset(tmp_path, "real275", "train").read(0)
+    assert sorted(lab.inst_id for lab in rec.instances) == [1, 2, 3]
     for lab in rec.instances:
         o = truth(real_frames[0], lab.inst_id)
         assert lab.source == "recovered"

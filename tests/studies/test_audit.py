@@ -222,18 +222,24 @@ def test_audit_runs_end_to_end(audited):
     # The paired deltas are the per-seed differences of the stored APs.
     ap = {(r["variant"], int(r["seed"]), r["target"], r["iou_method"], r["metric"], r["class"]):
           float(r["ap"]) if r["ap"] else np.nan for r in rows}
+    checked = 0
     for d in saved["deltas"]:
         if d["target"] == "val" and d["iou_method"] == "aligned" and d["class"] == "mean":
+            checked += 1
             diffs = [ap[("linear", s, "val", "aligned", d["metric"], "mean")] - ap[("none", s, "val", "aligned",
                                                                                    d["metric"], "mean")] for s in (0, 1)]
             assert d["n"] == 2 and d["mean"] == pytest.approx(np.mean(diffs), abs=1e-9)
             assert d["std"] == pytest.approx(np.std(diffs, ddof=1), abs=1e-9)
+    assert checked == len(METRICS)  # linear against none, one row per metric
+    checked = 0
     # Gaps: reference - target per variant, and the baseline's share closed is 0 by definition.
     for g in saved["gaps"]:
         if g["class"] == "mean" and g["metric"] == "IoU25" and g["iou_method"] == "aligned":
+            checked += 1
             means = [ap[(g["variant"], s, "val", "aligned", "IoU25", "mean")] -
                      ap[(g["variant"], s, "shifted", "aligned", "IoU25", "mean")] for s in (0, 1)]
             assert g["drop_mean"] == pytest.approx(np.mean(means), abs=1e-9)
+    assert checked == 2  # val - shifted for each variant
     assert len(read_csv(out / "curves.csv")) == 4 * 2 * 2 * 7 * (101 + 61 + 21)
 
 

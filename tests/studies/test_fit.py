@@ -64,8 +64,11 @@ def test_measures_see_quantisation_holes_and_flying_pixels():
 
 
 def test_space_round_trip_and_fitted_scene_loads():
+    assert SPACES
     for model in SPACES:
-        for p in space(model):
+        params = space(model)
+        assert params, model
+        for p in params:
             for u in (0.0, 0.3, 1.0):
                 v = p.from_unit(u)
                 assert p.lo <= v <= p.hi
@@ -106,6 +109,7 @@ def test_background_option_changes_only_the_background_depth(cache):
     off = scene_from_dict(small_scene(depth_sensor=block))
     on = scene_from_dict(small_scene(depth_sensor=block, depth_sensor_on_background=True))
     plain = scene_from_dict(small_scene())
+    assert len(cache) == 3
     for item in cache:
         f0, f1, f2 = compose_one(item, plain), compose_one(item, off), compose_one(item, on)
         near = cv2.dilate((f1.mask < 255).astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
@@ -148,9 +152,12 @@ def test_fit_recovers_known_sensor_parameters(cache, tmp_path):
     assert (runs[0] / "fit.json").read_bytes() == (runs[1] / "fit.json").read_bytes()  # same seed, same fit
     for name, value in TRUE.items():
         assert doc["params_fitted"][name] == pytest.approx(value, rel=TOL[name]), name
-    for k, d in doc["distances"].items():
-        if d["before"] is not None and d["before"] > STATISTICS[k][1]:
-            assert d["after"] is not None and d["after"] < d["before"], k
+    assert set(doc["distances"]) == set(STATISTICS)
+    far = [k for k, d in doc["distances"].items() if d["before"] is not None and d["before"] > STATISTICS[k][1]]
+    assert far, doc["distances"]  # the scene as given is far from the target in some statistic
+    for k in far:
+        d = doc["distances"][k]
+        assert d["after"] is not None and d["after"] < d["before"], k
     scene = load_scene(runs[0] / "scene.yaml")  # nocsforge generate --scene takes it
     assert scene.output.depth_sensor_on_background and scene.output.depth_sensor[0]["model"] == "structured_light"
     assert (runs[0] / "report.html").read_text().count("<img") >= 5

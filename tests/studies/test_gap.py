@@ -318,6 +318,7 @@ def test_frechet_section_with_a_checkpoint(report, data):
 def test_report_files(report):
     res, out = report
     md, page = (out / "report.md").read_text(), (out / "report.html").read_text()
+    assert res["sentences"]
     for s in res["sentences"]:
         assert s in md and s.replace("'", "&#x27;") in page
     assert page.count("data:image/png;base64,") == 8 and "src='depth" not in page  # self-contained

@@ -77,6 +77,7 @@ def test_transfer_reports_the_gap(transferred):
     with open(out / "gaps.csv", newline="") as f:
         assert len(list(csv.DictReader(f))) == len(results["gaps"])
     # The same data: the same predictions, so no gap at all, and nothing "significant".
+    assert sum(g["target"] == "same" for g in results["gaps"]) == 2 * len(METRICS) * 7
     for g in results["gaps"]:
         if g["target"] == "same":
             assert g["drop_mean"] in (0.0, None) and not g["drop_significant"], g
@@ -149,7 +150,9 @@ def test_shipped_transfer_configs_validate():
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)
         audit = load_audit_config(repo / "study_default.yaml")
-        for path in sorted(repo.glob("transfer_*.yaml")):
+        paths = sorted(repo.glob("transfer_*.yaml"))
+        assert paths, f"no transfer_*.yaml in {repo}"
+        for path in paths:
             cfg = load_transfer_config(path)
             assert cfg.source_val == audit.targets["source_val"] and cfg.sources == audit.sources, path
             assert cfg.targets["target"] == audit.targets["target"], path

@@ -24,8 +24,8 @@ def test_depth_models_change_the_points_not_the_nocs_and_repeat(root, tmp_path):
     block = [{"name": "depth", "model": "gaussian", "p": 1.0, "params": {"sigma_m": 0.005}}]
     noisy = _points(root, tmp_path / "c", block)
     again = _points(root, tmp_path / "c2", block)  # another cache: recomputed, same seeded depth
-    assert len(clean) == len(noisy)
-    for a, b, c in zip(clean, noisy, again):
+    assert len(clean) == len(noisy) == len(again) > 0
+    for a, b, c in zip(clean, noisy, again, strict=True):
         assert np.array_equal(a["nocs"], b["nocs"])  # same pixels drawn, NOCS from the map
         dz = b["points"][:, 2] - a["points"][:, 2]
         assert 0.003 < dz.std() < 0.007  # the added 5 mm noise along the optical axis

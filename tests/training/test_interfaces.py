@@ -199,7 +199,7 @@ def test_lookahead_syncs_every_k_steps_and_resumes():
         seen.append(p.detach().clone())
     # fast: -g per step; at step 3 the slow weights move half way (-1.5 g) and fast = slow.
     expect = [-g, -2 * g, -1.5 * g, -2.5 * g, -3.5 * g, -1.5 * g + 0.5 * (-3 * g)]
-    for a, b in zip(seen, expect):
+    for a, b in zip(seen, expect, strict=True):
         torch.testing.assert_close(a, b)
     # The LR set on the wrapper reaches the inner optimiser (shared param groups).
     opt.param_groups[0]["lr"] = 0.25
@@ -281,13 +281,23 @@ def test_recipes_select_and_merge(tmp_path):
         select_recipe({"seed": 0}, "gpu", "f")
 
 
-@pytest.mark.parametrize("path", sorted((REPO / "configs" / "models").glob("*.yaml")), ids=lambda p: p.stem)
+MODEL_CONFIGS = sorted((REPO / "configs" / "models").glob("*.yaml"))
+
+
+def test_model_configs_are_found():
+    # An empty glob would leave test_model_recipes_validate with nothing to check, silently.
+    assert [p.stem for p in MODEL_CONFIGS if p.stem in MODELS] == [p.stem for p in MODEL_CONFIGS]
+    assert "baseline" in [p.stem for p in MODEL_CONFIGS]
+
+
+@pytest.mark.parametrize("path", MODEL_CONFIGS, ids=lambda p: p.stem)
 def test_model_recipes_validate(path):
     data = yaml.safe_load(path.read_text())
+    assert data.get("recipes"), f"{path.name}: no recipes"
     for name, recipe in data["recipes"].items():
         model = recipe.get("model", data.get("model", {})).get("name", "baseline")
-        if model not in MODELS:
-            pytest.skip(f"{path.name}: model {model!r} is not registered yet")
+        # A recipe naming an unregistered model is a misnamed recipe: fail, do not skip.
+        assert model in MODELS, f"{path.name}: recipe {name!r} names model {model!r}, not one of {list(MODELS)}"
         cfg = load_config(path, name)
         assert cfg.model.name == path.stem and cfg.schedule.epochs >= 1
 

@@ -63,6 +63,7 @@ def test_results_hold_exact_ground_truth_and_the_evaluator_reads_them(tmp_path, 
 def test_umeyama_pose_from_nocs_recovers_the_pose(tmp_path, dataset):
     paths = predict_split(Oracle(), dataset, tmp_path / "pred", split="val", n_points=256, pose_source="nocs",
                           progress=False)
+    assert len(paths) == 2  # the val split's two frames
     for path in paths:
         with open(path, "rb") as f:
             res = pickle.load(f)

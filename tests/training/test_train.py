@@ -133,6 +133,7 @@ def test_trains_logs_and_checkpoints(tmp_path, dataset):
     assert config["model"]["params"]["width"] == SMALL_MODEL["width"]
     train_set, _ = build_dataset(cfg.data.train, n_points=8, n_model_points=0)
     cls_ids, sizes, _ = label_arrays(train_set)
+    assert len(cls_ids) > 0
     for c in np.unique(cls_ids):
         np.testing.assert_allclose(model.mean_size[c].numpy(), sizes[cls_ids == c].mean(0), rtol=1e-6)
     assert not (out / (CHECKPOINT + ".tmp")).exists()
