@@ -105,7 +105,7 @@ class Card:
     ``name``: the PNG's file name without ``.png`` (as :meth:`Report.figure`); ``png``: its
     bytes, or None for a card without an image; ``lines``: the facts, one a line; ``note``: a
     small grey line at the bottom (e.g. the source file); ``flagged``: drawn as a warning
-    (e.g. a skipped mesh)."""
+    (e.g. a skipped mesh); ``alt``: the image's alternative text (default: the name)."""
 
     name: str
     png: bytes | None
