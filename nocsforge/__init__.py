@@ -18,12 +18,18 @@ from __future__ import annotations
 
 import importlib
 
-__all__ = ["generate", "load_scene", "Pipeline", "build_pipeline", "read_dataset", "evaluate", "train"]
+# name -> the module that owns it (the face holds no code of its own)
+_EXPORTS = {
+    "generate": "nocsforge.api", "read_dataset": "nocsforge.api", "train": "nocsforge.api",
+    "evaluate": "nocsforge.api", "load_scene": "datagen.config", "Pipeline": "augment.pipeline",
+    "build_pipeline": "augment.pipeline",
+}
+__all__ = list(_EXPORTS)
 
 
 def __getattr__(name: str):
-    if name in __all__:
-        return getattr(importlib.import_module("nocsforge.api"), name)
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(_EXPORTS[name]), name)
     raise AttributeError(f"module 'nocsforge' has no attribute {name!r}")
 
 

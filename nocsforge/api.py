@@ -2,24 +2,27 @@
 package that does the work (BlenderProc's ``api`` style). Nothing here holds logic of its own.
 
 - :func:`generate`: a CAMERA25-style dataset from a scene (:func:`datagen.generate.generate`).
-- :func:`load_scene`: a scene YAML as a validated :class:`datagen.config.SceneConfig`.
-- :class:`Pipeline` / :func:`build_pipeline`: an augment block validated into steps
-  (:mod:`augment.pipeline`), applied to numpy samples or batched torch tensors.
 - :func:`read_dataset`: the frames of one split of a nocsforge / CAMERA25 / REAL275 folder
   (:func:`nocsforge_readers.open_dataset`); ``index.read(i)`` decodes a frame.
 - :func:`train`: a training run from a config file (:func:`training.loop.train`).
 - :func:`evaluate`: the NOCS metric of a folder of NOCS-format results (:mod:`training.evaluate`).
+
+The package face also re-exports, from their owners, :func:`datagen.config.load_scene` (a scene
+YAML as a validated :class:`~datagen.config.SceneConfig`) and :class:`augment.pipeline.Pipeline` /
+:func:`~augment.pipeline.build_pipeline` (an augment block validated into steps, applied to numpy
+samples or batched torch tensors).
 """
 from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
 
-from augment.pipeline import Pipeline, build_pipeline
 from datagen.config import SceneConfig, load_scene
 from nocsforge_readers import DatasetIndex, open_dataset
 
-__all__ = ["generate", "load_scene", "Pipeline", "build_pipeline", "read_dataset", "evaluate", "train"]
+# Pipeline and build_pipeline are re-exported by the package face straight from augment.pipeline
+# (which imports torch): a user who only generates or reads never pays for it.
+__all__ = ["generate", "read_dataset", "evaluate", "train"]
 
 
 def generate(scene: str | Path | SceneConfig | None = None, out: str | Path = "out/demo", frames: int = 100,
