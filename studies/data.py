@@ -4,16 +4,10 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
-import torch
-
 from nocsforge_core.files import sha256_bytes, sha256_file
-from training.datasets import collate, to_device
-from training.inference import fit_poses_to_nocs, nocs_poses, resolve_device
-from training.predict import ground_truth, instance_samples
+from training.predict import PreparedFrames, prepare_frames
 from nocsforge_readers import open_dataset
 from studies.config import AuditError, DataSpec, GenerateSpec, Log, StudyConfig, all_data, log_stderr
 
@@ -88,78 +82,18 @@ def data_stamp(spec: DataSpec) -> str:
     return sha256_bytes(json.dumps(ident, sort_keys=True).encode())
 
 
-@dataclass
-class PreparedTarget:
-    """A target split read once: per frame the NOCS results dict without predictions
-    (``image_path``, ``gt_*``, ``pred_class_ids``, ``pred_bboxes``), and the samples of all kept
-    instances collated in one batch (``frame_of`` (K,): their frame)."""
-
-    name: str
-    frames: list[dict]
-    batch: dict | None
-    frame_of: np.ndarray
-
-
 def prepare_target(name: str, spec: DataSpec, *, n_points: int, seed: int = 0, min_pixels: int = 32,
                    cache_dir: Path | None = None, with_rgb: bool = False, crop_size: int = 192,
-                   with_intrinsics: bool = False) -> PreparedTarget:
-    """Read ``spec``'s frames and draw their points exactly as training.predict.predict_split
-    does (frame i: ``default_rng([seed, i])``, instances with >= ``min_pixels`` valid depth
-    pixels, no box filter), so every run of a study sees the same inputs and a results file
-    equals the one ``nocsforge predict`` writes. ``with_rgb`` / ``crop_size`` /
-    ``with_intrinsics``: the samples also carry the RGB crop, its mask, ``choose`` and
-    ``crop_box``, and ``K`` (what a model declares it needs, :func:`training.predict.model_inputs`)."""
+                   with_intrinsics: bool = False) -> PreparedFrames:
+    """Read ``spec``'s frames and draw their points once for every run of a study, exactly as
+    ``nocsforge predict`` does (:func:`training.predict.prepare_frames`), so a results file
+    equals the one it writes. ``with_rgb`` / ``crop_size`` / ``with_intrinsics``: the samples
+    also carry the RGB crop, its mask, ``choose`` and ``crop_box``, and ``K`` (what a model
+    declares it needs, :func:`training.predict.model_inputs`)."""
     src = spec.source()
     index = open_dataset(src.root, src.layout, src.split, depth=src.depth, cache_dir=cache_dir,
                          max_frames=src.max_frames)
     if len(index) == 0:
         raise AuditError(f"target {name!r}: {src.root} has no frames in split {src.split!r}")
-    frames, samples, owner = [], [], []
-    for i in range(len(index)):
-        frame = index.read(i, rgb=with_rgb)
-        kept, new = instance_samples(frame, n_points=n_points, rng=np.random.default_rng([seed, i]),
-                                     min_pixels=min_pixels, inputs={"with_rgb": with_rgb, "crop_size": crop_size,
-                                                                    "with_intrinsics": with_intrinsics})
-        samples += new
-        owner += [i] * len(kept.instances)
-        frames.append({
-            "image_path": frame.frame_id,
-            **ground_truth(frame),
-            "pred_class_ids": np.array([x.label.cls_id for x in kept.instances], np.int32),
-            "pred_bboxes": np.array([x.label.bbox for x in kept.instances], np.int32).reshape(-1, 4),
-        })
-    return PreparedTarget(name, frames, collate(samples) if samples else None, np.array(owner, np.int64))
-
-
-def predict_prepared(model, target: PreparedTarget, *, device: str = "cpu", batch_size: int = 256,
-                     pose_source: str = "direct", prior: np.ndarray | None = None) -> list[dict]:
-    """NOCS results dicts (training.predict format, score 1 per prediction) of ``model`` on a
-    prepared target; instances are independent, so they are batched across frames.
-    ``prior``: (6, P, 3) NOCS-frame category priors (the checkpoint's), given to each instance
-    by its class, for models that need one."""
-    dev = resolve_device(device)
-    model = model.to(dev).eval()
-    K = len(target.frame_of)
-    R = np.zeros((K, 3, 3))
-    t = np.zeros((K, 3))
-    size = np.zeros((K, 3))
-    for a in range(0, K, batch_size):
-        chunk = {k: (v[a:a + batch_size]) for k, v in target.batch.items()}
-        if prior is not None:
-            chunk["prior"] = torch.as_tensor(np.asarray(prior, np.float32)[chunk["cls_id"].numpy() - 1])
-        with torch.no_grad():
-            out = model(to_device(chunk, dev))
-        r, tt, s = (out[k].double().cpu().numpy() for k in ("R", "t", "size"))
-        if pose_source == "nocs":
-            if "nocs" not in out:
-                raise AuditError("predict.pose_source nocs needs a model with a NOCS head (model.params.nocs_head: true)")
-            fit_poses_to_nocs(out["nocs"].double().cpu().numpy(), chunk["points"].double().numpy(), r, tt, s)
-        R[a:a + len(r)], t[a:a + len(r)], size[a:a + len(r)] = r, tt, s
-    RTs, scales = nocs_poses(R, t, size)
-    results = []
-    for i, fr in enumerate(target.frames):
-        sel = target.frame_of == i
-        results.append({**fr, "pred_RTs": RTs[sel].reshape(-1, 4, 4), "pred_scales": scales[sel].reshape(-1, 3),
-                        "pred_scores": np.ones(int(sel.sum()))})
-    return results
-
+    return prepare_frames(index, n_points=n_points, seed=seed, min_pixels=min_pixels,
+                          inputs={"with_rgb": with_rgb, "crop_size": crop_size, "with_intrinsics": with_intrinsics})

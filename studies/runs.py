@@ -16,17 +16,17 @@ from typing import Sequence
 from nocsforge_core.files import sha256_file
 from training.config import TrainConfig, first_difference
 from training.evaluate import evaluate, frame_from_dict
-from training.inference import checkpoint_prior, load_checkpoint_model
+from training.inference import load_checkpoint
 from training.loop import build_datasets, train
-from training.predict import model_inputs
+from training.predict import PreparedFrames, model_inputs, predict_prepared
 from nocsforge_core.report import write_json
 from studies.config import AuditError, DataSpec, Log, StudyConfig, all_data, log_stderr
-from studies.data import PreparedTarget, data_stamp, generated_complete, predict_prepared, prepare_target
+from studies.data import data_stamp, generated_complete, prepare_target
 
 
-@dataclass
+@dataclass(frozen=True)
 class RunSpec:
-    """One trained model of a study: its training config (None for a given checkpoint)."""
+    """One trained model of a study: its validated training config (None for a given checkpoint)."""
 
     variant: str
     seed: int
@@ -166,7 +166,7 @@ def evaluate_runs(cfg: StudyConfig, runs: Sequence[RunSpec], targets: dict[str, 
                   status: dict[tuple[str, int], str], log: Log = log_stderr) -> list[RunRecord]:
     """Predict and evaluate every run on every target (skipped when ``eval.json`` matches);
     targets are prepared once and shared by all runs."""
-    prepared: dict[tuple, PreparedTarget] = {}
+    prepared: dict[tuple, PreparedFrames] = {}
     records = []
     for r in runs:
         ckpt = r.checkpoint_path
@@ -174,9 +174,10 @@ def evaluate_runs(cfg: StudyConfig, runs: Sequence[RunSpec], targets: dict[str, 
         if (r.run_dir / "run.json").is_file():
             rec.train_summary = json.loads((r.run_dir / "run.json").read_text()).get("summary", {})
         digest = sha256_file(ckpt)
-        model, train_cfg = load_checkpoint_model(ckpt, "cpu")  # its config is part of the stamp
-        n_points = cfg.predict.n_points or int(train_cfg["data"]["n_points"])
-        inputs = None  # read from the checkpoint once per run, when an evaluation is not reused
+        loaded = load_checkpoint(ckpt, "cpu")  # once per run: its model's config is part of the stamp
+        model = loaded.model
+        n_points = cfg.predict.n_points or int(loaded.config["data"]["n_points"])
+        inputs = None  # what the model declares, when an evaluation is not reused
         for name, spec in targets.items():
             edir = r.run_dir / "eval" / name
             stamp = eval_stamp(cfg, model, digest, data_stamp(spec), n_points)
@@ -186,7 +187,7 @@ def evaluate_runs(cfg: StudyConfig, runs: Sequence[RunSpec], targets: dict[str, 
                     continue
             if inputs is None:
                 try:
-                    inputs = model_inputs(model, train_cfg, checkpoint_prior(ckpt))
+                    inputs = model_inputs(model, loaded.config, loaded.prior)
                 except ValueError as err:
                     raise AuditError(f"{ckpt}: {err}") from None
             crop = inputs["crop_size"] if inputs["with_rgb"] else 0
@@ -200,8 +201,12 @@ def evaluate_runs(cfg: StudyConfig, runs: Sequence[RunSpec], targets: dict[str, 
             target = prepared[key]
             if target.batch is None:
                 raise AuditError(f"target {name!r}: no instance has >= {cfg.predict.min_pixels} valid depth pixels")
-            results = predict_prepared(model, target, device=cfg.train.device, batch_size=cfg.predict.batch_size,
-                                       pose_source=cfg.predict.pose_source, prior=inputs["prior"])
+            try:
+                results = predict_prepared(model, target, device=cfg.train.device, batch_size=cfg.predict.batch_size,
+                                           pose_source=cfg.predict.pose_source, prior=inputs["prior"],
+                                           pose_key="predict.pose_source")
+            except ValueError as err:  # a model without the NOCS head that pose_source nocs reads
+                raise AuditError(str(err)) from None
             if edir.exists():
                 shutil.rmtree(edir)
             edir.mkdir(parents=True)

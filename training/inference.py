@@ -4,6 +4,7 @@ predictions to the NOCS results format; plus the labels of a dataset as arrays (
 prior of a training run, the trivial predictor's fit)."""
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -42,8 +43,21 @@ def read_checkpoint(path: str | Path) -> dict:
     return state
 
 
-def load_checkpoint_model(path: str | Path, device: str | torch.device = "cpu") -> tuple[PoseModel, dict]:
-    """(the model of a training checkpoint in eval mode on ``device``, its training config)."""
+@dataclass(frozen=True)
+class LoadedCheckpoint:
+    """A training checkpoint read once: its model (eval mode, on the device it was loaded to),
+    the training config it was trained with (the plain mapping saved in the file) and the
+    (6, P, 3) NOCS-frame category priors it trained with (None: no prior)."""
+
+    path: Path
+    model: PoseModel
+    config: dict
+    prior: np.ndarray | None
+
+
+def load_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> LoadedCheckpoint:
+    """The model, training config and prior of a training checkpoint, from one read of the file
+    (:func:`read_checkpoint`); ValueError naming the file when it is no nocsforge checkpoint."""
     path = Path(path)
     state = read_checkpoint(path)
     for key in ("model", "model_name", "model_params", "config"):
@@ -51,13 +65,8 @@ def load_checkpoint_model(path: str | Path, device: str | torch.device = "cpu") 
             raise ValueError(f"{path}: not a nocsforge training checkpoint (no {key!r})")
     model = build_model(state["model_name"], state["model_params"])
     model.load_state_dict(state["model"])
-    return model.to(device).eval(), state["config"]
-
-
-def checkpoint_prior(path: str | Path) -> np.ndarray | None:
-    """The (6, P, 3) category priors a checkpoint's model trained with (None: no prior)."""
-    prior = read_checkpoint(path).get("prior")
-    return None if prior is None else prior.numpy()
+    prior = state.get("prior")
+    return LoadedCheckpoint(path, model.to(device).eval(), state["config"], None if prior is None else prior.numpy())
 
 
 def nocs_poses(R, t, size) -> tuple[np.ndarray, np.ndarray]:

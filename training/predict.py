@@ -33,6 +33,7 @@ import argparse
 import json
 import pickle
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -42,8 +43,8 @@ from tqdm import tqdm
 from nocsforge_core.files import atomic_write_bytes
 from nocsforge_core.geometry import make_RT
 from training.datasets import build_dataset, collate, to_device
-from training.inference import (apparent_sizes, checkpoint_prior, fit_poses_to_nocs, label_arrays, load_checkpoint_model,
-                                nocs_poses, resolve_device)
+from training.inference import (apparent_sizes, fit_poses_to_nocs, label_arrays, load_checkpoint, nocs_poses,
+                                resolve_device)
 from nocsforge_readers.instances import extract_instances, make_sample
 from training.models import TrivialPredictor
 from training.models.oracle import ScaleBlindOracle
@@ -98,35 +99,99 @@ def instance_samples(frame: FrameRecord, *, n_points: int, rng: np.random.Genera
     return kept, samples
 
 
+def prepare_frame(frame: FrameRecord, *, n_points: int, rng: np.random.Generator, min_pixels: int = PRED_MIN_PIXELS,
+                  inputs: dict | None = None) -> tuple[dict, list[dict]]:
+    """(the frame's NOCS results dict without the predicted poses: ``image_path``, ``gt_*``,
+    ``pred_class_ids``, ``pred_bboxes``; one model sample per predicted instance, in that order),
+    drawn as :func:`instance_samples` draws them."""
+    kept, samples = instance_samples(frame, n_points=n_points, rng=rng, min_pixels=min_pixels, inputs=inputs)
+    head = {"image_path": frame.frame_id, **ground_truth(frame),
+            "pred_class_ids": np.array([i.label.cls_id for i in kept.instances], np.int32),
+            "pred_bboxes": np.array([i.label.bbox for i in kept.instances], np.int32).reshape(-1, 4)}
+    return head, samples
+
+
+def predict_batch(predictor: torch.nn.Module, batch: dict, *, device: torch.device, pose_source: str = "direct",
+                  prior: np.ndarray | None = None, pose_key: str = "--pose-source") -> tuple[np.ndarray, np.ndarray]:
+    """(pred_RTs (B, 4, 4), pred_scales (B, 3)) in the NOCS results format of a collated batch
+    of samples (on the CPU). ``prior``: the (6, P, 3) NOCS-frame category priors, given to each
+    instance by its class; ``pose_source`` ``nocs``: the pose fitted to the NOCS head
+    (:func:`~training.inference.fit_poses_to_nocs`); ``pose_key`` names that setting in the
+    error of a model without a NOCS head."""
+    if prior is not None:
+        batch = {**batch, "prior": torch.as_tensor(np.asarray(prior, np.float32)[batch["cls_id"].numpy() - 1])}
+    with torch.no_grad():
+        out = predictor(to_device(batch, device))
+    R, t, size = (out[k].double().cpu().numpy() for k in ("R", "t", "size"))
+    if pose_source == "nocs":
+        if "nocs" not in out:
+            raise ValueError(f"{pose_key} nocs needs a model with a NOCS head (model.params.nocs_head: true)")
+        fit_poses_to_nocs(out["nocs"].double().cpu().numpy(), batch["points"].double().numpy(), R, t, size)
+    return nocs_poses(R, t, size)
+
+
+def with_predictions(head: dict, pred_RTs: np.ndarray, pred_scales: np.ndarray) -> dict:
+    """A frame's results dict: ``head`` (:func:`prepare_frame`) with its poses, score 1 each."""
+    return {**head, "pred_RTs": pred_RTs.reshape(-1, 4, 4), "pred_scales": pred_scales.reshape(-1, 3),
+            "pred_scores": np.ones(len(pred_RTs))}
+
+
 def frame_results(frame: FrameRecord, predictor: torch.nn.Module, *, n_points: int, rng: np.random.Generator,
                   device: torch.device, min_pixels: int = PRED_MIN_PIXELS, pose_source: str = "direct",
                   inputs: dict | None = None) -> dict:
     """The NOCS results dict of one frame (see the module docstring); ``inputs`` as from
-    :func:`model_inputs` (default: points only)."""
+    :func:`model_inputs` (default: points only). The frame's instances form one batch."""
     inputs = inputs or {}
-    gt = ground_truth(frame)
-    kept, samples = instance_samples(frame, n_points=n_points, rng=rng, min_pixels=min_pixels, inputs=inputs)
-    pred = {"pred_class_ids": np.zeros(0, np.int32), "pred_bboxes": np.zeros((0, 4), np.int32),
-            "pred_RTs": np.zeros((0, 4, 4)), "pred_scales": np.zeros((0, 3)), "pred_scores": np.zeros(0)}
-    if kept.instances:
-        for sample in samples:
-            if inputs.get("prior") is not None:
-                sample["prior"] = np.asarray(inputs["prior"][int(sample["cls_id"]) - 1], np.float32)
-        batch = to_device(collate(samples), device)
-        with torch.no_grad():
-            out = predictor(batch)
-        R, t, size = (out[k].double().cpu().numpy() for k in ("R", "t", "size"))
-        if pose_source == "nocs":
-            if "nocs" not in out:
-                raise ValueError("--pose-source nocs needs a model with a NOCS head (model.params.nocs_head: true)")
-            fit_poses_to_nocs(out["nocs"].double().cpu().numpy(), batch["points"].double().cpu().numpy(), R, t, size)
-        pred_RTs, pred_scales = nocs_poses(R, t, size)
-        pred = {
-            "pred_class_ids": np.array([i.label.cls_id for i in kept.instances], np.int32),
-            "pred_bboxes": np.array([i.label.bbox for i in kept.instances], np.int32).reshape(-1, 4),
-            "pred_RTs": pred_RTs, "pred_scales": pred_scales, "pred_scores": np.ones(len(R)),
-        }
-    return {"image_path": frame.frame_id, **gt, **pred}
+    head, samples = prepare_frame(frame, n_points=n_points, rng=rng, min_pixels=min_pixels, inputs=inputs)
+    if not samples:
+        return with_predictions(head, np.zeros((0, 4, 4)), np.zeros((0, 3)))
+    return with_predictions(head, *predict_batch(predictor, collate(samples), device=device, pose_source=pose_source,
+                                                 prior=inputs.get("prior")))
+
+
+@dataclass
+class PreparedFrames:
+    """A split read and its points drawn once, for any number of models: per frame the results
+    dict without poses (:func:`prepare_frame`), and the samples of all predicted instances
+    collated in one batch (None: no instance), ``frame_of`` (K,) the frame of each."""
+
+    frames: list[dict]
+    batch: dict | None
+    frame_of: np.ndarray
+
+
+def prepare_frames(index, *, n_points: int, seed: int = 0, min_pixels: int = PRED_MIN_PIXELS,
+                   inputs: dict | None = None) -> PreparedFrames:
+    """Every frame of a nocsforge_readers index, drawn as :func:`predict_split` draws it (frame
+    i: ``default_rng([seed, i])``), so predictions from it equal the files ``nocsforge predict``
+    writes."""
+    inputs = inputs or {}
+    frames, samples, owner = [], [], []
+    for i in range(len(index)):
+        frame = index.read(i, rgb=bool(inputs.get("with_rgb")))
+        head, new = prepare_frame(frame, n_points=n_points, rng=np.random.default_rng([seed, i]), min_pixels=min_pixels,
+                                  inputs=inputs)
+        samples += new
+        owner += [i] * len(new)
+        frames.append(head)
+    return PreparedFrames(frames, collate(samples) if samples else None, np.array(owner, np.int64))
+
+
+def predict_prepared(predictor: torch.nn.Module, prepared: PreparedFrames, *, device: str = "cpu",
+                     batch_size: int = 256, pose_source: str = "direct", prior: np.ndarray | None = None,
+                     pose_key: str = "--pose-source") -> list[dict]:
+    """The results dicts of ``predictor`` on prepared frames (:func:`predict_batch` on batches of
+    ``batch_size`` instances across frames: instances are independent)."""
+    dev = resolve_device(device)
+    predictor = predictor.to(dev).eval()
+    K = len(prepared.frame_of)
+    RTs, scales = np.zeros((K, 4, 4)), np.zeros((K, 3))
+    for a in range(0, K, batch_size):
+        chunk = {k: v[a:a + batch_size] for k, v in prepared.batch.items()}
+        rts, sc = predict_batch(predictor, chunk, device=dev, pose_source=pose_source, prior=prior, pose_key=pose_key)
+        RTs[a:a + len(rts)], scales[a:a + len(rts)] = rts, sc
+    return [with_predictions(head, RTs[prepared.frame_of == i], scales[prepared.frame_of == i])
+            for i, head in enumerate(prepared.frames)]
 
 
 def predict_split(predictor: torch.nn.Module, root: str | Path, out_dir: str | Path, *, layout: str = "auto",
@@ -216,8 +281,9 @@ def run(args: argparse.Namespace) -> int:
             source = {"model": "scale-blind", "scale_gain": args.scale_gain, "fit_split": args.fit_split}
             inputs = model_inputs(predictor, None, None)
         else:
-            predictor, cfg = load_checkpoint_model(args.checkpoint)
-            inputs = model_inputs(predictor, cfg, checkpoint_prior(args.checkpoint))
+            loaded = load_checkpoint(args.checkpoint)
+            predictor, cfg = loaded.model, loaded.config
+            inputs = model_inputs(predictor, cfg, loaded.prior)
             n_points = args.n_points or int(cfg["data"]["n_points"])
             source = {"checkpoint": str(args.checkpoint), "model": cfg["model"]}
         paths = predict_split(predictor, args.data, args.out, layout=args.layout, split=args.split,

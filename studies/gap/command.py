@@ -32,11 +32,12 @@ def gap_report(spec_a: str, spec_b: str, out: Path, cfg: GapConfig, *, names: tu
     indexes = [open_spec(parse_dataset_spec(s), depth=depth, cache_dir=cache_dir) for s in (spec_a, spec_b)]
     model, n_points = None, None
     if checkpoint:
-        from training.inference import load_checkpoint_model, resolve_device  # torch: only with a checkpoint
+        from training.inference import load_checkpoint, resolve_device  # torch: only with a checkpoint
 
         dev = resolve_device(device)
-        model, train_cfg = load_checkpoint_model(checkpoint, dev)
-        n_points = cfg.n_points or int(train_cfg.get("data", {}).get("n_points", 1024))
+        loaded = load_checkpoint(checkpoint, dev)
+        model = loaded.model
+        n_points = cfg.n_points or int(loaded.config.get("data", {}).get("n_points", 1024))
     sets = [measure_set(ix, cfg, np.random.default_rng(cfg.seed), n, s, n_points, progress)
             for ix, n, s in zip(indexes, names, (spec_a, spec_b))]
     t1 = clock()

@@ -21,10 +21,11 @@ from nocsforge_testing import REPO, TINY_MODEL
 from nocsforge_testing.synthetic_data import demo_objects, render_frame, write_nocsforge_dataset
 from training.config import ConfigError
 from training.metrics import METRICS
+from training.predict import predict_prepared
 from studies.audit import execute_audit
 from studies.config import (AuditConfig, AuditError, DataSpec, GenerateSpec, deep_merge, load_audit_config,
                                      validate_study)
-from studies.data import ensure_data, generated_complete, predict_prepared, prepare_target
+from studies.data import ensure_data, generated_complete, prepare_target
 from studies.statistics import paired_stats, spread
 
 
@@ -238,14 +239,19 @@ def test_audit_runs_end_to_end(audited):
 
 
 @pytest.mark.slow
-def test_second_run_resumes_without_training(audited):
+def test_second_run_resumes_without_training(audited, monkeypatch):
     out, cfg = audited["out"], audited["cfg"]
     ckpts = sorted(out.glob("runs/*/seed*/checkpoint.pt"))
     evals = sorted(out.glob("runs/*/seed*/eval/*/metrics.json"))
     assert len(ckpts) == 4 and len(evals) == 8
     before = {p: p.stat().st_mtime_ns for p in ckpts + evals}
     logs: list[str] = []
+    loads: list[str] = []
+    torch_load = torch.load
+    monkeypatch.setattr(torch, "load", lambda f, *a, **k: loads.append(str(f)) or torch_load(f, *a, **k))
     results = execute_audit(cfg, log=logs.append)
+    monkeypatch.undo()
+    assert sorted(loads) == [str(p) for p in ckpts]  # each checkpoint loaded once (its model config: the stamp)
     assert [r["status"] for r in results["runs"]] == ["reused"] * 4
     assert {p: p.stat().st_mtime_ns for p in ckpts + evals} == before
     assert not any("training" in line or "evaluated" in line for line in logs)
@@ -259,11 +265,11 @@ def test_second_run_resumes_without_training(audited):
 
 @pytest.mark.slow
 def test_prepared_prediction_equals_nocsforge_predict(audited, data, tmp_path):
-    from training.inference import load_checkpoint_model
+    from training.inference import load_checkpoint
     from training.predict import predict_split
 
     run = audited["out"] / "runs" / "linear" / "seed1"
-    model, _ = load_checkpoint_model(run / "checkpoint.pt")
+    model = load_checkpoint(run / "checkpoint.pt").model
     spec = DataSpec(root=data["tgt"], split="val")
     prepared = prepare_target("shifted", spec, n_points=64, seed=3)
     mine = predict_prepared(model, prepared, batch_size=2)

@@ -298,9 +298,9 @@ def test_frechet_section_with_a_checkpoint(report, data):
     assert fe["instances"] == {"A": len(data["objs_a"]), "B": len(data["objs_b"])}
     assert fe["n_points"] == 64 and fe["feature_dim"] == 8 * TINY_MODEL["width"]
     # identical inputs give identical features: distance ~0, far below A vs B
-    from training.inference import load_checkpoint_model
+    from training.inference import load_checkpoint
 
-    model, _ = load_checkpoint_model(data["ckpt"])
+    model = load_checkpoint(data["ckpt"]).model
     sets = []
     for name in ("A", "A2"):
         S = measure_set(open_spec(parse_dataset_spec(str(data["A"]))), CFG, np.random.default_rng(0), name,

@@ -308,7 +308,7 @@ def test_models_listing_json(capsys):
 
 @pytest.mark.slow
 def test_declared_inputs_reach_the_model_in_training_and_predict(tmp_path, dataset, monkeypatch):
-    from training.inference import checkpoint_prior, load_checkpoint_model
+    from training.inference import load_checkpoint
     from training.predict import model_inputs, predict_split
 
     seen = []
@@ -330,8 +330,8 @@ def test_declared_inputs_reach_the_model_in_training_and_predict(tmp_path, datas
     train(cfg, max_steps=2)
     assert seen == [4, 4]
     ckpt = tmp_path / "run" / "checkpoint.pt"
-    model, saved = load_checkpoint_model(ckpt)
-    prior = checkpoint_prior(ckpt)
+    loaded = load_checkpoint(ckpt)
+    model, saved, prior = loaded.model, loaded.config, loaded.prior
     assert prior.shape == (6, 40, 3)
     assert list((tmp_path / "run" / "priors").glob("*.npz"))  # no cache_dir: cached in out_dir
     paths = predict_split(model, dataset, tmp_path / "pred", split="val", n_points=64,

@@ -19,7 +19,7 @@ from nocsforge_testing.synthetic_data import demo_objects, render_frame, write_n
 from training.config import ConfigError, load_config, parse_config
 from training.datasets import build_dataset
 from training.distributed import weights_digest
-from training.inference import label_arrays, load_checkpoint_model
+from training.inference import label_arrays, load_checkpoint
 from training.loop import CHECKPOINT, make_model, make_scheduler, train
 from training.train import main
 
@@ -129,7 +129,8 @@ def test_trains_logs_and_checkpoints(tmp_path, dataset):
     # per-category mean of the training labels.
     state = torch.load(out / CHECKPOINT, map_location="cpu", weights_only=False)
     assert {"model", "optimizer", "scheduler", "augment_generator", "epoch", "step", "config"} <= set(state)
-    model, config = load_checkpoint_model(out / CHECKPOINT)
+    loaded = load_checkpoint(out / CHECKPOINT)
+    model, config = loaded.model, loaded.config
     assert config["model"]["params"]["width"] == SMALL_MODEL["width"]
     train_set, _ = build_dataset(cfg.data.train, n_points=8, n_model_points=0)
     cls_ids, sizes, _ = label_arrays(train_set)
@@ -205,7 +206,7 @@ def test_torchrun_two_processes_keep_identical_weights(tmp_path, dataset):
     assert summary["steps"] == 6
     assert [int(r["step"]) for r in read_csv(tmp_path / "ddp" / "train_log.csv")] == list(range(1, 7))
     # The weights moved away from the initialisation.
-    model, _ = load_checkpoint_model(tmp_path / "ddp" / CHECKPOINT)
+    model = load_checkpoint(tmp_path / "ddp" / CHECKPOINT).model
     assert weights_digest(model) == summary["weights_sha256"][0]
     init = make_model(parse_config(cfg))
     init.load_state_dict({**init.state_dict(), "mean_size": model.mean_size})
