@@ -73,7 +73,7 @@ from training.config import ConfigError
 from nocsforge_core.report import (Report, curves_figure, heatmap_figure, mean_std, pct, seed_points_figure,
                              signed_interval, write_csv, write_json)
 from studies.config import (AuditConfig, AuditError, Log, load_audit_config, log_stderr, model_audit,
-                                     train_config)
+                                     training_setups)
 from studies.data import ensure_data
 from studies.runs import RunRecord, RunSpec, describe_plan, evaluate_runs, train_runs
 from studies.statistics import spread
@@ -82,12 +82,13 @@ from studies.tables import (CLASSES, Table, curve_panels, curve_rows, delta_rows
 
 
 def plan_audit_runs(cfg: AuditConfig) -> list[RunSpec]:
+    """Every (variant, seed) run, from the variants' training setups validated with the config."""
+    setups = training_setups(cfg)
     runs = []
-    for name, v in cfg.variants.items():
+    for name in cfg.variants:
         for seed in cfg.seeds:
             run_dir = cfg.out / "runs" / name / f"seed{seed}"
-            runs.append(RunSpec(name, seed, run_dir, train_config(cfg, v.sources or cfg.sources, v.augment, seed,
-                                                                  run_dir, f"variants.{name}")))
+            runs.append(RunSpec(name, seed, run_dir, setups[f"variants.{name}"].run_config(seed, run_dir)))
     return runs
 
 

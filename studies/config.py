@@ -2,19 +2,27 @@
 generate blocks, the training and prediction blocks every run shares, metrics, variants, and
 each run's validated training config. The keys are documented in :mod:`studies.audit`
 and :mod:`studies.transfer`; every key is checked (``extra="forbid"``) and an error
-names the file and the dotted key."""
+names the file and the dotted key.
+
+A study config is validated once and what follows from it is built once and handed on: each
+scene file is read and validated once per process (:func:`scene_once`), each training setup
+once (:func:`training_setups`), each model's audit once (:func:`model_audit`). The keys and
+the values derived from them are one contract, hence the module's length (over 500 lines)."""
 from __future__ import annotations
 
+import copy
 import json
 import re
 import sys
 import warnings
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Literal, Sequence
+from typing import Any, Callable, Literal, Mapping, Sequence
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationError, field_validator, model_validator
 
 from nocsforge_core.errors import format_validation_error, read_yaml
+from nocsforge_core.resources import resolve_path
 from training.config import ConfigError, LogConfig, ModelConfig, OptimConfig, ScheduleConfig, TrainConfig, parse_config, trainable_block
 from training.data_config import DepthMode, Layout, SourceConfig
 from training.metrics import IOU_METHODS, METRICS
@@ -25,6 +33,9 @@ TRAIN_DATA_KEYS = ("n_points", "n_model_points", "batch_size", "num_workers", "e
                    "with_intrinsics", "prior")
 NAME_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+-]*$")  # variant / target names are folder names
 Log = Callable[[str], None]
+
+
+RUNNER_KEYS = {"jobs", "executor", "address"}  # how a study's runs are executed, not what they are
 
 
 class AuditError(ValueError):
@@ -46,6 +57,49 @@ def deep_merge(base: dict, over: dict) -> dict:
     for k, v in over.items():
         out[k] = deep_merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
     return out
+
+
+# Per process: a study names one scene file in many generate blocks and asks for its scene at
+# every step (validation, completeness checks, generation); each file is read once and each
+# (file, overrides) validated once. Keyed by the file's stamp, so an edited or rewritten file
+# (a fit writing its scene.yaml) is read again.
+_YAML_FILES: dict[tuple, Any] = {}
+_SCENES: dict[tuple, Any] = {}
+
+
+def _file_stamp(path: Path) -> tuple:
+    st = path.stat()
+    return str(path.resolve()), st.st_mtime_ns, st.st_size
+
+
+def read_yaml_once(path: str | Path, what: str) -> Any:
+    """The data of a YAML file (:func:`nocsforge_core.errors.read_yaml`), read once per process
+    and file stamp; each caller gets its own copy."""
+    p = resolve_path(path)
+    if not p.is_file():
+        return read_yaml(path, what)  # its error names the missing file
+    key = (_file_stamp(p), what)
+    if key not in _YAML_FILES:
+        _YAML_FILES[key] = read_yaml(path, what)
+    return copy.deepcopy(_YAML_FILES[key])
+
+
+def scene_once(path: Path, overrides: dict | None, source: str):
+    """The validated datagen SceneConfig of scene file ``path`` with ``overrides`` merged in
+    (None: the file as it is), validated once per process and file stamp (a SceneConfig is
+    frozen, so callers share it). datagen.config.ConfigError naming ``source`` when it does
+    not validate."""
+    from datagen.config import scene_from_dict
+
+    over = None if overrides is None else json.dumps(overrides, sort_keys=True)
+    key = (_file_stamp(resolve_path(path)), over, source)
+    if key not in _SCENES:
+        data = read_yaml_once(path, "scene file")
+        if overrides is None:
+            _SCENES[key] = scene_from_dict({} if data is None else data, source)
+        else:
+            _SCENES[key] = scene_from_dict(deep_merge(data or {}, overrides), source)
+    return _SCENES[key]
 
 
 class FitBlock(_Strict):
@@ -86,13 +140,14 @@ class GenerateSpec(_Strict):
         return self
 
     def scene_config(self):
-        from datagen.config import ConfigError as SceneError, scene_from_dict
+        """The scene file with the overrides merged in, validated once per process (:func:`scene_once`)."""
+        from datagen.config import ConfigError as SceneError
 
         if not self.scene.is_file():
             raise ValueError(f"scene file {self.scene} does not exist")
-        data = read_yaml(self.scene, "scene file") or {}  # ConfigError (a ValueError): duplicate keys too
+        read_yaml_once(self.scene, "scene file")  # its ConfigError (a ValueError) as it is: duplicate keys too
         try:
-            return scene_from_dict(deep_merge(data, self.overrides), f"{self.scene} + overrides")
+            return scene_once(self.scene, self.overrides, f"{self.scene} + overrides")
         except SceneError as err:
             raise ValueError(str(err)) from None
 
@@ -111,10 +166,8 @@ class GenerateSpec(_Strict):
         a fit block, else :meth:`scene_config`. A fit block before its fit ran: None."""
         if self.fit is None:
             return self.scene_config()
-        from datagen.config import load_scene
-
         path = self.fit_dir / "scene.yaml"
-        return load_scene(path) if path.is_file() else None
+        return scene_once(path, None, str(path)) if path.is_file() else None
 
     def identity(self) -> dict:
         return self.model_dump(mode="json", exclude={"workers"})
@@ -219,6 +272,23 @@ class StudyConfig(_Strict):
                                                                         min_length=1)
     metrics: list[str] = Field(default_factory=lambda: list(DEFAULT_METRICS), min_length=1)
     confidence: float = Field(0.95, gt=0, lt=1)
+    # Derived once from the validated values (training_setups, model_audit) and handed on.
+    _setups: dict[str, "TrainingSetup"] | None = PrivateAttr(None)
+    _model_audits: dict[str, "AuditConfig"] | None = PrivateAttr(None)
+
+    def model_copy(self, *, update: Mapping[str, Any] | None = None, deep: bool = False):
+        """A copy (pydantic's) whose derived values stay only where ``update`` cannot change
+        them: how the runs are executed (jobs, executor, address) or fewer of the same variants."""
+        new = super().model_copy(update=update, deep=deep)
+        keys = set(update or ())
+        runner_only = keys <= RUNNER_KEYS
+        same_variants = "variants" not in keys or all(
+            v is getattr(self, "variants", {}).get(n) for n, v in update["variants"].items())
+        new._setups = dict(self._setups) if self._setups is not None and keys - {"variants"} <= RUNNER_KEYS \
+            and same_variants else None
+        new._model_audits = ({k: sub.model_copy(update=update) for k, sub in self._model_audits.items()}
+                             if self._model_audits is not None and runner_only else None)
+        return new
 
     @field_validator("seeds")
     @classmethod
@@ -319,16 +389,32 @@ class AuditConfig(StudyConfig):
         return self.models[key].label or key
 
 
+class _ModelTrain(_Strict):
+    """The train block of one model's audit, validated on its own (its errors keep the
+    ``train.`` key)."""
+
+    train: TrainBlock
+
+
 def model_audit(cfg: AuditConfig, key: str) -> AuditConfig:
     """The single-model audit of ``cfg.models[key]``: the same data, targets, variants and
-    seeds, its own train block, written to ``OUT/models/<key>/``, sharing ``cfg``'s cache."""
+    seeds, its own train block, written to ``OUT/models/<key>/``, sharing ``cfg``'s cache.
+    Built once per config: only the merged train block is validated (the rest is ``cfg``'s)."""
+    if cfg._model_audits is None:
+        cfg._model_audits = {}
+    if key not in cfg._model_audits:
+        cfg._model_audits[key] = _model_audit(cfg, key)
+    return cfg._model_audits[key]
+
+
+def _model_audit(cfg: AuditConfig, key: str) -> AuditConfig:
     entry = cfg.models[key]
     train = cfg.train.model_dump(mode="json")
     recipe: dict = {}
     if entry.recipe is not None:
         from training.config import select_recipe
 
-        chosen = select_recipe(read_yaml(entry.recipe, "model recipe"), entry.recipe_block,
+        chosen = select_recipe(read_yaml_once(entry.recipe, "model recipe"), entry.recipe_block,
                                f"{entry.recipe} (models.{key}.recipe)")
         recipe = {k: v for k, v in chosen.items() if k in TrainBlock.model_fields}
         # The study owns the training data (sources, variants) and the augment block.
@@ -337,17 +423,18 @@ def model_audit(cfg: AuditConfig, key: str) -> AuditConfig:
     train = deep_merge(deep_merge(train, recipe), entry.train)
     if not named and key in MODELS and train["model"]["name"] != key:
         train["model"] = {"name": key, "params": {}}  # the key names a registered model
-    d = cfg.model_dump(mode="json", exclude={"models"})
-    d.update(name=f"{cfg.name}/{key}", out=str(cfg.out / "models" / key), cache_dir=str(cfg.cache), train=train)
     try:
-        return AuditConfig.model_validate(d)
+        block = _ModelTrain.model_validate({"train": train}).train
     except ValidationError as err:
         raise ConfigError(format_validation_error(err, AuditConfig, f"models.{key}", "model entry")) from None
+    return cfg.model_copy(update={"name": f"{cfg.name}/{key}", "out": cfg.out / "models" / key,
+                                  "cache_dir": cfg.cache, "train": block, "models": {}})
 
 
 def validate_study(model: type[StudyConfig], data: Any, source: str) -> StudyConfig:
-    """Validate a loaded mapping as ``model`` and every run's training config; errors name
-    ``source`` and the dotted key. Fewer than 3 seeds warn (allowed for smoke runs)."""
+    """Validate a loaded mapping as ``model`` and every training setup (:func:`training_setups`,
+    kept on the config for its runs); errors name ``source`` and the dotted key. Fewer than 3
+    seeds warn (allowed for smoke runs)."""
     if not isinstance(data, dict):
         raise ConfigError(f"{source}: expected a mapping of study keys, got {type(data).__name__}")
     try:
@@ -356,12 +443,9 @@ def validate_study(model: type[StudyConfig], data: Any, source: str) -> StudyCon
         raise ConfigError(format_validation_error(err, model, source, f"{model.__name__}")) from None
     models = getattr(cfg, "models", {})
     if not models:  # with models, only the models' runs train (and their errors name the model)
-        for name, sources, augment in training_setups(cfg):
-            train_config(cfg, sources, augment, cfg.seeds[0], cfg.out / "check", f"{source}: {name}")
+        training_setups(cfg, source)
     for key in models:
-        sub = model_audit(cfg, key)
-        for name, sources, augment in training_setups(sub):
-            train_config(sub, sources, augment, cfg.seeds[0], cfg.out / "check", f"{source}: models.{key}: {name}")
+        training_setups(model_audit(cfg, key), f"{source}: models.{key}")
     check_generate_outs(cfg, source)
     if len(cfg.seeds) < 3:
         warnings.warn(f"{source}: seeds {cfg.seeds}: fewer than 3 seeds give no usable spread "
@@ -385,11 +469,43 @@ def read_study_yaml(path: str | Path) -> Any:
     return read_yaml(path, "study config")  # invalid YAML, a binary file, a duplicate key: ConfigError
 
 
-def training_setups(cfg: StudyConfig) -> list[tuple[str, list[DataSpec], list[dict]]]:
-    """(name, training data, augment block) of each distinct training setup of a study."""
+@dataclass(frozen=True)
+class TrainingSetup:
+    """One distinct training setup of a study (a variant of an audit, the training of a
+    transfer study): its data, its augment block and its training config, validated once;
+    each run is the setup at one seed in its own folder."""
+
+    name: str  # the dotted key: variants.<name>, or training
+    sources: tuple[DataSpec, ...]
+    augment: list[dict]
+    config: TrainConfig
+
+    def run_config(self, seed: int, run_dir: Path) -> TrainConfig:
+        """The run's training config: the validated setup with its seed and folder (neither
+        takes part in any check)."""
+        return self.config.model_copy(update={"seed": seed, "out_dir": Path(run_dir)})
+
+
+def _setup_inputs(cfg: StudyConfig) -> list[tuple[str, list[DataSpec], list[dict]]]:
     if isinstance(cfg, AuditConfig):
         return [(f"variants.{n}", v.sources or cfg.sources, v.augment) for n, v in cfg.variants.items()]
     return [("training", cfg.sources, getattr(cfg, "augment", []))]
+
+
+def training_setups(cfg: StudyConfig, source: str | None = None) -> dict[str, TrainingSetup]:
+    """name -> :class:`TrainingSetup` of each distinct training setup of a study, validated the
+    first time they are asked for and kept on ``cfg``; errors name ``source`` (when given) and
+    the setup."""
+    if cfg._setups is None:
+        cfg._setups = {}
+    out = {}
+    for name, sources, augment in _setup_inputs(cfg):
+        if name not in cfg._setups:
+            where = f"{source}: {name}" if source else name
+            cfg._setups[name] = TrainingSetup(name, tuple(sources), augment,
+                                              train_config(cfg, sources, augment, cfg.seeds[0], cfg.out / "check", where))
+        out[name] = cfg._setups[name]
+    return out
 
 
 def all_data(cfg: StudyConfig) -> list[tuple[str, DataSpec]]:

@@ -61,8 +61,10 @@ def warm_cache(cfg: TrainConfig) -> None:
                 part.index.model_points(model_id, n)
 
 
-def _train_job(cfg_json: str) -> dict:
-    return train(TrainConfig.model_validate_json(cfg_json))
+def _train_job(cfg: TrainConfig) -> dict:
+    # The validated config travels pickled (a pydantic model pickles its values, with no
+    # second validation in the worker).
+    return train(cfg)
 
 
 def train_runs(runs: Sequence[RunSpec], jobs: int = 1, log: Log = log_stderr, executor: str = "local",
@@ -121,7 +123,7 @@ def train_runs(runs: Sequence[RunSpec], jobs: int = 1, log: Log = log_stderr, ex
             finished(k, r, train(r.train_config))
     else:
         with ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn")) as pool:
-            futures = [(r, pool.submit(_train_job, r.train_config.model_dump_json())) for r in todo]
+            futures = [(r, pool.submit(_train_job, r.train_config)) for r in todo]
             for k, (r, fut) in enumerate(futures):
                 finished(k, r, fut.result())
     return status
@@ -143,7 +145,7 @@ def _train_on_ray(todo: Sequence[RunSpec], address: str | None, log: Log):
             cpus = r.train_config.threads or 1
             task = ray.remote(num_cpus=cpus)(_train_job)
             log(f"[study] ray task: {r.variant} seed {r.seed} ({cpus} CPU) -> {r.run_dir}")
-            tasks.append((r, task.remote(r.train_config.model_dump_json())))
+            tasks.append((r, task.remote(r.train_config)))
         for r, ref in tasks:
             yield r, ray.get(ref)
     finally:

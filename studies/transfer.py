@@ -37,7 +37,7 @@ from training.metrics import METRICS
 from nocsforge_core.report import (Report, curves_figure, heatmap_figure, mean_std, seed_points_figure, signed_interval,
                              write_csv, write_json)
 from studies.config import (NAME_PATTERN, AuditError, DataSpec, Log, StudyConfig, VariantConfig, log_stderr,
-                                     read_study_yaml, train_config, validate_study)
+                                     read_study_yaml, training_setups, validate_study)
 from studies.data import ensure_data
 from studies.runs import RunRecord, RunSpec, describe_plan, evaluate_runs, train_runs
 from studies.statistics import paired_stats, spread
@@ -79,8 +79,8 @@ def plan_transfer_runs(cfg: TransferConfig) -> list[RunSpec]:
     if cfg.checkpoints:
         return [RunSpec(MODEL, k, cfg.out / "runs" / f"checkpoint{k}", None, Path(p))
                 for k, p in enumerate(cfg.checkpoints)]
-    return [RunSpec(MODEL, s, cfg.out / "runs" / f"seed{s}",
-                    train_config(cfg, cfg.sources, cfg.augment, s, cfg.out / "runs" / f"seed{s}", "training"))
+    setup = training_setups(cfg)["training"]  # validated with the config
+    return [RunSpec(MODEL, s, cfg.out / "runs" / f"seed{s}", setup.run_config(s, cfg.out / "runs" / f"seed{s}"))
             for s in cfg.seeds]
 
 

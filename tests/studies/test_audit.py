@@ -179,6 +179,48 @@ def test_shipped_study_configs_validate():
                               ["depth_sensor"]}}) == g.scene_config().model_dump()
 
 
+def test_a_study_reads_each_scene_once_and_validates_each_setup_once(tmp_path, data, monkeypatch):
+    """Validated values travel: a scene file named by several generate blocks (with and
+    without overrides) is read once per process, each training setup is validated once, and
+    the runs are those setups at their seeds (equal to validating each run's config anew)."""
+    import studies.config as study_config
+    from studies.audit import plan_audit_runs, select_variants
+    from studies.config import train_config
+
+    reads, checks = [], []
+    read_yaml, parse_config = study_config.read_yaml, study_config.parse_config
+    monkeypatch.setattr(study_config, "read_yaml", lambda p, what: reads.append(str(p)) or read_yaml(p, what))
+    monkeypatch.setattr(study_config, "parse_config", lambda d, where: checks.append(where) or parse_config(d, where))
+    scene = tmp_path / "scene.yaml"
+    scene.write_text((REPO / "scenes" / "default.yaml").read_text())
+    gen = {"scene": str(scene), "out": str(tmp_path / "clean"), "frames": 4, "val_frames": 1, "seed": 0}
+    sensor = {**gen, "out": str(tmp_path / "sensor"), "val_frames": 0,
+              "overrides": {"output": {"depth_sensor": [{"name": "depth", "model": "structured_light", "p": 1.0}]}}}
+    raw = tiny_audit(data, tmp_path / "out")
+    raw["targets"].update(g_val={"generate": gen, "split": "val"}, g_train={"generate": gen, "split": "train"})
+    raw["variants"]["linear"]["sources"] = [{"generate": sensor, "split": "train"}]
+    cfg = validate(raw)
+    assert reads.count(str(scene)) == 1 and len(checks) == 2, (reads, checks)  # 2 variants
+    g = cfg.targets["g_val"].generate
+    assert g.scene_config() is cfg.targets["g_train"].generate.scene_config() is g.generated_scene()
+    runs = plan_audit_runs(cfg.model_copy(update={"jobs": 3}))
+    assert len(checks) == 2 and reads.count(str(scene)) == 1
+    assert [(r.variant, r.seed) for r in runs] == [("none", 0), ("none", 1), ("linear", 0), ("linear", 1)]
+    for r in runs:
+        v = cfg.variants[r.variant]
+        fresh = train_config(cfg, v.sources or cfg.sources, v.augment, r.seed, r.run_dir, "check")
+        assert r.train_config.model_dump() == fresh.model_dump() and r.train_config.out_dir == r.run_dir
+    assert len(plan_audit_runs(select_variants(cfg, ["none"]))) == 2 and len(checks) == 2 + 4  # + the fresh ones
+    # Another config (a changed train block) validates its own setups.
+    changed = cfg.model_copy(update={"train": cfg.train.model_copy(update={"optim": cfg.train.optim.model_copy(
+        update={"lr": 0.5})})})
+    assert all(r.train_config.optim.lr == 0.5 for r in plan_audit_runs(changed)) and len(checks) == 8
+    # An edited scene file is read again.
+    scene.write_text(scene.read_text() + "\n# edited\n")
+    validate(raw)
+    assert reads.count(str(scene)) == 2
+
+
 # -- end to end --------------------------------------------------------------------------------
 def read_csv(path: Path) -> list[dict]:
     with open(path, newline="") as f:
