@@ -35,7 +35,7 @@ import numpy as np
 import torch
 from pydantic import Field, TypeAdapter, ValidationError
 
-from nocsforge_core.errors import ConfigError
+from nocsforge_core.errors import ConfigError, format_validation_error
 from nocsforge_core.files import to_jsonable
 from augment.depth import DEPTH_MODELS, apply_depth_model, model_params
 from augment.image import ColorJitter
@@ -66,7 +66,6 @@ class DepthNoise(Step):
 STEP_TYPES: tuple[type[Step], ...] = (BoxScale, BoxCage, NonLinear, Pose, Jitter, Outliers, Dropout, CanonicalizeSymmetric, ColorJitter,
                                       DepthNoise, MaskNoise, BoxJitter)
 STEP_NAMES: tuple[str, ...] = tuple(t.model_fields["name"].default for t in STEP_TYPES)
-_BY_NAME = dict(zip(STEP_NAMES, STEP_TYPES))
 AnyStep = Annotated[Union[tuple(STEP_TYPES)], Field(discriminator="name")]
 AugmentBlock = list[AnyStep]  # embed in a scene / training config model: ``augment: AugmentBlock = []``
 _BLOCK = TypeAdapter(AugmentBlock)
@@ -89,28 +88,6 @@ DEFAULT_PIPELINE: tuple[dict[str, Any], ...] = (
 
 class AugmentConfigError(ConfigError):
     """An augment block that does not validate; the message names the entry and the key."""
-
-
-def _format_error(err: ValidationError, entries: Sequence[Any], where: str) -> str:
-    lines = []
-    for e in err.errors():
-        loc = e["loc"]
-        i = loc[0] if loc and isinstance(loc[0], int) else None
-        head = f"{where}[{i}]" if i is not None else where
-        if i is not None and i < len(entries) and isinstance(entries[i], Mapping) and "name" in entries[i]:
-            head += f" ({entries[i]['name']})"
-        typ = e["type"]
-        if typ == "union_tag_invalid":
-            lines.append(f"{head}: unknown step name {e['ctx']['tag']!r}; allowed: {', '.join(STEP_NAMES)}")
-        elif typ == "union_tag_not_found":
-            lines.append(f"{head}: missing 'name'; allowed names: {', '.join(STEP_NAMES)}")
-        elif typ == "extra_forbidden" and len(loc) >= 3:
-            allowed = [f for f in _BY_NAME[loc[1]].model_fields if f != "name"]
-            lines.append(f"{head}: unknown parameter {loc[2]!r}; allowed: {', '.join(allowed)}")
-        else:
-            key = ".".join(str(x) for x in loc[2:]) if len(loc) > 2 else ""
-            lines.append(f"{head}{': ' + key if key else ''}: {e['msg']} (got {e.get('input')!r})")
-    return "invalid augment block:\n  " + "\n  ".join(lines)
 
 
 def _check_depth_models(steps: Sequence[Step], where: str) -> None:
@@ -143,7 +120,8 @@ def build_pipeline(block: Sequence[Any] | Mapping[str, Any] | None, where: str =
     try:
         steps = _BLOCK.validate_python(entries)
     except ValidationError as err:
-        raise AugmentConfigError(_format_error(err, entries, where)) from None
+        raise AugmentConfigError(format_validation_error(err, AugmentBlock, where, "augment block", style="steps",
+                                                         entries=entries)) from None
     seen: list[str] = []
     for i, s in enumerate(steps):
         for name in s.skip_if:

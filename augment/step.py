@@ -37,9 +37,10 @@ from typing import Any, ClassVar
 
 import numpy as np
 import torch
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import ConfigDict, Field, field_validator
 
 from nocsforge_core.categories import BY_NAME, CATEGORY_NAMES, MUG_ID, SYMMETRIC_IDS
+from nocsforge_core.config import StrictModel
 from augment.checks import check_rng
 from augment.draws import rand
 from augment.layout import from_cf, to_cf
@@ -262,7 +263,7 @@ def from_batch(batch: Mapping[str, torch.Tensor]) -> list[dict[str, Any]]:
     return samples
 
 
-class Step(BaseModel):
+class Step(StrictModel):
     """One augmentation, validated from its YAML entry and carrying its numpy and torch paths.
 
     ``p`` is the per-sample probability; ``skip_if`` names earlier steps whose firing on a sample
@@ -272,7 +273,7 @@ class Step(BaseModel):
     always drawn, fired or not, so every sample consumes the same randomness and a seed replays.
     """
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(frozen=True)  # StrictModel: extra="forbid"
 
     p: float = Field(1.0, ge=0.0, le=1.0, description="probability per sample")
     skip_if: tuple[str, ...] = Field((), description="names of earlier steps that, if fired, skip this one")

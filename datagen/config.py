@@ -10,16 +10,17 @@ import math
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import ConfigDict, Field, field_validator, model_validator
 
 from datagen.assets.background_folders import BackgroundFolderConfig
 from datagen.assets.mesh_index import MeshFolderConfig
 from nocsforge_core.categories import CATEGORY_NAMES
-from nocsforge_core.errors import ConfigError, format_validation_error, read_yaml  # noqa: F401  (ConfigError re-exported)
+from nocsforge_core.config import StrictModel, load_model, validate_model
+from nocsforge_core.errors import ConfigError  # noqa: F401  (re-exported)
 from nocsforge_core.resources import DEFAULT_SCENE, resolve_path
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+class _Strict(StrictModel):
+    model_config = ConfigDict(frozen=True)  # a scene is a value: its blocks never change after load
 
 
 def _range(v: Any, name: str = "range") -> tuple[float, float]:
@@ -236,20 +237,17 @@ class SceneConfig(_Strict):
         return self
 
 
+_NOT_MAPPING = "a scene file must hold a mapping at the top level"
+
+
 def scene_from_dict(data: dict, source: str = "<dict>") -> SceneConfig:
-    if not isinstance(data, dict):
-        raise ConfigError(f"{source}: a scene file must hold a mapping at the top level, got {type(data).__name__}")
-    try:
-        return SceneConfig.model_validate(data)
-    except ValidationError as err:
-        raise ConfigError(format_validation_error(err, SceneConfig, source)) from None
+    return validate_model(SceneConfig, data, source, not_mapping=_NOT_MAPPING)
 
 
 def load_scene(path: str | Path | None = None) -> SceneConfig:
     """Load and validate a scene YAML (default: ``scenes/default.yaml``)."""
     p = resolve_path(path) if path is not None else DEFAULT_SCENE
-    data = read_yaml(p, "scene file")
-    return scene_from_dict({} if data is None else data, str(p))
+    return load_model(SceneConfig, p, file_kind="scene file", not_mapping=_NOT_MAPPING, empty={})
 
 
 def scene_to_dict(cfg: SceneConfig) -> dict:

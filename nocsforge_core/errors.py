@@ -1,7 +1,9 @@
-"""The project's one configuration error and its one formatter of pydantic errors."""
+"""The project's one configuration error, its one formatter of pydantic errors and its YAML reader
+(the loader that validates into a model is :func:`nocsforge_core.config.load_model`)."""
 from __future__ import annotations
 
-from typing import get_args
+from collections.abc import Mapping, Sequence
+from typing import Any, Literal, get_args
 
 from pydantic import BaseModel, ValidationError
 
@@ -32,10 +34,24 @@ def _allowed_keys(model: type[BaseModel], loc: tuple) -> list[str] | None:
     return list(cur.model_fields) if cur is not None else None
 
 
-def format_validation_error(err: ValidationError, model: type[BaseModel], source: str, what: str = "configuration") -> str:
-    """One line per bad key of a pydantic error: the dotted key and what is allowed (the
-    allowed keys for an unknown one). Shared by every config of the project."""
-    lines = [f"{source}: invalid {what}"]
+def _step_types(block: Any) -> dict[str, type[BaseModel]]:
+    """The step models of a block type ``list[Annotated[Union[...], discriminator]]``, by the
+    default of their ``name`` field (the tag), in the union's order."""
+    found: dict[str, type[BaseModel]] = {}
+
+    def walk(tp):
+        if isinstance(tp, type) and issubclass(tp, BaseModel):
+            found.setdefault(tp.model_fields["name"].default, tp)
+            return
+        for arg in get_args(tp):
+            walk(arg)
+
+    walk(block)
+    return found
+
+
+def _config_lines(err: ValidationError, model: type[BaseModel]) -> list[str]:
+    lines = []
     for e in err.errors():
         key = ".".join(str(p) for p in e["loc"])
         msg = e["msg"].removeprefix("Value error, ")
@@ -49,7 +65,52 @@ def format_validation_error(err: ValidationError, model: type[BaseModel], source
             lines.append(f"  - {key}: required key is missing")
         else:
             lines.append(f"  - {key}: {msg} (got {e.get('input')!r})")
-    return "\n".join(lines)
+    return lines
+
+
+def _step_lines(err: ValidationError, block: Any, entries: Sequence[Any], where: str) -> list[str]:
+    types = _step_types(block)
+    lines = []
+    for e in err.errors():
+        loc = e["loc"]  # (entry index, step name, key...)
+        i = loc[0] if loc and isinstance(loc[0], int) else None
+        head = f"{where}[{i}]" if i is not None else where
+        if i is not None and i < len(entries) and isinstance(entries[i], Mapping) and "name" in entries[i]:
+            head += f" ({entries[i]['name']})"
+        typ = e["type"]
+        if typ == "union_tag_invalid":
+            lines.append(f"{head}: unknown step name {e['ctx']['tag']!r}; allowed: {', '.join(types)}")
+        elif typ == "union_tag_not_found":
+            lines.append(f"{head}: missing 'name'; allowed names: {', '.join(types)}")
+        elif typ == "extra_forbidden" and len(loc) >= 3:
+            allowed = [f for f in types[loc[1]].model_fields if f != "name"]
+            lines.append(f"{head}: unknown parameter {loc[2]!r}; allowed: {', '.join(allowed)}")
+        else:
+            key = ".".join(str(x) for x in loc[2:]) if len(loc) > 2 else ""
+            lines.append(f"{head}{': ' + key if key else ''}: {e['msg']} (got {e.get('input')!r})")
+    return lines
+
+
+def format_validation_error(err: ValidationError, model: Any, source: str, what: str = "configuration", *,
+                            style: Literal["config", "steps", "inline"] = "config",
+                            entries: Sequence[Any] = ()) -> str:
+    """The project's one formatter of a pydantic error: one line per bad key, naming the key and
+    what is allowed. Three layouts, by where the error is shown:
+
+    - ``config`` (a config or scene file): ``"SOURCE: invalid WHAT"``, then ``"  - KEY: ..."``
+      per error, with the allowed keys of ``model`` for an unknown one;
+    - ``steps`` (a block of steps tagged by ``name``, ``model`` its list type, ``entries`` the
+      raw entries, ``source`` the block's key): ``"invalid WHAT:"``, then
+      ``"  SOURCE[i] (name): ..."`` with the allowed step names or parameters;
+    - ``inline`` (a nested model checked inside another's validator, so it must read as one
+      value error): ``"SOURCE KEY: msg; ..."`` on one line, ``source`` prefixing each dotted key
+      (e.g. ``"params."``).
+    """
+    if style == "inline":
+        return "; ".join(f"{source}{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in err.errors())
+    if style == "steps":
+        return f"invalid {what}:\n  " + "\n  ".join(_step_lines(err, model, entries, source))
+    return "\n".join([f"{source}: invalid {what}", *_config_lines(err, model)])
 
 
 def _unique_key_loader(source: str):

@@ -12,9 +12,11 @@ import warnings
 from pathlib import Path
 from typing import Any, Callable, Literal, Sequence
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import Field, ValidationError, field_validator, model_validator
 
+from nocsforge_core.config import StrictModel as _Strict, deep_merge, validate_model
 from nocsforge_core.errors import format_validation_error, read_yaml
+from nocsforge_core.resources import resolve_path
 from training.config import ConfigError, LogConfig, ModelConfig, OptimConfig, ScheduleConfig, TrainConfig, parse_config, trainable_block
 from training.data_config import DepthMode, Layout, SourceConfig
 from training.metrics import IOU_METHODS, METRICS
@@ -34,18 +36,6 @@ class AuditError(ValueError):
 def log_stderr(msg: str) -> None:
     """The default :data:`Log` of a study: one line on stderr."""
     print(msg, file=sys.stderr, flush=True)
-
-
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-
-
-def deep_merge(base: dict, over: dict) -> dict:
-    """``over`` merged into a copy of ``base``: mappings recursively, anything else replaced."""
-    out = dict(base)
-    for k, v in over.items():
-        out[k] = deep_merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
-    return out
 
 
 class FitBlock(_Strict):
@@ -88,7 +78,7 @@ class GenerateSpec(_Strict):
     def scene_config(self):
         from datagen.config import ConfigError as SceneError, scene_from_dict
 
-        if not self.scene.is_file():
+        if not resolve_path(self.scene).is_file():  # a built-in scenes/... file from any directory
             raise ValueError(f"scene file {self.scene} does not exist")
         data = read_yaml(self.scene, "scene file") or {}  # ConfigError (a ValueError): duplicate keys too
         try:
@@ -141,7 +131,7 @@ class DataSpec(_Strict):
         try:
             self.source()
         except ValidationError as err:
-            raise ValueError("; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in err.errors())) from None
+            raise ValueError(format_validation_error(err, SourceConfig, "", style="inline")) from None
         return self
 
     @property
@@ -339,21 +329,13 @@ def model_audit(cfg: AuditConfig, key: str) -> AuditConfig:
         train["model"] = {"name": key, "params": {}}  # the key names a registered model
     d = cfg.model_dump(mode="json", exclude={"models"})
     d.update(name=f"{cfg.name}/{key}", out=str(cfg.out / "models" / key), cache_dir=str(cfg.cache), train=train)
-    try:
-        return AuditConfig.model_validate(d)
-    except ValidationError as err:
-        raise ConfigError(format_validation_error(err, AuditConfig, f"models.{key}", "model entry")) from None
+    return validate_model(AuditConfig, d, f"models.{key}", "model entry")
 
 
 def validate_study(model: type[StudyConfig], data: Any, source: str) -> StudyConfig:
     """Validate a loaded mapping as ``model`` and every run's training config; errors name
     ``source`` and the dotted key. Fewer than 3 seeds warn (allowed for smoke runs)."""
-    if not isinstance(data, dict):
-        raise ConfigError(f"{source}: expected a mapping of study keys, got {type(data).__name__}")
-    try:
-        cfg = model.model_validate(data)
-    except ValidationError as err:
-        raise ConfigError(format_validation_error(err, model, source, f"{model.__name__}")) from None
+    cfg = validate_model(model, data, source, model.__name__, "expected a mapping of study keys")
     models = getattr(cfg, "models", {})
     if not models:  # with models, only the models' runs train (and their errors name the model)
         for name, sources, augment in training_setups(cfg):
@@ -378,9 +360,7 @@ def read_study_yaml(path: str | Path) -> Any:
     """The data of a study's YAML file; a :class:`ConfigError` naming the file when it is
     missing or not valid YAML."""
     path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"{path}: no such config file")
-    if not path.is_file():
+    if not resolve_path(path).is_file():  # a relative configs/... path falls back to the built-in file
         raise ConfigError(f"{path}: no such config file")
     return read_yaml(path, "study config")  # invalid YAML, a binary file, a duplicate key: ConfigError
 

@@ -40,16 +40,13 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import Field, ValidationError, field_validator, model_validator
 
+from nocsforge_core.config import StrictModel as _Strict, deep_merge, validate_model
 from nocsforge_core.errors import ConfigError, format_validation_error, read_yaml
 from training.data_config import SourceConfig
 from training.models import MODELS
 from training.priors.build import PriorConfig
-
-
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid")
 
 
 class DataConfig(_Strict):
@@ -79,7 +76,7 @@ class ModelConfig(_Strict):
         try:
             MODELS[self.name].Config(**self.params)
         except ValidationError as err:
-            bad = "; ".join(f"params.{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in err.errors())
+            bad = format_validation_error(err, MODELS[self.name].Config, "params.", style="inline")
             raise ValueError(f"{self.name} {bad}") from None
         return self
 
@@ -201,12 +198,7 @@ class TrainConfig(_Strict):
 
 def parse_config(data: Any, source: str = "<config>") -> TrainConfig:
     """Validate a loaded mapping; :class:`ConfigError` names ``source`` and each bad key."""
-    if not isinstance(data, dict):
-        raise ConfigError(f"{source}: expected a mapping of config blocks, got {type(data).__name__}")
-    try:
-        return TrainConfig.model_validate(data)
-    except ValidationError as err:
-        raise ConfigError(format_validation_error(err, TrainConfig, source, "training config")) from None
+    return validate_model(TrainConfig, data, source, "training config", "expected a mapping of config blocks")
 
 
 def select_recipe(data: Any, recipe: str | None, source: str) -> Any:
@@ -231,14 +223,7 @@ def select_recipe(data: Any, recipe: str | None, source: str) -> Any:
     name = recipe or data.get("default_recipe", "cpu")
     if name not in recipes:
         raise ConfigError(f"{source}: recipes.{name}: unknown recipe; expected one of {sorted(recipes)}")
-    return _deep_merge(shared, recipes[name] or {})
-
-
-def _deep_merge(base: dict, over: dict) -> dict:
-    out = dict(base)
-    for k, v in over.items():
-        out[k] = _deep_merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
-    return out
+    return deep_merge(shared, recipes[name] or {})
 
 
 def recipe_names(path: str | Path) -> list[str]:

@@ -18,13 +18,15 @@ import math
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import Field, field_validator
+
+from nocsforge_core.config import StrictModel
 
 Layout = Literal["auto", "nocsforge", "camera25", "real275"]
 DepthMode = Literal["auto", "composed", "object_only"]
 
 
-class SourceConfig(BaseModel):
+class SourceConfig(StrictModel):
     """One source of training (or validation) frames.
 
     weight: relative share of the drawn samples (synthetic 3 : real 1 -> weights 3 and 1),
@@ -36,8 +38,6 @@ class SourceConfig(BaseModel):
         made with ``--layout camera25``, CAMERA's two files (read as for CAMERA25);
         REAL275 has only sensor depth (``object_only`` is refused).
     """
-
-    model_config = ConfigDict(extra="forbid")
 
     layout: Layout = "auto"
     root: Path

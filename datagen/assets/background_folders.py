@@ -51,11 +51,12 @@ from typing import Literal
 
 import cv2
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 
 from datagen.assets.background_readers import (BG_SKIP_REASONS, EXR_DEPTH_CHANNELS, BackgroundSkipped, IntrinsicsError,
                                                decode_image, read_depth, read_intrinsics)
 from datagen.assets.base import Background
+from nocsforge_core.config import StrictModel
 from nocsforge_core.files import content_key, file_stamp
 from datagen.assets.cache import StampedManifest
 
@@ -73,10 +74,8 @@ SPLITS = ("train", "val")
 _FRAME = re.compile(r"^(\d+)_color$")
 
 
-class BackgroundFolderConfig(BaseModel):
+class BackgroundFolderConfig(StrictModel):
     """One entry of the scene YAML's ``backgrounds.folders`` list."""
-
-    model_config = ConfigDict(extra="forbid")
 
     path: str
     layout: Literal["real275", "paired", "rgb_depth_dirs", "auto"] = "auto"

@@ -35,10 +35,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import Field, ValidationError, field_validator, model_validator
 
 from datagen.assets.mesh_clean import canonical_rotation
 from nocsforge_core.categories import BY_NAME, BY_SYNSET, CATEGORY_NAMES, DISTRACTOR_ID, DISTRACTOR_NAME
+from nocsforge_core.config import StrictModel
 from nocsforge_core.errors import ConfigError, format_validation_error, read_yaml
 
 log = logging.getLogger(__name__)
@@ -50,10 +51,8 @@ _SYNSET = re.compile(r"^\d{8}$")
 Axis = Literal["+x", "-x", "+y", "-y", "+z", "-z"]
 
 
-class MeshFolderConfig(BaseModel):
+class MeshFolderConfig(StrictModel):
     """One entry of the scene YAML's ``objects.folders`` list."""
-
-    model_config = ConfigDict(extra="forbid")
 
     path: str
     layout: Literal["shapenet", "nocs", "plain", "auto"] = "auto"
@@ -102,11 +101,9 @@ class MeshFolderConfig(BaseModel):
         return self
 
 
-class MeshOverride(BaseModel):
+class MeshOverride(StrictModel):
     """Per-file settings: ``<mesh stem>.nocs.yaml`` next to the mesh, or an entry (keyed by
     the mesh's file name) of ``orientation.yaml`` in its folder. The sidecar wins."""
-
-    model_config = ConfigDict(extra="forbid")
 
     up: Axis | Literal["auto"] | None = None
     front: Axis | Literal["auto"] | None = None
