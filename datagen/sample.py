@@ -9,7 +9,6 @@ Frames: poses map NOCS to the OpenCV camera frame, ``X_cam = s R X_nocs + t`` (m
 """
 from __future__ import annotations
 
-import hashlib
 from dataclasses import dataclass
 
 import numpy as np
@@ -18,6 +17,7 @@ from datagen.config import SceneConfig
 from nocsforge_core.skips import FrameSkipped
 from nocsforge_core.categories import BY_NAME, CATEGORY_NAMES, DISTRACTOR_NAME
 from nocsforge_core.geometry import rotation_y
+from nocsforge_core.seeds import make_rng
 
 __all__ = ["FrameSkipped", "FrameSpec", "LightSpec", "ObjectSpec", "frame_rng", "sample_frame"]
 
@@ -61,8 +61,7 @@ class FrameSpec:
 def frame_rng(seed: int, split: str, index: int, attempt: int = 0, stream: str = "scene") -> np.random.Generator:
     """The generator of one frame: a SeedSequence of (seed, split, index, attempt, stream),
     so a frame's randomness depends on nothing else (not the worker or the order)."""
-    stream_code = int.from_bytes(hashlib.sha256(stream.encode()).digest()[:4], "little")
-    return np.random.default_rng(np.random.SeedSequence([int(seed), SPLIT_CODES[split], int(index), int(attempt), stream_code]))
+    return make_rng(seed, SPLIT_CODES[split], index, attempt, stream)
 
 
 def kelvin_to_rgb(kelvin: float) -> np.ndarray:

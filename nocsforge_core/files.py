@@ -1,4 +1,5 @@
-"""File and identity helpers shared by every package: atomic writes, content keys, seeds, JSON.
+"""File and identity helpers shared by every package: atomic writes, content keys, JSON (seeds:
+:mod:`nocsforge_core.seeds`).
 
 Atomic writes go to a temporary file in the destination folder and are moved into place with
 ``os.replace`` (atomic on POSIX), so a crash or two workers writing the same path never leave a
@@ -115,11 +116,6 @@ def file_stamp(*paths: str | os.PathLike) -> list[list]:
         st = os.stat(p)
         out.append([str(Path(p).resolve()), st.st_mtime_ns, st.st_size])
     return out
-
-
-def stable_seed(*parts: Any) -> int:
-    """A 64-bit seed from strings / ints that is the same in every process (unlike ``hash``)."""
-    return int.from_bytes(hashlib.sha256(repr(parts).encode()).digest()[:8], "little")
 
 
 def to_jsonable(obj: Any) -> Any:

@@ -38,7 +38,8 @@ import trimesh
 
 from nocsforge_core.camera25 import load_gts, load_label, mask_bbox, read_color, read_depth_m, read_mask, read_meta, read_nocs
 from nocsforge_core.categories import MUG_ID
-from nocsforge_core.files import atomic_write, atomic_write_bytes, content_key, file_stamp, stable_seed
+from nocsforge_core.files import atomic_write, atomic_write_bytes, content_key, file_stamp
+from nocsforge_core.seeds import stable_seed
 from nocsforge_core.geometry import split_RT
 from nocsforge_readers.pose_recovery import RANSAC, recover_pose
 

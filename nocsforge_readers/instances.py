@@ -28,7 +28,7 @@ import cv2
 import numpy as np
 
 from nocsforge_core.camera25 import mask_bbox
-from nocsforge_core.files import stable_seed
+from nocsforge_core.seeds import stable_seed
 from nocsforge_core.geometry import back_project
 from nocsforge_readers import FrameRecord, GtInstance
 

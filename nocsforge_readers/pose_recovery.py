@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from nocsforge_core.files import stable_seed
+from nocsforge_core.seeds import stable_seed
 from nocsforge_core.geometry import back_project, umeyama
 
 # SPD's RANSAC (lib/align.py): 5-point samples, inlier threshold 0.1 x source diameter x

@@ -11,6 +11,7 @@ import numpy as np
 import torch
 
 from nocsforge_core.files import sha256_bytes, sha256_file
+from nocsforge_core.seeds import make_rng
 from training.datasets import collate, to_device
 from training.inference import fit_poses_to_nocs, nocs_poses, resolve_device
 from training.predict import ground_truth, instance_samples
@@ -117,7 +118,7 @@ def prepare_target(name: str, spec: DataSpec, *, n_points: int, seed: int = 0, m
     frames, samples, owner = [], [], []
     for i in range(len(index)):
         frame = index.read(i, rgb=with_rgb)
-        kept, new = instance_samples(frame, n_points=n_points, rng=np.random.default_rng([seed, i]),
+        kept, new = instance_samples(frame, n_points=n_points, rng=make_rng(seed, i),
                                      min_pixels=min_pixels, inputs={"with_rgb": with_rgb, "crop_size": crop_size,
                                                                     "with_intrinsics": with_intrinsics})
         samples += new

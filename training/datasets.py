@@ -35,6 +35,7 @@ import torch
 from torch.utils.data import ConcatDataset, Dataset, WeightedRandomSampler
 
 from nocsforge_core.files import atomic_write_bytes, content_key, file_stamp
+from nocsforge_core.seeds import make_rng, torch_seed32
 from training.data_config import SourceConfig
 from nocsforge_readers.instances import MAX_BOX_HEIGHT, MAX_BOX_WIDTH, MIN_PIXELS, make_sample, packed_instance, unpack_frame
 from nocsforge_readers import CACHE_VERSION, DatasetIndex, open_dataset
@@ -203,7 +204,7 @@ class InstanceDataset(Dataset):
         arrays, header = self._shard(s)
         inst = packed_instance(arrays, header, k)
         frame_id = header["frames"][int(arrays["frame_of"][k])]["frame_id"]
-        rng = np.random.default_rng([self.seed, self.stream, self.epoch, i])
+        rng = make_rng(self.seed, self.stream, self.epoch, i)
         mp_ = self.index.model_points(inst.label.model_id, self.n_model_points) if self.n_model_points else None
         sample = make_sample(inst, frame_id, self.n_points, rng, mp_)
         if self.with_intrinsics:
@@ -290,7 +291,7 @@ class MixSampler(WeightedRandomSampler):
     def __init__(self, weights: torch.Tensor, num_samples: int, seed: int, epoch: int = 0,
                  rank: int = 0, world_size: int = 1):
         g = torch.Generator()
-        g.manual_seed(int(np.random.SeedSequence([seed, epoch]).generate_state(1)[0]))
+        g.manual_seed(torch_seed32(seed, epoch))
         super().__init__(weights, num_samples, replacement=True, generator=g)
         if not 0 <= rank < world_size:
             raise ValueError(f"rank {rank} not in [0, {world_size})")

@@ -12,7 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
-from nocsforge_core.files import TMP_PREFIX, TMP_SUFFIX, default_mode, stable_seed
+from nocsforge_core.files import TMP_PREFIX, TMP_SUFFIX, default_mode
+from nocsforge_core.seeds import stable_seed
 from nocsforge_readers.instances import extract_instances, pack_frames
 
 _MAPPED = ("pn", "pix", "rgb", "mask")  # big arrays: memory-mapped; the small ones are read

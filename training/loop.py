@@ -52,6 +52,7 @@ from tqdm import tqdm
 
 from augment.pipeline import build_pipeline
 from nocsforge_core.files import atomic_write
+from nocsforge_core.seeds import torch_seed
 from training.config import ConfigError, TrainConfig, first_difference
 from training.datasets import build_dataset, collate, to_device
 from training.distributed import Dist, weights_digest
@@ -82,11 +83,6 @@ def make_scheduler(opt: torch.optim.Optimizer, cfg: TrainConfig, total_steps: in
     constant, step, flat_anneal; or onecycle)."""
     per_epoch = steps_per_epoch or max(1, total_steps // cfg.schedule.epochs)
     return make_lr_scheduler(opt, cfg.schedule, cfg.optim.lr, total_steps, per_epoch)
-
-
-def stream_seed(seed: int, *parts: int) -> int:
-    """A 63-bit seed for one stream (epoch, rank, ...) derived from the run seed."""
-    return int(np.random.SeedSequence([seed, *parts]).generate_state(2, np.uint64)[0] >> np.uint64(1))
 
 
 def save_checkpoint(state: dict, path: Path) -> None:
@@ -275,7 +271,7 @@ def _train_epoch(cfg: TrainConfig, ctx: Dist, run: _Run, data: _Data, logs: Logs
     run.core.set_epoch(run.epoch)
     order = list(sampler)[run.step_in_epoch * bs: data.steps_per_epoch * bs]
     if run.step_in_epoch == 0 or state is None or "augment_generator" not in state:
-        run.aug_gen.manual_seed(stream_seed(cfg.seed, run.epoch, ctx.rank))
+        run.aug_gen.manual_seed(torch_seed(cfg.seed, run.epoch, ctx.rank))
     else:  # resuming inside an epoch: continue the generator where it stopped
         run.aug_gen.set_state(state["augment_generator"])
     loader = DataLoader(data.train_set, batch_size=bs, sampler=order, collate_fn=collate, drop_last=True,
@@ -304,7 +300,7 @@ def _train_epoch(cfg: TrainConfig, ctx: Dist, run: _Run, data: _Data, logs: Logs
         t2 = time.perf_counter()
         # Randomness inside a model (dropout, random point subsets, RANSAC draws) comes from
         # the global generator: seed it per step so that a resumed run repeats it exactly.
-        torch.manual_seed(stream_seed(cfg.seed, run.step, ctx.rank, 1))
+        torch.manual_seed(torch_seed(cfg.seed, run.step, ctx.rank, 1))
         pred = run.model(batch)
         loss, parts = run.core.loss(pred, batch)
         run.opt.zero_grad(set_to_none=True)

@@ -41,6 +41,7 @@ from tqdm import tqdm
 
 from nocsforge_core.files import atomic_write_bytes
 from nocsforge_core.geometry import make_RT
+from nocsforge_core.seeds import make_rng
 from training.datasets import build_dataset, collate, to_device
 from training.inference import (apparent_sizes, checkpoint_prior, fit_poses_to_nocs, label_arrays, load_checkpoint_model,
                                 nocs_poses, resolve_device)
@@ -142,7 +143,7 @@ def predict_split(predictor: torch.nn.Module, root: str | Path, out_dir: str | P
     written = []
     for i in tqdm(range(len(index)), desc=f"predict {split}", disable=not progress):
         frame = index.read(i, rgb=bool((inputs or {}).get("with_rgb")))
-        res = frame_results(frame, predictor, n_points=n_points, rng=np.random.default_rng([seed, i]), device=dev,
+        res = frame_results(frame, predictor, n_points=n_points, rng=make_rng(seed, i), device=dev,
                             min_pixels=min_pixels, pose_source=pose_source, inputs=inputs)
         path = out / results_name(frame.frame_id)
         atomic_write_bytes(path, pickle.dumps(res, protocol=4))

@@ -13,6 +13,7 @@ import numpy as np
 from augment.checks import check_rng
 from augment.depth.pixels import check_depth, check_K, check_range, shift_pixels
 from augment.depth.normals import ray_angle
+from nocsforge_core.seeds import make_rng
 
 
 def nguyen_axial_sigma_m(z_m: np.ndarray, theta_rad: np.ndarray | float = 0.0) -> np.ndarray:
@@ -41,7 +42,7 @@ def _dot_pattern(h: int, w: int, window: int):
     weights ``1 / (1.2 r)^2`` (1 at r = 0), the per-dot count threshold (N,), and per-pixel
     candidate dots within the fill radius sorted by distance (C, H, W) (-1 = none).
     """
-    gen = np.random.Generator(np.random.PCG64(np.random.SeedSequence(0x5EED_D075)))
+    gen = make_rng(0x5EED_D075)  # a fixed pattern: the same dots for every frame and run
     rows0, cols0 = np.meshgrid(np.arange(0, h, 3), np.arange(0, w, 3), indexing="ij")
     jitter = gen.integers(0, 3, size=(2,) + rows0.shape)
     rows = np.minimum(rows0 + jitter[0], h - 1).ravel()

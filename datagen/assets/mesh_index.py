@@ -41,6 +41,7 @@ from datagen.assets.mesh_clean import canonical_rotation
 from nocsforge_core.categories import BY_NAME, BY_SYNSET, CATEGORY_NAMES, DISTRACTOR_ID, DISTRACTOR_NAME
 from nocsforge_core.config import StrictModel
 from nocsforge_core.errors import ConfigError, format_validation_error, read_yaml
+from nocsforge_core.seeds import digest as seed_digest
 
 log = logging.getLogger(__name__)
 
@@ -193,7 +194,7 @@ def detect_mesh_layout(root: Path) -> str:
 
 
 def _rank_key(seed: int, model_id: str) -> bytes:
-    return hashlib.sha256(f"{seed}/{model_id}".encode()).digest()
+    return seed_digest(f"{seed}/{model_id}")
 
 
 def seeded_val_ids(ids: list[str], val_fraction: float, seed: int) -> set[str]:

@@ -7,7 +7,6 @@ A background without a usable plane is remembered too (in memory and on disk) an
 """
 from __future__ import annotations
 
-import hashlib
 from collections.abc import Callable
 from functools import lru_cache
 
@@ -20,14 +19,15 @@ from datagen.assets.sources import BackgroundSource
 from datagen.support_plane import NoSupportPlaneError, SupportPlane, detect_support_plane
 from nocsforge_core.skips import FrameSkipped
 from nocsforge_core.files import content_key
+from nocsforge_core.seeds import hash_int
 
 _FIELDS = ("normal", "d", "inlier_mask", "origin", "axes", "polygon")
 
 
 def _plane_seed(bg_id: str) -> int:
-    # Kept as it is for output compatibility: nocsforge_core.files.stable_seed hashes repr(parts),
-    # which would seed RANSAC differently and so move placements on every background.
-    return int.from_bytes(hashlib.sha256(bg_id.encode()).digest()[:8], "little")
+    # The id's own hash, not nocsforge_core.seeds.stable_seed (which hashes repr(parts)): that
+    # would seed RANSAC differently and so move placements on every background.
+    return hash_int(bg_id)
 
 
 @lru_cache(maxsize=1)

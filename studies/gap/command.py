@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from nocsforge_core.seeds import make_rng
 from studies.gap.compare import compare_sets
 from studies.gap.features import compare_features, encode_samples
 from studies.gap.measure import SPEC_SYNTAX, GapConfig, measure_set, open_spec, parse_dataset_spec
@@ -47,7 +48,7 @@ def gap_report(spec_a: str, spec_b: str, out: Path, cfg: GapConfig, *, names: tu
     else:
         for S in sets:
             S.features, S.feature_cls = encode_samples(model, S.samples, dev)
-        res["features"] = compare_features(*sets, cfg, np.random.default_rng([cfg.seed, 1]))
+        res["features"] = compare_features(*sets, cfg, make_rng(cfg.seed, 1))
         res["features"].update(checkpoint=str(checkpoint), n_points=n_points)
     t2 = clock()
     write_report(*sets, res, out)

@@ -8,7 +8,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from nocsforge_core.files import stable_seed
+from nocsforge_core.seeds import stable_seed
 from studies.gap.depth import depth_edges, hole_windows, plane_fit_residuals
 from studies.gap.images import IMAGE_KEYS, image_statistics
 from studies.gap.instances import INSTANCE_KEYS, box_visible_fraction, elevation_deg, inplane_deg

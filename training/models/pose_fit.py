@@ -10,12 +10,11 @@ Frames: NOCS points (unit-diagonal box, +y up) and camera points (OpenCV, metres
 """
 from __future__ import annotations
 
-import hashlib
 
 import numpy as np
 import torch
 
-from nocsforge_core.files import stable_seed
+from nocsforge_core.seeds import hash_int, stable_seed
 from nocsforge_core.geometry import umeyama
 from nocsforge_readers.pose_recovery import RANSAC, ransac_umeyama
 
@@ -125,7 +124,7 @@ def points_seed(points: np.ndarray) -> int:
     """A 64-bit seed from an instance's input points (N, 3) (their float32 bytes): a fit seeded
     by it depends neither on the global RNG nor on the instance's place in a batch."""
     data = np.ascontiguousarray(points, np.float32).tobytes()
-    return int.from_bytes(hashlib.sha256(data).digest()[:8], "little")
+    return hash_int(data)
 
 
 def canonical_y_rotation(R: torch.Tensor) -> torch.Tensor:

@@ -33,6 +33,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from nocsforge_core.categories import CATEGORIES
 from nocsforge_core.files import atomic_write_bytes, content_key
+from nocsforge_core.seeds import make_rng
 from training.priors.autoencoder import chamfer, train_autoencoder
 
 PRIOR_KINDS = ("mean_embedding", "medoid", "random")
@@ -75,7 +76,7 @@ def collect_models(datasets, n_points: int) -> dict[int, list[tuple[str, np.ndar
 
 
 def _sphere(n: int, seed: int) -> np.ndarray:
-    v = np.random.default_rng([seed, 7]).normal(size=(n, 3))
+    v = make_rng(seed, 7).normal(size=(n, 3))
     return (MISSING_RADIUS * v / np.linalg.norm(v, axis=1, keepdims=True)).astype(np.float32)
 
 
@@ -117,7 +118,7 @@ def build_priors(models: dict[int, list[tuple[str, np.ndarray]]], cfg: PriorConf
         if cfg.kind == "medoid":
             k = medoid_index(stack)
         elif cfg.kind == "random":
-            k = int(np.random.default_rng([cfg.seed, c.cls_id]).integers(len(items)))
+            k = int(make_rng(cfg.seed, c.cls_id).integers(len(items)))
         else:
             with torch.no_grad():
                 code = net.encode(torch.as_tensor(stack)).mean(dim=0, keepdim=True)

@@ -19,7 +19,6 @@ camera frame (x right, y down, z forward).
 """
 from __future__ import annotations
 
-import hashlib
 
 import numpy as np
 
@@ -29,6 +28,7 @@ from datagen.assets.procedural_backgrounds.raycast import SURFACES
 from datagen.assets.procedural_backgrounds.scene import FLOOR_TEXTURES, TABLE_TEXTURES, WALL_TEXTURES, sample_scene
 from datagen.assets.procedural_backgrounds.shading import render_scene
 from nocsforge_core.categories import CAMERA_K
+from nocsforge_core.seeds import hash_int, seed_sequence
 
 __all__ = ["POOL_SIZES", "SURFACES", "TABLE_TEXTURES", "FLOOR_TEXTURES", "WALL_TEXTURES", "builtin_background"]
 
@@ -48,8 +48,7 @@ def _check(split: str, index) -> None:
 
 def _seed(split: str, index: int) -> np.random.SeedSequence:
     """A stable seed from (split, index) (sha256, never Python's salted hash())."""
-    digest = hashlib.sha256(f"{_SEED_TAG}/{split}".encode()).digest()
-    return np.random.SeedSequence([int.from_bytes(digest[:16], "little"), int(index)])
+    return seed_sequence(hash_int(f"{_SEED_TAG}/{split}", 16), index)
 
 
 def builtin_background(split: str, index: int, width: int = 640, height: int = 480, K: np.ndarray | None = None) -> Background:

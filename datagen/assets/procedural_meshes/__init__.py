@@ -24,7 +24,6 @@ for a contact sheet (:mod:`.sheet`).
 """
 from __future__ import annotations
 
-import hashlib
 from typing import NamedTuple
 
 import numpy as np
@@ -36,6 +35,7 @@ from datagen.assets.procedural_meshes.containers import make_bottle, make_bowl, 
 from datagen.assets.procedural_meshes.devices import make_camera, make_laptop
 from datagen.assets.procedural_meshes.distractors import make_distractor
 from nocsforge_core.categories import BY_NAME, CATEGORY_NAMES, DISTRACTOR_ID, DISTRACTOR_NAME
+from nocsforge_core.seeds import hash_int, make_rng
 
 POOL_SIZES: dict[str, dict[str, int]] = {name: {"train": 400, "val": 60} for name in CATEGORY_NAMES}
 POOL_SIZES[DISTRACTOR_NAME] = {"train": 480, "val": 80}
@@ -90,8 +90,7 @@ def _check(category: str, split: str, index=None) -> None:
 
 def _rng(category: str, split: str, index: int) -> np.random.Generator:
     """The instance's generator, from a stable digest (never Python's salted hash())."""
-    digest = hashlib.sha256(f"{_SEED_TAG}/{category}/{split}".encode()).digest()
-    return np.random.default_rng(np.random.SeedSequence([int.from_bytes(digest[:16], "little"), int(index)]))
+    return make_rng(hash_int(f"{_SEED_TAG}/{category}/{split}", 16), index)
 
 
 def _model_id(category: str, split: str, index: int) -> str:
