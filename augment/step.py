@@ -39,7 +39,7 @@ import numpy as np
 import torch
 from pydantic import ConfigDict, Field, field_validator
 
-from nocsforge_core.categories import BY_NAME, CATEGORY_NAMES, MUG_ID, SYMMETRIC_IDS
+from nocsforge_core.categories import BY_NAME, CATEGORY_NAMES, SYMMETRY_TABLE, is_symmetric
 from nocsforge_core.config import StrictModel
 from augment.checks import check_rng
 from augment.draws import rand
@@ -156,14 +156,12 @@ def batch_device_dtype(batch: Mapping[str, Any]) -> tuple[torch.device, torch.dt
 
 
 def symmetric_mask_numpy(sample: Mapping[str, Any]) -> bool:
-    """Whether the instance is rotationally symmetric about NOCS +y (mug: handle hidden);
-    a ``symmetric`` key (set by training from the model's own symmetric set) overrides the rule."""
+    """Whether the instance is rotationally symmetric about NOCS +y
+    (:func:`nocsforge_core.categories.is_symmetric`; mug: handle hidden); a ``symmetric`` key
+    (set by training from the model's own symmetric set) overrides the rule."""
     if "symmetric" in sample:
         return bool(sample["symmetric"])
-    cls_id = int(sample["cls_id"])
-    if cls_id == MUG_ID:
-        return not bool(sample.get("handle_visible", True))
-    return cls_id in SYMMETRIC_IDS
+    return is_symmetric(int(sample["cls_id"]), sample.get("handle_visible", True))
 
 
 def symmetric_mask_torch(batch: Mapping[str, Any]) -> torch.Tensor:
@@ -171,12 +169,19 @@ def symmetric_mask_torch(batch: Mapping[str, Any]) -> torch.Tensor:
     if "symmetric" in batch:
         s = batch["symmetric"]
         return s if s.dtype == torch.bool else s.to(dtype=torch.bool)
-    cls_id = batch["cls_id"]
-    sym = lookup_torch(_SYMMETRIC_TABLE, cls_id)
-    if "handle_visible" not in batch:
-        return sym
-    hidden = ~batch["handle_visible"].to(device=cls_id.device, dtype=torch.bool)
-    return sym | (hidden & lookup_torch(_MUG_TABLE, cls_id))
+    return symmetric_tensor(batch["cls_id"], batch.get("handle_visible"))
+
+
+def symmetric_tensor(cls_id: torch.Tensor, handle_visible: torch.Tensor | None = None) -> torch.Tensor:
+    """:func:`nocsforge_core.categories.is_symmetric` per instance, on ``cls_id``'s device:
+    ``cls_id`` int ids, ``handle_visible`` bools of the same shape (None: all visible) -> bool
+    of that shape (a lookup in :data:`nocsforge_core.categories.SYMMETRY_TABLE`)."""
+    ids = cls_id.reshape(-1)
+    if_visible = lookup_torch(_SYMMETRIC_IF_VISIBLE, ids).reshape(cls_id.shape)
+    if handle_visible is None:
+        return if_visible
+    visible = handle_visible.to(device=cls_id.device, dtype=torch.bool)
+    return torch.where(visible, if_visible, lookup_torch(_SYMMETRIC_IF_HIDDEN, ids).reshape(cls_id.shape))
 
 
 def class_table(class_ids: Iterable[int]) -> np.ndarray:
@@ -186,8 +191,8 @@ def class_table(class_ids: Iterable[int]) -> np.ndarray:
     return table
 
 
-_SYMMETRIC_TABLE = class_table(SYMMETRIC_IDS)
-_MUG_TABLE = class_table((MUG_ID,))
+_SYMMETRIC_IF_HIDDEN = np.ascontiguousarray(SYMMETRY_TABLE[0])
+_SYMMETRIC_IF_VISIBLE = np.ascontiguousarray(SYMMETRY_TABLE[1])
 
 
 _TABLES_ON: dict[tuple[int, str], tuple[np.ndarray, torch.Tensor]] = {}

@@ -3,7 +3,9 @@
 Ids are the 1-based class ids written to files (``_meta.txt``, ``_label.pkl``): 0 is a
 distractor / background object, 1..6 the six categories (NOCS, Wang et al., CVPR 2019).
 Symmetry: bottle, bowl and can are rotationally symmetric about the NOCS y axis; a mug only
-when its handle is not visible in the frame.
+when its handle is not visible in the frame. :func:`is_symmetric` is the one home of that rule;
+:data:`SYMMETRY_TABLE` and :func:`symmetric_mask` are its batch form (the torch form,
+``augment.step.symmetric_tensor``, indexes the same table).
 """
 from __future__ import annotations
 
@@ -54,10 +56,25 @@ def category(name_or_id: str | int) -> Category:
 
 
 def is_symmetric(cls_id: int, handle_visible: bool | int = True) -> bool:
-    """Whether rotation about y is unobservable for this instance (mug: handle hidden)."""
+    """Whether rotation about NOCS +y is unobservable for this instance: bottle, bowl, can
+    always; a mug only when its handle is hidden (``handle_visible`` false)."""
     if cls_id == MUG_ID:
         return not bool(handle_visible)
     return cls_id in SYMMETRIC_IDS
+
+
+# is_symmetric for every class id 0..255 (the range of a uint8 class map): row 0 with the
+# handle hidden, row 1 visible; index ``SYMMETRY_TABLE[handle_visible, cls_id]``.
+SYMMETRY_TABLE = np.array([[is_symmetric(c, visible) for c in range(256)] for visible in (False, True)])
+SYMMETRY_TABLE.setflags(write=False)
+
+
+def symmetric_mask(cls_id, handle_visible=None) -> np.ndarray:
+    """:func:`is_symmetric` per instance: ``cls_id`` (K,) 1-based ids, ``handle_visible`` (K,)
+    bools (None: all visible) -> (K,) bool."""
+    ids = np.asarray(cls_id, dtype=np.int64)
+    visible = np.ones(ids.shape, bool) if handle_visible is None else np.asarray(handle_visible, dtype=bool)
+    return SYMMETRY_TABLE[visible.astype(np.int64), ids]
 
 
 # Intrinsics, OpenCV convention (pixel centres at integer coordinates), 640x480.

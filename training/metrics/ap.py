@@ -8,7 +8,7 @@ from typing import Sequence
 
 import numpy as np
 
-from nocsforge_core.categories import CATEGORY_NAMES, MUG_ID, SYMMETRIC_IDS
+from nocsforge_core.categories import CATEGORY_NAMES, symmetric_mask
 from training.metrics.frames import N_CLASSES, FrameResult
 from training.metrics.iou import IoUMethod, check_iou_method, iou_3d_batch
 from training.metrics.matching import match_by_iou, match_by_pose
@@ -192,7 +192,7 @@ def compute_ap_tables(frames: Sequence[FrameResult], iou_method: IoUMethod = "le
             p = p[np.argsort(fr.pred_scores[p], kind="stable")[::-1]]  # as NOCS's reversed argsort
             groups.append((c, p + pred_start[f], g + gt_start[f], n_pairs))
             if len(p) and len(g):
-                sym = ~fr.gt_handle_visibility[g] if c == MUG_ID else np.full(len(g), c in SYMMETRIC_IDS)
+                sym = symmetric_mask(fr.gt_class_ids[g], fr.gt_handle_visibility[g])
                 pair_pred.append(np.repeat(p + pred_start[f], len(g)))
                 pair_gt.append(np.tile(g + gt_start[f], len(p)))
                 pair_sym.append(np.tile(sym, len(p)))

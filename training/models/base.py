@@ -9,7 +9,8 @@ import torch
 from pydantic import BaseModel
 from torch import nn
 
-from nocsforge_core.categories import CATEGORIES, is_symmetric
+from augment.step import symmetric_tensor
+from nocsforge_core.categories import CATEGORIES
 
 N_CLASSES = len(CATEGORIES)  # ids 1..6; index 0 of the per-class tables is unused
 
@@ -30,12 +31,7 @@ def default_mean_sizes() -> torch.Tensor:
 
 def symmetric_mask(cls_id: torch.Tensor, handle_visible: torch.Tensor | None) -> torch.Tensor:
     """(B,) bool: rotation about NOCS y is unobservable (nocsforge_core.categories.is_symmetric)."""
-    ids = range(N_CLASSES + 1)
-    if_visible = torch.tensor([is_symmetric(c, True) for c in ids], device=cls_id.device)
-    if_hidden = torch.tensor([is_symmetric(c, False) for c in ids], device=cls_id.device)
-    if handle_visible is None:
-        return if_visible[cls_id]
-    return torch.where(handle_visible.bool(), if_visible[cls_id], if_hidden[cls_id])
+    return symmetric_tensor(cls_id, handle_visible)
 
 
 class PoseModel(nn.Module):

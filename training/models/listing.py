@@ -15,7 +15,7 @@ import sys
 
 import torch
 
-from nocsforge_core.categories import BY_ID, MUG_ID, SYMMETRIC_IDS
+from nocsforge_core.categories import BY_ID, is_symmetric
 from training.models.registry import MODELS
 
 
@@ -27,7 +27,8 @@ def describe(name: str) -> dict:
     inputs = ["points"] + [k for k, on in (("rgb", cls.needs_rgb), ("prior", cls.needs_prior),
                                             ("K", cls.needs_intrinsics), ("model_points", cls.needs_model_points)) if on]
     if cls.symmetric_ids is None:
-        sym = sorted(BY_ID[i].name for i in SYMMETRIC_IDS) + [f"{BY_ID[MUG_ID].name} (handle hidden)"]
+        sym = sorted(c.name for i, c in BY_ID.items() if is_symmetric(i, True)) + \
+            [f"{c.name} (handle hidden)" for i, c in BY_ID.items() if is_symmetric(i, False) and not is_symmetric(i, True)]
     else:
         sym = [BY_ID[i].name for i in sorted(cls.symmetric_ids)]
     return {"name": name, "inputs": inputs, "parameters": int(sum(p.numel() for p in model.parameters())),
