@@ -150,15 +150,16 @@ def parse_yaml(text: str, source: str = "<text>"):
         raise ConfigError(f"{source}: not valid YAML: {' '.join(str(err).split())}") from None
 
 
-def read_yaml(path, what: str = "config file"):
-    """The data of a YAML file; a :class:`ConfigError` naming the file when it is missing, not
-    text or not valid YAML. Relative ``scenes/...`` / ``configs/...`` paths fall back to the
-    built-in files (:func:`nocsforge_core.resources.resolve_path`)."""
+def read_yaml(path, what: str = "config file", *, missing: str = "{what} not found: {path}"):
+    """The data of a YAML file; a :class:`ConfigError` naming the file when it is missing
+    (``missing``, formatted with ``what`` and ``path``), not text or not valid YAML. Relative
+    ``scenes/...`` / ``configs/...`` paths fall back to the built-in files
+    (:func:`nocsforge_core.resources.resolve_path`)."""
     from nocsforge_core.resources import resolve_path
 
     p = resolve_path(path)
     if not p.is_file():
-        raise ConfigError(f"{what} not found: {p}")
+        raise ConfigError(missing.format(what=what, path=p))
     try:
         text = p.read_text(encoding="utf-8")
     except UnicodeDecodeError:

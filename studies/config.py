@@ -359,10 +359,9 @@ def load_audit_config(path: str | Path) -> AuditConfig:
 def read_study_yaml(path: str | Path) -> Any:
     """The data of a study's YAML file; a :class:`ConfigError` naming the file when it is
     missing or not valid YAML."""
-    path = Path(path)
-    if not resolve_path(path).is_file():  # a relative configs/... path falls back to the built-in file
-        raise ConfigError(f"{path}: no such config file")
-    return read_yaml(path, "study config")  # invalid YAML, a binary file, a duplicate key: ConfigError
+    # A relative configs/... path falls back to the built-in file; invalid YAML, a binary file,
+    # a duplicate key: ConfigError too.
+    return read_yaml(path, "study config", missing="{path}: no such config file")
 
 
 def training_setups(cfg: StudyConfig) -> list[tuple[str, list[DataSpec], list[dict]]]:
