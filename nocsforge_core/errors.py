@@ -2,7 +2,7 @@
 (the loader that validates into a model is :func:`nocsforge_core.config.load_model`)."""
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any, Literal, get_args
 
 from pydantic import BaseModel, ValidationError
@@ -93,7 +93,7 @@ def _step_lines(err: ValidationError, block: Any, entries: Sequence[Any], where:
 
 def format_validation_error(err: ValidationError, model: Any, source: str, what: str = "configuration", *,
                             style: Literal["config", "steps", "inline"] = "config",
-                            entries: Sequence[Any] = ()) -> str:
+                            entries: Sequence[Any] = (), key: Callable[[tuple], str] | None = None) -> str:
     """The project's one formatter of a pydantic error: one line per bad key, naming the key and
     what is allowed. Three layouts, by where the error is shown:
 
@@ -103,11 +103,13 @@ def format_validation_error(err: ValidationError, model: Any, source: str, what:
       raw entries, ``source`` the block's key): ``"invalid WHAT:"``, then
       ``"  SOURCE[i] (name): ..."`` with the allowed step names or parameters;
     - ``inline`` (a nested model checked inside another's validator, so it must read as one
-      value error): ``"SOURCE KEY: msg; ..."`` on one line, ``source`` prefixing each dotted key
-      (e.g. ``"params."``).
+      value error, or a command's flags): ``"SOURCE KEY: msg; ..."`` on one line, ``source``
+      prefixing each dotted key (e.g. ``"params."``); ``key`` turns a location into its name
+      instead (e.g. the command-line flag).
     """
     if style == "inline":
-        return "; ".join(f"{source}{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in err.errors())
+        name = key or (lambda loc: ".".join(map(str, loc)))
+        return "; ".join(f"{source}{name(e['loc'])}: {e['msg']}" for e in err.errors())
     if style == "steps":
         return f"invalid {what}:\n  " + "\n  ".join(_step_lines(err, model, entries, source))
     return "\n".join([f"{source}: invalid {what}", *_config_lines(err, model)])

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 from pydantic import ValidationError
 
+from nocsforge_core.errors import format_validation_error
 from training.datasets import build_dataset
 from training.priors.build import PRIOR_KINDS, PriorConfig, cached_priors, save_priors
 
@@ -38,8 +39,8 @@ def run(args: argparse.Namespace) -> int:
         ae = {"seed": args.seed} | ({"epochs": args.ae_epochs} if args.ae_epochs is not None else {})
         cfg = PriorConfig(kind=args.kind, points=args.points, seed=args.seed, autoencoder=ae)
     except ValidationError as err:
-        bad = "; ".join(f"--{'-'.join(map(str, e['loc'])).replace('autoencoder-', 'ae-')}: {e['msg']}"
-                        for e in err.errors())
+        bad = format_validation_error(err, PriorConfig, "--", style="inline",
+                                      key=lambda loc: "-".join(map(str, loc)).replace("autoencoder-", "ae-"))
         print(f"nocsforge prior: {bad}", file=sys.stderr)
         return 2
     try:
