@@ -19,7 +19,6 @@ camera frame (x right, y down, z forward).
 """
 from __future__ import annotations
 
-
 import numpy as np
 
 from augment.depth import random_dropout, structured_light
