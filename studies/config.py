@@ -19,9 +19,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Literal, Mapping, Sequence
 
-from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationError, field_validator, model_validator
+from pydantic import Field, PrivateAttr, ValidationError, field_validator, model_validator
 
 from augment.pipeline import AugmentBlock
+from nocsforge_core.config import StrictModel as _Strict, deep_merge, validate_model
 from nocsforge_core.errors import format_validation_error, read_yaml
 from nocsforge_core.resources import resolve_path
 from training.config import ConfigError, LogConfig, ModelConfig, OptimConfig, ScheduleConfig, TrainConfig, parse_config, trainable_block
@@ -46,18 +47,6 @@ class AuditError(ValueError):
 def log_stderr(msg: str) -> None:
     """The default :data:`Log` of a study: one line on stderr."""
     print(msg, file=sys.stderr, flush=True)
-
-
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-
-
-def deep_merge(base: dict, over: dict) -> dict:
-    """``over`` merged into a copy of ``base``: mappings recursively, anything else replaced."""
-    out = dict(base)
-    for k, v in over.items():
-        out[k] = deep_merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
-    return out
 
 
 # Per process: a study names one scene file in many generate blocks and asks for its scene at
@@ -144,7 +133,7 @@ class GenerateSpec(_Strict):
         """The scene file with the overrides merged in, validated once per process (:func:`scene_once`)."""
         from datagen.config import ConfigError as SceneError
 
-        if not self.scene.is_file():
+        if not resolve_path(self.scene).is_file():  # a built-in scenes/... file from any directory
             raise ValueError(f"scene file {self.scene} does not exist")
         read_yaml_once(self.scene, "scene file")  # its ConfigError (a ValueError) as it is: duplicate keys too
         try:
@@ -195,7 +184,7 @@ class DataSpec(_Strict):
         try:
             self.source()
         except ValidationError as err:
-            raise ValueError("; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in err.errors())) from None
+            raise ValueError(format_validation_error(err, SourceConfig, "", style="inline")) from None
         return self
 
     @property
@@ -436,12 +425,7 @@ def validate_study(model: type[StudyConfig], data: Any, source: str) -> StudyCon
     """Validate a loaded mapping as ``model`` and every training setup (:func:`training_setups`,
     kept on the config for its runs); errors name ``source`` and the dotted key. Fewer than 3
     seeds warn (allowed for smoke runs)."""
-    if not isinstance(data, dict):
-        raise ConfigError(f"{source}: expected a mapping of study keys, got {type(data).__name__}")
-    try:
-        cfg = model.model_validate(data)
-    except ValidationError as err:
-        raise ConfigError(format_validation_error(err, model, source, f"{model.__name__}")) from None
+    cfg = validate_model(model, data, source, model.__name__, "expected a mapping of study keys")
     models = getattr(cfg, "models", {})
     if not models:  # with models, only the models' runs train (and their errors name the model)
         training_setups(cfg, source)
@@ -462,12 +446,9 @@ def load_audit_config(path: str | Path) -> AuditConfig:
 def read_study_yaml(path: str | Path) -> Any:
     """The data of a study's YAML file; a :class:`ConfigError` naming the file when it is
     missing or not valid YAML."""
-    path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"{path}: no such config file")
-    if not path.is_file():
-        raise ConfigError(f"{path}: no such config file")
-    return read_yaml(path, "study config")  # invalid YAML, a binary file, a duplicate key: ConfigError
+    # A relative configs/... path falls back to the built-in file; invalid YAML, a binary file,
+    # a duplicate key: ConfigError too.
+    return read_yaml(path, "study config", missing="{path}: no such config file")
 
 
 @dataclass(frozen=True)

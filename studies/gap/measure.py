@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from nocsforge_core.files import stable_seed
+from nocsforge_core.seeds import stable_seed
 from studies.gap.depth import measure_depth
 from studies.gap.images import IMAGE_KEYS, image_statistics
 from studies.gap.instances import INSTANCE_KEYS, box_visible_fraction, elevation_deg, inplane_deg
