@@ -124,7 +124,7 @@ def build_pipeline(block: Sequence[Any] | Mapping[str, Any] | None, where: str =
     try:
         steps = _BLOCK.validate_python(entries)
     except ValidationError as err:
-        raise AugmentConfigError(format_validation_error(err, AugmentBlock, where, "augment block", style="steps",
+        raise AugmentConfigError(format_validation_error(err, list[AnyStep], where, "augment block", style="steps",
                                                          entries=entries)) from None
     seen: list[str] = []
     for i, s in enumerate(steps):
