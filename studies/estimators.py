@@ -25,7 +25,7 @@ import json
 import time
 from typing import Callable
 
-from nocsforge_core.report import Report, pct, signed_interval, write_csv, write_json
+from nocsforge_core.report import Report, pct, signed_interval, write_csv, write_json, write_text
 from studies.config import AuditConfig, Log, model_audit
 from studies.data import ensure_data
 
@@ -55,7 +55,7 @@ def execute_model_audits(cfg: AuditConfig, run_one: Callable[..., dict], log: Lo
     write_json(cfg.out / "results.json", results)
     write_csv(cfg.out / "models.csv", rows)
     models_report(cfg, rows, per_model, wall_s, config_path).write(cfg.out)
-    (cfg.out / "readme_table.md").write_text(readme_table(cfg, rows))
+    write_text(cfg.out / "readme_table.md", readme_table(cfg, rows))
     log(f"[audit] wrote {cfg.out / 'report.md'} and {cfg.out / 'report.html'} ({len(cfg.models)} models)")
     return results
 

@@ -13,17 +13,16 @@ turns into a pose at prediction time.
 from __future__ import annotations
 
 import torch
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 from torch import nn
 
+from nocsforge_core.config import StrictModel
 from training.models.base import N_CLASSES, PoseModel, symmetric_mask
 from training.models.layers import SetAbstraction, mlp, rotation_from_6d, symmetric_nocs_distance
 
 
-class BaselineConfig(BaseModel):
+class BaselineConfig(StrictModel):
     """Hyper-parameters of :class:`BaselineModel` (the ``model.params`` block of a config)."""
-
-    model_config = ConfigDict(extra="forbid")
 
     n_sample: int = Field(512, ge=16, description="points the encoder sees (strided subset of the input)")
     width: int = Field(64, ge=8, description="channels of the first level; later levels scale it")

@@ -45,10 +45,11 @@ from __future__ import annotations
 import itertools
 
 import torch
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import Field, model_validator
 from torch import nn
 from torch.nn import functional as F
 
+from nocsforge_core.config import StrictModel
 from nocsforge_core.categories import SYMMETRIC_IDS
 from training.boxes import box_depth, box_ray
 from training.models.base import PoseModel
@@ -65,10 +66,8 @@ from training.models.pointnet2 import (
 from training.models.resnet_psp import ResNetPSP
 
 
-class FAPNetConfig(BaseModel):
+class FAPNetConfig(StrictModel):
     """Hyper-parameters of :class:`FAPNet`; defaults are the paper's where it gives them."""
-
-    model_config = ConfigDict(extra="forbid")
 
     feature_dim: int = Field(128, ge=4, description="per-pixel / per-point feature width (paper: 128)")
     cnn_base: int = Field(64, ge=4, description="first ResNet-18 stage width (64 = ResNet-18)")

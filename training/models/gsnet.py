@@ -31,10 +31,11 @@ import itertools
 import math
 
 import torch
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 from torch import nn
 from torch.nn import functional as F
 
+from nocsforge_core.config import StrictModel
 from nocsforge_core.categories import SYMMETRIC_IDS
 from training.models.base import PoseModel, symmetric_mask
 from training.models.gcn3d import GraphConv, SurfaceConv, conv_points
@@ -42,10 +43,8 @@ from training.models.pose_fit import fit_poses, points_seed, refine_to_model, um
 from training.models.resnet_psp import ResNetPSP
 
 
-class GSNetConfig(BaseModel):
+class GSNetConfig(StrictModel):
     """Hyper-parameters of :class:`GSNet` (the paper gives none: SPD-sized defaults)."""
-
-    model_config = ConfigDict(extra="forbid")
 
     n_prior: int = Field(1024, ge=8, description="prior / reconstructed model points")
     rgb_dim: int = Field(32, ge=4)

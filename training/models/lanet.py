@@ -38,10 +38,11 @@ from __future__ import annotations
 import math
 
 import torch
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 from torch import nn
 from torch.nn import functional as F
 
+from nocsforge_core.config import StrictModel
 from training.models.base import N_CLASSES, PoseModel, symmetric_mask
 from training.models.gcn3d import (
     GraphConv,
@@ -53,10 +54,8 @@ from training.models.gcn3d import (
 )
 
 
-class LANetConfig(BaseModel):
+class LANetConfig(StrictModel):
     """Hyper-parameters of :class:`LANet`; defaults are the paper's (and HS-Pose's)."""
-
-    model_config = ConfigDict(extra="forbid")
 
     n_points: int = Field(1028, ge=16, description="points the network sees (strided subset / repeat)")
     widths: tuple[int, int, int, int, int] = (128, 128, 256, 256, 512)

@@ -47,10 +47,11 @@ Frames: ``points`` (B, N, 3) metres in the OpenCV camera frame; outputs ``R`` (B
 from __future__ import annotations
 
 import torch
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import Field, model_validator
 from torch import nn
 from torch.nn import functional as F
 
+from nocsforge_core.config import StrictModel
 from nocsforge_core.categories import BY_NAME
 from training.models.base import N_CLASSES, PoseModel
 from training.models.layers import rotation_from_6d
@@ -59,14 +60,12 @@ from training.models.pointnet2 import NPOINTS, NSAMPLES, RADII, SA_MLPS, Pointne
 QUERY6DOF_SYMMETRIC = frozenset(BY_NAME[n].cls_id for n in ("bottle", "bowl", "can"))
 
 
-class Query6DoFConfig(BaseModel):
+class Query6DoFConfig(StrictModel):
     """Hyper-parameters of :class:`Query6DoFModel`; the defaults are the paper's / code's.
 
     The width fields exist so that tests can build small models; ``fp_mlps[0][-1]`` must
     equal ``dim``.
     """
-
-    model_config = ConfigDict(extra="forbid")
 
     queries: int = Field(64, ge=0, description="queries per category; 0 = the no-query ablation (SPD prior + PointNet++)")
     dim: int = Field(256, ge=4, description="feature and query width")

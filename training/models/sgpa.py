@@ -29,10 +29,11 @@ import math
 from itertools import pairwise
 
 import torch
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import Field, model_validator
 from torch import nn
 from torch.nn import functional as F
 
+from nocsforge_core.config import StrictModel
 from nocsforge_core.categories import BY_NAME
 from training.models.base import N_CLASSES, PoseModel
 from training.models.pointnet2 import Pointnet2MSG
@@ -45,11 +46,9 @@ RGB_MEAN = (0.485, 0.456, 0.406)
 RGB_STD = (0.229, 0.224, 0.225)
 
 
-class SGPAConfig(BaseModel):
+class SGPAConfig(StrictModel):
     """Hyper-parameters of :class:`SGPAModel` (the ``model.params`` block); the defaults are
     the paper's / public code's (23.3 M parameters)."""
-
-    model_config = ConfigDict(extra="forbid")
 
     n_prior: int = Field(1024, ge=4, description="points of the category prior (P)")
     n_keypoints: int = Field(256, ge=1, description="key points n: the rank of the low-rank attention")

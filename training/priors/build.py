@@ -29,8 +29,9 @@ from typing import Literal
 
 import numpy as np
 import torch
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 
+from nocsforge_core.config import StrictModel
 from nocsforge_core.categories import CATEGORIES
 from nocsforge_core.files import atomic_write_bytes, content_key
 from nocsforge_core.seeds import make_rng
@@ -41,10 +42,9 @@ PRIOR_VERSION = 1
 MISSING_RADIUS = 0.3  # the sphere standing in for a category with no training model
 
 
-class AutoencoderConfig(BaseModel):
+class AutoencoderConfig(StrictModel):
     """The point autoencoder of ``mean_embedding`` (SPD: 512-d code, 1024 points)."""
 
-    model_config = ConfigDict(extra="forbid")
     code_dim: int = Field(512, ge=2)
     epochs: int = Field(200, ge=1)
     lr: float = Field(1e-3, gt=0)
@@ -53,10 +53,9 @@ class AutoencoderConfig(BaseModel):
     seed: int = Field(0, ge=0)
 
 
-class PriorConfig(BaseModel):
+class PriorConfig(StrictModel):
     """``data.prior`` of a training config."""
 
-    model_config = ConfigDict(extra="forbid")
     kind: Literal["mean_embedding", "medoid", "random"] = "mean_embedding"
     points: int = Field(1024, ge=16, description="P: points per prior")
     seed: int = Field(0, ge=0, description="random: which model is drawn")
