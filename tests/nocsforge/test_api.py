@@ -39,3 +39,28 @@ def test_a_pipeline_built_through_the_face_keeps_labels():
     assert isinstance(pipe, nocsforge.Pipeline)
     with pytest.raises(ValueError, match="box_scal"):
         nocsforge.build_pipeline([{"name": "box_scal"}])
+
+
+@pytest.mark.integration
+def test_the_readme_python_block_runs(tmp_path):
+    """The README's notebook example, run as written (from a fresh working directory)."""
+    import os
+    import re
+
+    from nocsforge_testing import REPO
+
+    text = (REPO / "README.md").read_text()
+    start = text.index("From Python (a notebook)")
+    block = re.search(r"```python\n(.*?)```", text[start:], re.S)
+    assert block, "the README's Python example is missing"
+    env: dict = {}
+    cwd = os.getcwd()
+    os.chdir(tmp_path)
+    try:
+        exec(compile(block.group(1), "README.md", "exec"), env)  # our own README, not a data file
+    finally:
+        os.chdir(cwd)
+    aug = env["augmented"]
+    assert aug["points"].shape == (512, 3) and np.isfinite(aug["points"]).all()
+    # jitter moves points, the canonical rotation only turns a symmetric R: t and size stay
+    assert np.allclose(aug["t"], env["sample"]["t"]) and np.allclose(aug["size"], env["sample"]["size"])
