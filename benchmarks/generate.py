@@ -72,9 +72,10 @@ def profile_worker(cfg, cache: Path, frames: int, out: Path, path: Path, top: in
     import pstats
 
     from datagen.generate import plan_frames
+    from datagen.job import GenerateJob
     from datagen.worker import FrameWorker
 
-    w = FrameWorker(cfg, 0, out, cache_dir=cache)
+    w = FrameWorker(GenerateJob(cfg, 0, Path(out), str(cache)))
     prof = cProfile.Profile()
     try:
         prof.enable()

@@ -12,9 +12,8 @@ Frames: depth in metres along the OpenCV camera z axis; NOCS as in :mod:`nocsfor
 """
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
-from functools import lru_cache
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
@@ -26,6 +25,9 @@ from nocsforge_core.categories import MUG_ID
 from datagen.config import HarmonizeConfig, SceneConfig
 from datagen.render import RenderOut
 from datagen.sample import FrameSpec, frame_rng
+
+if TYPE_CHECKING:
+    from augment.pipeline import Pipeline
 
 
 @dataclass
@@ -99,20 +101,23 @@ def harmonize(obj_rgb: np.ndarray, alpha: np.ndarray, inst: np.ndarray, backgrou
     return obj_rgb, alpha, noise
 
 
-@lru_cache(maxsize=8)
-def _depth_pipeline(block_json: str):
+def depth_sensor_pipeline(cfg: SceneConfig) -> "Pipeline | None":
+    """The scene's ``output.depth_sensor`` block as a built pipeline, None when it is empty.
+    Built once per worker (or per fit candidate) and handed to :func:`compose`."""
+    if not cfg.output.depth_sensor:
+        return None
     from augment.pipeline import build_pipeline
 
-    return build_pipeline(json.loads(block_json), where="output.depth_sensor")
+    return build_pipeline(cfg.output.depth_sensor, where="output.depth_sensor")
 
 
-def sensor_depth(depth_mm: np.ndarray, visible: np.ndarray, K: np.ndarray, spec: FrameSpec, cfg: SceneConfig) -> np.ndarray:
-    """Sensor-like depth on the rendered objects: the scene's ``output.depth_sensor`` depth
-    models run on the whole composed depth (they need the surroundings: shadows, edges), and
-    their output is kept on the objects and a 2-pixel band around them; the background is a
+def sensor_depth(depth_mm: np.ndarray, visible: np.ndarray, K: np.ndarray, spec: FrameSpec, cfg: SceneConfig,
+                 pipe: "Pipeline") -> np.ndarray:
+    """Sensor-like depth on the rendered objects: ``pipe`` (the scene's ``output.depth_sensor``
+    depth models) runs on the whole composed depth (they need the surroundings: shadows, edges),
+    and its output is kept on the objects and a 2-pixel band around them; the background is a
     real sensor's depth already. With ``output.depth_sensor_on_background`` (built-in
     backgrounds) the output is kept everywhere. The NOCS map stays the exact one (as in real data)."""
-    pipe = _depth_pipeline(json.dumps(cfg.output.depth_sensor, sort_keys=True))
     rng = frame_rng(spec.seed, spec.split, spec.index, spec.attempt, stream="depth_sensor")
     noisy = pipe.apply_depth(depth_mm.astype(np.float32) / 1000.0, K, rng)
     if cfg.output.depth_sensor_on_background:
@@ -122,10 +127,12 @@ def sensor_depth(depth_mm: np.ndarray, visible: np.ndarray, K: np.ndarray, spec:
 
 
 def compose(background: Background, render: RenderOut, spec: FrameSpec, cfg: SceneConfig,
-            noise_sigma: float | None = None) -> Frame:
+            noise_sigma: float | None = None, depth_sensor: "Pipeline | None" = None) -> Frame:
     """Compose ``render`` over ``background`` and derive every label of the frame.
     ``noise_sigma``: the background's image noise, as :func:`harmonize` takes it (the asset
-    library keeps it per background). ``background`` is only read."""
+    library keeps it per background). ``depth_sensor``: ``cfg``'s
+    :func:`depth_sensor_pipeline` when the caller keeps it (built here when None).
+    ``background`` is only read."""
     rc = cfg.render
     bg_depth = background.depth.astype(np.float32)
     on_obj = render.inst > 0
@@ -190,6 +197,7 @@ def compose(background: Background, render: RenderOut, spec: FrameSpec, cfg: Sce
         clean_bg = background.info.get("depth_clean") if cfg.output.depth_sensor_on_background else None
         if clean_bg is not None:  # the sensor sees the exact scene, not the built-in one's sensor depth
             sensed = np.where(visible, object_depth_mm, to_mm(clean_bg)).astype(np.uint16)
-        depth_mm = sensor_depth(sensed, visible, K, spec, cfg)
+        pipe = depth_sensor if depth_sensor is not None else depth_sensor_pipeline(cfg)
+        depth_mm = sensor_depth(sensed, visible, K, spec, cfg, pipe)
     return Frame(split=spec.split, index=spec.index, rgb=rgb, depth_mm=depth_mm, object_depth_mm=object_depth_mm,
                  mask=mask, nocs=nocs, nocs_valid=nocs_valid, instances=instances, K=K, spec=spec)

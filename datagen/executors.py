@@ -1,21 +1,83 @@
-"""The Ray executor: frames mapped onto Ray actors, one renderer per actor.
+"""Executors: a run's frames mapped onto workers, each a :class:`~datagen.worker.FrameWorker`.
 
-Local processes live in :func:`datagen.generate.run_local`; array jobs use ``--shard``.
-With Ray, every actor holds a :class:`~datagen.worker.FrameWorker` (assets loaded once per
-actor) and writes into the same output folder, which must be on a file system shared by the
-cluster's nodes. Frames depend only on (scene, seed, split, index), so the bytes are the
-same as with any other executor.
+- ``local``: this process when one worker is asked for, else that many spawned processes
+  on this machine (:func:`run_local`);
+- ``ray``: Ray actors, one renderer per actor (:func:`run_ray`), on a cluster whose nodes
+  share the output folder's file system.
+
+Array jobs on a cluster scheduler use ``--shard`` (:mod:`datagen.generate`) with either.
+Every worker gets the run's :class:`~datagen.job.GenerateJob` whole, and frames depend only
+on (scene, seed, split, index), so the bytes are the same with any executor and worker count.
 """
 from __future__ import annotations
 
+import multiprocessing as mp
 import os
-from pathlib import Path
+import signal
+
+from datagen.job import GenerateJob
+
+_WORKER = None  # the FrameWorker of a local worker process
 
 
-def run_ray(cfg, seed: int, out: Path, tasks: list[tuple[str, int]], workers: int, cache_dir=None,
-            layout: str = "nocsforge", float_maps: bool = False, address: str | None = None):
-    """Yield FrameOutcomes for ``tasks`` on ``workers`` Ray actors. ``address``: an existing
-    cluster ("auto" or "ray://host:port"); None starts a local Ray instance for this run."""
+def run_frames(job: GenerateJob, tasks: list[tuple[str, int]], workers: int, executor: str = "local",
+               address: str | None = None, assets=None):
+    """Yield a FrameOutcome per (split, index) of ``tasks``, in the order they finish, on
+    ``executor`` (``local`` or ``ray``) with ``workers`` workers. ``assets``: this process's
+    AssetLibrary (used by the in-process worker); ``address``: the Ray cluster's."""
+    if executor == "local":
+        return run_local(job, tasks, workers, assets)
+    return run_ray(job, tasks, workers, address)
+
+
+def _lp_threads(workers: int) -> int:
+    """llvmpipe threads per worker process: the machine's cores shared out."""
+    return max(1, (os.cpu_count() or 2) // max(1, workers))
+
+
+def _init_worker(job: GenerateJob, lp_threads: int) -> None:
+    os.environ["LP_NUM_THREADS"] = str(lp_threads)  # llvmpipe threads per process
+    # Ctrl-C reaches the whole process group: the parent handles it (summary, manifest) and
+    # ends the pool; workers printing their own KeyboardInterrupt tracebacks would bury that.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    global _WORKER
+    from datagen.worker import FrameWorker
+
+    _WORKER = FrameWorker(job)
+
+
+def _run_chunk(chunk: list[tuple[str, int]]):
+    """A few frames in a row, each encoded and written while the next renders (the write is
+    mostly fsync wait, which would otherwise leave the worker's core idle)."""
+    return list(_WORKER.run_pipelined(chunk))
+
+
+def run_local(job: GenerateJob, tasks: list[tuple[str, int]], workers: int, assets=None):
+    """Yield FrameOutcomes for ``tasks`` on ``workers`` local processes (spawned, never
+    forked: a forked GL context hangs), or in this process when ``workers`` is 1, with
+    ``assets`` (this process's AssetLibrary) when given."""
+    if workers <= 1:
+        from datagen.worker import FrameWorker
+
+        w = FrameWorker(job, assets=assets)
+        try:
+            yield from w.run_pipelined(tasks)
+        finally:
+            w.close()
+        return
+    ctx = mp.get_context("spawn")
+    with ctx.Pool(workers, initializer=_init_worker, initargs=(job, _lp_threads(workers))) as pool:
+        size = max(1, min(4, len(tasks) // (2 * workers)))  # small enough to keep the workers balanced
+        chunks = [tasks[i:i + size] for i in range(0, len(tasks), size)]
+        for outcomes in pool.imap_unordered(_run_chunk, chunks):
+            yield from outcomes
+
+
+def run_ray(job: GenerateJob, tasks: list[tuple[str, int]], workers: int, address: str | None = None):
+    """Yield FrameOutcomes for ``tasks`` on ``workers`` Ray actors, each holding a
+    FrameWorker (assets loaded once per actor) that writes into ``job.out``, which must be on
+    a file system shared by the cluster's nodes. ``address``: an existing cluster ("auto" or
+    "ray://host:port"); None starts a local Ray instance for this run."""
     try:
         import ray
         from ray.util import ActorPool
@@ -28,18 +90,15 @@ def run_ray(cfg, seed: int, out: Path, tasks: list[tuple[str, int]], workers: in
         if address is None:
             kwargs["num_cpus"] = max(1, workers)
         ray.init(address=address, **kwargs)
-    lp = max(1, (os.cpu_count() or 2) // max(1, workers))
-    cfg_json = cfg.model_dump_json()
+    lp = _lp_threads(workers)
 
     @ray.remote(num_cpus=1)
     class RayFrameWorker:
         def __init__(self):
             os.environ["LP_NUM_THREADS"] = str(lp)
-            from datagen.config import SceneConfig
             from datagen.worker import FrameWorker
 
-            self.w = FrameWorker(SceneConfig.model_validate_json(cfg_json), seed, Path(out), cache_dir=cache_dir,
-                                 layout=layout, float_maps=float_maps)
+            self.w = FrameWorker(job)
 
         def run(self, split: str, index: int):
             return self.w.run(split, index)

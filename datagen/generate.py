@@ -10,18 +10,17 @@ byte-identical between runs too.
 from __future__ import annotations
 
 import json
-import multiprocessing as mp
-import os
 import platform
 import shutil
-import signal
 import sys
 import time
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from datagen import executors
 from datagen.config import SceneConfig, scene_to_dict
+from datagen.job import GenerateJob
 from datagen.preflight import (assets_digest, check_arguments, check_compatible, check_out_folder,
                                 ignored_mesh_folders, remove_stale_temporaries)
 from nocsforge_core.categories import CATEGORY_NAMES
@@ -100,6 +99,9 @@ class RunSummary:
 def versions() -> dict:
     import cv2
     import numpy
+    # pyrender is imported here, before datagen.render selects PyOpenGL's EGL platform, as runs
+    # always did: a one-worker run then renders through PyOpenGL's default (GLX) loader, and a
+    # few pixels of its frames depend on the loader (importing pyrender via render.py changes them).
     import pyrender
     import trimesh
 
@@ -112,11 +114,11 @@ def versions() -> dict:
             "trimesh": trimesh.__version__, "pyrender": pyrender.__version__, "opencv": cv2.__version__}
 
 
-def write_manifest(out: Path, cfg: SceneConfig, seed: int, plan: RunPlan, summary: RunSummary | None,
-                   K, layout: str, float_maps: bool, extra: dict | None = None) -> str:
-    """Write ``manifest.json``; returns its status: ``complete`` when every planned frame is
-    written or was skipped by this run, ``partial`` otherwise (an interrupted run, or one
-    shard of several: rerun without ``--shard`` to finish)."""
+def write_manifest(job: GenerateJob, plan: RunPlan, summary: RunSummary | None, K, extra: dict | None = None) -> str:
+    """Write ``job.out/manifest.json``; returns its status: ``complete`` when every planned
+    frame is written or was skipped by this run, ``partial`` otherwise (an interrupted run, or
+    one shard of several: rerun without ``--shard`` to finish)."""
+    out, cfg = job.out, job.scene
     counts = {}
     n_done = 0
     for split, n in (("train", plan.n_train), ("val", plan.n_val)):
@@ -127,8 +129,8 @@ def write_manifest(out: Path, cfg: SceneConfig, seed: int, plan: RunPlan, summar
     status = "complete" if summary is not None and n_done + n_skipped == plan.n_train + plan.n_val else "partial"
     manifest = {
         "format": "nocsforge", "version": MANIFEST_VERSION, "status": status,
-        "layout": layout, "float_maps": bool(float_maps),
-        "seed": int(seed),
+        "layout": job.layout, "float_maps": bool(job.float_maps),
+        "seed": int(job.seed),
         "width": cfg.camera.width, "height": cfg.camera.height,
         "intrinsics": {"fx": float(K[0, 0]), "fy": float(K[1, 1]), "cx": float(K[0, 2]), "cy": float(K[1, 2])},
         "splits": counts,
@@ -139,53 +141,6 @@ def write_manifest(out: Path, cfg: SceneConfig, seed: int, plan: RunPlan, summar
     }
     atomic_write_text(out / "manifest.json", json.dumps(manifest, indent=2, sort_keys=True) + "\n")
     return status
-
-
-# -- executors ---------------------------------------------------------------------------
-_WORKER = None
-
-
-def _init_worker(cfg_json: str, seed: int, out: str, cache_dir, lp_threads: int, layout: str, float_maps: bool) -> None:
-    os.environ["LP_NUM_THREADS"] = str(lp_threads)  # llvmpipe threads per process
-    # Ctrl-C reaches the whole process group: the parent handles it (summary, manifest) and
-    # ends the pool; workers printing their own KeyboardInterrupt tracebacks would bury that.
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    global _WORKER
-    from datagen.config import SceneConfig
-    from datagen.worker import FrameWorker
-
-    _WORKER = FrameWorker(SceneConfig.model_validate_json(cfg_json), seed, Path(out), cache_dir=cache_dir,
-                          layout=layout, float_maps=float_maps)
-
-
-def _run_chunk(chunk: list[tuple[str, int]]):
-    """A few frames in a row, each encoded and written while the next renders (the write is
-    mostly fsync wait, which would otherwise leave the worker's core idle)."""
-    return list(_WORKER.run_pipelined(chunk))
-
-
-def run_local(cfg: SceneConfig, seed: int, out: Path, tasks: list[tuple[str, int]], workers: int, cache_dir=None,
-              layout: str = "nocsforge", float_maps: bool = False, assets=None):
-    """Yield FrameOutcomes for ``tasks`` on ``workers`` local processes (spawned, never
-    forked: a forked GL context hangs), or in this process when ``workers`` is 1, with
-    ``assets`` (this process's AssetLibrary) when given."""
-    if workers <= 1:
-        from datagen.worker import FrameWorker
-
-        w = FrameWorker(cfg, seed, out, cache_dir=cache_dir, layout=layout, float_maps=float_maps, assets=assets)
-        try:
-            yield from w.run_pipelined(tasks)
-        finally:
-            w.close()
-        return
-    lp = max(1, (os.cpu_count() or 2) // workers)
-    ctx = mp.get_context("spawn")
-    with ctx.Pool(workers, initializer=_init_worker,
-                  initargs=(cfg.model_dump_json(), seed, str(out), cache_dir, lp, layout, float_maps)) as pool:
-        size = max(1, min(4, len(tasks) // (2 * workers)))  # small enough to keep the workers balanced
-        chunks = [tasks[i:i + size] for i in range(0, len(tasks), size)]
-        for outcomes in pool.imap_unordered(_run_chunk, chunks):
-            yield from outcomes
 
 
 def parse_shard(text: str | None) -> tuple[int, int]:
@@ -232,6 +187,7 @@ def generate(cfg: SceneConfig, out: Path, frames: int = 100, seed: int = 0, work
         from datagen.assets.cache import default_cache_dir
 
         cache_dir = str(default_cache_dir())
+    job = GenerateJob(cfg, int(seed), out, cache_dir, layout, float_maps)  # what every worker gets
     splits = tuple(s for s, n in (("train", plan.n_train), ("val", plan.n_val)) if n > 0)
     created = not out.exists()
     try:
@@ -260,7 +216,7 @@ def generate(cfg: SceneConfig, out: Path, frames: int = 100, seed: int = 0, work
         log(f"warning: {len(ignored)} mesh sub-folders are named after no category and are not used "
             f"(e.g. {ignored[0]}); name them {list(CATEGORY_NAMES)} or 'distractor', or map them with the folder's 'categories'")
     extra = {"assets_digest": digest, "asset_skips": _asset_skips(assets), "ignored_mesh_folders": len(ignored)}
-    write_manifest(out, cfg, seed, plan, None, K, layout, float_maps, extra)
+    write_manifest(job, plan, None, K, extra)
     t0, t0_wall = time.perf_counter(), time.time()
     bar = None
     if progress:
@@ -270,12 +226,7 @@ def generate(cfg: SceneConfig, out: Path, frames: int = 100, seed: int = 0, work
     interrupted = False
     results = None
     try:
-        if executor == "local":
-            results = run_local(cfg, seed, out, tasks, workers, cache_dir, layout, float_maps, assets)
-        else:
-            from datagen.executors import run_ray
-
-            results = run_ray(cfg, seed, out, tasks, workers, cache_dir, layout, float_maps, address)
+        results = executors.run_frames(job, tasks, workers, executor, address, assets)
         for result in results:
             summary.add(result)
             summary.done_s.append(result.finished_at - t0_wall)
@@ -293,7 +244,7 @@ def generate(cfg: SceneConfig, out: Path, frames: int = 100, seed: int = 0, work
     summary.wall_s = time.perf_counter() - t0
     if shard_n > 1:
         summary.skipped.clear()  # another shard's frames may still be running: not "complete"
-    status = write_manifest(out, cfg, seed, plan, None if interrupted else summary, K, layout, float_maps, extra)
+    status = write_manifest(job, plan, None if interrupted else summary, K, extra)
     log(f"status: {status}" + (" (interrupted: rerun the same command to finish)" if interrupted else ""))
     if interrupted:
         log(summary.text())

@@ -1,9 +1,11 @@
 """Making one frame end to end: sample -> render -> compose -> write.
 
-A :class:`FrameWorker` holds what a process needs (the asset library and one renderer) and
-turns a frame index into files and a :class:`FrameOutcome` (written or skipped, why, and
-the time per stage). It knows nothing about parallelism: executors in
-:mod:`datagen.generate` and :mod:`datagen.executors` map frame indices to workers.
+:func:`make_frame` is the one frame loop (sample, render and compose, with the retries), used
+by the :class:`FrameWorker` here and by ``nocsforge fit`` (:mod:`studies.fit.search`). A
+:class:`FrameWorker` holds what a process needs (the job, the asset library, one renderer and
+the scene's built depth-sensor pipeline) and turns a frame index into files and a
+:class:`FrameOutcome` (written or skipped, why, and the time per stage). It knows nothing
+about parallelism: :mod:`datagen.executors` maps frame indices to workers.
 """
 from __future__ import annotations
 
@@ -13,9 +15,12 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from datagen.assets.base import Background
 from datagen.assets.library import AssetLibrary
-from datagen.compose import Frame, compose
+from datagen.compose import Frame, compose, depth_sensor_pipeline
 from datagen.config import SceneConfig
+from datagen.job import GenerateJob
+from datagen.render import Renderer, RenderOut
 from datagen.sample import FrameSpec, sample_frame
 from nocsforge_core.skips import FrameSkipped
 from datagen.write import write_frame, write_model
@@ -36,54 +41,84 @@ class FrameOutcome:
     finished_at: float = field(default_factory=time.time)
 
 
+@dataclass
+class MadeFrame:
+    """A composed frame and what it was composed from (``nocsforge fit`` composes the same
+    background and render again with each candidate's scene)."""
+
+    frame: Frame
+    background: Background
+    render: RenderOut
+
+
+def make_frame(cfg: SceneConfig, seed: int, split: str, index: int, assets: AssetLibrary, renderer: Renderer,
+               depth_sensor=None, timings: dict | None = None) -> MadeFrame:
+    """Sample, render and compose frame ``index`` of ``split`` (no writing), retrying with
+    the next attempt number when a sample cannot be made or shows no category object, up to
+    ``cfg.render.max_attempts``. ``renderer``: one of the scene's image size (one per
+    process: it holds the GL context). ``depth_sensor``: ``cfg``'s
+    :func:`~datagen.compose.depth_sensor_pipeline`. ``timings``: milliseconds per stage are
+    added to it.
+
+    Raises :class:`FrameSkipped`: the last attempt's reason when no attempt gives a frame
+    (at once for ``no_backgrounds`` / ``no_models``, which no other attempt changes), or an
+    unusable model or background of the sample (not retried).
+    """
+    timings = {} if timings is None else timings
+    hc = cfg.harmonize
+    match_noise = hc.enabled and hc.match_noise
+    last: FrameSkipped | None = None
+    for attempt in range(cfg.render.max_attempts):
+        t0 = time.perf_counter()
+        try:
+            spec: FrameSpec = sample_frame(cfg, seed, split, index, assets, attempt=attempt)
+        except FrameSkipped as err:
+            last = err
+            if err.reason in ("no_backgrounds", "no_models"):
+                break
+            continue
+        models = {o.model_id: assets.model(o.model_id) for o in spec.objects}
+        background = assets.background(spec.background_id)
+        t1 = time.perf_counter()
+        out = renderer.render(spec, models, background.K)
+        t2 = time.perf_counter()
+        sigma = assets.noise_sigma(spec.background_id) if match_noise else None
+        frame = compose(background, out, spec, cfg, noise_sigma=sigma, depth_sensor=depth_sensor)
+        t3 = time.perf_counter()
+        _add(timings, {"sampling": 1e3 * (t1 - t0), **out.timings_ms, "composition": 1e3 * (t3 - t2)})
+        if any(i.cls_id > 0 for i in frame.instances):
+            return MadeFrame(frame, background, out)
+        last = FrameSkipped("nothing_visible", f"{split}/{index} attempt {attempt}: no category object visible")
+    assert last is not None
+    raise last
+
+
 class FrameWorker:
-    """Makes frames of one scene and seed into ``out_dir``. ``assets``: the process's asset
-    library when it has one already (e.g. the one the run validated); else one is built."""
+    """Makes the frames of ``job`` into ``job.out``. ``assets``: the process's asset library
+    when it has one already (e.g. the one the run validated); else one is built."""
 
-    def __init__(self, cfg: SceneConfig, seed: int, out_dir: Path | None, cache_dir=None,
-                 layout: str = "nocsforge", float_maps: bool = False, assets: AssetLibrary | None = None):
-        from datagen.render import Renderer  # GL context only in the process that renders
-
-        self.cfg, self.seed = cfg, int(seed)
-        self.out_dir = Path(out_dir) if out_dir is not None else None
-        self.layout, self.float_maps = layout, float_maps
-        self.assets = assets if assets is not None else AssetLibrary(cfg, cache_dir=cache_dir)
+    def __init__(self, job: GenerateJob, assets: AssetLibrary | None = None):
+        cfg = job.scene
+        self.job, self.cfg, self.seed = job, cfg, int(job.seed)
+        self.out_dir = Path(job.out)
+        self.assets = assets if assets is not None else AssetLibrary(cfg, cache_dir=job.cache_dir)
         self.renderer = Renderer(cfg.camera.width, cfg.camera.height)
-        hc = cfg.harmonize
-        self._match_noise = hc.enabled and hc.match_noise
+        self.depth_sensor = depth_sensor_pipeline(cfg)  # validated once, applied to every frame
 
     def close(self) -> None:
         self.renderer.close()
 
     def make(self, split: str, index: int) -> tuple[Frame | None, FrameOutcome]:
-        """Sample, render and compose a frame (no writing). Retries with the next attempt
-        number when a sample cannot be made or shows no category object."""
+        """:func:`make_frame` with this worker's assets and renderer: the frame (None when
+        every attempt failed) and its outcome."""
         timings: dict[str, float] = {}
-        last: FrameSkipped | None = None
-        for attempt in range(self.cfg.render.max_attempts):
-            t0 = time.perf_counter()
-            try:
-                spec: FrameSpec = sample_frame(self.cfg, self.seed, split, index, self.assets, attempt=attempt)
-            except FrameSkipped as err:
-                last = err
-                if err.reason in ("no_backgrounds", "no_models"):
-                    break
-                continue
-            models = {o.model_id: self.assets.model(o.model_id) for o in spec.objects}
-            background = self.assets.background(spec.background_id)
-            t1 = time.perf_counter()
-            out = self.renderer.render(spec, models, background.K)
-            t2 = time.perf_counter()
-            sigma = self.assets.noise_sigma(spec.background_id) if self._match_noise else None
-            frame = compose(background, out, spec, self.cfg, noise_sigma=sigma)
-            t3 = time.perf_counter()
-            _add(timings, {"sampling": 1e3 * (t1 - t0), **out.timings_ms, "composition": 1e3 * (t3 - t2)})
-            if any(i.cls_id > 0 for i in frame.instances):
-                frame.timings_ms = timings
-                return frame, FrameOutcome(split, index, "written", timings_ms=timings, n_instances=len(frame.instances))
-            last = FrameSkipped("nothing_visible", f"{split}/{index} attempt {attempt}: no category object visible")
-        assert last is not None
-        return None, FrameOutcome(split, index, "skipped", last.reason, last.detail, timings)
+        try:
+            made = make_frame(self.cfg, self.seed, split, index, self.assets, self.renderer, self.depth_sensor, timings)
+        except FrameSkipped as err:
+            return None, FrameOutcome(split, index, "skipped", err.reason, err.detail, timings)
+        frame = made.frame
+        frame.timings_ms = timings
+        return frame, FrameOutcome(split, index, "written", timings_ms=timings, n_instances=len(frame.instances))
 
     def _make_safe(self, split: str, index: int) -> tuple[Frame | None, FrameOutcome, list]:
         """:meth:`make`, with every failure turned into a counted skip, and the models the
@@ -107,7 +142,7 @@ class FrameWorker:
         for model in models:
             write_model(self.out_dir, frame.split, model, self.assets.model_obj(model.model_id))
         t1 = time.perf_counter()
-        w = write_frame(self.out_dir, frame, self.cfg.output.png_compression, self.layout, self.float_maps)
+        w = write_frame(self.out_dir, frame, self.cfg.output.png_compression, self.job.layout, self.job.float_maps)
         w["write"] += 1e3 * (t1 - t0)
         _add(result.timings_ms, w)
         result.finished_at = time.time()

@@ -1,7 +1,7 @@
 """Fitting a scene's depth sensor and harmonisation to a target's statistics.
 
-Frames of the scene are sampled and rendered once, with clean depth (:func:`render_frames`);
-each candidate composes them again with its ``output.depth_sensor`` and ``harmonize`` blocks
+Frames of the scene are made once, with clean depth, by the generator's own frame loop
+(:func:`render_frames`, :func:`datagen.worker.make_frame`); each candidate composes them again with its ``output.depth_sensor`` and ``harmonize`` blocks
 (:func:`datagen.compose.compose`, the generator's own composition, so a candidate's frames are
 byte for byte those ``nocsforge generate`` writes with its scene and seed) and is scored by
 the distances of :mod:`studies.fit.measures` to the target, each divided by its value before
@@ -27,10 +27,10 @@ import numpy as np
 from scipy.optimize import differential_evolution, minimize
 from scipy.stats import qmc
 
-from datagen.compose import Frame, compose
+from datagen.compose import Frame, compose, depth_sensor_pipeline
 from datagen.config import SceneConfig, scene_from_dict, scene_to_dict
 from datagen.generate import plan_frames
-from datagen.sample import sample_frame
+from datagen.worker import make_frame
 from nocsforge_core.skips import FrameSkipped
 from studies.fit.measures import STATISTICS, FitStats, distances, measure_frame
 from studies.fit.space import Param, fitted_scene, scene_values, space, values_from_unit
@@ -57,9 +57,9 @@ def clean_scene(cfg: SceneConfig) -> SceneConfig:
 
 
 def render_frames(cfg: SceneConfig, frames: int, seed: int, cache_dir=None, progress: bool = False) -> list[CachedFrame]:
-    """Sample and render the first ``frames`` frames that ``nocsforge generate --scene cfg
-    --frames frames --seed seed`` makes (same splits, attempts and skips as
-    :meth:`datagen.worker.FrameWorker.make`), keeping what composition needs."""
+    """Make the first ``frames`` frames that ``nocsforge generate --scene cfg --frames frames
+    --seed seed`` makes, with clean depth (:func:`datagen.worker.make_frame`: the same splits,
+    attempts and skips), keeping what composition needs."""
     from datagen.assets.library import AssetLibrary
     from datagen.render import Renderer
 
@@ -74,18 +74,12 @@ def render_frames(cfg: SceneConfig, frames: int, seed: int, cache_dir=None, prog
     out: list[CachedFrame] = []
     try:
         for split, index in tasks:
-            for attempt in range(cfg.render.max_attempts):
-                try:
-                    spec = sample_frame(cfg, seed, split, index, assets, attempt=attempt)
-                    models = {o.model_id: assets.model(o.model_id) for o in spec.objects}
-                    bg = assets.background(spec.background_id)
-                except FrameSkipped:
-                    continue
-                render = renderer.render(spec, models, bg.K)
-                item = CachedFrame(bg, render, spec, assets.noise_sigma(spec.background_id))
-                if any(i.cls_id > 0 for i in compose_one(item, cfg).instances):
-                    out.append(item)
-                    break
+            try:
+                made = make_frame(cfg, seed, split, index, assets, renderer)
+            except FrameSkipped:  # counted as skipped by generate: not one of its frames
+                continue
+            spec = made.frame.spec
+            out.append(CachedFrame(made.background, made.render, spec, assets.noise_sigma(spec.background_id)))
     finally:
         renderer.close()
     if not out:
@@ -93,17 +87,20 @@ def render_frames(cfg: SceneConfig, frames: int, seed: int, cache_dir=None, prog
     return out
 
 
-def compose_one(item: CachedFrame, cfg: SceneConfig) -> Frame:
+def compose_one(item: CachedFrame, cfg: SceneConfig, depth_sensor=None) -> Frame:
+    """``item`` composed with ``cfg``; ``depth_sensor``: ``cfg``'s built
+    :func:`~datagen.compose.depth_sensor_pipeline` when the caller keeps it."""
     hc = cfg.harmonize
     sigma = item.noise_sigma if hc.enabled and hc.match_noise else None
-    return compose(item.background, item.render, item.spec, cfg, noise_sigma=sigma)
+    return compose(item.background, item.render, item.spec, cfg, noise_sigma=sigma, depth_sensor=depth_sensor)
 
 
 def measure_frames(cache: list[CachedFrame], cfg: SceneConfig, gap_cfg: GapConfig) -> FitStats:
     """The statistics of the cached frames composed with ``cfg``."""
     s = FitStats()
+    sensor = depth_sensor_pipeline(cfg)  # once per candidate, not per frame
     for item in cache:
-        f = compose_one(item, cfg)
+        f = compose_one(item, cfg, sensor)
         measure_frame(f.depth_mm.astype(np.float32) / 1000.0, f.rgb, f.K, gap_cfg, s)
     return s.finish()
 

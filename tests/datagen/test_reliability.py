@@ -495,14 +495,15 @@ def test_asset_skips_go_to_the_manifest():
 
 # -- Ctrl-C -------------------------------------------------------------------------------------
 def test_ctrl_c_writes_a_partial_manifest_and_the_summary(tmp_path, monkeypatch):
+    import datagen.executors as ex
     import datagen.generate as g
     from datagen.worker import FrameOutcome
 
-    def interrupted(cfg, seed, out, tasks, *a, **k):
+    def interrupted(job, tasks, *a, **k):
         yield FrameOutcome("train", 0, "skipped", "nothing_visible", "train/0: nothing")
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(g, "run_local", interrupted)
+    monkeypatch.setattr(ex, "run_frames", interrupted)
     logged = []
     cfg = load_scene()
     with pytest.raises(KeyboardInterrupt):
