@@ -23,6 +23,7 @@ import cv2
 import numpy as np
 
 from nocsforge_core.files import atomic_write_bytes, atomic_write_text
+from nocsforge_core.skips import Skipped
 
 VIEW_PX = 160
 _AXIS_BGR = {"x": (0, 0, 230), "y": (0, 170, 0), "z": (230, 60, 0)}
@@ -70,7 +71,7 @@ def _library(target: str):
 def audit(target: str, out: Path, cache_dir=None, log=print) -> list[dict]:
     """Write the audit of ``target`` (a scene file or a mesh folder) into ``out``; the records."""
     from datagen.assets.cache import default_cache_dir
-    from datagen.assets.mesh_folders import MeshLibrary, MeshSkipped
+    from datagen.assets.mesh_folders import MeshLibrary
     from datagen.render import Renderer, render_views
 
     folders = _library(target)
@@ -91,7 +92,7 @@ def audit(target: str, out: Path, cache_dir=None, log=print) -> list[dict]:
                    "split": entry.split, "up_from": entry.how, "up_setting": entry.up, "front_setting": entry.front}
             try:
                 model = lib.load(entry.model_id)
-            except MeshSkipped as err:
+            except Skipped as err:
                 rec.update(skipped=err.reason, detail=err.detail, split=None)
                 records.append(rec)
                 cards.append((rec, None))

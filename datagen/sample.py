@@ -15,11 +15,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from datagen.config import SceneConfig
-from nocsforge_core.skips import FrameSkipped
+from nocsforge_core.skips import Skipped
 from nocsforge_core.categories import BY_NAME, CATEGORY_NAMES, DISTRACTOR_NAME
 from nocsforge_core.geometry import rotation_y
 
-__all__ = ["FrameSkipped", "FrameSpec", "LightSpec", "ObjectSpec", "frame_rng", "sample_frame"]
+__all__ = ["Skipped", "FrameSpec", "LightSpec", "ObjectSpec", "frame_rng", "sample_frame"]
 
 SPLIT_CODES = {"train": 0, "val": 1}
 
@@ -98,7 +98,7 @@ def _choose_models(cfg: SceneConfig, assets, split: str, rng: np.random.Generato
     oc = cfg.objects
     names = [n for n in CATEGORY_NAMES if oc.categories.get(n, 0.0) > 0 and assets.model_ids(n, split)]
     if not names:
-        raise FrameSkipped("no_models", f"no category has models in split {split!r}")
+        raise Skipped("no_models", f"no category has models in split {split!r}")
     weights = np.array([oc.categories[n] for n in names], dtype=np.float64)
     n_obj = int(rng.integers(oc.count[0], oc.count[1] + 1))
     chosen: list[tuple[str, str]] = []
@@ -148,16 +148,16 @@ def sample_frame(cfg: SceneConfig, seed: int, split: str, index: int, assets, at
     """Sample frame ``index`` of ``split``. ``assets`` gives model ids, models, backgrounds
     and their detected planes (see :class:`datagen.assets.library.AssetLibrary`).
 
-    Raises :class:`FrameSkipped` when the frame cannot be made (reason counted by the run).
+    Raises a frame :class:`Skipped` when the frame cannot be made (reason counted by the run).
     """
     if split not in SPLIT_CODES:
         raise ValueError(f"split must be one of {list(SPLIT_CODES)}, got {split!r}")
     rng = frame_rng(seed, split, index, attempt)
     bg_ids = assets.background_ids(split)
     if not bg_ids:
-        raise FrameSkipped("no_backgrounds", f"no backgrounds for split {split!r}")
+        raise Skipped("no_backgrounds", f"no backgrounds for split {split!r}")
     bg_id = bg_ids[int(rng.integers(len(bg_ids)))]
-    plane = assets.plane(bg_id)  # raises FrameSkipped("no_plane", ...)
+    plane = assets.plane(bg_id)  # raises Skipped("no_plane", ...)
     K = assets.intrinsics(bg_id)
     size = (cfg.camera.width, cfg.camera.height)
     pc = cfg.placement
@@ -195,7 +195,7 @@ def sample_frame(cfg: SceneConfig, seed: int, split: str, index: int, assets, at
             footprints.append((uv, radius))
             break
     if not any(o.cls_id > 0 for o in placed):
-        raise FrameSkipped("no_placement", f"no category object fits on the plane of {bg_id}")
+        raise Skipped("no_placement", f"no category object fits on the plane of {bg_id}")
 
     lights, ambient = _sample_lights(cfg, rng, plane.normal, plane.origin, assets.background_info(bg_id))
     return FrameSpec(split=split, index=index, seed=seed, attempt=attempt, background_id=bg_id,

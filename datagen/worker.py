@@ -22,7 +22,7 @@ from datagen.config import SceneConfig
 from datagen.job import GenerateJob
 from datagen.render import Renderer, RenderOut
 from datagen.sample import FrameSpec, sample_frame
-from nocsforge_core.skips import FrameSkipped
+from nocsforge_core.skips import Skipped
 from datagen.write import write_frame, write_model
 
 
@@ -60,19 +60,19 @@ def make_frame(cfg: SceneConfig, seed: int, split: str, index: int, assets: Asse
     :func:`~datagen.compose.depth_sensor_pipeline`. ``timings``: milliseconds per stage are
     added to it.
 
-    Raises :class:`FrameSkipped`: the last attempt's reason when no attempt gives a frame
+    Raises a frame :class:`~nocsforge_core.skips.Skipped`: the last attempt's reason when no attempt gives a frame
     (at once for ``no_backgrounds`` / ``no_models``, which no other attempt changes), or an
     unusable model or background of the sample (not retried).
     """
     timings = {} if timings is None else timings
     hc = cfg.harmonize
     match_noise = hc.enabled and hc.match_noise
-    last: FrameSkipped | None = None
+    last: Skipped | None = None
     for attempt in range(cfg.render.max_attempts):
         t0 = time.perf_counter()
         try:
             spec: FrameSpec = sample_frame(cfg, seed, split, index, assets, attempt=attempt)
-        except FrameSkipped as err:
+        except Skipped as err:
             last = err
             if err.reason in ("no_backgrounds", "no_models"):
                 break
@@ -88,7 +88,7 @@ def make_frame(cfg: SceneConfig, seed: int, split: str, index: int, assets: Asse
         _add(timings, {"sampling": 1e3 * (t1 - t0), **out.timings_ms, "composition": 1e3 * (t3 - t2)})
         if any(i.cls_id > 0 for i in frame.instances):
             return MadeFrame(frame, background, out)
-        last = FrameSkipped("nothing_visible", f"{split}/{index} attempt {attempt}: no category object visible")
+        last = Skipped("nothing_visible", f"{split}/{index} attempt {attempt}: no category object visible")
     assert last is not None
     raise last
 
@@ -114,7 +114,7 @@ class FrameWorker:
         timings: dict[str, float] = {}
         try:
             made = make_frame(self.cfg, self.seed, split, index, self.assets, self.renderer, self.depth_sensor, timings)
-        except FrameSkipped as err:
+        except Skipped as err:
             return None, FrameOutcome(split, index, "skipped", err.reason, err.detail, timings)
         frame = made.frame
         frame.timings_ms = timings
@@ -125,7 +125,7 @@ class FrameWorker:
         frame's visible instances use (resolved here, in the rendering thread)."""
         try:
             frame, result = self.make(split, index)
-        except FrameSkipped as err:  # e.g. a background of the wrong size
+        except Skipped as err:  # e.g. a background of the wrong size
             return None, FrameOutcome(split, index, "skipped", err.reason, err.detail), []
         except Exception as err:  # noqa: BLE001 - one bad asset must not end a long run
             where = traceback.extract_tb(err.__traceback__)[-1]

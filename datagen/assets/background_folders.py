@@ -30,7 +30,7 @@ then that folder's parent. The file holds ``fx, fy, cx, cy`` (OpenCV convention,
 at integer coordinates) or ``K`` (3 x 3, or 9 numbers row-major), optionally under a top-level
 ``intrinsics`` or ``camera`` key, optionally with ``width`` / ``height`` (checked against
 the frames). A missing or malformed file is an error when the library is built; an
-unreadable or inconsistent frame is skipped at load (:class:`BackgroundSkipped`) and counted.
+unreadable or inconsistent frame is skipped at load (a background :class:`~nocsforge_core.skips.Skipped`) and counted.
 
 ``bg_id`` = ``<folder name>-<frame path relative to the folder, without _color / suffix>``,
 sanitised; it depends only on the configured folder name and the relative layout, so it is
@@ -53,15 +53,16 @@ import cv2
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from datagen.assets.background_readers import (BG_SKIP_REASONS, EXR_DEPTH_CHANNELS, BackgroundSkipped, IntrinsicsError,
-                                               decode_image, read_depth, read_intrinsics)
+from datagen.assets.background_readers import (EXR_DEPTH_CHANNELS, IntrinsicsError, decode_image, read_depth,
+                                               read_intrinsics)
 from datagen.assets.base import Background
 from nocsforge_core.files import content_key, file_stamp
+from nocsforge_core.skips import Skipped
 from datagen.assets.cache import StampedManifest
 
-__all__ = ["BackgroundFolderConfig", "BackgroundLibrary", "BackgroundSkipped", "BackgroundReport",
+__all__ = ["BackgroundFolderConfig", "BackgroundLibrary", "BackgroundReport",
            "IntrinsicsError", "INTRINSICS_NAMES", "EXR_DEPTH_CHANNELS", "read_depth", "read_intrinsics",
-           "BG_SKIP_REASONS", "detect_background_layout"]
+           "detect_background_layout"]
 
 log = logging.getLogger(__name__)
 
@@ -182,8 +183,8 @@ class BackgroundLibrary:
         self.report = BackgroundReport()
         self._entries: dict[str, FrameEntry] = {}
         self._split_ids: dict[str, list[str]] = {s: [] for s in SPLITS}
-        self._index_skips: dict[str, list[BackgroundSkipped]] = {s: [] for s in SPLITS}
-        self._skipped: dict[str, BackgroundSkipped] = {}
+        self._index_skips: dict[str, list[Skipped]] = {s: [] for s in SPLITS}
+        self._skipped: dict[str, Skipped] = {}
         self._excluded: set[str] = set()
         self._loaded: set[str] = set()
         self._keys: dict[str, str] = {}
@@ -213,7 +214,7 @@ class BackgroundLibrary:
         lonely = [c for c, d in pairs if not d.is_file()]
         for c, d in pairs:
             if not d.is_file():
-                err = BackgroundSkipped("unreadable", c, f"no depth file {d.name} beside it")
+                err = Skipped.background("unreadable", c, f"no depth file {d.name} beside it")
                 self.report.skipped[err.reason] += 1
                 self.report.files.append((err.path, err.reason, err.detail))
                 for s in splits:
@@ -281,13 +282,13 @@ class BackgroundLibrary:
         for e in self._entries.values():
             rec = StampedManifest.valid(records, str(e.color), self._stamp(e))
             if rec is not None:
-                err = BackgroundSkipped(rec["reason"], rec.get("path", e.color), rec.get("detail", ""))
+                err = Skipped.background(rec["reason"], rec.get("path", e.color), rec.get("detail", ""))
                 self._skipped[e.bg_id] = err
                 self._excluded.add(e.bg_id)
                 self._count(self.report, err)
 
     @staticmethod
-    def _count(report: BackgroundReport, err: BackgroundSkipped) -> None:
+    def _count(report: BackgroundReport, err: Skipped) -> None:
         report.skipped[err.reason] += 1
         report.files.append((err.path, err.reason, err.detail))
 
@@ -312,20 +313,20 @@ class BackgroundLibrary:
             try:
                 c, d = e.color.read_bytes(), e.depth.read_bytes()
             except OSError as err:
-                raise BackgroundSkipped("unreadable", e.color, str(err)) from None
+                raise Skipped.background("unreadable", e.color, str(err)) from None
             self._keys[bg_id] = content_key(c, d, e.K.tolist(), self.folders[e.folder].depth_unit_m)
         return self._keys[bg_id]
 
     def load(self, bg_id: str) -> Background:
         """The frame: rgb (H, W, 3) uint8 RGB, depth (H, W) float32 metres, K (3, 3).
 
-        Raises :class:`BackgroundSkipped` (logged once, counted in ``report``)."""
+        Raises a background :class:`~nocsforge_core.skips.Skipped` (logged once, counted in ``report``)."""
         e = self.entry(bg_id)
         if bg_id in self._skipped:
             raise self._skipped[bg_id]
         try:
             bg = self._read(e)
-        except BackgroundSkipped as err:
+        except Skipped as err:
             log.warning("skipping background %s: %s%s", err.path, err.reason, f" ({err.detail})" if err.detail else "")
             self._skipped[bg_id] = err
             self._count(self.report, err)
@@ -340,22 +341,22 @@ class BackgroundLibrary:
         try:
             cdata, ddata = e.color.read_bytes(), e.depth.read_bytes()
         except OSError as err:
-            raise BackgroundSkipped("unreadable", e.color, str(err)) from None
+            raise Skipped.background("unreadable", e.color, str(err)) from None
         bgr = decode_image(cdata, cv2.IMREAD_COLOR, e.color)
         rgb = np.ascontiguousarray(bgr[:, :, ::-1])
         depth = read_depth(e.depth, unit, None if e.depth.suffix.lower() == ".exr" else ddata)
         h, w = rgb.shape[:2]
         if depth.shape != (h, w):
-            raise BackgroundSkipped("size_mismatch", e.depth, f"depth is {depth.shape[1]}x{depth.shape[0]}, "
+            raise Skipped.background("size_mismatch", e.depth, f"depth is {depth.shape[1]}x{depth.shape[0]}, "
                                     f"colour {e.color.name} is {w}x{h}")
         if e.size is not None and e.size != (w, h):
-            raise BackgroundSkipped("size_mismatch", e.color, f"frame is {w}x{h}, intrinsics file "
+            raise Skipped.background("size_mismatch", e.color, f"frame is {w}x{h}, intrinsics file "
                                     f"{e.intrinsics_file} says {e.size[0]}x{e.size[1]}")
         if not (0 <= e.K[0, 2] <= w and 0 <= e.K[1, 2] <= h):
-            raise BackgroundSkipped("size_mismatch", e.color, f"principal point ({e.K[0, 2]}, {e.K[1, 2]}) of "
+            raise Skipped.background("size_mismatch", e.color, f"principal point ({e.K[0, 2]}, {e.K[1, 2]}) of "
                                     f"{e.intrinsics_file} lies outside the {w}x{h} frame")
         if not (depth > 0).any():
-            raise BackgroundSkipped("no_valid_depth", e.depth, "every pixel is 0 / invalid")
+            raise Skipped.background("no_valid_depth", e.depth, "every pixel is 0 / invalid")
         key = content_key(cdata, ddata, e.K.tolist(), unit)
         self._keys[e.bg_id] = key
         return Background(bg_id=e.bg_id, rgb=rgb, depth=depth, K=e.K.copy(), source=str(e.color),
@@ -387,7 +388,7 @@ class BackgroundLibrary:
                     if bg_id not in seen:
                         report.loaded += 1
                     changes[str(e.color)] = None
-                except BackgroundSkipped as err:
+                except Skipped as err:
                     if bg_id not in seen:
                         self._count(report, err)
                     self._excluded.add(bg_id)

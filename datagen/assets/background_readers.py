@@ -1,5 +1,6 @@
 """Readers of one RGB-D frame's files: intrinsics YAML / JSON, colour and depth images
-(formats in :mod:`datagen.assets.background_folders`), and the errors they raise."""
+(formats in :mod:`datagen.assets.background_folders`); an unusable file raises a background
+:class:`~nocsforge_core.skips.Skipped`."""
 from __future__ import annotations
 
 import json
@@ -9,27 +10,16 @@ import cv2
 import numpy as np
 
 from nocsforge_core.errors import parse_yaml
+from nocsforge_core.skips import Skipped
 
-__all__ = ["BG_SKIP_REASONS", "EXR_DEPTH_CHANNELS", "IntrinsicsError", "BackgroundSkipped", "read_intrinsics",
+__all__ = ["EXR_DEPTH_CHANNELS", "IntrinsicsError", "read_intrinsics",
            "decode_image", "read_depth"]
 
 EXR_DEPTH_CHANNELS = ("Z", "depth.Z", "depth", "Y", "R")
-BG_SKIP_REASONS = ("unreadable", "size_mismatch", "bad_depth_format", "no_valid_depth")
 
 
 class IntrinsicsError(ValueError):
     """Missing or malformed intrinsics (raised while indexing, before any rendering)."""
-
-
-class BackgroundSkipped(Exception):
-    """A frame that cannot be used. ``reason`` is one of :data:`BG_SKIP_REASONS`."""
-
-    def __init__(self, reason: str, path: str | Path, detail: str = ""):
-        if reason not in BG_SKIP_REASONS:
-            raise ValueError(f"unknown skip reason {reason!r}; expected one of {BG_SKIP_REASONS}")
-        self.reason, self.path, self.detail = reason, str(path), detail
-        super().__init__(f"skipped background {path}: {reason}" + (f" ({detail})" if detail else ""))
-
 
 
 def read_intrinsics(path: str | Path) -> tuple[np.ndarray, tuple[int, int] | None]:
@@ -77,7 +67,7 @@ def read_intrinsics(path: str | Path) -> tuple[np.ndarray, tuple[int, int] | Non
 def decode_image(data: bytes, flags: int, path: Path) -> np.ndarray:
     img = cv2.imdecode(np.frombuffer(data, np.uint8), flags) if data else None
     if img is None:
-        raise BackgroundSkipped("unreadable", path, "OpenCV could not decode it")
+        raise Skipped.background("unreadable", path, "OpenCV could not decode it")
     return img
 
 
@@ -89,13 +79,13 @@ def _read_exr(path: Path) -> np.ndarray:
             channels = f.channels()
             name = next((c for c in EXR_DEPTH_CHANNELS if c in channels), None)
             if name is None:
-                raise BackgroundSkipped("bad_depth_format", path, f"no depth channel among {sorted(channels)}; "
+                raise Skipped.background("bad_depth_format", path, f"no depth channel among {sorted(channels)}; "
                                         f"expected one of {EXR_DEPTH_CHANNELS}")
             return np.asarray(channels[name].pixels, dtype=np.float32)
-    except BackgroundSkipped:
+    except Skipped:
         raise
     except Exception as e:  # OpenEXR raises RuntimeError / OSError for bad files
-        raise BackgroundSkipped("unreadable", path, f"{type(e).__name__}: {e}") from None
+        raise Skipped.background("unreadable", path, f"{type(e).__name__}: {e}") from None
 
 
 def read_depth(path: str | Path, depth_unit_m: float, data: bytes | None = None) -> np.ndarray:
@@ -108,12 +98,12 @@ def read_depth(path: str | Path, depth_unit_m: float, data: bytes | None = None)
         if raw.ndim == 3 and raw.dtype == np.uint8 and raw.shape[2] >= 3:
             raw = raw[:, :, 1].astype(np.uint16) * 256 + raw[:, :, 2]  # legacy NOCS G*256+B
         if raw.ndim != 2:
-            raise BackgroundSkipped("bad_depth_format", path, f"expected one channel, got shape {raw.shape}")
+            raise Skipped.background("bad_depth_format", path, f"expected one channel, got shape {raw.shape}")
         if raw.dtype == np.uint16 or raw.dtype == np.int32:
             depth = raw.astype(np.float64) * depth_unit_m
         elif raw.dtype in (np.float32, np.float64):
             depth = raw  # float images hold metres
         else:
-            raise BackgroundSkipped("bad_depth_format", path, f"expected uint16 or float depth, got {raw.dtype}")
+            raise Skipped.background("bad_depth_format", path, f"expected uint16 or float depth, got {raw.dtype}")
     depth = np.asarray(depth, np.float32)
     return np.where(np.isfinite(depth) & (depth > 0), depth, np.float32(0.0)).astype(np.float32)

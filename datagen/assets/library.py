@@ -6,7 +6,7 @@ backgrounds a split has, a background, its intrinsics, its statistics and its de
 support plane. It draws from one :class:`~datagen.assets.sources.MeshSource` and one
 :class:`~datagen.assets.sources.BackgroundSource` (built-in or folders, as the scene says),
 keeps planes in a :class:`~datagen.assets.plane_cache.PlaneCache`, and turns an unusable asset
-into a counted :class:`~nocsforge_core.skips.FrameSkipped`. Everything is loaded lazily and kept
+into a counted frame :class:`~nocsforge_core.skips.Skipped`. Everything is loaded lazily and kept
 per process: build one library per process and reuse it for every frame.
 """
 from __future__ import annotations
@@ -16,16 +16,14 @@ from functools import lru_cache
 import numpy as np
 
 from datagen.assets.background_folders import BackgroundLibrary
-from datagen.assets.background_readers import BackgroundSkipped
 from datagen.assets.base import Background, ObjectModel
 from datagen.assets.cache import DiskCache
-from datagen.assets.mesh_clean import MeshSkipped
 from datagen.assets.mesh_folders import MeshLibrary
 from datagen.assets.plane_cache import PlaneCache
 from datagen.assets.sources import BackgroundSource, BuiltinBackgrounds, BuiltinMeshes, MeshSource
 from datagen.config import SceneConfig
 from datagen.support_plane import SupportPlane
-from nocsforge_core.skips import FrameSkipped
+from nocsforge_core.skips import Skipped
 from nocsforge_core.categories import CAMERA_K, DISTRACTOR_NAME, REAL_K
 from nocsforge_core.images import image_noise_sigma
 
@@ -105,8 +103,8 @@ class AssetLibrary:
             return self._deformed(model_id)
         try:
             return self.meshes.load(model_id)
-        except MeshSkipped as err:
-            raise FrameSkipped(f"mesh_{err.reason}", f"{err.path}: {err.detail}") from None
+        except Skipped as err:
+            raise err.as_frame() from None
 
     def model_obj(self, model_id: str) -> str | None:
         """The ``model.obj`` text of a model when its source keeps one ready (built-in meshes
@@ -151,16 +149,16 @@ class AssetLibrary:
     def _load_background(self, bg_id: str) -> Background:
         try:
             return _read_only(self.backgrounds.load(bg_id))
-        except BackgroundSkipped as err:
-            raise FrameSkipped(f"background_{err.reason}", f"{err.path}: {err.detail}") from None
+        except Skipped as err:
+            raise err.as_frame() from None
 
     def background(self, bg_id: str) -> Background:
-        """The background of an id (cached, read-only); FrameSkipped when it is unusable or
+        """The background of an id (cached, read-only); a frame Skipped when it is unusable or
         not of the scene's image size."""
         bg = self._background(bg_id)
         w, h = bg.size
         if (w, h) != (self.cfg.camera.width, self.cfg.camera.height):
-            raise FrameSkipped("background_size", f"{bg_id} is {w}x{h}, the scene renders "
+            raise Skipped("background_size", f"{bg_id} is {w}x{h}, the scene renders "
                                f"{self.cfg.camera.width}x{self.cfg.camera.height}")
         return bg
 
@@ -182,5 +180,5 @@ class AssetLibrary:
         return self._noise_sigma[bg_id]
 
     def plane(self, bg_id: str) -> SupportPlane:
-        """The detected support plane of a background (cached); FrameSkipped('no_plane')."""
+        """The detected support plane of a background (cached); a frame Skipped('no_plane')."""
         return self.planes.get(bg_id, self.background)

@@ -6,7 +6,7 @@ The steps, in order (:func:`prepare_mesh`):
    node transforms baked in;
 2. check: unreadable, empty, too many faces (``max_faces``), non-finite vertices, flat (the
    smallest box extent below ``min_thickness`` of the largest: a sheet, one triangle) ->
-   :class:`MeshSkipped`;
+   a mesh :class:`~nocsforge_core.skips.Skipped`;
 3. unify colour: every part becomes either UV + base-colour image or per-vertex RGBA; several
    textured parts are packed into one texture atlas (trimesh's ``material.pack``) so that
    the result is one ``trimesh.Trimesh`` with one material, as the renderer needs;
@@ -47,9 +47,10 @@ from trimesh.visual.texture import TextureVisuals
 
 from datagen.assets import mesh_orient, mesh_simplify
 from datagen.assets.mesh_handles import find_handle_faces
-from datagen.assets.mesh_load import SKIP_REASONS, MeshSkipped, load_parts, merge_parts, referenced_files
+from datagen.assets.mesh_load import load_parts, merge_parts, referenced_files
+from nocsforge_core.skips import Skipped
 
-__all__ = ["SKIP_REASONS", "AXES", "MeshSkipped", "canonical_rotation", "load_parts", "merge_parts", "referenced_files",
+__all__ = ["AXES", "canonical_rotation", "load_parts", "merge_parts", "referenced_files",
            "clean_geometry", "is_watertight", "find_handle_faces", "prepare_mesh", "mesh_from_arrays"]
 
 log = logging.getLogger(__name__)
@@ -128,7 +129,7 @@ def clean_geometry(vertices, faces, attrs, path=""):
     keep &= unique
     faces, topo = faces[keep], topo[keep]
     if len(faces) == 0:
-        raise MeshSkipped("degenerate", path, "no face with non-zero area")
+        raise Skipped.mesh("degenerate", path, "no face with non-zero area")
 
     topo_mesh = trimesh.Trimesh(topo_mesh.vertices, topo, process=False)
     before = topo_mesh.face_normals.copy()
@@ -182,13 +183,14 @@ def prepare_mesh(path: str | Path, up: str = "+y", front: str = "-z", max_faces:
                  max_texture_px: int = 2048, min_thickness: float = 0.01, check_frame: bool = True) -> dict:
     """Load, check, orient, clean, simplify and normalise one mesh file; the array form of the result.
 
-    Raises :class:`MeshSkipped` for unusable files. ``up`` / ``front``: the source's axes, or
-    "auto" (:mod:`datagen.assets.mesh_orient`, by ``category``). ``detect_handle`` (mugs)
-    adds ``handle_faces``; ``rng`` seeds the surface sampling of the handle fit; ``sandbox``
-    as in :func:`load_parts`. More than ``face_budget`` faces: decimated; a texture longer than
-    ``max_texture_px``: downscaled; smallest / largest box extent below ``min_thickness``:
-    skipped ("flat"); ``check_frame``: the canonical-frame check (skipped "orientation"). A
-    texture the file names but that is missing is logged (the flat colour is used instead).
+    Raises a mesh :class:`~nocsforge_core.skips.Skipped` for unusable files. ``up`` /
+    ``front``: the source's axes, or "auto" (:mod:`datagen.assets.mesh_orient`, by
+    ``category``). ``detect_handle`` (mugs) adds ``handle_faces``; ``rng`` seeds the surface
+    sampling of the handle fit; ``sandbox`` as in :func:`load_parts`. More than
+    ``face_budget`` faces: decimated; a texture longer than ``max_texture_px``: downscaled;
+    smallest / largest box extent below ``min_thickness``: skipped ("flat"); ``check_frame``:
+    the canonical-frame check (skipped "orientation"). A texture the file names but that is
+    missing is logged (the flat colour is used instead).
     """
     path = Path(path)
     if path.suffix.lower() in (".obj", ".gltf") and path.is_file():
@@ -198,21 +200,21 @@ def prepare_mesh(path: str | Path, up: str = "+y", front: str = "-z", max_faces:
     parts = [p for p in load_parts(path, sandbox) if len(p.faces)]
     n_faces = sum(len(p.faces) for p in parts)
     if n_faces == 0 or sum(len(p.vertices) for p in parts) == 0:
-        raise MeshSkipped("empty", path, "no triangles")
+        raise Skipped.mesh("empty", path, "no triangles")
     if n_faces > max_faces:
-        raise MeshSkipped("too_many_faces", path, f"{n_faces} faces > max_faces={max_faces}")
+        raise Skipped.mesh("too_many_faces", path, f"{n_faces} faces > max_faces={max_faces}")
     for p in parts:
         if len(p.faces) and (p.faces.min() < 0 or p.faces.max() >= len(p.vertices)):
-            raise MeshSkipped("unreadable", path, f"part {p.name!r} indexes missing vertices")
+            raise Skipped.mesh("unreadable", path, f"part {p.name!r} indexes missing vertices")
         used = np.unique(p.faces)
         if not np.isfinite(p.vertices[used]).all():
-            raise MeshSkipped("non_finite", path, f"part {p.name!r} has NaN / inf vertices")
+            raise Skipped.mesh("non_finite", path, f"part {p.name!r} has NaN / inf vertices")
         if p.uv is not None and not np.isfinite(p.uv[used]).all():
-            raise MeshSkipped("non_finite", path, f"part {p.name!r} has NaN / inf UVs")
+            raise Skipped.mesh("non_finite", path, f"part {p.name!r} has NaN / inf UVs")
     try:
         vertices, faces, visual = merge_parts(parts, path)
     except Exception as e:  # broken or unreadable texture images surface here
-        raise MeshSkipped("unreadable", path, f"textures: {type(e).__name__}: {e}") from None
+        raise Skipped.mesh("unreadable", path, f"textures: {type(e).__name__}: {e}") from None
 
     textured = "uv" in visual
     attrs = visual["uv"] if textured else visual["colors"]
@@ -224,23 +226,23 @@ def prepare_mesh(path: str | Path, up: str = "+y", front: str = "-z", max_faces:
         lo, hi = vertices.min(0), vertices.max(0)
         source_diag = float(np.linalg.norm(hi - lo))
     if not np.isfinite(source_diag):
-        raise MeshSkipped("non_finite", path, "coordinates overflow")
+        raise Skipped.mesh("non_finite", path, "coordinates overflow")
     if source_diag <= 1e-12:
-        raise MeshSkipped("degenerate", path, "all vertices coincide")
+        raise Skipped.mesh("degenerate", path, "all vertices coincide")
     tri = (vertices[faces] - lo) / source_diag
     if not (np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1) > 1e-12).any():
-        raise MeshSkipped("degenerate", path, "no face with non-zero area")
+        raise Skipped.mesh("degenerate", path, "no face with non-zero area")
     # Extents along the principal axes, so that a tilted sheet counts as flat too.
     centred = (vertices - vertices.mean(0)) / source_diag
     axes = np.linalg.svd(centred, full_matrices=False)[2]
     extents = np.sort(np.ptp(centred @ axes.T, axis=0)) * source_diag
     if extents[0] < min_thickness * extents[2]:
-        raise MeshSkipped("flat", path, f"extents {np.round(extents[::-1], 6).tolist()} along its principal axes: "
+        raise Skipped.mesh("flat", path, f"extents {np.round(extents[::-1], 6).tolist()} along its principal axes: "
                           f"thinner than min_thickness={min_thickness} of the largest (a single sheet)")
     try:
         orient = _orientation((vertices - (lo + hi) / 2) / source_diag, faces, up, front, category)
     except Exception as e:  # e.g. a degenerate convex hull; the mesh cannot be oriented
-        raise MeshSkipped("orientation", path, f"up: auto failed: {type(e).__name__}: {e}") from None
+        raise Skipped.mesh("orientation", path, f"up: auto failed: {type(e).__name__}: {e}") from None
     vertices = vertices @ orient.R.T
     vertices, diag = _normalise(vertices)
     handle_label = np.array([("handle" in p.name.lower()) for p in parts])[visual["part_of_face"]]
@@ -254,7 +256,7 @@ def prepare_mesh(path: str | Path, up: str = "+y", front: str = "-z", max_faces:
         handle_label = handle_label[keep]
     vertices, diag = _normalise(vertices)
     if diag <= 1e-12:
-        raise MeshSkipped("degenerate", path, "no extent left after cleaning")
+        raise Skipped.mesh("degenerate", path, "no extent left after cleaning")
 
     arrays = {"vertices": vertices, "faces": faces, "double_sided": np.bool_(not is_watertight(topo))}
     texture_size = None
@@ -290,7 +292,7 @@ def prepare_mesh(path: str | Path, up: str = "+y", front: str = "-z", max_faces:
     if check_frame:
         why = mesh_orient.check_canonical(vertices, faces, category, handle)
         if why is not None:
-            raise MeshSkipped("orientation", path, f"{why}; up was {up!r}" + (
+            raise Skipped.mesh("orientation", path, f"{why}; up was {up!r}" + (
                 "" if up == "auto" else " (try up: auto, or a per-file override)"))
     arrays["info_json"] = np.frombuffer(json.dumps(info, sort_keys=True).encode(), np.uint8)
     return arrays

@@ -25,16 +25,15 @@ import numpy as np
 from datagen.assets import mesh_clean
 from datagen.assets.base import ObjectModel
 from datagen.assets.cache import DiskCache, StampedManifest, code_digest
-from datagen.assets.mesh_clean import SKIP_REASONS, MeshSkipped
 from datagen.assets.mesh_index import (MESH_SUFFIXES, PLAIN_DISTRACTOR_SYNSET, SPLITS, MeshEntry, MeshFolderConfig,
                                        MeshOverride, assign_splits, detect_mesh_layout, index_folder, sanitise,
                                        seeded_val_ids)
 from nocsforge_core.categories import CATEGORY_NAMES, DISTRACTOR_NAME, MUG_ID
 from nocsforge_core.files import content_key, file_stamp, sha256_bytes, sha256_file
+from nocsforge_core.skips import Skipped
 
-__all__ = ["MeshFolderConfig", "MeshOverride", "MeshLibrary", "MeshEntry", "MeshSkipped", "SkipReport", "NoUsableMeshError",
-           "MESH_SUFFIXES", "PLAIN_DISTRACTOR_SYNSET", "detect_mesh_layout", "sanitise", "seeded_val_ids",
-           "SKIP_REASONS"]
+__all__ = ["MeshFolderConfig", "MeshOverride", "MeshLibrary", "MeshEntry", "SkipReport", "NoUsableMeshError",
+           "MESH_SUFFIXES", "PLAIN_DISTRACTOR_SYNSET", "detect_mesh_layout", "sanitise", "seeded_val_ids"]
 
 log = logging.getLogger(__name__)
 
@@ -62,7 +61,7 @@ class SkipReport:
     def total_skipped(self) -> int:
         return sum(self.skipped.values())
 
-    def add_skip(self, err: MeshSkipped) -> None:
+    def add_skip(self, err: Skipped) -> None:
         self.skipped[err.reason] += 1
         self.files.append((err.path, err.reason, err.detail))
 
@@ -99,7 +98,7 @@ class MeshLibrary:
         self.rng_seed = int(rng_seed)
         self.report = SkipReport()  # everything loaded or skipped by this library so far
         self._entries: dict[str, MeshEntry] = {}
-        self._skipped: dict[str, MeshSkipped] = {}
+        self._skipped: dict[str, Skipped] = {}
         self._loaded: set[str] = set()
         self._keys: dict[str, str] = {}
         self._excluded: set[str] = set()  # found unusable by a validation: not in model_ids
@@ -148,7 +147,7 @@ class MeshLibrary:
         for entry in self._entries.values():
             rec = StampedManifest.valid(records, str(entry.path), file_stamp(entry.path))
             if rec is not None:
-                err = MeshSkipped(rec["reason"], entry.path, rec.get("detail", ""))
+                err = Skipped.mesh(rec["reason"], entry.path, rec.get("detail", ""))
                 self._skipped[entry.model_id] = err
                 self._excluded.add(entry.model_id)
                 self.report.add_skip(err)
@@ -220,17 +219,17 @@ class MeshLibrary:
         detect_handle = entry.cls_id == MUG_ID
         if entry.override is not None and entry.override.skip:
             why = entry.override.skip if isinstance(entry.override.skip, str) else "skip: true"
-            raise MeshSkipped("override", entry.path, f"per-file override: {why}")
+            raise Skipped.mesh("override", entry.path, f"per-file override: {why}")
         key = None
         if self.cache is not None:
             try:
                 key = self._key(entry, cfg, detect_handle)
             except OSError as e:
-                raise MeshSkipped("unreadable", entry.path, f"{type(e).__name__}: {e}") from None
+                raise Skipped.mesh("unreadable", entry.path, f"{type(e).__name__}: {e}") from None
             verdict = self.cache.load_json(key, ".skip.json")
             if verdict is not None and not (verdict["reason"] == "too_many_faces"
                                             and verdict.get("source_faces", 0) <= cfg.max_faces):
-                raise MeshSkipped(verdict["reason"], entry.path, verdict.get("detail", ""))
+                raise Skipped.mesh(verdict["reason"], entry.path, verdict.get("detail", ""))
             arrays = self.cache.load_npz(key)
             if arrays is not None:
                 return arrays
@@ -240,7 +239,7 @@ class MeshLibrary:
                                              sandbox=Path(cfg.path).expanduser(), category=entry.category,
                                              face_budget=cfg.face_budget, max_texture_px=cfg.max_texture_px,
                                              min_thickness=cfg.min_thickness, check_frame=cfg.check_frame)
-        except MeshSkipped as err:
+        except Skipped as err:
             # Remember verdicts that depend on the bytes alone; "unreadable" may also mean a
             # missing optional package or a passing I/O error, so it is retried next run.
             if self.cache is not None and key is not None and err.reason != "unreadable":
@@ -255,7 +254,8 @@ class MeshLibrary:
     def load(self, model_id: str) -> ObjectModel:
         """The model of ``model_id``, NOCS-normalised and cleaned (cached when possible).
 
-        Raises :class:`MeshSkipped` (logged once, counted in ``report``) for unusable files.
+        Raises a mesh :class:`~nocsforge_core.skips.Skipped` (logged once, counted in
+        ``report``) for unusable files.
         """
         entry = self.entry(model_id)
         # A fresh mesh object per call: callers may deform or recolour theirs.
@@ -277,7 +277,7 @@ class MeshLibrary:
             raise self._skipped[model_id]
         try:
             return self._in_memory(model_id)
-        except MeshSkipped as err:
+        except Skipped as err:
             log.warning("skipping mesh %s: %s%s", err.path, err.reason, f" ({err.detail})" if err.detail else "")
             self._skipped[model_id] = err
             self.report.add_skip(err)
@@ -289,7 +289,7 @@ class MeshLibrary:
         arrays = self._arrays(entry)
         n = _info(arrays)["source_faces"]
         if n > max_faces:  # cached under a larger limit
-            raise MeshSkipped("too_many_faces", entry.path, f"{n} faces > max_faces={max_faces}")
+            raise Skipped.mesh("too_many_faces", entry.path, f"{n} faces > max_faces={max_faces}")
         if model_id not in self._loaded:
             self._loaded.add(model_id)
             self.report.loaded += 1
@@ -313,7 +313,7 @@ class MeshLibrary:
             try:
                 self._prepared(self._entries[model_id])
                 report.loaded += 1
-            except MeshSkipped as err:
+            except Skipped as err:
                 report.add_skip(err)
         self._excluded.update(m for m in checked if m in self._skipped)
         self._split()

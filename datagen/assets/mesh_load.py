@@ -16,24 +16,13 @@ from PIL import Image
 from trimesh.visual.material import PBRMaterial, SimpleMaterial
 from trimesh.visual.texture import TextureVisuals
 
+from nocsforge_core.skips import Skipped
+
 log = logging.getLogger(__name__)
 
-SKIP_REASONS = ("unreadable", "empty", "too_many_faces", "non_finite", "degenerate", "flat", "orientation",
-                "override")
 DEFAULT_RGBA = np.array([180, 180, 180, 255], dtype=np.uint8)  # meshes with no colour at all
 _MAX_TILES = 16  # untile repeating UVs up to this many copies of a texture before packing
 _MAX_TILED_PIXELS = 4096 * 4096
-
-
-class MeshSkipped(Exception):
-    """A mesh file that cannot be used. ``reason`` is one of :data:`SKIP_REASONS`."""
-
-    def __init__(self, reason: str, path: str | Path, detail: str = ""):
-        if reason not in SKIP_REASONS:
-            raise ValueError(f"unknown skip reason {reason!r}; expected one of {SKIP_REASONS}")
-        self.reason, self.path, self.detail = reason, str(path), detail
-        super().__init__(f"skipped mesh {path}: {reason}" + (f" ({detail})" if detail else ""))
-
 
 
 @dataclass
@@ -150,7 +139,7 @@ def referenced_files(path: str | Path, data: bytes | None = None) -> tuple[list[
 
 
 def load_parts(path: str | Path, sandbox: str | Path | None = None) -> list[_Part]:
-    """The triangle-mesh parts of a file (scene transforms applied), or MeshSkipped.
+    """The triangle-mesh parts of a file (scene transforms applied), or a mesh :class:`~nocsforge_core.skips.Skipped`.
 
     sandbox: the folder the file's assets (MTL, textures, buffers) may come from; default the
     file's grandparent (ShapeNet's ``models/../images``).
@@ -164,10 +153,10 @@ def load_parts(path: str | Path, sandbox: str | Path | None = None) -> list[_Par
             with open(path, "rb") as f:
                 head = f.read(1 << 16)
         except OSError as e:
-            raise MeshSkipped("unreadable", path, str(e)) from None
+            raise Skipped.mesh("unreadable", path, str(e)) from None
         bad = head.decode("utf-8", errors="replace").count("\ufffd") + head.count(b"\0")
         if bad > 0.01 * len(head) + 3:
-            raise MeshSkipped("unreadable", path, f"binary data in a text format ({bad} bad bytes "
+            raise Skipped.mesh("unreadable", path, f"binary data in a text format ({bad} bad bytes "
                               f"in the first {len(head)})")
     try:
         loaded = trimesh.load(path, process=False, resolver=_SandboxResolver(path, sandbox))
@@ -175,16 +164,16 @@ def load_parts(path: str | Path, sandbox: str | Path | None = None) -> list[_Par
         if e.name != "charset_normalizer":
             raise
         # trimesh guesses the encoding of non-UTF-8 text with this optional package.
-        raise MeshSkipped("unreadable", path, "text is not UTF-8 (garbage bytes, or another "
+        raise Skipped.mesh("unreadable", path, "text is not UTF-8 (garbage bytes, or another "
                           "encoding: trimesh needs the optional charset_normalizer for that)") from None
     except Exception as e:  # trimesh raises many types for bad bytes; all mean "unreadable"
-        raise MeshSkipped("unreadable", path, f"{type(e).__name__}: {e}") from None
+        raise Skipped.mesh("unreadable", path, f"{type(e).__name__}: {e}") from None
     if isinstance(loaded, trimesh.Scene):
         meshes = [g for g in loaded.dump() if isinstance(g, trimesh.Trimesh)]
     elif isinstance(loaded, trimesh.Trimesh):
         meshes = [loaded]
     else:
-        raise MeshSkipped("unreadable", path, f"not a triangle mesh ({type(loaded).__name__})")
+        raise Skipped.mesh("unreadable", path, f"not a triangle mesh ({type(loaded).__name__})")
     parts = []
     for i, m in enumerate(meshes):
         meta = m.metadata or {}

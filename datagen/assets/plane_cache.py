@@ -3,7 +3,7 @@ cache, by content (the background's :meth:`~datagen.assets.sources.BackgroundSou
 the detection code and its parameters), so a plane is detected once per background ever.
 
 A background without a usable plane is remembered too (in memory and on disk) and raises
-:class:`~nocsforge_core.skips.FrameSkipped` ``("no_plane", ...)`` at every later request.
+a frame :class:`~nocsforge_core.skips.Skipped` ``("no_plane", ...)`` at every later request.
 """
 from __future__ import annotations
 
@@ -18,7 +18,7 @@ from datagen.assets.base import Background
 from datagen.assets.cache import DiskCache, code_digest
 from datagen.assets.sources import BackgroundSource
 from datagen.support_plane import NoSupportPlaneError, SupportPlane, detect_support_plane
-from nocsforge_core.skips import FrameSkipped
+from nocsforge_core.skips import Skipped
 from nocsforge_core.files import content_key
 
 _FIELDS = ("normal", "d", "inlier_mask", "origin", "axes", "polygon")
@@ -57,11 +57,11 @@ class PlaneCache:
 
     def get(self, bg_id: str, background: Callable[[str], Background]) -> SupportPlane:
         """The plane of ``bg_id``; ``background(bg_id)`` gives its pixels when they are needed
-        (a miss). Raises FrameSkipped("no_plane") for a background without one."""
+        (a miss). Raises Skipped("no_plane") for a background without one."""
         if bg_id in self._planes:
             return self._planes[bg_id]
         if bg_id in self._errors:
-            raise FrameSkipped("no_plane", self._errors[bg_id])
+            raise Skipped("no_plane", self._errors[bg_id])
         bg = background(bg_id)  # first: its own skips (unreadable, wrong size) take precedence
         key = None
         if self.cache is not None:
@@ -70,7 +70,7 @@ class PlaneCache:
             if hit is not None:
                 if "error" in hit:
                     self._errors[bg_id] = bytes(hit["error"]).decode()
-                    raise FrameSkipped("no_plane", self._errors[bg_id])
+                    raise Skipped("no_plane", self._errors[bg_id])
                 plane = SupportPlane(hit["normal"], float(hit["d"]), hit["inlier_mask"], hit["origin"], hit["axes"],
                                      hit["polygon"])
                 self._planes[bg_id] = plane
@@ -81,7 +81,7 @@ class PlaneCache:
             self._errors[bg_id] = f"{bg_id}: {err}"
             if self.cache is not None:
                 self.cache.save_npz(key, {"error": np.frombuffer(self._errors[bg_id].encode(), np.uint8)})
-            raise FrameSkipped("no_plane", self._errors[bg_id]) from None
+            raise Skipped("no_plane", self._errors[bg_id]) from None
         if self.cache is not None:
             self.cache.save_npz(key, {f: np.float64(plane.d) if f == "d" else getattr(plane, f) for f in _FIELDS})
         self._planes[bg_id] = plane

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 from datagen.assets.sources import BuiltinBackgrounds, BuiltinMeshes
 from datagen.config import SceneConfig
-from nocsforge_core.skips import FrameSkipped
+from nocsforge_core.skips import Skipped
 from nocsforge_core.categories import CATEGORY_NAMES, DISTRACTOR_NAME
 
 _LIB = None  # the AssetLibrary of a preparation process
@@ -79,7 +79,9 @@ def run_job(lib, job: tuple[str, str]) -> bool:
             lib.plane(ident)
         else:
             lib.meshes.load(ident)
-    except FrameSkipped:
+    except Skipped as err:
+        if err.kind != "frame":  # the jobs hold validated meshes only: a mesh skip here is an error
+            raise
         return False
     return True
 

@@ -3,13 +3,13 @@
 Two small interfaces, each implemented by the built-in procedural assets and by users' folders:
 
 - :class:`MeshSource`: ``model_ids(category, split)`` (sorted ids), ``load(model_id)`` (an
-  :class:`~datagen.assets.base.ObjectModel`, or :class:`~datagen.assets.mesh_clean.MeshSkipped`
+  :class:`~datagen.assets.base.ObjectModel`, or a mesh :class:`~nocsforge_core.skips.Skipped`
   for an unusable file) and ``validate(categories)`` (check everything up front; a report
   with ``summary()``, or None when there is nothing to check). Implemented by
   :class:`BuiltinMeshes` and :class:`datagen.assets.mesh_folders.MeshLibrary`.
 - :class:`BackgroundSource`: ``ids(split)``, ``load(bg_id)`` (a
   :class:`~datagen.assets.base.Background`, or
-  :class:`~datagen.assets.background_readers.BackgroundSkipped`), ``content_key(bg_id)`` (a
+  background :class:`~nocsforge_core.skips.Skipped`), ``content_key(bg_id)`` (a
   digest of everything its pixels depend on, for caches of results derived from it, such as
   its support plane) and ``validate()``. Implemented by :class:`BuiltinBackgrounds` and
   :class:`datagen.assets.background_folders.BackgroundLibrary`.

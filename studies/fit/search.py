@@ -1,11 +1,12 @@
 """Fitting a scene's depth sensor and harmonisation to a target's statistics.
 
 Frames of the scene are made once, with clean depth, by the generator's own frame loop
-(:func:`render_frames`, :func:`datagen.worker.make_frame`); each candidate composes them again with its ``output.depth_sensor`` and ``harmonize`` blocks
-(:func:`datagen.compose.compose`, the generator's own composition, so a candidate's frames are
-byte for byte those ``nocsforge generate`` writes with its scene and seed) and is scored by
-the distances of :mod:`studies.fit.measures` to the target, each divided by its value before
-the fit (floored), summed.
+(:func:`render_frames`, :func:`datagen.worker.make_frame`); each candidate composes them again
+with its ``output.depth_sensor`` and ``harmonize`` blocks (:func:`datagen.compose.compose`,
+the generator's own composition, so a candidate's frames are byte for byte those ``nocsforge
+generate`` writes with its scene and seed) and is scored by the distances of
+:mod:`studies.fit.measures` to the target, each divided by its value before the fit
+(floored), summed.
 
 Optimiser: SciPy's ``differential_evolution`` (Storn & Price, J. Global Optim. 1997) on the
 unit cube of :mod:`studies.fit.space`, seeded, with a Latin-hypercube initial population (the
@@ -31,7 +32,7 @@ from datagen.compose import Frame, compose, depth_sensor_pipeline
 from datagen.config import SceneConfig, scene_from_dict, scene_to_dict
 from datagen.generate import plan_frames
 from datagen.worker import make_frame
-from nocsforge_core.skips import FrameSkipped
+from nocsforge_core.skips import Skipped
 from studies.fit.measures import STATISTICS, FitStats, distances, measure_frame
 from studies.fit.space import Param, fitted_scene, scene_values, space, values_from_unit
 from studies.gap.measure import GapConfig
@@ -76,7 +77,7 @@ def render_frames(cfg: SceneConfig, frames: int, seed: int, cache_dir=None, prog
         for split, index in tasks:
             try:
                 made = make_frame(cfg, seed, split, index, assets, renderer)
-            except FrameSkipped:  # counted as skipped by generate: not one of its frames
+            except Skipped:  # counted as skipped by generate: not one of its frames
                 continue
             spec = made.frame.spec
             out.append(CachedFrame(made.background, made.render, spec, assets.noise_sigma(spec.background_id)))

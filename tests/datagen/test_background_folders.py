@@ -16,12 +16,12 @@ from datagen.assets.background_folders import (
     INTRINSICS_NAMES,
     BackgroundFolderConfig,
     BackgroundLibrary,
-    BackgroundSkipped,
     IntrinsicsError,
     detect_background_layout,
     read_depth,
 )
 from nocsforge_core.geometry import back_project
+from nocsforge_core.skips import Skipped
 
 W, H = 80, 60
 K = np.array([[100.0, 0.0, 39.5], [0.0, 98.0, 29.5], [0.0, 0.0, 1.0]])
@@ -216,9 +216,10 @@ def test_broken_frames_are_skipped_with_reasons(tmp_path):
     (root / "camera.json").write_text(json.dumps(intr_dict()))
     lib = BackgroundLibrary([BackgroundFolderConfig(path=str(root))], cache_dir=tmp_path / "cache")
     all_ids = ["bad-eight", "bad-junk", "bad-ok", "bad-small", "bad-void"]
-    with pytest.raises(BackgroundSkipped) as e:
+    with pytest.raises(Skipped) as e:
         lib.load("bad-small")
-    assert e.value.reason == "size_mismatch" and "40x30" in str(e.value) and "80x60" in str(e.value)
+    assert e.value.kind == "background" and e.value.reason == "size_mismatch"
+    assert "40x30" in str(e.value) and "80x60" in str(e.value)
     assert lib.ids("train") == all_ids  # a failed load alone does not change the lists
     report = lib.validate(["train"])
     assert report.loaded == 1 and dict(report.skipped) == {
@@ -232,7 +233,7 @@ def test_broken_frames_are_skipped_with_reasons(tmp_path):
     assert fixed.ids("train") == ["bad-ok", "bad-small"]
     assert plane_residual(fixed.load("bad-small").depth, offset(0)).max() < 1e-3
     (root / "camera.json").write_text(json.dumps({**intr_dict(), "width": 640, "height": 480}))
-    with pytest.raises(BackgroundSkipped, match="intrinsics file .* says 640x480"):
+    with pytest.raises(Skipped, match="intrinsics file .* says 640x480"):
         lib_of(root).load("bad-ok")
     (root / "ok_color.png").unlink()
     (root / "void_color.png").unlink()
@@ -259,9 +260,9 @@ def test_depth_readers(tmp_path):
     OpenEXR.File(header, {"RGB": np.zeros((H, W, 3), np.float32)}).write(str(tmp_path / "rgb.exr"))
     np.testing.assert_array_equal(read_depth(tmp_path / "rgb.exr", 0.001), 0)  # R channel
     OpenEXR.File(header, {"G": z}).write(str(tmp_path / "g.exr"))
-    with pytest.raises(BackgroundSkipped, match="no depth channel"):
+    with pytest.raises(Skipped, match="no depth channel"):
         read_depth(tmp_path / "g.exr", 0.001)
     (tmp_path / "junk.exr").write_bytes(b"not an exr")
-    with pytest.raises(BackgroundSkipped) as e:
+    with pytest.raises(Skipped) as e:
         read_depth(tmp_path / "junk.exr", 0.001)
     assert e.value.reason == "unreadable"

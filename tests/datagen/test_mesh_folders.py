@@ -12,7 +12,7 @@ from PIL import Image
 from pydantic import ValidationError
 
 from datagen.assets import mesh_clean
-from datagen.assets.mesh_clean import MeshSkipped, canonical_rotation, find_handle_faces, prepare_mesh
+from datagen.assets.mesh_clean import canonical_rotation, find_handle_faces, prepare_mesh
 from datagen.assets.mesh_folders import (
     MeshFolderConfig,
     MeshLibrary,
@@ -21,6 +21,7 @@ from datagen.assets.mesh_folders import (
     seeded_val_ids,
 )
 from nocsforge_core.categories import MUG_ID
+from nocsforge_core.skips import Skipped
 
 RED, BLUE = (255, 0, 0), (0, 0, 255)
 BOX_LO, BOX_HI = np.array([1.0, 2.0, 3.0]), np.array([3.0, 6.0, 4.0])  # extents (2, 4, 1)
@@ -331,16 +332,16 @@ def test_broken_meshes_are_skipped_counted_and_named(trees, caplog):
         assert any(name in r.getMessage() for r in caplog.records if r.levelno == logging.WARNING)
     assert sorted(lib.model_ids("mug", "train") + lib.model_ids("mug", "val")) == ["mug-cup"]
     assert "5 skipped" in lib.report.summary() and "non_finite: 1" in lib.report.summary()
-    with pytest.raises(MeshSkipped) as e:
+    with pytest.raises(Skipped) as e:
         lib.load("mug-nan")
-    assert e.value.reason == "non_finite" and e.value.path.endswith("nan.obj")
+    assert e.value.kind == "mesh" and e.value.reason == "non_finite" and e.value.path.endswith("nan.obj")
 
 
 def test_huge_mesh_is_skipped_by_face_limit(tmp_path):
     (tmp_path / "can").mkdir()
     trimesh.creation.icosphere(subdivisions=2).export(tmp_path / "can" / "ball.stl")  # 320 faces
     lib = MeshLibrary([MeshFolderConfig(check_frame=False, up="+y", path=str(tmp_path), max_faces=100, split="train")], None)
-    with pytest.raises(MeshSkipped) as e:
+    with pytest.raises(Skipped) as e:
         lib.load("can-ball")
     assert e.value.reason == "too_many_faces" and "320" in str(e.value)
     assert lib.model_ids("can", "train") == ["can-ball"]  # only a validation edits the lists
@@ -437,7 +438,7 @@ def test_cache_key_follows_the_texture_bytes_and_remembers_skips(tmp_path, monke
     cfg = MeshFolderConfig(check_frame=False, up="+y", path=str(root), split="train")
     lib = MeshLibrary([cfg], cache_dir=tmp_path / "cache")
     lib.load("bowl-b")
-    with pytest.raises(MeshSkipped):
+    with pytest.raises(Skipped):
         lib.load("bowl-empty")
     img = np.full((8, 8, 3), 77, np.uint8)
     Image.fromarray(img).save(root / "bowl" / "tex.png")  # edit the texture only
@@ -448,7 +449,7 @@ def test_cache_key_follows_the_texture_bytes_and_remembers_skips(tmp_path, monke
     obj = again.load("bowl-b")
     assert calls == [root / "bowl" / "b.obj"]  # reprocessed: the texture is part of the key
     assert (obj.mesh.visual.to_color().vertex_colors[:, :3] == 77).all()
-    with pytest.raises(MeshSkipped) as e:
+    with pytest.raises(Skipped) as e:
         again.load("bowl-empty")
     assert e.value.reason == "empty" and len(calls) == 1  # the verdict came from the cache
 

@@ -9,9 +9,9 @@ import trimesh
 import yaml
 
 from datagen.assets.mesh_folders import MeshFolderConfig, MeshLibrary, NoUsableMeshError
-from datagen.assets.mesh_load import MeshSkipped
 from nocsforge_testing.mesh_shapes import SHAPES, UPS, in_convention, rotation_z_to
 from nocsforge_core.errors import ConfigError
+from nocsforge_core.skips import Skipped
 
 SYMMETRIC = ("bottle", "bowl", "can", "mug")
 
@@ -99,7 +99,7 @@ def test_lying_bottle_with_a_wrong_up_is_caught_by_the_canonical_frame_check(tmp
     report = lib.validate(["bottle"], ["train"])
     assert report.skipped == {"orientation": 1} and "orientation: 1" in report.summary()
     assert lib.model_ids("bottle", "train") == ["bottle-fine"]
-    with pytest.raises(MeshSkipped) as e:
+    with pytest.raises(Skipped) as e:
         lib.load("bottle-lying")
     assert e.value.reason == "orientation" and "not round about NOCS y" in e.value.detail
     # the same file under up: auto is fixed
@@ -121,7 +121,7 @@ def test_overrides_win_over_the_folder_and_are_validated(tmp_path):
     assert lib.model_ids("can", "train") == ["bottle-c"] and lib.entry("bottle-c").category == "can"
     (tmp_path / "bottle" / "a.nocs.yaml").write_text(yaml.safe_dump({"skip": "a broken scan"}))
     lib = MeshLibrary([MeshFolderConfig(path=str(tmp_path), up="+z", front="-y", split="train")], None)
-    with pytest.raises(MeshSkipped) as e:
+    with pytest.raises(Skipped) as e:
         lib.load("bottle-a")
     assert e.value.reason == "override" and "a broken scan" in e.value.detail
     (tmp_path / "bottle" / "a.nocs.yaml").write_text(yaml.safe_dump({"up": "+w"}))
