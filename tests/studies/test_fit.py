@@ -99,6 +99,31 @@ def cache():
 
 
 @pytest.mark.slow
+def test_fit_composes_the_frames_generate_makes(cache, tmp_path):
+    """fit's source frames come from the generator's frame loop: composed with the clean
+    scene, each is the frame a worker of that scene and seed makes, skips included."""
+    from datagen.generate import plan_frames
+    from datagen.job import GenerateJob
+    from datagen.worker import FrameWorker
+    from studies.fit.search import clean_scene, compose_one
+
+    clean = clean_scene(scene_from_dict(small_scene()))
+    worker = FrameWorker(GenerateJob(clean, 0, tmp_path))
+    try:
+        made = [worker.make(split, index)[0] for split, index in plan_frames(clean, 3).frames()]
+    finally:
+        worker.close()
+    made = [f for f in made if f is not None]
+    assert len(made) == len(cache) > 0
+    for item, frame in zip(cache, made):
+        again = compose_one(item, clean)
+        assert (again.split, again.index) == (frame.split, frame.index)
+        for a, b in ((again.rgb, frame.rgb), (again.depth_mm, frame.depth_mm), (again.mask, frame.mask),
+                     (again.nocs, frame.nocs)):
+            assert np.array_equal(a, b)
+
+
+@pytest.mark.slow
 def test_background_option_changes_only_the_background_depth(cache):
     from studies.fit.search import compose_one
 
