@@ -57,12 +57,12 @@ def make_frame(cfg: SceneConfig, seed: int, split: str, index: int, assets: Asse
     the next attempt number when a sample cannot be made or shows no category object, up to
     ``cfg.render.max_attempts``. ``renderer``: one of the scene's image size (one per
     process: it holds the GL context). ``depth_sensor``: ``cfg``'s
-    :func:`~datagen.compose.depth_sensor_pipeline`. ``timings``: milliseconds per stage are
-    added to it.
+    :func:`~datagen.compose.depth_sensor_pipeline` (built per frame when None and the scene
+    has one). ``timings``: milliseconds per stage are added to it.
 
-    Raises a frame :class:`~nocsforge_core.skips.Skipped`: the last attempt's reason when no attempt gives a frame
-    (at once for ``no_backgrounds`` / ``no_models``, which no other attempt changes), or an
-    unusable model or background of the sample (not retried).
+    Raises a frame :class:`~nocsforge_core.skips.Skipped`: the last attempt's reason when no
+    attempt gives a frame (at once for ``no_backgrounds`` / ``no_models``, which no other
+    attempt changes), or an unusable model or background of the sample (not retried).
     """
     timings = {} if timings is None else timings
     hc = cfg.harmonize
@@ -125,8 +125,6 @@ class FrameWorker:
         frame's visible instances use (resolved here, in the rendering thread)."""
         try:
             frame, result = self.make(split, index)
-        except Skipped as err:  # e.g. a background of the wrong size
-            return None, FrameOutcome(split, index, "skipped", err.reason, err.detail), []
         except Exception as err:  # noqa: BLE001 - one bad asset must not end a long run
             where = traceback.extract_tb(err.__traceback__)[-1]
             return None, FrameOutcome(split, index, "skipped", f"error:{type(err).__name__}",
