@@ -99,9 +99,10 @@ class RunSummary:
 def versions() -> dict:
     import cv2
     import numpy
-    # pyrender is imported here, before datagen.render selects PyOpenGL's EGL platform, as runs
-    # always did: a one-worker run then renders through PyOpenGL's default (GLX) loader, and a
-    # few pixels of its frames depend on the loader (importing pyrender via render.py changes them).
+    # pyrender is imported here, before datagen.render, as runs always did: a mug's body and
+    # handle share a pose, so pyrender's depth sort leaves their draw order to its set of nodes
+    # (memory addresses), and importing pyrender through render.py instead moved those and
+    # changed a few pixels at the handle joints of the default one-worker run.
     import pyrender
     import trimesh
 
