@@ -97,22 +97,17 @@ class RunSummary:
 
 
 def versions() -> dict:
+    from importlib.metadata import PackageNotFoundError, version  # pyrender is imported by datagen.render only
+
     import cv2
     import numpy
-    # pyrender is imported here, before datagen.render, as runs always did: a mug's body and
-    # handle share a pose, so pyrender's depth sort leaves their draw order to its set of nodes
-    # (memory addresses), and importing pyrender through render.py instead moved those and
-    # changed a few pixels at the handle joints of the default one-worker run.
-    import pyrender
     import trimesh
-
-    from importlib.metadata import PackageNotFoundError, version
     try:
         own = version("nocsforge")
     except PackageNotFoundError:
         own = "unknown"
     return {"nocsforge": own, "python": platform.python_version(), "numpy": numpy.__version__,
-            "trimesh": trimesh.__version__, "pyrender": pyrender.__version__, "opencv": cv2.__version__}
+            "trimesh": trimesh.__version__, "pyrender": version("pyrender"), "opencv": cv2.__version__}
 
 
 def write_manifest(job: GenerateJob, plan: RunPlan, summary: RunSummary | None, K, extra: dict | None = None) -> str:

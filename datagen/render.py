@@ -144,6 +144,21 @@ class _SceneWithResident:
         self.lights = scene.lights
 
 
+def draw_order(scene: pyrender.Scene, added: dict) -> list:
+    """The mesh nodes of ``scene`` in the order they are drawn: pyrender's own rule (opaque
+    before transparent, each far to near by the distance of the node's origin to the camera),
+    with ties in the order the nodes were added (``added``: node -> index of its ``scene.add``).
+
+    pyrender breaks ties by iterating its *set* of nodes, whose order follows memory addresses:
+    a mug's body and handle share one pose, so which was drawn first (and so a few pixels at
+    their joint, where both pass the depth test) changed from run to run and with the import
+    order. Same seed, same bytes needs a fixed order."""
+    cam = scene.get_pose(scene.main_camera_node)[:3, 3]
+    return sorted(scene.mesh_nodes, key=lambda n: (bool(n.mesh.is_transparent),
+                                                   -float(np.linalg.norm(scene.get_pose(n)[:3, 3] - cam)),
+                                                   added.get(n, -1)))
+
+
 class Renderer:
     """One OpenGL context and the converted meshes of the models seen last, kept resident in
     it: vertex buffers and textures are built and uploaded once per process, and a frame only
@@ -161,6 +176,8 @@ class Renderer:
         update = inner._update_context
         # One renderer per process: pyrender's EGL delete() terminates the display all contexts share.
         inner._update_context = lambda scene, flags: update(_SceneWithResident(scene, self._resident.meshes()), flags)
+        self._added: dict = {}  # node -> order of scene.add, for the frame being rendered
+        inner._sorted_mesh_nodes = lambda scene: draw_order(scene, self._added)
 
     @property
     def mesh_builds(self) -> int:
@@ -186,10 +203,12 @@ class Renderer:
                                         znear=0.02, zfar=50.0)
         scene.add(cam, pose=CV_TO_GL.copy())
         seg_map = {}
+        self._added = {}
         for obj in spec.objects:
             pose = make_RT(obj.R, obj.t, obj.s)
             for pm, is_handle in self._parts(models[obj.model_id]):
                 node = scene.add(pm, pose=pose)
+                self._added[node] = len(self._added)
                 seg_map[node] = np.array([obj.inst_id, _HANDLE_G if is_handle else 0, 0], dtype=np.uint8)
         for light in spec.lights:
             if light.kind == "directional":

@@ -217,3 +217,34 @@ def test_resident_meshes_are_bounded():
     for m in models:
         res.get(m)
     assert len(res._entries) == 1 and res.bytes <= 1.5 * one
+
+
+def test_draw_order_is_pyrenders_rule_with_ties_in_the_order_added():
+    """Nodes sharing a pose (a mug's body and handle) are drawn in the order they were added,
+    not in the order of pyrender's set of nodes (memory addresses), so the pixels at their
+    joint are the same in every run; otherwise far to near, opaque before transparent."""
+    import pyrender
+    import trimesh
+
+    from datagen.render import draw_order
+
+    scene = pyrender.Scene()
+    scene.add(pyrender.PerspectiveCamera(yfov=1.0), pose=np.eye(4))
+    solid = pyrender.Mesh.from_trimesh(trimesh.creation.box())
+    glass = pyrender.Mesh.from_trimesh(trimesh.creation.box())
+    for prim in glass.primitives:
+        prim.material.alphaMode = "BLEND"
+        prim.material.baseColorFactor = [1.0, 1.0, 1.0, 0.5]
+    assert glass.is_transparent and not solid.is_transparent
+    added, expected = {}, []
+    poses = [(-1.0, solid)] * 6 + [(-3.0, solid), (-2.0, glass)]  # z of the node in the camera's -z view
+    for z, mesh in poses:
+        pose = np.eye(4)
+        pose[2, 3] = z
+        node = scene.add(mesh, pose=pose)
+        added[node] = len(added)
+        expected.append(node)
+    order = draw_order(scene, added)
+    assert len(order) == len(poses)
+    far_solid, glass_node, ties = expected[6], expected[7], expected[:6]
+    assert order == [far_solid, *ties, glass_node]
