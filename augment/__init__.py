@@ -6,6 +6,8 @@ Imports are lazy so that ``import augment.depth`` does not pull in torch.
 """
 from __future__ import annotations
 
+from nocsforge_core.lazy import lazy_exports
+
 _EXPORTS = {
     "build_pipeline": "augment.pipeline", "Pipeline": "augment.pipeline", "DEFAULT_PIPELINE": "augment.pipeline",
     "default_pipeline": "augment.pipeline", "AugmentBlock": "augment.pipeline", "AugmentConfigError": "augment.pipeline",
@@ -15,11 +17,4 @@ _EXPORTS = {
     "DEPTH_MODELS": "augment.depth",
 }
 __all__ = list(_EXPORTS)
-
-
-def __getattr__(name: str):
-    if name in _EXPORTS:
-        import importlib
-
-        return getattr(importlib.import_module(_EXPORTS[name]), name)
-    raise AttributeError(f"module 'augment' has no attribute {name!r}")
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)

@@ -16,7 +16,7 @@ pyrender. Layers below, bottom to top (``ARCHITECTURE.md``): ``nocsforge_core`` 
 """
 from __future__ import annotations
 
-import importlib
+from nocsforge_core.lazy import lazy_exports
 
 # name -> the module that owns it (the face holds no code of its own)
 _EXPORTS = {
@@ -25,13 +25,4 @@ _EXPORTS = {
     "build_pipeline": "augment.pipeline",
 }
 __all__ = list(_EXPORTS)
-
-
-def __getattr__(name: str):
-    if name in _EXPORTS:
-        return getattr(importlib.import_module(_EXPORTS[name]), name)
-    raise AttributeError(f"module 'nocsforge' has no attribute {name!r}")
-
-
-def __dir__() -> list[str]:
-    return sorted([*globals(), *__all__])
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)
