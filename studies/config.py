@@ -5,12 +5,10 @@ and :mod:`studies.transfer`; every key is checked (``extra="forbid"``) and an er
 names the file and the dotted key.
 
 A study config is validated once and what follows from it is built once and handed on: each
-scene file is read and validated once per process (:func:`scene_once`), each training setup
-once (:func:`training_setups`), each model's audit once (:func:`model_audit`). The keys and
-the values derived from them are one contract, hence the module's length (over 500 lines)."""
+scene file is read and validated once per process (:func:`studies.scenes.scene_once`), each
+training setup once (:func:`training_setups`), each model's audit once (:func:`model_audit`)."""
 from __future__ import annotations
 
-import copy
 import json
 import re
 import sys
@@ -25,6 +23,7 @@ from augment.pipeline import AugmentBlock
 from nocsforge_core.config import StrictModel as _Strict, deep_merge, validate_model
 from nocsforge_core.errors import format_validation_error, read_yaml
 from nocsforge_core.resources import resolve_path
+from studies.scenes import read_yaml_once, scene_once
 from training.config import ConfigError, LogConfig, ModelConfig, OptimConfig, ScheduleConfig, TrainConfig, parse_config, trainable_block
 from training.data_config import DepthMode, Layout, SourceConfig
 from training.metrics import IOU_METHODS, METRICS
@@ -47,49 +46,6 @@ class AuditError(ValueError):
 def log_stderr(msg: str) -> None:
     """The default :data:`Log` of a study: one line on stderr."""
     print(msg, file=sys.stderr, flush=True)
-
-
-# Per process: a study names one scene file in many generate blocks and asks for its scene at
-# every step (validation, completeness checks, generation); each file is read once and each
-# (file, overrides) validated once. Keyed by the file's stamp, so an edited or rewritten file
-# (a fit writing its scene.yaml) is read again.
-_YAML_FILES: dict[tuple, Any] = {}
-_SCENES: dict[tuple, Any] = {}
-
-
-def _file_stamp(path: Path) -> tuple:
-    st = path.stat()
-    return str(path.resolve()), st.st_mtime_ns, st.st_size
-
-
-def read_yaml_once(path: str | Path, what: str) -> Any:
-    """The data of a YAML file (:func:`nocsforge_core.errors.read_yaml`), read once per process
-    and file stamp; each caller gets its own copy."""
-    p = resolve_path(path)
-    if not p.is_file():
-        return read_yaml(path, what)  # its error names the missing file
-    key = (_file_stamp(p), what)
-    if key not in _YAML_FILES:
-        _YAML_FILES[key] = read_yaml(path, what)
-    return copy.deepcopy(_YAML_FILES[key])
-
-
-def scene_once(path: Path, overrides: dict | None, source: str):
-    """The validated datagen SceneConfig of scene file ``path`` with ``overrides`` merged in
-    (None: the file as it is), validated once per process and file stamp (a SceneConfig is
-    frozen, so callers share it). datagen.config.ConfigError naming ``source`` when it does
-    not validate."""
-    from datagen.config import scene_from_dict
-
-    over = None if overrides is None else json.dumps(overrides, sort_keys=True)
-    key = (_file_stamp(resolve_path(path)), over, source)
-    if key not in _SCENES:
-        data = read_yaml_once(path, "scene file")
-        if overrides is None:
-            _SCENES[key] = scene_from_dict({} if data is None else data, source)
-        else:
-            _SCENES[key] = scene_from_dict(deep_merge(data or {}, overrides), source)
-    return _SCENES[key]
 
 
 class FitBlock(_Strict):
@@ -130,7 +86,8 @@ class GenerateSpec(_Strict):
         return self
 
     def scene_config(self):
-        """The scene file with the overrides merged in, validated once per process (:func:`scene_once`)."""
+        """The scene file with the overrides merged in, validated once per process
+        (:func:`studies.scenes.scene_once`)."""
         from datagen.config import ConfigError as SceneError
 
         if not resolve_path(self.scene).is_file():  # a built-in scenes/... file from any directory

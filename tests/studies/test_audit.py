@@ -184,12 +184,13 @@ def test_a_study_reads_each_scene_once_and_validates_each_setup_once(tmp_path, d
     without overrides) is read once per process, each training setup is validated once, and
     the runs are those setups at their seeds (equal to validating each run's config anew)."""
     import studies.config as study_config
+    import studies.scenes as study_scenes
     from studies.audit import plan_audit_runs, select_variants
     from studies.config import train_config
 
     reads, checks = [], []
-    read_yaml, parse_config = study_config.read_yaml, study_config.parse_config
-    monkeypatch.setattr(study_config, "read_yaml", lambda p, what: reads.append(str(p)) or read_yaml(p, what))
+    read_yaml, parse_config = study_scenes.read_yaml, study_config.parse_config
+    monkeypatch.setattr(study_scenes, "read_yaml", lambda p, what: reads.append(str(p)) or read_yaml(p, what))
     monkeypatch.setattr(study_config, "parse_config", lambda d, where: checks.append(where) or parse_config(d, where))
     scene = tmp_path / "scene.yaml"
     scene.write_text((REPO / "scenes" / "default.yaml").read_text())
