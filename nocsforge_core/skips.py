@@ -1,5 +1,5 @@
 """The one exception of something a run leaves out and counts: a mesh file, a background
-frame, or a whole frame. The bottom module of datagen (no imports of ours), so mesh and
+frame, or a whole frame. In the core (it imports nothing of ours), so mesh and
 background readers, assets, sampling and the worker all raise and count the same thing.
 
 A mesh's or background's skip is counted by its asset report (``asset_skips`` in the

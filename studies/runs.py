@@ -178,7 +178,7 @@ def evaluate_runs(cfg: StudyConfig, runs: Sequence[RunSpec], targets: dict[str, 
         digest = sha256_file(ckpt)
         loaded = load_checkpoint(ckpt, "cpu")  # once per run: its model's config is part of the stamp
         model = loaded.model
-        n_points = cfg.predict.n_points or int(loaded.config["data"]["n_points"])
+        n_points = cfg.predict.n_points or loaded.n_points
         inputs = None  # what the model declares, when an evaluation is not reused
         for name, spec in targets.items():
             edir = r.run_dir / "eval" / name
@@ -189,7 +189,7 @@ def evaluate_runs(cfg: StudyConfig, runs: Sequence[RunSpec], targets: dict[str, 
                     continue
             if inputs is None:
                 try:
-                    inputs = model_inputs(model, loaded.config, loaded.prior)
+                    inputs = model_inputs(model, loaded.crop_size, loaded.prior)
                 except ValueError as err:
                     raise AuditError(f"{ckpt}: {err}") from None
             crop = inputs["crop_size"] if inputs["with_rgb"] else 0

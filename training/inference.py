@@ -54,6 +54,16 @@ class LoadedCheckpoint:
     config: dict
     prior: np.ndarray | None
 
+    @property
+    def n_points(self) -> int:
+        """Points per instance the model was trained with (``data.n_points``)."""
+        return int(self.config["data"]["n_points"])
+
+    @property
+    def crop_size(self) -> int:
+        """Side in pixels of the RGB crop the model was trained with (``data.crop_size``)."""
+        return int(self.config.get("data", {}).get("crop_size", 192))
+
 
 def load_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> LoadedCheckpoint:
     """The model, training config and prior of a training checkpoint, from one read of the file

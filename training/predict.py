@@ -73,13 +73,13 @@ def ground_truth(frame: FrameRecord) -> dict:
     }
 
 
-def model_inputs(predictor: torch.nn.Module, cfg: dict | None, prior: np.ndarray | None) -> dict:
+def model_inputs(predictor: torch.nn.Module, crop_size: int = 192, prior: np.ndarray | None = None) -> dict:
     """What the samples of ``predictor`` must carry besides points (its declarations):
-    ``with_rgb``, ``crop_size``, ``with_intrinsics``, ``prior`` (6, P, 3) or None."""
-    data = (cfg or {}).get("data", {})
+    ``with_rgb``, ``crop_size`` (pixels, the trained crop), ``with_intrinsics``, ``prior``
+    (6, P, 3) or None."""
     if getattr(predictor, "needs_prior", False) and prior is None:
         raise ValueError("the checkpoint's model needs a category prior but the checkpoint holds none")
-    return {"with_rgb": bool(getattr(predictor, "needs_rgb", False)), "crop_size": int(data.get("crop_size", 192)),
+    return {"with_rgb": bool(getattr(predictor, "needs_rgb", False)), "crop_size": int(crop_size),
             "with_intrinsics": bool(getattr(predictor, "needs_intrinsics", False)),
             "prior": prior if getattr(predictor, "needs_prior", False) else None}
 
@@ -275,18 +275,18 @@ def run(args: argparse.Namespace) -> int:
             source = {"model": "trivial", "rotation": args.trivial_rotation, "translation": args.trivial_translation,
                       "fit_split": args.fit_split}
             # "box" reads the crop's box and K, not the colour: the smallest crop will do.
-            inputs = model_inputs(predictor, {"data": {"crop_size": 8}}, None)
+            inputs = model_inputs(predictor, crop_size=8)
         elif args.model == "scale-blind":
             predictor = fit_scale_blind(args.data, args.layout, args.fit_split, args.cache_dir, args.scale_gain)
             n_points = args.n_points or 1024
             source = {"model": "scale-blind", "scale_gain": args.scale_gain, "fit_split": args.fit_split}
-            inputs = model_inputs(predictor, None, None)
+            inputs = model_inputs(predictor)
         else:
             loaded = load_checkpoint(args.checkpoint)
-            predictor, cfg = loaded.model, loaded.config
-            inputs = model_inputs(predictor, cfg, loaded.prior)
-            n_points = args.n_points or int(cfg["data"]["n_points"])
-            source = {"checkpoint": str(args.checkpoint), "model": cfg["model"]}
+            predictor = loaded.model
+            inputs = model_inputs(predictor, loaded.crop_size, loaded.prior)
+            n_points = args.n_points or loaded.n_points
+            source = {"checkpoint": str(args.checkpoint), "model": loaded.config["model"]}
         paths = predict_split(predictor, args.data, args.out, layout=args.layout, split=args.split,
                               n_points=n_points, seed=args.seed, device=args.device, min_pixels=args.min_pixels,
                               pose_source=args.pose_source, max_frames=args.max_frames,

@@ -38,7 +38,7 @@ def gap_report(spec_a: str, spec_b: str, out: Path, cfg: GapConfig, *, names: tu
         dev = resolve_device(device)
         loaded = load_checkpoint(checkpoint, dev)
         model = loaded.model
-        n_points = cfg.n_points or int(loaded.config.get("data", {}).get("n_points", 1024))
+        n_points = cfg.n_points or loaded.n_points
     sets = [measure_set(ix, cfg, np.random.default_rng(cfg.seed), n, s, n_points, progress)
             for ix, n, s in zip(indexes, names, (spec_a, spec_b))]
     t1 = clock()

@@ -356,7 +356,7 @@ def test_prepared_targets_carry_what_the_model_declares(data, tmp_path):
 
     model = NeedsEverything()
     prior = np.random.default_rng(0).uniform(-0.5, 0.5, (6, 16, 3)).astype(np.float32)
-    inputs = model_inputs(model, {"data": {"crop_size": 32}}, prior)
+    inputs = model_inputs(model, 32, prior)
     spec = DataSpec(root=data["tgt"], split="val")
     prepared = prepare_target("shifted", spec, n_points=64, seed=3, with_rgb=True, crop_size=32, with_intrinsics=True)
     mine = predict_prepared(model, prepared, batch_size=2, prior=prior)

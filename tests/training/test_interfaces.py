@@ -341,9 +341,9 @@ def test_declared_inputs_reach_the_model_in_training_and_predict(tmp_path, datas
     assert seen == [4, 4]
     ckpt = tmp_path / "run" / "checkpoint.pt"
     loaded = load_checkpoint(ckpt)
-    model, saved, prior = loaded.model, loaded.config, loaded.prior
-    assert prior.shape == (6, 40, 3)
+    model, prior = loaded.model, loaded.prior
+    assert prior.shape == (6, 40, 3) and loaded.crop_size == 32 and loaded.n_points == cfg.data.n_points
     assert list((tmp_path / "run" / "priors").glob("*.npz"))  # no cache_dir: cached in out_dir
     paths = predict_split(model, dataset, tmp_path / "pred", split="val", n_points=64,
-                          inputs=model_inputs(model, saved, prior), progress=False)
+                          inputs=model_inputs(model, loaded.crop_size, prior), progress=False)
     assert len(paths) == 1 and len(seen) == 3
