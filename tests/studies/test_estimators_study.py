@@ -134,8 +134,12 @@ def test_models_by_variants_report_matches_each_models_audit(local_audit):
 @pytest.mark.integration
 def test_ray_executor_trains_the_same_runs_as_local_processes(tmp_path, data, local_audit):
     pytest.importorskip("ray")
-    # One run of the local audit (tiny, none, seed 0), alone in a study run by Ray.
-    one = {"variants": {"none": {"augment": []}}, "seeds": [0], "models": {"tiny": {}}}
+    # One run of the local audit (tiny, none, seed 0), alone in a study run by Ray; most of
+    # this test is Ray's start-up, so the run is evaluated on one target, one IoU method and
+    # one metric only (the weights, compared below, do not depend on what is evaluated).
+    one = {"variants": {"none": {"augment": []}}, "seeds": [0], "models": {"tiny": {}},
+           "targets": {"val": {"root": str(data["src"]), "split": "val"}}, "iou_methods": ["aligned"],
+           "metrics": ["IoU50"]}
     ray_cfg = validate(models_audit(data, tmp_path / "ray", executor="ray", **one))
     execute_audit(ray_cfg, log=lambda m: None)
     # Same config and seed: the same weights, whichever executor.
