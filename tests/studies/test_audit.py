@@ -231,7 +231,10 @@ def read_csv(path: Path) -> list[dict]:
 @pytest.fixture(scope="module")
 def audited(tmp_path_factory, data) -> dict:
     out = tmp_path_factory.mktemp("audit") / "out"
-    cfg = validate(tiny_audit(data, out))
+    # Three headline metrics, one of each kind (IoU, legacy IoU, pose), instead of the default
+    # seven: the report's figures draw a panel per headline metric, and every stored number
+    # (runs.csv, deltas, gaps) still covers all metrics.
+    cfg = validate(tiny_audit(data, out, metrics=["IoU50", "legacy/IoU50", "5deg5cm"]))
     logs: list[str] = []
     results = execute_audit(cfg, log=logs.append)
     return {"cfg": cfg, "out": out, "results": results, "logs": logs}
@@ -378,10 +381,14 @@ def test_prepared_targets_carry_what_the_model_declares(data, tmp_path):
 def test_generate_blocks_make_paired_data_and_skip_when_complete(tmp_path):
     scene = str(REPO / "scenes" / "default.yaml")
     # As in the default study: the clean set also has a val split, the sensor copy only the
-    # train frames; frame (split, i) depends on (scene, seed, split, i) only.
-    clean = {"scene": scene, "out": str(tmp_path / "clean"), "frames": 3, "val_frames": 1, "seed": 5}
+    # train frames; frame (split, i) depends on (scene, seed, split, i) only. Both render at a
+    # quarter of the default camera's size (the same for both): the pairing does not depend on it.
+    small = {"camera": {"width": 160, "height": 120, "intrinsics": {"fx": 144.0, "fy": 144.0, "cx": 80.0, "cy": 60.0}}}
+    clean = {"scene": scene, "out": str(tmp_path / "clean"), "frames": 3, "val_frames": 1, "seed": 5,
+             "overrides": small}
     sensor = {**clean, "out": str(tmp_path / "sensor"), "frames": 2, "val_frames": 0,
-              "overrides": {"output": {"depth_sensor": [{"name": "depth", "model": "structured_light", "p": 1.0}]}}}
+              "overrides": {**small, "output": {"depth_sensor": [{"name": "depth", "model": "structured_light",
+                                                                  "p": 1.0}]}}}
     cfg = validate({"name": "gen", "out": str(tmp_path / "study"), "seeds": [0],
                     "sources": [{"generate": clean}], "targets": {"t": {"generate": sensor, "split": "train"}},
                     "variants": {"none": {}}})
@@ -394,6 +401,7 @@ def test_generate_blocks_make_paired_data_and_skip_when_complete(tmp_path):
             assert Path(f"{a}{suffix}").read_bytes() == Path(f"{b}{suffix}").read_bytes(), suffix
         da, db = (cv2.imread(f"{p}_depth.png", cv2.IMREAD_UNCHANGED) for p in (a, b))
         on = cv2.imread(f"{a}_mask.png", cv2.IMREAD_UNCHANGED) != 255
+        assert da.shape == (120, 160) and on.sum() > 100  # the small camera, objects in view
         # Sensor depth on the objects (and a 2-pixel band: edges), the background's depth elsewhere.
         far = cv2.dilate(on.astype(np.uint8), np.ones((5, 5), np.uint8)) == 0
         assert (da[on] != db[on]).mean() > 0.3 and np.array_equal(da[far], db[far])

@@ -102,12 +102,16 @@ def test_transfer_reports_the_gap(transferred):
 @pytest.mark.slow
 def test_checkpoints_are_evaluated_without_training(transferred, data, tmp_path):
     first = transferred["cfg"].out / "runs" / "seed0" / "checkpoint.pt"
-    cfg = load(transfer_cfg(data, tmp_path / "out", checkpoints=[str(first)]), tmp_path / "given.yaml")
+    # One target besides the source's validation split ('same' holds those frames again).
+    far = {"far": transfer_cfg(data, tmp_path)["targets"]["far"]}
+    cfg = load(transfer_cfg(data, tmp_path / "out", checkpoints=[str(first)], targets=far), tmp_path / "given.yaml")
     results = execute_transfer(cfg, log=lambda m: None)
     assert [r["status"] for r in results["runs"]] == ["given"]
     assert not (tmp_path / "out" / "runs" / "checkpoint0" / "run.json").exists()
     # The same model on the same target inputs gives the same numbers as in the trained study.
-    assert results["runs"][0]["targets"] == transferred["results"]["runs"][0]["targets"]
+    trained = transferred["results"]["runs"][0]["targets"]
+    assert set(results["runs"][0]["targets"]) == {"source_val", "far"}
+    assert results["runs"][0]["targets"] == {k: trained[k] for k in ("source_val", "far")}
     missing = load(transfer_cfg(data, tmp_path / "out2", checkpoints=[str(tmp_path / "nope.pt")]), tmp_path / "m.yaml")
     with pytest.raises(AuditError, match="nope.pt does not exist"):
         execute_transfer(missing, log=lambda m: None)
