@@ -56,7 +56,9 @@ def load(cfg: dict, path: Path):
 @pytest.fixture(scope="module")
 def transferred(tmp_path_factory, data) -> dict:
     tmp = tmp_path_factory.mktemp("transfer")
-    cfg = load(transfer_cfg(data, tmp / "out"), tmp / "transfer.yaml")
+    # Three headline metrics (one of each kind) instead of the default seven keep the report's
+    # figures small; the gaps and results still cover every metric.
+    cfg = load(transfer_cfg(data, tmp / "out", metrics=["IoU50", "legacy/IoU50", "5deg5cm"]), tmp / "transfer.yaml")
     return {"cfg": cfg, "path": tmp / "transfer.yaml", "results": execute_transfer(cfg, log=lambda m: None)}
 
 
