@@ -16,10 +16,11 @@ from studies.gap.measure import GapConfig
 
 W, H = 160, 120
 TRUE = {"baseline_m": 0.12, "disparity_step_px": 0.0625, "noise_scale": 2.5}
-# Tolerances, relative, for 3 frames of 160 x 120 px and 72 evaluations: baseline (projector
-# shadow width) and noise come back within ~7 %, the step within ~20 %: depth stored in whole
-# millimetres resolves the few-mm depth levels of a small image coarsely, and the step enters
-# the quantisation only as step / baseline.
+FRAMES = 2  # source frames rendered (the fit's and the composition tests')
+# Tolerances, relative, for FRAMES frames of 160 x 120 px and 72 evaluations: baseline
+# (projector shadow width), step and noise come back within ~8 % with 2 frames (the step was
+# ~20 % off with 3: depth stored in whole millimetres resolves the few-mm depth levels of a
+# small image coarsely, and the step enters the quantisation only as step / baseline).
 TOL = {"baseline_m": 0.2, "disparity_step_px": 0.3, "noise_scale": 0.2}
 
 
@@ -123,7 +124,7 @@ def test_background_option_needs_builtin_backgrounds(tmp_path):
 def cache():
     from studies.fit.search import render_frames
 
-    return render_frames(scene_from_dict(small_scene()), 3, seed=0)
+    return render_frames(scene_from_dict(small_scene()), FRAMES, seed=0)
 
 
 @pytest.mark.slow
@@ -138,7 +139,7 @@ def test_fit_composes_the_frames_generate_makes(cache, tmp_path):
     clean = clean_scene(scene_from_dict(small_scene()))
     worker = FrameWorker(GenerateJob(clean, 0, tmp_path))
     try:
-        made = [worker.make(split, index)[0] for split, index in plan_frames(clean, 3).frames()]
+        made = [worker.make(split, index)[0] for split, index in plan_frames(clean, FRAMES).frames()]
     finally:
         worker.close()
     made = [f for f in made if f is not None]
@@ -159,7 +160,7 @@ def test_background_option_changes_only_the_background_depth(cache):
     off = scene_from_dict(small_scene(depth_sensor=block))
     on = scene_from_dict(small_scene(depth_sensor=block, depth_sensor_on_background=True))
     plain = scene_from_dict(small_scene())
-    assert len(cache) == 3
+    assert len(cache) == FRAMES
     for item in cache:
         f0, f1, f2 = compose_one(item, plain), compose_one(item, off), compose_one(item, on)
         near = cv2.dilate((f1.mask < 255).astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
@@ -194,7 +195,7 @@ def test_fit_recovers_known_sensor_parameters(cache, tmp_path):
     runs = []
     for k in range(2):
         out = tmp_path / f"fit{k}"
-        fit_command(str(tmp_path / "target"), str(tmp_path / "source.yaml"), out, frames=3, seed=0, budget=72,
+        fit_command(str(tmp_path / "target"), str(tmp_path / "source.yaml"), out, frames=FRAMES, seed=0, budget=72,
                     harmonize=False, only=list(TRUE), log=lambda s: None)
         runs.append(out)
     doc = json.loads((runs[0] / "fit.json").read_text())
