@@ -105,7 +105,7 @@ def test_transfer_reports_the_gap(transferred):
 def test_checkpoints_are_evaluated_without_training(transferred, data, tmp_path):
     first = transferred["cfg"].out / "runs" / "seed0" / "checkpoint.pt"
     # One target besides the source's validation split ('same' holds those frames again).
-    far = {"far": transfer_cfg(data, tmp_path)["targets"]["far"]}
+    far = {"far": {"root": str(data["far"]), "split": "val"}}
     cfg = load(transfer_cfg(data, tmp_path / "out", checkpoints=[str(first)], targets=far), tmp_path / "given.yaml")
     results = execute_transfer(cfg, log=lambda m: None)
     assert [r["status"] for r in results["runs"]] == ["given"]
