@@ -56,7 +56,9 @@ def load(cfg: dict, path: Path):
 @pytest.fixture(scope="module")
 def transferred(tmp_path_factory, data) -> dict:
     tmp = tmp_path_factory.mktemp("transfer")
-    cfg = load(transfer_cfg(data, tmp / "out"), tmp / "transfer.yaml")
+    # Three headline metrics (one of each kind) instead of the default seven keep the report's
+    # figures small; the gaps and results still cover every metric.
+    cfg = load(transfer_cfg(data, tmp / "out", metrics=["IoU50", "legacy/IoU50", "5deg5cm"]), tmp / "transfer.yaml")
     return {"cfg": cfg, "path": tmp / "transfer.yaml", "results": execute_transfer(cfg, log=lambda m: None)}
 
 
@@ -102,12 +104,16 @@ def test_transfer_reports_the_gap(transferred):
 @pytest.mark.slow
 def test_checkpoints_are_evaluated_without_training(transferred, data, tmp_path):
     first = transferred["cfg"].out / "runs" / "seed0" / "checkpoint.pt"
-    cfg = load(transfer_cfg(data, tmp_path / "out", checkpoints=[str(first)]), tmp_path / "given.yaml")
+    # One target besides the source's validation split ('same' holds those frames again).
+    far = {"far": {"root": str(data["far"]), "split": "val"}}
+    cfg = load(transfer_cfg(data, tmp_path / "out", checkpoints=[str(first)], targets=far), tmp_path / "given.yaml")
     results = execute_transfer(cfg, log=lambda m: None)
     assert [r["status"] for r in results["runs"]] == ["given"]
     assert not (tmp_path / "out" / "runs" / "checkpoint0" / "run.json").exists()
     # The same model on the same target inputs gives the same numbers as in the trained study.
-    assert results["runs"][0]["targets"] == transferred["results"]["runs"][0]["targets"]
+    trained = transferred["results"]["runs"][0]["targets"]
+    assert set(results["runs"][0]["targets"]) == {"source_val", "far"}
+    assert results["runs"][0]["targets"] == {k: trained[k] for k in ("source_val", "far")}
     missing = load(transfer_cfg(data, tmp_path / "out2", checkpoints=[str(tmp_path / "nope.pt")]), tmp_path / "m.yaml")
     with pytest.raises(AuditError, match="nope.pt does not exist"):
         execute_transfer(missing, log=lambda m: None)
