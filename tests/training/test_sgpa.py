@@ -312,15 +312,17 @@ def rotation_errors_deg(R: torch.Tensor, R_gt: torch.Tensor, cls: torch.Tensor) 
 
 
 @pytest.mark.slow
-def test_overfits_32_instances():
-    """A tiny SGPA fits 32 synthetic instances: RANSAC + Umeyama poses within 5 deg, 1 cm
-    (mean). 16-pixel crops (a step costs ~20 % less than at 32) and lr 5e-3: 150 steps
-    (measured: 3.0 deg, 0.42 cm; 3e-3 needed 200 steps at 32 pixels for 3.7 deg, 0.47 cm)."""
-    cls_ids = [1 + i % 6 for i in range(32)]
+def test_overfits_8_instances():
+    """A tiny SGPA fits 8 synthetic instances (all six classes): RANSAC + Umeyama poses within
+    5 deg, 1 cm (mean). 16-pixel crops and lr 8e-3: 120 steps (measured: 1.6 deg, 0.48 cm;
+    model seeds 0, 1, 2 gave 2.4 / 1.9 / 2.1 deg, 0.34 / 0.37 / 0.45 cm). A step of 8 instances
+    costs ~75 ms against ~125 ms for 32; 32 instances needed 150 steps of lr 5e-3 for 3.0 deg,
+    0.42 cm, and 8 instances at lr 1e-2 for 100 steps stopped at 5.5 deg, 1.0 cm."""
+    cls_ids = [1 + i % 6 for i in range(8)]
     batch = make_instances(cls_ids, seed=8, crop=16)
     model = tiny(seed=3, psp_dropout=0.0).train()
-    opt = torch.optim.Adam(model.parameters(), lr=5e-3)
-    for _ in range(150):
+    opt = torch.optim.Adam(model.parameters(), lr=8e-3)
+    for _ in range(120):
         loss, _ = model.loss(model(batch), batch)
         opt.zero_grad()
         loss.backward()
