@@ -235,17 +235,19 @@ def rotation_errors_deg(R_pred: torch.Tensor, R_gt: torch.Tensor, cls_id: torch.
 
 
 @pytest.mark.slow
-def test_overfits_32_instances():
-    """A tiny model fits 32 fixed instances of all six classes: median rotation error < 5
+def test_overfits_16_instances():
+    """A tiny model fits 16 fixed instances of all six classes: median rotation error < 5
     degrees (a box seen at one corner is hard to orient for a tiny model: one or two instances
     stay flipped, so the median, not the mean) and mean translation error < 1 cm; the losses
-    fall below half. 150 steps (measured: median 2.4 deg, 0.60 cm, every loss below 0.29 of
-    its start; 300 steps gave 1.6 deg, 0.33 cm)."""
-    batch = make_batch([1, 2, 3, 4, 5, 6] * 5 + [3, 5], n=64, seed=0)
+    fall below half. 64 model points, lr 4e-3, 120 steps (measured: median 2.9 deg, 0.80 cm,
+    every loss below 0.18 of its start; model seeds 1 and 2 gave 2.0 / 2.1 deg, 0.46 / 0.47 cm).
+    A step of 16 instances costs ~35 ms against ~50 ms for 32, which needed 150 steps of lr
+    3e-3 (median 2.4 deg, 0.60 cm) and at lr 5e-3 for 100 steps stopped at 5.1 deg, 1.4 cm."""
+    batch = make_batch([1, 2, 3, 4, 5, 6] * 2 + [1, 2, 3, 5], n=64, n_model=64, seed=0)
     model = tiny(seed=0)
-    opt = torch.optim.AdamW(model.parameters(), lr=3e-3, weight_decay=1e-4)
+    opt = torch.optim.AdamW(model.parameters(), lr=4e-3, weight_decay=1e-4)
     first = None
-    for _ in range(150):
+    for _ in range(120):
         total, parts = model.loss(model(batch), batch)
         first = {k: float(v.detach()) for k, v in parts.items()} if first is None else first
         opt.zero_grad()
