@@ -122,24 +122,21 @@ def test_graph_ops():
 
 @pytest.mark.slow
 def test_overfits_16_instances():
-    """16 instances of 32 points, one batch, 250 Adam steps of the tiny config on a one-cycle
-    schedule (peak lr 2e-2 at 30 %, then down to ~0): rotation < 2.5 deg and translation
-    < 0.6 cm mean in eval mode (measured 1.9 deg / 0.46 cm; model seeds 1 and 2 gave 2.3 deg /
-    0.57 cm and 1.6 deg / 0.44 cm). A step costs ~40 ms against ~53 ms at 64 points, and the
-    one-cycle warm-up lets the larger lr fit in 250 steps where a cosine decay from 1e-2 needed
-    400 (200 steps of it left 5.9 deg / 1.2 cm, one instance still 26 deg off)."""
+    """16 instances of 64 points, one batch, 400 Adam steps of the tiny config, lr 1e-2 on a
+    cosine decay to 0: rotation < 2.5 deg and translation < 0.6 cm mean in eval mode (measured
+    1.4 deg / 0.41 cm; 150 steps reached only 8.4 deg / 1.2 cm, 300 steps 1.9 deg / 0.46 cm)."""
     cls = [1, 2, 3, 4, 5, 6, 4, 5, 6, 4, 5, 6, 1, 3, 5, 6]
-    batch = make_batch(cls, n=32, seed=6)
-    model = tiny(seed=0, n_points=32)
-    steps = 250
-    opt = torch.optim.Adam(model.parameters(), lr=2e-2)
-    schedule = torch.optim.lr_scheduler.OneCycleLR(opt, 2e-2, total_steps=steps, pct_start=0.3)
+    batch = make_batch(cls, n=64, seed=6)
+    model = tiny(seed=0, n_points=64)
+    steps = 400
+    opt = torch.optim.Adam(model.parameters(), lr=1e-2)
+    decay = torch.optim.lr_scheduler.CosineAnnealingLR(opt, steps)
     for _ in range(steps):
         total, _ = model.loss(model(batch), batch)
         opt.zero_grad()
         total.backward()
         opt.step()
-        schedule.step()
+        decay.step()
     model.eval()
     with torch.no_grad():
         pred = model(batch)
