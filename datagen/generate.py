@@ -118,7 +118,7 @@ def write_manifest(job: GenerateJob, plan: RunPlan, summary: RunSummary | None, 
     counts = {}
     n_done = 0
     for split, n in (("train", plan.n_train), ("val", plan.n_val)):
-        done = sum(frame_done(out, split, i) for i in range(n))
+        done = sum(frame_done(out, split, i, job.layout) for i in range(n))
         n_done += done
         counts[split] = {"frames_requested": n, "frames": done}
     n_skipped = sum(summary.skipped.values()) if summary else 0
@@ -201,7 +201,7 @@ def generate(cfg: SceneConfig, out: Path, frames: int = 100, seed: int = 0, work
     # With shards, another job's temporary files may be in flight in out.
     remove_stale_temporaries(out, cache_dir, out_too=shard_n == 1)
     all_frames = plan.frames()[shard_i::shard_n]
-    tasks = [f for f in all_frames if not frame_done(out, *f)]
+    tasks = [f for f in all_frames if not frame_done(out, *f, layout)]
     summary = RunSummary(already_done=len(all_frames) - len(tasks))
     from datagen.assets.prepare import PREPARE_MIN_FRAMES, prepare_assets  # ahead of frames, once per cache
 
@@ -238,6 +238,10 @@ def generate(cfg: SceneConfig, out: Path, frames: int = 100, seed: int = 0, work
         if bar is not None:
             bar.close()
     summary.wall_s = time.perf_counter() - t0
+    if layout == "camera25":  # mug_meta.pkl from every mug model written so far, this run's and earlier
+        from datagen.write import write_camera25_extras
+
+        write_camera25_extras(out)
     if shard_n > 1:
         summary.skipped.clear()  # another shard's frames may still be running: not "complete"
     status = write_manifest(job, plan, None if interrupted else summary, K, extra)

@@ -7,6 +7,9 @@ Checks per frame (each failure is reported with the frame and the numbers):
 - NOCS: every labelled object pixel with depth, back-projected with the intrinsics and mapped
   through the inverse label pose, gives the stored NOCS value within 8-bit quantisation;
 - model files exist; their extents match ``bbox.txt`` and the label's NOCS size.
+- camera25 layout (CAMERA conventions, :mod:`nocsforge_core.camera25`): mug labels are SPD's
+  body-centred ones and are mapped back through ``obj_models/mug_meta.pkl`` for the NOCS check;
+  every mug's ``mug_meta`` entry must be the re-centring of its ``model.obj``.
 
 Every file is read through :mod:`nocsforge_core.camera25`, the one definition of the format.
 """
@@ -20,8 +23,10 @@ import numpy as np
 import trimesh
 
 from datagen.preflight import read_manifest
-from nocsforge_core.camera25 import (decode_coord, frame_done, frame_prefix, mask_bbox, model_dir, read_bbox_extents,
-                                read_color, read_depth_mm, read_label_dict, read_mask, read_meta)
+from nocsforge_core.camera25 import (CAMERA_Z_FLIP, MUG_CLASS_ID, MUG_SYNSET, camera_convention, decode_coord,
+                                frame_done, frame_prefix, load_pickle, mask_bbox, model_dir, mug_recentre,
+                                read_bbox_extents, read_color, read_depth_mm, read_label_dict, read_mask, read_meta,
+                                read_obj_positions, undo_spd_mug)
 from nocsforge_core.categories import BY_ID
 from nocsforge_core.files import to_jsonable
 
@@ -91,7 +96,10 @@ def _read_labels(prefix: Path):
     return labels, read_meta(Path(f"{prefix}_meta.txt"))
 
 
-def check_frame(prefix: Path, K: np.ndarray, report: InspectReport, sensor_depth: bool = False) -> None:
+def check_frame(prefix: Path, K: np.ndarray, report: InspectReport, sensor_depth: bool = False,
+                mug_meta: dict | None = None) -> None:
+    """``mug_meta``: SPD's ``{model_id: [shift, scale]}`` when the mug labels are SPD's
+    (camera25 layout), mapped back to the NOCS map's frame before the checks."""
     name = str(prefix)
     fail = report.failures.append
     images = {}
@@ -128,6 +136,12 @@ def check_frame(prefix: Path, K: np.ndarray, report: InspectReport, sensor_depth
         R = np.asarray(labels["rotations"][k], dtype=np.float64)
         t = np.asarray(labels["translations"][k], dtype=np.float64)
         s = float(labels["scales"][k])
+        if mug_meta is not None and cls_id == MUG_CLASS_ID:
+            model_id = labels["model_list"][k]
+            if model_id not in mug_meta:
+                fail(f"{name}: mug {model_id} has no entry in obj_models/mug_meta.pkl")
+                continue
+            t, s = undo_spd_mug(R, t, s, *mug_meta[model_id][:2])
         if abs(np.linalg.det(R) - 1) > 1e-6 or np.abs(R.T @ R - np.eye(3)).max() > 1e-6:
             fail(f"{name}: instance {inst_id} rotation is not a rotation")
             continue
@@ -156,8 +170,11 @@ def check_frame(prefix: Path, K: np.ndarray, report: InspectReport, sensor_depth
             report.handle_visible[int(labels["handle_visibility"][k])] += 1
 
 
-def check_models(root: Path, used: dict[tuple[str, str, str], np.ndarray], report: InspectReport) -> None:
-    """Every used model exists; its extents match bbox.txt and the labels' NOCS size."""
+def check_models(root: Path, used: dict[tuple[str, str, str], np.ndarray], report: InspectReport,
+                 mug_meta: dict | None = None) -> None:
+    """Every used model exists; its extents match bbox.txt and the labels' NOCS size (with
+    ``mug_meta``, camera25: a mug's label size is its re-centred box, and its entry must be
+    the re-centring of its ``model.obj``)."""
     for (split, synset, model_id), sizes in sorted(used.items()):
         d = model_dir(root, split, synset, model_id)
         obj, bbox = d / "model.obj", d / "bbox.txt"
@@ -174,10 +191,20 @@ def check_models(root: Path, used: dict[tuple[str, str, str], np.ndarray], repor
         if np.abs(mesh.extents - ext_file).max() > 2e-5:
             report.failures.append(f"{bbox}: extents {ext_file.round(5).tolist()} != model.obj extents "
                                    f"{np.round(mesh.extents, 5).tolist()}")
+        expected = ext_file
+        if mug_meta is not None and synset == MUG_SYNSET:
+            want = mug_recentre(read_obj_positions(obj) * CAMERA_Z_FLIP, model_id)
+            have = mug_meta.get(model_id)
+            if have is None or not (np.allclose(have[0], want[0], atol=1e-9) and abs(have[1] - want[1]) < 1e-9):
+                report.failures.append(f"{root / 'obj_models' / 'mug_meta.pkl'}: entry of {model_id} "
+                                       f"{None if have is None else [np.round(have[0], 5).tolist(), round(have[1], 5)]} "
+                                       f"!= its model.obj's re-centring {[np.round(want[0], 5).tolist(), round(want[1], 5)]}")
+            expected = want[2]  # SPD's size of a mug: its re-centred box
         for size in sizes:
-            if np.abs(np.asarray(size) - ext_file).max() > 2e-5:
-                report.failures.append(f"{d}: label size {np.round(size, 5).tolist()} != bbox.txt extents "
-                                       f"{ext_file.round(5).tolist()}")
+            if np.abs(np.asarray(size) - expected).max() > 2e-5:
+                report.failures.append(f"{d}: label size {np.round(size, 5).tolist()} != "
+                                       f"{'bbox.txt extents' if expected is ext_file else 're-centred mug box'} "
+                                       f"{np.round(expected, 5).tolist()}")
                 break
 
 
@@ -197,17 +224,26 @@ def inspect_dataset(root: Path) -> InspectReport:
         report.failures.append(f"{mpath}: not a nocsforge manifest ({type(err).__name__}: {err})")
         return report
     used: dict[tuple[str, str, str], list] = defaultdict(list)
+    layout = manifest.get("layout", "nocsforge")
+    mug_meta = None
+    if camera_convention(root, layout):
+        try:
+            mug_meta = load_pickle(root / "obj_models" / "mug_meta.pkl")
+        except (OSError, ValueError) as err:
+            report.failures.append(f"{root / 'obj_models' / 'mug_meta.pkl'}: unreadable ({err}); the camera25 "
+                                   f"layout's mug labels need it")
+            return report
     sensor_depth = bool(manifest.get("scene", {}).get("output", {}).get("depth_sensor"))
     for split, n_requested in splits.items():
         for i in range(n_requested):
-            if not frame_done(root, split, i):
+            if not frame_done(root, split, i, layout):
                 report.missing += 1
                 continue
-            prefix = frame_prefix(root, split, i)
+            prefix = frame_prefix(root, split, i, layout)
             report.frames += 1
             n_fail = len(report.failures)
             try:
-                check_frame(prefix, K, report, sensor_depth)
+                check_frame(prefix, K, report, sensor_depth, mug_meta)
                 if len(report.failures) == n_fail:
                     labels, lines = _read_labels(prefix)
                     meta = {m.inst_id: m for m in lines}
@@ -217,7 +253,7 @@ def inspect_dataset(root: Path) -> InspectReport:
                         used.setdefault((split, m.synset, m.model_id), [])
             except (KeyError, IndexError, TypeError, ValueError) as err:  # a label dict of the wrong shape
                 report.failures.append(f"{prefix}_label.pkl: malformed label ({type(err).__name__}: {err})")
-    check_models(root, used, report)
+    check_models(root, used, report, mug_meta)
     skipped = manifest.get("skipped") if isinstance(manifest.get("skipped"), dict) else {}
     if report.missing and sum(skipped.values()) < report.missing:
         report.failures.append(f"{report.missing} frames of the plan are missing but the manifest counts only "

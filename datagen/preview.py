@@ -76,13 +76,14 @@ def write_preview(root: Path, path: Path, n_frames: int = 4, panel_width: int = 
     manifest = json.loads((root / "manifest.json").read_text())
     k = manifest["intrinsics"]
     K = np.array([[k["fx"], 0, k["cx"]], [0, k["fy"], k["cy"]], [0, 0, 1.0]])
+    layout = manifest.get("layout", "nocsforge")
     rows = []
     for split in ("train", "val"):
         for i in range(manifest["splits"][split]["frames_requested"]):
             if len(rows) >= n_frames:
                 break
-            if frame_done(root, split, i):
-                panels = frame_panels(frame_prefix(root, split, i), K)
+            if frame_done(root, split, i, layout):
+                panels = frame_panels(frame_prefix(root, split, i, layout), K)
                 scale = panel_width / panels[0].shape[1]
                 size = (panel_width, int(round(panels[0].shape[0] * scale)))
                 rows.append(np.hstack([cv2.resize(p, size, interpolation=cv2.INTER_AREA) for p in panels]))

@@ -23,7 +23,8 @@ from datagen.job import GenerateJob
 from datagen.render import Renderer, RenderOut
 from datagen.sample import FrameSpec, sample_frame
 from nocsforge_core.skips import Skipped
-from datagen.write import write_frame, write_model
+from datagen.write import model_mug_meta, write_frame, write_model
+from nocsforge_core.camera25 import MUG_CLASS_ID
 
 
 @dataclass
@@ -137,10 +138,15 @@ class FrameWorker:
 
     def _write(self, frame: Frame, result: FrameOutcome, models: list) -> FrameOutcome:
         t0 = time.perf_counter()
+        layout = self.job.layout
+        mug_meta = {}
         for model in models:
-            write_model(self.out_dir, frame.split, model, self.assets.model_obj(model.model_id))
+            write_model(self.out_dir, frame.split, model,
+                        self.assets.model_obj(model.model_id) if layout == "nocsforge" else None, layout)
+            if layout == "camera25" and model.cls_id == MUG_CLASS_ID:
+                mug_meta[model.model_id] = model_mug_meta(model)
         t1 = time.perf_counter()
-        w = write_frame(self.out_dir, frame, self.cfg.output.png_compression, self.job.layout, self.job.float_maps)
+        w = write_frame(self.out_dir, frame, self.cfg.output.png_compression, layout, self.job.float_maps, mug_meta)
         w["write"] += 1e3 * (t1 - t0)
         _add(result.timings_ms, w)
         result.finished_at = time.time()

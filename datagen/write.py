@@ -1,8 +1,11 @@
 """Writing frames in the CAMERA25 layout that the field's loaders read.
 
-``DIR/{train,val}/%05d/%04d_{color,coord,depth,mask}.png``, ``_meta.txt``, SPD-style
-``_label.pkl`` and its ``_label.json`` twin; ``DIR/obj_models/{split}/<synset>/<model_id>/``
-``model.obj`` + ``bbox.txt``; the encodings are :mod:`nocsforge_core.camera25`.
+``FRAMES/{train,val}/%05d/%04d_{color,coord,depth,mask}.png``, ``_meta.txt``, SPD-style
+``_label.pkl`` and its ``_label.json`` twin (``FRAMES``: ``DIR``, or ``DIR/CAMERA`` with
+``--layout camera25``); ``DIR/obj_models/{split}/<synset>/<model_id>/`` ``model.obj`` +
+``bbox.txt``; camera25 adds ``DIR/obj_models/mug_meta.pkl`` and ``DIR/Real/train/mug_handle.pkl``
+(:func:`write_camera25_extras`). The encodings and both layouts' conventions are
+:mod:`nocsforge_core.camera25`.
 
 Every file is written to a temporary name and renamed, so no half-written file is ever
 visible; ``_meta.txt`` is renamed last and marks a finished frame (resume skips it).
@@ -19,8 +22,10 @@ import numpy as np
 
 from datagen.assets.base import ObjectModel
 from datagen.compose import Frame
-from nocsforge_core.camera25 import (MetaLine, composed_depth_path, encode_coord, format_bbox_txt, format_meta,
-                                frame_prefix, label_files, make_label, model_dir)
+from nocsforge_core.camera25 import (CAMERA_Z_FLIP, MUG_SYNSET, SPLITS, MetaLine, camera_obj_positions,
+                                composed_depth_path, encode_coord, format_bbox_txt, format_camera_obj, format_meta,
+                                frame_prefix, label_files, make_label, model_dir, mug_recentre, portable_pickle,
+                                read_obj_positions, spd_label)
 from nocsforge_core.files import atomic_write_bytes, atomic_write_text
 
 LAYOUTS = ("nocsforge", "camera25")
@@ -73,12 +78,14 @@ def encode_exr(channels: dict[str, np.ndarray]) -> bytes:
 
 
 def write_frame(root: Path, frame: Frame, png_compression: int = 3, layout: str = "nocsforge",
-                float_maps: bool = False) -> dict:
+                float_maps: bool = False, mug_meta: dict | None = None) -> dict:
     """Write one frame; returns timings in ms (``encode``, ``write``).
 
     layout ``nocsforge``: ``_depth.png`` holds the composed depth. ``camera25``: as the
-    original release, ``_depth.png`` holds the objects' depth alone and the composed depth
-    goes to ``camera_full_depths/{split}/%05d/%04d_composed.png``.
+    original release, frames under ``CAMERA/``, ``_depth.png`` holds the objects' depth alone
+    and the composed depth goes to ``camera_full_depths/{split}/%05d/%04d_composed.png``;
+    labels typed as SPD's and mugs re-labelled with ``mug_meta`` (model id -> the
+    :func:`model_mug_meta` of each mug model the frame shows).
     float_maps: also ``_depth.exr`` (composed depth, metres, channel Z) and ``_coord.exr``
     (NOCS, channels R G B = x y z, 0 outside objects), float32.
     """
@@ -101,10 +108,13 @@ def write_frame(root: Path, frame: Frame, png_compression: int = 3, layout: str 
         blobs["depth.exr"] = encode_exr({"Z": frame.depth_mm.astype(np.float32) / 1000.0})
         nocs = np.where(frame.nocs_valid[:, :, None], frame.nocs, 0.0)
         blobs["coord.exr"] = encode_exr({"R": nocs[:, :, 0], "G": nocs[:, :, 1], "B": nocs[:, :, 2]})
-    blobs.update(label_files(label_dict(frame)))
+    if layout == "camera25":
+        blobs.update(label_files(spd_label(label_dict(frame), mug_meta or {}), portable=True))
+    else:
+        blobs.update(label_files(label_dict(frame)))
     meta = format_meta([MetaLine(i.inst_id, i.cls_id, i.model_id, i.synset) for i in frame.instances])
     t1 = time.perf_counter()
-    prefix = frame_prefix(root, frame.split, frame.index)
+    prefix = frame_prefix(root, frame.split, frame.index, layout)
     for path, data in extra.items():
         atomic_write_bytes(path, data)
     for name, data in blobs.items():
@@ -114,14 +124,22 @@ def write_frame(root: Path, frame: Frame, png_compression: int = 3, layout: str 
     return {"encode": 1e3 * (t1 - t0), "write": 1e3 * (t2 - t1)}
 
 
-def write_model(root: Path, split: str, model: ObjectModel, obj_text: str | None = None) -> bool:
-    """Write ``model.obj`` (NOCS frame) and ``bbox.txt`` (max corner row, min corner row)
-    once; returns True when written now. Concurrent writers race harmlessly: same bytes.
-    ``obj_text``: the mesh's OBJ export made ahead (the asset cache keeps it; exporting
-    costs ~30 ms a model), else exported here."""
+def write_model(root: Path, split: str, model: ObjectModel, obj_text: str | None = None,
+                layout: str = "nocsforge") -> bool:
+    """Write ``model.obj`` and ``bbox.txt`` (max corner row, min corner row) once; returns
+    True when written now. Concurrent writers race harmlessly: same bytes.
+    layout ``nocsforge``: the mesh's OBJ export in the NOCS frame (``obj_text``: that export
+    made ahead, the asset cache keeps it; exporting costs ~30 ms a model, else exported here).
+    ``camera25``: positions and faces only, z-mirrored as the CAMERA release
+    (:func:`nocsforge_core.camera25.format_camera_obj`); bbox.txt in the file's frame."""
     d = model_dir(root, split, model.synset, model.model_id)
     if (d / "bbox.txt").is_file():
         return False
+    if layout == "camera25":
+        atomic_write_text(d / "model.obj", format_camera_obj(model.mesh.vertices, model.mesh.faces))
+        pos = camera_obj_positions(model.mesh.vertices)
+        atomic_write_text(d / "bbox.txt", format_bbox_txt(pos.min(axis=0), pos.max(axis=0)))
+        return True
     obj = obj_text
     if obj is None:
         obj = model.mesh.export(file_type="obj", include_normals=False, include_texture=False)
@@ -131,3 +149,31 @@ def write_model(root: Path, split: str, model: ObjectModel, obj_text: str | None
     lo, hi = model.mesh.bounds
     atomic_write_text(d / "bbox.txt", format_bbox_txt(lo, hi))
     return True
+
+
+def model_mug_meta(model: ObjectModel) -> tuple[np.ndarray, float, np.ndarray]:
+    """SPD's (shift, scale, size) of a mug model (:func:`nocsforge_core.camera25.mug_recentre`),
+    from the positions its camera25 ``model.obj`` holds, so :func:`write_camera25_extras`
+    reading the file back finds the same numbers."""
+    return mug_recentre(camera_obj_positions(model.mesh.vertices) * CAMERA_Z_FLIP, model.model_id)
+
+
+def write_camera25_extras(root: Path) -> None:
+    """The files of the camera25 layout that hold more than one frame's worth:
+    ``obj_models/mug_meta.pkl`` (SPD's ``{model_id: [shift (3,), scale]}`` of every mug model
+    written, both splits) and ``Real/train/mug_handle.pkl``, which HS-Pose / GPV-Pose open even
+    to train on CAMERA alone and read only for REAL mugs: an empty dict. Pickled for numpy 1.x
+    and 2.x (:func:`nocsforge_core.camera25.portable_pickle`); rewritten from the model files
+    at the end of every run, so a resumed run counts every mug."""
+    root = Path(root)
+    meta = {}
+    for split in SPLITS:
+        mugs = root / "obj_models" / split / MUG_SYNSET
+        if mugs.is_dir():
+            for d in sorted(p for p in mugs.iterdir() if (p / "model.obj").is_file()):
+                shift, scale, _ = mug_recentre(read_obj_positions(d / "model.obj") * CAMERA_Z_FLIP, d.name)
+                meta[d.name] = [shift, float(scale)]
+    atomic_write_bytes(root / "obj_models" / "mug_meta.pkl", portable_pickle(dict(sorted(meta.items()))))
+    handle = root / "Real" / "train" / "mug_handle.pkl"
+    if not handle.is_file():  # never replace a real one
+        atomic_write_bytes(handle, portable_pickle({}))

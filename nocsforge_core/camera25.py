@@ -2,9 +2,20 @@
 ``preview`` and the training readers.
 
 Layout (NOCS, Wang et al., CVPR 2019; SPD, Tian et al., ECCV 2020):
-``ROOT/{split}/%05d/%04d_{color,coord,depth,mask}.png``, ``_meta.txt``, SPD-style
-``_label.pkl`` (nocsforge also writes its ``_label.json`` twin), 10 frames per folder;
-``ROOT/obj_models/{split}/<synset>/<model_id>/model.obj`` + ``bbox.txt``.
+``FRAMES/{split}/%05d/%04d_{color,coord,depth,mask}.png``, ``_meta.txt``, SPD-style
+``_label.pkl`` (nocsforge also writes its ``_label.json`` twin), 10 frames per folder, with
+``FRAMES`` = ``ROOT`` in the nocsforge layout and ``ROOT/CAMERA`` in the camera25 layout (as
+the release unpacks, :func:`frames_root`); ``ROOT/obj_models/{split}/<synset>/<model_id>/``
+``model.obj`` + ``bbox.txt`` in both.
+
+Two conventions (the camera25 layout is the one the field's code reads unchanged):
+- nocsforge: ``model.obj`` in the NOCS frame (the map, the pose and the file agree directly),
+  mug labels on the tight box, ``_label.pkl`` as this numpy pickles it.
+- camera25: ``model.obj`` positions only and z-mirrored against the NOCS map and poses, as the
+  released CAMERA (ShapeNet) models are (SPD flips z when it samples them); mug labels
+  re-centred on the body as SPD's ``mug_meta`` does (:func:`mug_recentre`,
+  ``obj_models/mug_meta.pkl``); label pickles typed as SPD writes them and readable by numpy 1.x
+  and 2.x (:func:`portable_pickle`).
 
 Encodings:
 - ``_color.png``: 8-bit RGB (stored BGR by OpenCV).
@@ -20,9 +31,14 @@ Encodings:
   rotations (NOCS -> OpenCV camera), translations (m), instance_ids, model_list, size (NOCS
   extents), poses (4x4 with s folded in), handle_visibility.
 - ``bbox.txt``: the max corner row, then the min corner row of the model's NOCS box.
+
+Past 500 lines on purpose: the format is one contract (naming, encodings, labels, both layouts'
+model and mug conventions, the portable pickle), and a reader of either layout finds all of it
+here.
 """
 from __future__ import annotations
 
+import io
 import json
 import pickle
 from dataclasses import dataclass
@@ -35,6 +51,8 @@ from nocsforge_core import safe_pickle
 from nocsforge_core.files import to_jsonable
 from nocsforge_core.geometry import make_RT, split_RT
 
+MUG_CLASS_ID = 6
+MUG_SYNSET = "03797390"
 FRAMES_PER_FOLDER = 10  # CAMERA25: frame i -> folder i // 10, file i % 10
 SPLITS = ("train", "val")
 LABEL_KEYS = ("class_ids", "bboxes", "scales", "rotations", "translations", "instance_ids", "model_list",
@@ -43,14 +61,34 @@ LABEL_KEYS = ("class_ids", "bboxes", "scales", "rotations", "translations", "ins
 
 # -- naming ------------------------------------------------------------------------------
 
-def frame_prefix(root: Path, split: str, index: int) -> Path:
-    """``root/split/%05d/%04d`` for frame ``index``; files are ``f"{prefix}_color.png"`` etc."""
-    return Path(root) / split / f"{index // FRAMES_PER_FOLDER:05d}" / f"{index % FRAMES_PER_FOLDER:04d}"
+def frames_root(root: Path, layout: str = "nocsforge") -> Path:
+    """The folder holding ``{split}/%05d/%04d_*``: ``root`` (nocsforge layout), ``root/CAMERA``
+    (camera25 layout). A camera25 dataset written before the ``CAMERA/`` level (``root/train``
+    or ``root/val`` there, no ``root/CAMERA``) keeps its frames at ``root``."""
+    root = Path(root)
+    if layout != "camera25":
+        return root
+    if not (root / "CAMERA").is_dir() and any((root / s).is_dir() for s in SPLITS):
+        return root
+    return root / "CAMERA"
 
 
-def frame_done(root: Path, split: str, index: int) -> bool:
+def frame_prefix(root: Path, split: str, index: int, layout: str = "nocsforge") -> Path:
+    """``FRAMES/split/%05d/%04d`` for frame ``index`` (``FRAMES``: :func:`frames_root`);
+    files are ``f"{prefix}_color.png"`` etc."""
+    return frames_root(root, layout) / split / f"{index // FRAMES_PER_FOLDER:05d}" / f"{index % FRAMES_PER_FOLDER:04d}"
+
+
+def frame_done(root: Path, split: str, index: int, layout: str = "nocsforge") -> bool:
     """A frame is finished when its ``_meta.txt`` exists (the writer renames it last)."""
-    return Path(f"{frame_prefix(root, split, index)}_meta.txt").is_file()
+    return Path(f"{frame_prefix(root, split, index, layout)}_meta.txt").is_file()
+
+
+def camera_convention(root: Path, layout: str) -> bool:
+    """True when the dataset's models and mug labels follow the CAMERA release
+    (z-mirrored ``model.obj``, SPD's mug labels): the camera25 layout with its ``CAMERA/``
+    level. Older camera25 datasets (no ``CAMERA/``) kept nocsforge's conventions."""
+    return layout == "camera25" and frames_root(root, layout).name == "CAMERA"
 
 
 def composed_depth_path(root: Path, split: str, index: int) -> Path:
@@ -216,10 +254,88 @@ def make_label(class_ids, instance_ids, model_list, bboxes, rotations, translati
     }
 
 
-def label_files(label: dict) -> dict[str, bytes]:
-    """The bytes of ``label.pkl`` (SPD, protocol 4) and its ``label.json`` twin."""
-    return {"label.pkl": pickle.dumps(label, protocol=4),
-            "label.json": json.dumps(to_jsonable(label), indent=1).encode()}
+def label_files(label: dict, portable: bool = False) -> dict[str, bytes]:
+    """The bytes of ``label.pkl`` (SPD, protocol 4; ``portable``: :func:`portable_pickle`)
+    and its ``label.json`` twin."""
+    pkl = portable_pickle(label) if portable else pickle.dumps(label, protocol=4)
+    return {"label.pkl": pkl, "label.json": json.dumps(to_jsonable(label), indent=1).encode()}
+
+
+def spd_label(label: dict, mug_meta: dict[str, tuple[np.ndarray, float]]) -> dict:
+    """A :func:`make_label` dict typed as SPD's ``pose_data.py`` writes it, for the camera25
+    layout: class_ids, instance_ids and model_list plain Python lists; bboxes int32; scales,
+    rotations, translations, size and poses float32; handle_visibility a list. Mugs are
+    re-labelled to the body-centred frame of ``mug_meta[model_id] = (shift, scale)`` as SPD
+    does: ``t' = t - s R shift``, ``s' = s / scale``, size = the re-centred box
+    ``scale * 2 max|p + shift|`` (NOCS units)."""
+    R = label["rotations"].astype(np.float64)
+    t = label["translations"].astype(np.float64).copy()
+    s = label["scales"].astype(np.float64).copy()
+    size = label["size"].astype(np.float64).copy()
+    cls = [int(c) for c in label["class_ids"]]
+    for k, c in enumerate(cls):
+        if c == MUG_CLASS_ID:
+            shift, scale = mug_meta[label["model_list"][k]][:2]
+            t[k] = t[k] - s[k] * R[k] @ np.asarray(shift, np.float64)
+            s[k] = s[k] / scale
+            size[k] = mug_meta[label["model_list"][k]][2]
+    n = len(cls)
+    return {
+        "class_ids": cls,
+        "bboxes": label["bboxes"].astype(np.int32),
+        "scales": s.astype(np.float32),
+        "rotations": R.astype(np.float32),
+        "translations": t.astype(np.float32),
+        "instance_ids": [int(i) for i in label["instance_ids"]],
+        "model_list": [str(m) for m in label["model_list"]],
+        "size": size.astype(np.float32),
+        "poses": np.array([make_RT(R[k], t[k], s[k]) for k in range(n)], np.float64).reshape(n, 4, 4).astype(np.float32),
+        "handle_visibility": [int(h) for h in label["handle_visibility"]],
+    }
+
+
+def undo_spd_mug(R: np.ndarray, t: np.ndarray, s: float, shift: np.ndarray, scale: float) -> tuple[np.ndarray, float]:
+    """(t, s) of a mug's tight-box NOCS frame from its SPD (body-centred) label: the inverse
+    of the re-labelling in :func:`spd_label`."""
+    s0 = float(s) * float(scale)
+    return np.asarray(t, np.float64) + s0 * np.asarray(R, np.float64) @ np.asarray(shift, np.float64), s0
+
+
+_RECONSTRUCT = np.zeros(0).__reduce__()[0]  # numpy's array rebuilder, whatever its module
+
+
+class _Numpy1Pickler(pickle._Pickler):
+    """The pure-Python pickler, naming numpy's array rebuilder by its numpy 1 path: numpy 2
+    writes ``numpy._core.multiarray._reconstruct``, which numpy < 1.26 cannot import, while
+    numpy 2 still reads ``numpy.core.multiarray._reconstruct`` (kept for old pickles)."""
+
+    def save_global(self, obj, name=None):
+        if obj is _RECONSTRUCT:
+            self.write(pickle.GLOBAL + b"numpy.core.multiarray\n_reconstruct\n")
+            self.memoize(obj)
+            return
+        super().save_global(obj, name)
+
+
+def portable_pickle(obj) -> bytes:
+    """Pickle bytes of plain containers, Python numbers / strings and numpy arrays that numpy
+    1.x and 2.x both read (protocol 3, the arrays through ``numpy.core.multiarray``). numpy
+    scalars are refused: they pickle through ``numpy._core`` paths too; pass ``float(x)``."""
+    def check(o):
+        if isinstance(o, np.generic):
+            raise TypeError(f"portable_pickle: numpy scalar {o!r} ({type(o).__name__}); pass a Python number")
+        if isinstance(o, np.ndarray) and o.dtype.hasobject:
+            raise TypeError("portable_pickle: object arrays are not portable")
+        if isinstance(o, dict):
+            for k, v in o.items():
+                check(k), check(v)
+        elif isinstance(o, (list, tuple)):
+            for v in o:
+                check(v)
+    check(obj)
+    buf = io.BytesIO()
+    _Numpy1Pickler(buf, protocol=3).dump(obj)
+    return buf.getvalue()
 
 
 def load_pickle(path: Path):
@@ -330,3 +446,59 @@ def read_bbox_extents(path: Path) -> np.ndarray:
     if b.shape != (2, 3):
         raise ValueError(f"{path}: expected two rows of 3 numbers, got shape {b.shape}")
     return b[0] - b[1]
+
+
+# -- the CAMERA (ShapeNet) model convention, the camera25 layout -----------------------------
+
+CAMERA_Z_FLIP = np.array([1.0, 1.0, -1.0])  # CAMERA model files vs NOCS map and poses
+
+# SPD's shape_data.py places these six ShapeNet mugs by hand (NOCS units), not by the rule in
+# mug_recentre: a dataset built from ShapeNet must agree with the shape data SPD makes of it.
+SPD_MUG_SHIFTS = {
+    "3a7439cfaa9af51faf1af397e14a566d": (0.115, 0.0, 0.0), "5b0c679eb8a2156c4314179664d18101": (0.083, 0.0, -0.044),
+    "649a51c711dc7f3b32e150233fdd42e9": (0.0, 0.0, -0.017), "bf2b5e941b43d030138af902bc222a59": (0.0534, 0.0, 0.0),
+    "ca198dc3f7dc0cacec6338171298c66b": (0.120, 0.0, 0.0), "f42a9784d165ad2f5e723252788c3d6e": (0.117, 0.0, -0.026),
+}
+
+
+def camera_obj_positions(vertices_nocs: np.ndarray) -> np.ndarray:
+    """(N, 3) float64 positions as a camera25 ``model.obj`` holds them: z-mirrored and rounded
+    to 1e-6 (so reading the file back gives these exact numbers)."""
+    return np.round(np.asarray(vertices_nocs, np.float64) * CAMERA_Z_FLIP, 6) + 0.0  # + 0.0: no "-0.0"
+
+
+def format_camera_obj(vertices_nocs: np.ndarray, faces: np.ndarray) -> str:
+    """A camera25 ``model.obj``: ``v x y z`` lines (positions only, z-mirrored,
+    :func:`camera_obj_positions`), then ``f a b c`` (1-based, winding reversed so the mirrored
+    faces still point outwards)."""
+    pos = camera_obj_positions(vertices_nocs)
+    f = np.asarray(faces, np.int64)[:, ::-1] + 1
+    return "".join([f"v {x!r} {y!r} {z!r}\n" for x, y, z in pos.tolist()]
+                   + [f"f {a} {b} {c}\n" for a, b, c in f.tolist()])
+
+
+def read_obj_positions(path: Path) -> np.ndarray:
+    """(N, 3) float64 ``v`` positions of an OBJ file (the numbers as written)."""
+    out = []
+    for line in Path(path).read_text().splitlines():
+        if line.startswith("v "):
+            out.append([float(x) for x in line.split()[1:4]])
+    return np.array(out, dtype=np.float64).reshape(-1, 3)
+
+
+def mug_recentre(points_nocs: np.ndarray, model_id: str) -> tuple[np.ndarray, float, np.ndarray]:
+    """SPD's mug re-centring of a mug model, NOCS frame: (shift (3,), scale, size (3,)) with
+    the body centred by ``shift`` along x, ``(min z - max z) / 2 - min x`` (the body is a
+    cylinder as deep as it is wide, its far side at min x; SPD's hand-placed models use
+    :data:`SPD_MUG_SHIFTS`), ``scale = 1 / ||2 max|p + shift|||`` and size the re-centred box
+    ``scale * 2 max|p + shift|`` (unit norm). SPD applies the rule to 1024 sampled points, this
+    to the model's vertices: its extremes, so SPD's own numbers differ by the sampling (well
+    under 1 % of the size)."""
+    p = np.asarray(points_nocs, np.float64)
+    if model_id in SPD_MUG_SHIFTS:
+        shift = np.array(SPD_MUG_SHIFTS[model_id], np.float64)
+    else:
+        shift = np.array([(p[:, 2].min() - p[:, 2].max()) / 2 - p[:, 0].min(), 0.0, 0.0])
+    box = 2 * np.abs(p + shift).max(axis=0)
+    scale = 1.0 / float(np.linalg.norm(box))
+    return shift, scale, box * scale

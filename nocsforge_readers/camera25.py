@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from nocsforge_core.camera25 import FRAMES_PER_FOLDER, read_bbox_extents
+from nocsforge_core.camera25 import CAMERA_Z_FLIP, FRAMES_PER_FOLDER, read_bbox_extents
 from nocsforge_core.categories import CAMERA_K
 from nocsforge_readers.base import DatasetIndex, FrameFiles, register_layout, unit_extents
 from nocsforge_readers.folders import index_gts, listdir, split_dir, sub_root
@@ -87,7 +87,7 @@ class Camera25Index(ObjModelsMixin, DatasetIndex):
         return self._gts.get((f.prefix.parent.name, f.prefix.name))
 
     def _mesh_to_nocs(self, points, model_id):
-        return points * np.array([1.0, 1.0, -1.0])  # CAMERA meshes are z-flipped (Unity export)
+        return points * CAMERA_Z_FLIP  # CAMERA meshes are z-mirrored (Unity export)
 
     def _excluded(self, model_id: str) -> bool:
         return model_id in EXCLUDED_CAMERA_MODELS

@@ -1,7 +1,9 @@
 """The nocsforge layout (what ``nocsforge generate --out DIR`` writes): ``DIR/manifest.json``
-+ ``DIR/{split}/%05d/%04d_*`` + ``DIR/obj_models/{split}/...`` (+ ``DIR/camera_full_depths/{split}``
-when generated with ``--layout camera25``). Models, NOCS maps and labels agree directly: no
-z-flip, no mug re-centring."""
++ ``DIR/{split}/%05d/%04d_*`` + ``DIR/obj_models/{split}/...``; models, NOCS maps and labels
+agree directly: no z-flip, no mug re-centring. Generated with ``--layout camera25``: frames in
+``DIR/CAMERA/{split}``, composed depth in ``DIR/camera_full_depths/{split}``, and the CAMERA
+release's conventions (z-mirrored models, SPD's mug labels: mugs are recovered from the NOCS
+map, as for the release); see :mod:`nocsforge_core.camera25`."""
 from __future__ import annotations
 
 import json
@@ -9,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from nocsforge_core.camera25 import FRAMES_PER_FOLDER
+from nocsforge_core.camera25 import CAMERA_Z_FLIP, FRAMES_PER_FOLDER, camera_convention, frames_root
 from nocsforge_readers.base import DatasetIndex, FrameFiles, register_layout
 from nocsforge_readers.folders import listdir
 from nocsforge_readers.camera25 import ObjModelsMixin
@@ -17,9 +19,8 @@ from nocsforge_readers.camera25 import ObjModelsMixin
 
 @register_layout
 class NocsforgeIndex(ObjModelsMixin, DatasetIndex):
-    """``DIR/manifest.json`` + ``DIR/{split}/%05d/%04d_*`` + ``DIR/obj_models/{split}/...``
-    (+ ``DIR/camera_full_depths/{split}`` when generated with ``--layout camera25``). Models,
-    NOCS maps and labels agree directly: no z-flip, no mug re-centring."""
+    """``DIR/manifest.json`` + ``DIR/{split}/%05d/%04d_*`` + ``DIR/obj_models/{split}/...``;
+    with ``--layout camera25`` as the module says (``DIR/CAMERA/{split}``, CAMERA conventions)."""
 
     layout = "nocsforge"
 
@@ -39,6 +40,9 @@ class NocsforgeIndex(ObjModelsMixin, DatasetIndex):
         super().__init__(root, split, depth="composed" if depth == "auto" else depth, cache_dir=cache_dir, K=K)
         self.manifest = man
         self.manifest_path = manifest_path
+        frames_dir = frames_root(self.root, self.written_layout)
+        self._camera = camera_convention(self.root, self.written_layout)
+        self.spd_labels = self._camera  # mug labels re-centred as SPD's: recovered from the map
         self.models_dir = self.root / "obj_models" / split
         full = self.root / "camera_full_depths" / split
         from_full = self.written_layout == "camera25" and self.depth == "composed"
@@ -51,9 +55,9 @@ class NocsforgeIndex(ObjModelsMixin, DatasetIndex):
         listing: dict[tuple[Path, int], set[str]] = {}
         for idx in range(n):
             folder, j = divmod(idx, FRAMES_PER_FOLDER)
-            names = listing.setdefault((self.root, folder), listdir(self.root / split / f"{folder:05d}"))
+            names = listing.setdefault((frames_dir, folder), listdir(frames_dir / split / f"{folder:05d}"))
             fid = f"{split}/{folder:05d}/{j:04d}"
-            prefix = self.root / split / f"{folder:05d}" / f"{j:04d}"
+            prefix = frames_dir / split / f"{folder:05d}" / f"{j:04d}"
             if from_full:
                 full_names = listing.setdefault((full, folder), listdir(full / f"{folder:05d}"))
                 self._list_frame(fid, prefix, names, full / f"{folder:05d}", full_names)
@@ -66,6 +70,9 @@ class NocsforgeIndex(ObjModelsMixin, DatasetIndex):
             if p.is_file():
                 return p
         return None
+
+    def _mesh_to_nocs(self, points, model_id):
+        return points * CAMERA_Z_FLIP if self._camera else points  # camera25: written z-mirrored
 
     def frame_files(self, i: int) -> list[Path]:
         return super().frame_files(i) + [self.manifest_path]  # K comes from the manifest

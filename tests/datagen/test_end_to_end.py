@@ -159,7 +159,8 @@ def test_camera25_layout_and_float_maps(dataset, cfg, tmp_path):
     out = tmp_path / "c25"
     generate(cfg, out, frames=2, val_frames=0, seed=0, progress=False, preview=False, layout="camera25",
              float_maps=True, log=lambda s: None)
-    p_ref, p = frame_prefix(dataset, "train", 0), frame_prefix(out, "train", 0)
+    p_ref, p = frame_prefix(dataset, "train", 0), frame_prefix(out, "train", 0, "camera25")
+    assert p == out / "CAMERA" / "train" / "00000" / "0000"  # as the release unpacks
     composed = cv2.imread(str(out / "camera_full_depths/train/00000/0000_composed.png"), -1)
     assert np.array_equal(composed, cv2.imread(f"{p_ref}_depth.png", -1))
     obj_only = cv2.imread(f"{p}_depth.png", -1)
