@@ -241,7 +241,7 @@ def generate(cfg: SceneConfig, out: Path, frames: int = 100, seed: int = 0, work
     if layout == "camera25":  # mug_meta.pkl from every mug model written so far, this run's and earlier
         from datagen.write import write_camera25_extras
 
-        write_camera25_extras(out)
+        write_camera25_extras(out, {"train": plan.n_train, "val": plan.n_val})
     if shard_n > 1:
         summary.skipped.clear()  # another shard's frames may still be running: not "complete"
     status = write_manifest(job, plan, None if interrupted else summary, K, extra)

@@ -3,9 +3,9 @@
 ``FRAMES/{train,val}/%05d/%04d_{color,coord,depth,mask}.png``, ``_meta.txt``, SPD-style
 ``_label.pkl`` and its ``_label.json`` twin (``FRAMES``: ``DIR``, or ``DIR/CAMERA`` with
 ``--layout camera25``); ``DIR/obj_models/{split}/<synset>/<model_id>/`` ``model.obj`` +
-``bbox.txt``; camera25 adds ``DIR/obj_models/mug_meta.pkl`` and ``DIR/Real/train/mug_handle.pkl``
-(:func:`write_camera25_extras`). The encodings and both layouts' conventions are
-:mod:`nocsforge_core.camera25`.
+``bbox.txt``; camera25 adds ``DIR/obj_models/mug_meta.pkl``, ``DIR/Real/train/mug_handle.pkl``
+and the list files SPD / HS-Pose read (:func:`write_camera25_extras`). The encodings and both
+layouts' conventions are :mod:`nocsforge_core.camera25`.
 
 Every file is written to a temporary name and renamed, so no half-written file is ever
 visible; ``_meta.txt`` is renamed last and marks a finished frame (resume skips it).
@@ -24,8 +24,9 @@ from datagen.assets.base import ObjectModel
 from datagen.compose import Frame
 from nocsforge_core.camera25 import (CAMERA_Z_FLIP, MUG_SYNSET, SPLITS, MetaLine, camera_obj_positions,
                                 composed_depth_path, encode_coord, format_bbox_txt, format_camera_obj, format_meta,
-                                frame_prefix, label_files, make_label, model_dir, mug_recentre, portable_pickle,
-                                read_obj_positions, spd_label)
+                                frame_done, frame_prefix, label_files, make_label, model_dir, mug_recentre,
+                                portable_pickle, read_label_dict, read_obj_positions, spd_label)
+from nocsforge_core.categories import CATEGORIES
 from nocsforge_core.files import atomic_write_bytes, atomic_write_text
 
 LAYOUTS = ("nocsforge", "camera25")
@@ -158,22 +159,42 @@ def model_mug_meta(model: ObjectModel) -> tuple[np.ndarray, float, np.ndarray]:
     return mug_recentre(camera_obj_positions(model.mesh.vertices) * CAMERA_Z_FLIP, model.model_id)
 
 
-def write_camera25_extras(root: Path) -> None:
-    """The files of the camera25 layout that hold more than one frame's worth:
-    ``obj_models/mug_meta.pkl`` (SPD's ``{model_id: [shift (3,), scale]}`` of every mug model
-    written, both splits) and ``Real/train/mug_handle.pkl``, which HS-Pose / GPV-Pose open even
-    to train on CAMERA alone and read only for REAL mugs: an empty dict. Pickled for numpy 1.x
-    and 2.x (:func:`nocsforge_core.camera25.portable_pickle`); rewritten from the model files
-    at the end of every run, so a resumed run counts every mug."""
+def write_camera25_extras(root: Path, n_frames: dict[str, int]) -> None:
+    """The camera25 files that hold more than one frame, so that SPD's preprocessing and the
+    HS-Pose / GPV-Pose loaders run unchanged on ``root`` (rewritten from the files on disk at
+    the end of every run, so a resumed run counts every frame and mug):
+
+    - ``obj_models/mug_meta.pkl``: SPD's ``{model_id: [shift (3,), scale]}`` of every mug
+      model written, both splits (:func:`nocsforge_core.camera25.mug_recentre`);
+    - ``obj_models/{train,val}/<synset>/`` of all six categories, empty where no model of it
+      was drawn (SPD's ``shape_data.py`` lists each of them);
+    - ``CAMERA/{train,val}_list.txt``: ``split/%05d/%04d`` of the finished frames of the first
+      ``n_frames[split]`` with at least one labelled instance, as SPD's ``pose_data.py``
+      writes them (its val labels need the NOCS results files; nocsforge's labels are already
+      SPD's, so the list is what it would add);
+    - ``Real/train/mug_handle.pkl``: an empty dict (HS-Pose / GPV-Pose open it even to train
+      on CAMERA alone and read it only for REAL mugs), and an empty ``Real/test/`` (SPD's
+      ``create_img_list`` lists both Real folders). An existing mug_handle.pkl is kept.
+
+    Pickles for numpy 1.x and 2.x (:func:`nocsforge_core.camera25.portable_pickle`)."""
     root = Path(root)
     meta = {}
     for split in SPLITS:
+        for cat in CATEGORIES:
+            (root / "obj_models" / split / cat.synset).mkdir(parents=True, exist_ok=True)
         mugs = root / "obj_models" / split / MUG_SYNSET
-        if mugs.is_dir():
-            for d in sorted(p for p in mugs.iterdir() if (p / "model.obj").is_file()):
-                shift, scale, _ = mug_recentre(read_obj_positions(d / "model.obj") * CAMERA_Z_FLIP, d.name)
-                meta[d.name] = [shift, float(scale)]
+        for d in sorted(p for p in mugs.iterdir() if (p / "model.obj").is_file()):
+            shift, scale, _ = mug_recentre(read_obj_positions(d / "model.obj") * CAMERA_Z_FLIP, d.name)
+            meta[d.name] = [shift, float(scale)]
     atomic_write_bytes(root / "obj_models" / "mug_meta.pkl", portable_pickle(dict(sorted(meta.items()))))
+    for split in SPLITS:
+        lines = []
+        for i in range(n_frames.get(split, 0)):
+            prefix = frame_prefix(root, split, i, "camera25")
+            if frame_done(root, split, i, "camera25") and read_label_dict(Path(f"{prefix}_label.pkl"))["class_ids"]:
+                lines.append(f"{split}/{prefix.parent.name}/{prefix.name}\n")
+        atomic_write_text(root / "CAMERA" / f"{split}_list.txt", "".join(lines))
     handle = root / "Real" / "train" / "mug_handle.pkl"
-    if not handle.is_file():  # never replace a real one
+    if not handle.is_file():
         atomic_write_bytes(handle, portable_pickle({}))
+    (root / "Real" / "test").mkdir(parents=True, exist_ok=True)

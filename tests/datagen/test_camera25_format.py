@@ -48,9 +48,8 @@ def spd_obj_positions(path: Path) -> np.ndarray:
     the tag taken as the vertex (a line with colours would give 6 numbers, and np.cross fails)."""
     rows = []
     for line in path.read_text().splitlines():
-        parts = line.split()
-        if parts and parts[0] == "v":
-            rows.append([float(x) for x in parts[1:]])
+        if line[:2] == "v ":
+            rows.append([float(x) for x in line[2:].strip().split(" ")])
     assert rows and {len(r) for r in rows} == {3}, f"{path}: v lines must hold x y z only"
     return np.array(rows)
 
@@ -76,6 +75,11 @@ def test_tree_is_the_release_tree(c25):
         assert (c25 / "camera_full_depths" / split / p.parent.name / f"{p.name}_composed.png").is_file()
     assert (c25 / "manifest.json").is_file() and (c25 / "obj_models" / "mug_meta.pkl").is_file()
     assert pickle.loads((c25 / "Real" / "train" / "mug_handle.pkl").read_bytes()) == {}
+    assert (c25 / "Real" / "test").is_dir()  # SPD's create_img_list lists Real/{train,test}
+    for split, n in (("train", N_TRAIN), ("val", N_VAL)):
+        assert {p.name for p in (c25 / "obj_models" / split).iterdir()} >= set(CATEGORY_SYNSETS.values())
+        listed = (c25 / "CAMERA" / f"{split}_list.txt").read_text().splitlines()
+        assert listed == [f"{split}/00000/{i:04d}" for i in range(n)]
     assert json.loads((c25 / "manifest.json").read_text())["layout"] == "camera25"
 
 
