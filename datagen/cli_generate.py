@@ -17,8 +17,9 @@ def add_generate_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--workers", type=int, default=1, help="local worker processes (default 1)")
     p.add_argument("--layout", choices=["nocsforge", "camera25"], default="nocsforge",
-                   help="nocsforge: composed depth in _depth.png; camera25: as the original release "
-                        "(object-only _depth.png, composed depth in camera_full_depths/)")
+                   help="nocsforge: composed depth in _depth.png; camera25: as the original release, for "
+                        "SPD / HS-Pose / GPV-Pose (CAMERA/{train,val}, object-only _depth.png, composed depth "
+                        "in camera_full_depths/, z-mirrored models, SPD's mug labels)")
     p.add_argument("--float-maps", action="store_true", help="also write float32 EXR depth (m) and NOCS maps")
     p.add_argument("--shard", default=None, metavar="I/N", help="make only shard I of N (array jobs)")
     p.add_argument("--executor", choices=["local", "ray"], default="local")
