@@ -25,7 +25,7 @@ from datagen.compose import Frame
 from nocsforge_core.camera25 import (CAMERA_Z_FLIP, MUG_SYNSET, SPLITS, MetaLine, camera_obj_positions,
                                 composed_depth_path, encode_coord, format_bbox_txt, format_camera_obj, format_meta,
                                 frame_done, frame_prefix, label_files, make_label, model_dir, mug_recentre,
-                                portable_pickle, read_label_dict, read_obj_positions, spd_label)
+                                portable_pickle, read_meta, read_obj_positions, spd_label)
 from nocsforge_core.categories import CATEGORIES
 from nocsforge_core.files import atomic_write_bytes, atomic_write_text
 
@@ -191,7 +191,8 @@ def write_camera25_extras(root: Path, n_frames: dict[str, int]) -> None:
         lines = []
         for i in range(n_frames.get(split, 0)):
             prefix = frame_prefix(root, split, i, "camera25")
-            if frame_done(root, split, i, "camera25") and read_label_dict(Path(f"{prefix}_label.pkl"))["class_ids"]:
+            # the label holds the meta's category lines (cls_id > 0): read the small text file
+            if frame_done(root, split, i, "camera25") and any(m.cls_id > 0 for m in read_meta(Path(f"{prefix}_meta.txt"))):
                 lines.append(f"{split}/{prefix.parent.name}/{prefix.name}\n")
         atomic_write_text(root / "CAMERA" / f"{split}_list.txt", "".join(lines))
     handle = root / "Real" / "train" / "mug_handle.pkl"
