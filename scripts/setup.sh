@@ -29,4 +29,9 @@ if ! $VPY -c "import torch, sys; sys.exit(0 if torch.__version__.startswith('2.1
 fi
 echo "[setup] installing nocsforge"
 $VPY -m pip install -q -e '.[test,tensorboard]'
+# The compatibility tests load our CAMERA25 label pickles under numpy 1.23 (the numpy of SPD,
+# HS-Pose and GPV-Pose): make that small venv now, once (cached in .cache/numpy1-venv).
+if ! bash scripts/numpy1_venv.sh "$VPY" >/dev/null; then
+  echo "[setup] warning: no numpy 1.23 venv (PyPI unreachable?); the numpy-1.x pickle test will skip"
+fi
 echo "[setup] done: .venv/bin/nocsforge is ready"

@@ -144,19 +144,23 @@ def _imports_in_fresh_process(code: str) -> set[str]:
     return set(r.stdout.split())
 
 
-@pytest.mark.parametrize("code", [
-    "import nocsforge",                 # the face resolves its names on first use
-    "import nocsforge.cli",             # `nocsforge generate` does not pay for torch
-    "import studies",
-    "import studies.gap",               # the face of the gap report: no torch, no models
-    "import studies.fit",
-    "import nocsforge_readers",         # reading a dataset needs neither models nor the loop
-    "import datagen",
-])
-def test_package_faces_are_thin(code):
-    mods = _imports_in_fresh_process(code)
+FACES = (
+    "nocsforge",          # the face resolves its names on first use
+    "nocsforge.cli",      # `nocsforge generate` does not pay for torch
+    "studies",
+    "studies.gap",        # the face of the gap report: no torch, no models
+    "studies.fit",
+    "nocsforge_readers",  # reading a dataset needs neither models nor the loop
+    "datagen",
+)
+
+
+def test_package_faces_are_thin():
+    """Importing every face together (one fresh interpreter: if the union is light, each is)
+    imports neither torch nor pyrender nor the models and the training loop."""
+    mods = _imports_in_fresh_process("\n".join(f"import {face}" for face in FACES))
     heavy = sorted(m for m in mods if m in ("torch", "pyrender") or m.startswith(("training.models", "training.loop")))
-    assert not heavy, f"{code!r} imports {heavy}"
+    assert not heavy, f"importing {', '.join(FACES)} imports {heavy}"
 
 
 def test_no_test_imports_conftest_or_another_test_module():
