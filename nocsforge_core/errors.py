@@ -2,10 +2,44 @@
 (the loader that validates into a model is :func:`nocsforge_core.config.load_model`)."""
 from __future__ import annotations
 
+import reprlib
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any, Literal, get_args
 
 from pydantic import BaseModel, ValidationError
+
+
+# Most nodes a YAML document may expand to, aliases counted at every use: the largest config we ship
+# has a few hundred, while an alias bomb (a list of aliases of lists of aliases ...) reaches billions
+# in a few hundred bytes and would hang whatever walks it (validation, merging, an error's repr).
+MAX_YAML_NODES = 100_000
+# Longest shown value in an error line, characters; whatever is longer is cut with "...".
+_MAX_SHOWN = 200
+_SHORT_REPR = reprlib.Repr()
+_SHORT_REPR.maxstring = _SHORT_REPR.maxother = _MAX_SHOWN
+
+
+def _shown(value: Any) -> str:
+    """``repr(value)`` cut to :data:`_MAX_SHOWN` characters, without building the whole repr of
+    a huge (or alias-shared) value first."""
+    text = repr(value) if _walk_is_small(value, 2_000) else _SHORT_REPR.repr(value)
+    return text if len(text) <= _MAX_SHOWN else text[: _MAX_SHOWN - 3] + "..."
+
+
+def _walk_is_small(value: Any, budget: int) -> bool:
+    """Whether ``value`` holds at most ``budget`` items, counted through nested containers."""
+    stack = [value]
+    while stack:
+        v = stack.pop()
+        budget -= 1
+        if budget < 0:
+            return False
+        if isinstance(v, Mapping):
+            stack.extend(v.keys())
+            stack.extend(v.values())
+        elif isinstance(v, (list, tuple, set, frozenset)):
+            stack.extend(v)
+    return True
 
 
 class ConfigError(ValueError):
@@ -64,7 +98,7 @@ def _config_lines(err: ValidationError, model: type[BaseModel]) -> list[str]:
         elif e["type"] == "missing":
             lines.append(f"  - {key}: required key is missing")
         else:
-            lines.append(f"  - {key}: {msg} (got {e.get('input')!r})")
+            lines.append(f"  - {key}: {msg} (got {_shown(e.get('input'))})")
     return lines
 
 
@@ -87,7 +121,7 @@ def _step_lines(err: ValidationError, block: Any, entries: Sequence[Any], where:
             lines.append(f"{head}: unknown parameter {loc[2]!r}; allowed: {', '.join(allowed)}")
         else:
             key = ".".join(str(x) for x in loc[2:]) if len(loc) > 2 else ""
-            lines.append(f"{head}{': ' + key if key else ''}: {e['msg']} (got {e.get('input')!r})")
+            lines.append(f"{head}{': ' + key if key else ''}: {e['msg']} (got {_shown(e.get('input'))})")
     return lines
 
 
@@ -146,10 +180,52 @@ def parse_yaml(text: str, source: str = "<text>"):
     duplicate key."""
     import yaml
 
+    loader = _unique_key_loader(source)(text)
     try:
-        return yaml.load(text, Loader=_unique_key_loader(source))  # noqa: S506 - a SafeLoader subclass
+        node = loader.get_single_node()
+        if node is None:
+            return None
+        _check_expanded_size(node, source)
+        return loader.construct_document(node)
     except yaml.YAMLError as err:
         raise ConfigError(f"{source}: not valid YAML: {' '.join(str(err).split())}") from None
+    finally:
+        loader.dispose()
+
+
+def _check_expanded_size(root, source: str) -> None:
+    """Refuse a composed YAML document whose nodes, with every alias expanded, number more than
+    :data:`MAX_YAML_NODES`, or that refers to itself. Sizes are memoised per node, so the check
+    costs one visit of each distinct node however often it is aliased."""
+    import yaml
+
+    sizes: dict[int, int] = {}
+    open_nodes: set[int] = set()
+
+    def size(node) -> int:
+        key = id(node)
+        if key in sizes:
+            return sizes[key]
+        if key in open_nodes:
+            raise ConfigError(f"{source}: refused: an alias refers to the node that contains it (recursive YAML)")
+        open_nodes.add(key)
+        n = 1
+        if isinstance(node, yaml.MappingNode):
+            children = [c for pair in node.value for c in pair]
+        elif isinstance(node, yaml.SequenceNode):
+            children = node.value
+        else:
+            children = []
+        for child in children:
+            n += size(child)
+            if n > MAX_YAML_NODES:
+                raise ConfigError(f"{source}: refused: the YAML expands to more than {MAX_YAML_NODES} values "
+                                  f"with its aliases (*name) expanded; an alias bomb?")
+        open_nodes.discard(key)
+        sizes[key] = n
+        return n
+
+    size(root)
 
 
 def read_yaml(path, what: str = "config file", *, missing: str = "{what} not found: {path}"):

@@ -60,3 +60,78 @@ def _same(a, b) -> bool:
     if isinstance(a, (list, tuple)):
         return type(a) is type(b) and len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
     return type(a) is type(b) and a == b
+
+
+def _alias_bomb(field: str, levels: int = 9) -> str:
+    # 9 levels of 9 aliases: a few hundred bytes that expand to 9**9 strings
+    lines = ['a0: &a0 "lol"']
+    for i in range(1, levels + 1):
+        lines.append(f"a{i}: &a{i} [" + ", ".join([f"*a{i - 1}"] * 9) + "]")
+    return "x-anchors:\n" + "\n".join("  " + ln for ln in lines) + f"\n{field}: *a{levels}\n"
+
+
+def _load_scene(path):
+    from datagen.config import load_scene
+    return load_scene(path)
+
+
+def _load_train(path):
+    from training.config import load_config
+    return load_config(path)
+
+
+def _load_audit(path):
+    from studies.config import load_audit_config
+    return load_audit_config(path)
+
+
+_LOADERS = [("scene", _load_scene, "name"), ("train", _load_train, "name"), ("audit", _load_audit, "name"),
+            ("read_yaml", lambda p: __import__("nocsforge_core.errors").errors.read_yaml(p), "anything")]
+
+
+@pytest.mark.parametrize("kind,load,field", _LOADERS, ids=[c[0] for c in _LOADERS])
+def test_yaml_alias_bomb_is_refused_at_load(tmp_path, kind, load, field):
+    from nocsforge_core.errors import ConfigError
+
+    path = tmp_path / f"{kind}.yaml"
+    path.write_text(_alias_bomb(field))
+    with pytest.raises(ConfigError) as err:
+        load(path)
+    msg = str(err.value)
+    assert msg.startswith(f"{path}: refused") and "alias" in msg and "\n" not in msg
+
+
+def test_recursive_yaml_is_refused(tmp_path):
+    from nocsforge_core.errors import ConfigError, read_yaml
+
+    path = tmp_path / "loop.yaml"
+    path.write_text("a: &a [1, *a]\n")
+    with pytest.raises(ConfigError, match="recursive YAML"):
+        read_yaml(path)
+
+
+def test_aliases_of_a_sane_size_still_load(tmp_path):
+    from nocsforge_core.errors import read_yaml
+
+    path = tmp_path / "ok.yaml"
+    path.write_text("base: &b {x: 1, y: [1, 2, 3]}\none: *b\ntwo: {<<: *b, x: 2}\n")
+    assert read_yaml(path) == {"base": {"x": 1, "y": [1, 2, 3]}, "one": {"x": 1, "y": [1, 2, 3]},
+                               "two": {"x": 2, "y": [1, 2, 3]}}
+
+
+@pytest.mark.parametrize("value", ["z" * 100_000, ["w" * 50] * 5_000, {f"k{i}": [i] * 30 for i in range(3_000)}],
+                         ids=["long string", "long list", "big mapping"])
+def test_the_error_formatter_caps_a_shown_value(value):
+    from pydantic import BaseModel, ConfigDict, ValidationError
+
+    from nocsforge_core.errors import format_validation_error
+
+    class M(BaseModel):
+        model_config = ConfigDict(extra="forbid")
+        count: int = 0
+
+    with pytest.raises(ValidationError) as err:
+        M.model_validate({"count": value})
+    text = format_validation_error(err.value, M, "big.yaml")
+    assert text.splitlines()[0] == "big.yaml: invalid configuration"
+    assert all(len(line) < 400 for line in text.splitlines()) and "(got " in text
