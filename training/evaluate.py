@@ -12,7 +12,10 @@ dict (or a list of such dicts, as SPD also accepts) with
   handles count as visible, as in SPD's evaluate.py)
 - ``pred_class_ids`` (P,), ``pred_RTs`` (P, 4, 4), ``pred_scales`` (P, 3), ``pred_scores`` (P,)
 
-Other keys (``gt_bboxes``, ``pred_bboxes``, ``image_path``, ...) are ignored. The published
+Other keys (``gt_bboxes``, ``pred_bboxes``, ...) are ignored; ``image_path`` names the frame:
+the NOCS evaluation counts every frame once, so two results for one ``image_path`` (a results
+file and a stale copy left in the folder, say) are an error naming both files, never a frame
+counted twice (the same file reached twice, through a folder and by name, is read once). The published
 NOCS and SPD ``results_*.pkl`` files read as they are (with
 :func:`nocsforge_core.camera25.load_pickle`, Python 2 pickles included).
 
@@ -65,15 +68,30 @@ def load_results(paths: str | Path | Sequence[str | Path]) -> list[FrameResult]:
     if isinstance(paths, (str, Path)):
         paths = [paths]
     frames: list[FrameResult] = []
+    first_source: dict[str, str] = {}  # image_path -> the results entry that first held it
+    read: set[Path] = set()
     for path in _result_files([Path(p) for p in paths]):
+        if path.resolve() in read:
+            continue
+        read.add(path.resolve())
         content = _read_pickle(path)
         if isinstance(content, dict):
-            frames.append(frame_from_dict(content, str(path)))
+            entries = [(content, str(path))]
         elif isinstance(content, list):
-            frames.extend(frame_from_dict(d, f"{path}[{i}]") for i, d in enumerate(content))
+            entries = [(d, f"{path}[{i}]") for i, d in enumerate(content)]
         else:
             raise ResultsFormatError(f"{path}: holds a {type(content).__name__}; expected a dict of "
                                      f"NOCS results (or a list of them) with keys {list(REQUIRED_KEYS)}")
+        for d, source in entries:
+            frame = frame_from_dict(d, source)
+            image = d.get("image_path")
+            if image is not None:
+                key = image.decode("latin1") if isinstance(image, bytes) else str(image)
+                if key in first_source:
+                    raise ResultsFormatError(f"{source}: image_path {key!r} is also in {first_source[key]}; the "
+                                             f"evaluation counts each frame once (remove the stale results file)")
+                first_source[key] = source
+            frames.append(frame)
     return frames
 
 

@@ -189,3 +189,39 @@ def test_nan_free_json(tmp_path):
     assert "NaN" not in text
     values = json.loads(text)["methods"]["legacy"]["curves"]["iou"]["ap"]["can"]
     assert all(v is None for v in values) and not any(isinstance(v, float) and math.isnan(v) for v in values)
+
+
+# (layout: file name -> image_path, or a list of them for a list pickle; expected: the number of
+# frames, or the (later, earlier) entries an error names, in sorted file order)
+_DUPLICATES = [
+    ("stale copy", {"results_a.pkl": "scene_1/0000", "old/results_a.pkl": "scene_1/0000"},
+     ("results_a.pkl", "old/results_a.pkl")),
+    ("two names", {"results_0.pkl": "scene_1/0000", "results_1.pkl": "scene_1/0000"},
+     ("results_1.pkl", "results_0.pkl")),
+    ("inside a list", {"results_l.pkl": ["scene_1/0000", "scene_1/0000"]}, ("results_l.pkl[1]", "results_l.pkl[0]")),
+    ("distinct frames", {"results_0.pkl": "scene_1/0000", "results_1.pkl": "scene_1/0001"}, 2),
+]
+
+
+@pytest.mark.parametrize("name,layout,expected", _DUPLICATES, ids=[c[0] for c in _DUPLICATES])
+def test_one_result_per_image_path(tmp_path, name, layout, expected):
+    res = tmp_path / "res"
+    for file, images in layout.items():
+        one = lambda image: {**spd_dict(gt=[(3, GT, SIZE, 1)], pred=[(3, GT, SIZE, 0.9)]), "image_path": image}
+        content = [one(i) for i in images] if isinstance(images, list) else one(images)
+        (res / file).parent.mkdir(parents=True, exist_ok=True)
+        (res / file).write_bytes(pickle.dumps(content))
+    if isinstance(expected, int):
+        assert len(load_results(res)) == expected
+        return
+    with pytest.raises(ResultsFormatError) as err:
+        load_results(res)
+    later, earlier = expected
+    assert str(err.value) == (f"{res / later}: image_path 'scene_1/0000' is also in {res / earlier}; the evaluation "
+                              f"counts each frame once (remove the stale results file)")
+
+
+def test_the_same_file_named_twice_is_read_once(tmp_path):
+    res = write_results(tmp_path / "res")
+    assert len(load_results([res, res / "results_real_test_scene_1_0000.pkl"])) == 3
+
