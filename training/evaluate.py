@@ -15,7 +15,9 @@ dict (or a list of such dicts, as SPD also accepts) with
 Other keys (``gt_bboxes``, ``pred_bboxes``, ...) are ignored; ``image_path`` names the frame:
 the NOCS evaluation counts every frame once, so two results for one ``image_path`` (a results
 file and a stale copy left in the folder, say) are an error naming both files, never a frame
-counted twice (the same file reached twice, through a folder and by name, is read once). The published
+counted twice (the same file reached twice, through a folder and by name, is read once).
+Predictions with a NaN or infinite pose or size count as misses, with a warning naming the
+file and how many. The published
 NOCS and SPD ``results_*.pkl`` files read as they are (with
 :func:`nocsforge_core.camera25.load_pickle`, Python 2 pickles included).
 
@@ -82,6 +84,7 @@ def load_results(paths: str | Path | Sequence[str | Path]) -> list[FrameResult]:
         else:
             raise ResultsFormatError(f"{path}: holds a {type(content).__name__}; expected a dict of "
                                      f"NOCS results (or a list of them) with keys {list(REQUIRED_KEYS)}")
+        nonfinite = 0
         for d, source in entries:
             frame = frame_from_dict(d, source)
             image = d.get("image_path")
@@ -91,7 +94,12 @@ def load_results(paths: str | Path | Sequence[str | Path]) -> list[FrameResult]:
                     raise ResultsFormatError(f"{source}: image_path {key!r} is also in {first_source[key]}; the "
                                              f"evaluation counts each frame once (remove the stale results file)")
                 first_source[key] = source
+            nonfinite += int(np.sum(~(np.all(np.isfinite(frame.pred_RTs), axis=(1, 2))
+                                      & np.all(np.isfinite(frame.pred_scales), axis=1))))
             frames.append(frame)
+        if nonfinite:
+            print(f"warning: {path}: {nonfinite} prediction(s) with a NaN or infinite pose or size, counted as "
+                  f"misses", file=sys.stderr)
     return frames
 
 

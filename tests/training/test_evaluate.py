@@ -225,3 +225,21 @@ def test_the_same_file_named_twice_is_read_once(tmp_path):
     res = write_results(tmp_path / "res")
     assert len(load_results([res, res / "results_real_test_scene_1_0000.pkl"])) == 3
 
+
+_NONFINITE = [("nan pose", "pred_RTs", np.nan, 1), ("inf size", "pred_scales", np.inf, 1), ("finite", None, 0, 0)]
+
+
+@pytest.mark.parametrize("name,key,value,count", _NONFINITE, ids=[c[0] for c in _NONFINITE])
+def test_nonfinite_predictions_warn_and_miss(tmp_path, capsys, name, key, value, count):
+    d = spd_dict(gt=[(3, GT, SIZE, 1)], pred=[(3, GT, SIZE, 0.9), (3, GT, SIZE, 0.8)])
+    if key:
+        d[key][0, 0] = value
+    (tmp_path / "results_x.pkl").write_bytes(pickle.dumps(d))
+    frames = load_results(tmp_path)
+    err = capsys.readouterr().err
+    if count:
+        assert err == f"warning: {tmp_path / 'results_x.pkl'}: {count} prediction(s) with a NaN or infinite " \
+                      f"pose or size, counted as misses\n"
+    else:
+        assert err == ""
+    assert frames[0].valid_pred.tolist() == [not count, True]
