@@ -9,11 +9,12 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from pydantic import ValidationError
 
-from nocsforge_core.errors import ConfigError
+from nocsforge_core.errors import ConfigError, format_validation_error
 from nocsforge_core.geometry import make_RT, umeyama
 from training.boxes import box_apparent_size
-from training.models import PoseModel, build_model
+from training.models import MODELS, PoseModel, build_model
 
 
 def resolve_device(name: str) -> torch.device:
@@ -67,16 +68,57 @@ class LoadedCheckpoint:
 
 def load_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> LoadedCheckpoint:
     """The model, training config and prior of a training checkpoint, from one read of the file
-    (:func:`read_checkpoint`); ValueError naming the file when it is no nocsforge checkpoint."""
+    (:func:`read_checkpoint`); a one-line ValueError naming the file when it is no nocsforge
+    checkpoint, names an unknown model (or another one than its config), or holds weights that
+    do not fit the model its ``model_params`` build."""
     path = Path(path)
     state = read_checkpoint(path)
     for key in ("model", "model_name", "model_params", "config"):
         if key not in state:
             raise ValueError(f"{path}: not a nocsforge training checkpoint (no {key!r})")
-    model = build_model(state["model_name"], state["model_params"])
+    name, params = state["model_name"], state["model_params"]
+    if not isinstance(name, str) or name not in MODELS:
+        raise ValueError(f"{path}: the checkpoint names the model {name!r}; expected one of {sorted(MODELS)}")
+    cfg_model = state["config"].get("model") if isinstance(state["config"], dict) else None
+    named = cfg_model.get("name") if isinstance(cfg_model, dict) else None
+    if named is not None and named != name:
+        raise ValueError(f"{path}: the checkpoint's config names the model {named!r} but its weights are of "
+                         f"{name!r}; expected the two to agree")
+    if params is not None and not isinstance(params, dict):
+        raise ValueError(f"{path}: model_params is a {type(params).__name__}; expected a mapping of the "
+                         f"{name!r} model's parameters")
+    try:
+        model = build_model(name, params)
+    except ValidationError as err:
+        raise ValueError(f"{path}: model_params do not fit the {name!r} model: "
+                         f"{format_validation_error(err, None, 'model_params.', style='inline')}") from None
+    _check_weights(path, name, model, state["model"])
     model.load_state_dict(state["model"])
     prior = state.get("prior")
     return LoadedCheckpoint(path, model.to(device).eval(), state["config"], None if prior is None else prior.numpy())
+
+
+def _check_weights(path: Path, name: str, model: PoseModel, weights) -> None:
+    """Refuse, in one line naming the first bad key, weights that ``load_state_dict`` would
+    reject with a multi-line traceback: missing or unexpected keys, a non-tensor, a wrong shape."""
+    if not isinstance(weights, dict):
+        raise ValueError(f"{path}: the checkpoint's 'model' is a {type(weights).__name__}; expected the "
+                         f"{name!r} model's state dict")
+    expected = model.state_dict()
+    fit = f"the {name!r} model built from the checkpoint's model_params"
+    for label, keys in (("lack", [k for k in expected if k not in weights]),
+                        ("have an unexpected", [k for k in weights if k not in expected])):
+        if keys:
+            more = f" (and {len(keys) - 1} more)" if len(keys) > 1 else ""
+            raise ValueError(f"{path}: the weights {label} key {keys[0]!r}{more} for {fit}")
+    for key, want in expected.items():
+        got = weights[key]
+        if not torch.is_tensor(got):
+            raise ValueError(f"{path}: weight {key!r} is a {type(got).__name__}; expected a tensor of shape "
+                             f"{tuple(want.shape)}")
+        if got.shape != want.shape:
+            raise ValueError(f"{path}: weight {key!r} has shape {tuple(got.shape)}; {fit} expects "
+                             f"{tuple(want.shape)}")
 
 
 def nocs_poses(R, t, size) -> tuple[np.ndarray, np.ndarray]:

@@ -234,3 +234,43 @@ def test_cli_predicts_with_a_trained_checkpoint(tmp_path, dataset):
         frames = load_results(out)
         assert len(frames) == 2 and all(len(f.pred_class_ids) == 3 and f.valid_pred.all() for f in frames)
 
+
+
+def _tiny_checkpoint_state():
+    from nocsforge_testing import TINY_MODEL
+    from training.models import build_model
+
+    torch.manual_seed(0)
+    model = build_model("baseline", TINY_MODEL)
+    return {"model": model.state_dict(), "model_name": "baseline", "model_params": dict(TINY_MODEL),
+            "config": {"model": {"name": "baseline", "params": dict(TINY_MODEL)}, "data": {"n_points": 64}}}
+
+
+def _first_weight(state):
+    return next(k for k, v in state["model"].items() if v.ndim >= 1)
+
+
+# (case, how to spoil a good checkpoint, what the one-line error says after the file name)
+_BAD_CHECKPOINTS = [
+    ("unknown model", lambda s: s.update(model_name="nope"), "the checkpoint names the model 'nope'; expected one of"),
+    ("config names another model", lambda s: s["config"]["model"].update(name="sgpa"),
+     "the checkpoint's config names the model 'sgpa' but its weights are of 'baseline'"),
+    ("weights of another model", lambda s: (s.update(model_name="sgpa"), s["config"]["model"].update(name="sgpa")),
+     "model_params do not fit the 'sgpa' model"),
+    ("bad params", lambda s: s["model_params"].update(width="wide"), "model_params do not fit the 'baseline' model"),
+    ("wrong shape", lambda s: s["model"].update({_first_weight(s): torch.zeros(3, 2)}),
+     "has shape (3, 2); the 'baseline' model built from the checkpoint's model_params expects"),
+    ("missing weight", lambda s: s["model"].pop(_first_weight(s)), "the weights lack key"),
+    ("extra weight", lambda s: s["model"].update(extra=torch.zeros(1)), "the weights have an unexpected key 'extra'"),
+]
+
+
+@pytest.mark.parametrize("case,spoil,says", _BAD_CHECKPOINTS, ids=[c[0] for c in _BAD_CHECKPOINTS])
+def test_cli_bad_checkpoints_are_one_line_errors(tmp_path, dataset, capsys, case, spoil, says):
+    state = _tiny_checkpoint_state()
+    spoil(state)
+    ckpt = tmp_path / "spoiled.pt"
+    torch.save(state, ckpt)
+    assert main(["--data", str(dataset), "--checkpoint", str(ckpt), "--out", str(tmp_path / "o"), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"nocsforge predict: {ckpt}: ") and says in err and err.count("\n") == 1, err
