@@ -25,6 +25,7 @@ import yaml
 
 from nocsforge_core.errors import ConfigError
 from nocsforge_core.files import atomic_write_text
+from nocsforge_core.skips import Skipped
 from studies.fit.measures import FitStats, measure_frame
 from studies.fit.space import MODELS, space
 from studies.gap.measure import GapConfig, open_spec, parse_dataset_spec, sample_frames
@@ -32,7 +33,9 @@ from nocsforge_core.report import write_json
 
 
 def measure_target(text: str, max_frames: int, seed: int, gap_cfg: GapConfig, progress: bool = False) -> FitStats:
-    """Measure up to ``max_frames`` frames of the target (module docstring)."""
+    """Measure up to ``max_frames`` frames of the target (module docstring). A frame the
+    background reader refuses (no valid depth, unreadable) is left out; a ValueError naming the
+    target when no frame read holds a single depth measurement (nothing to fit the sensor to)."""
     rng = np.random.default_rng(seed)
     frames = _target_frames(text)
     n = len(frames)
@@ -42,9 +45,19 @@ def measure_target(text: str, max_frames: int, seed: int, gap_cfg: GapConfig, pr
 
         picks = tqdm(picks, desc="fit: measuring target", unit="frame")
     s = FitStats()
+    refused: list[Skipped] = []
     for i in picks:
-        depth, rgb, K = frames[int(i)]
+        try:
+            depth, rgb, K = frames[int(i)]
+        except Skipped as skip:
+            refused.append(skip)
+            continue
         measure_frame(depth, rgb, K, gap_cfg, s)
+    if s.counts["holes"] >= s.counts["pixels"]:  # also when every frame was refused
+        why = f", {len(refused)} of them refused by the reader" if refused else ""
+        raise ValueError(f"{text}: no depth to fit: every pixel of the {s.frames + len(refused)} target frame(s) "
+                         f"read is 0 / invalid{why} (fit measures the target's depth sensor; check the depth "
+                         f"files and their unit)")
     return s.finish()
 
 

@@ -234,3 +234,36 @@ def test_study_generate_block_takes_a_fitted_scene(tmp_path):
     assert plain.generated_scene() == plain.scene_config()
     with pytest.raises(ValueError, match="budget"):
         GenerateSpec(scene=tmp_path / "scene.yaml", out=tmp_path / "x", frames=4, fit={"target": "t", "budget": 0})
+
+
+def _zero_depth_folder(root):
+    root.mkdir()
+    for i in range(2):
+        cv2.imwrite(str(root / f"{i:04d}_color.png"), np.full((48, 64, 3), 128, np.uint8))
+        cv2.imwrite(str(root / f"{i:04d}_depth.png"), np.zeros((48, 64), np.uint16))
+    (root / "intrinsics.yaml").write_text("fx: 60\nfy: 60\ncx: 32\ncy: 24\n")
+    return str(root)
+
+
+def _zero_depth_dataset(root):
+    from dataclasses import replace
+
+    from nocsforge_testing.synthetic_data import demo_objects, render_frame, write_nocsforge_dataset
+
+    frames = [render_frame(demo_objects(v), width=160, height=120) for v in range(2)]
+    frames = [replace(f, depth_m=np.zeros_like(f.depth_m), object_depth_m=np.zeros_like(f.object_depth_m))
+              for f in frames]
+    return f"{write_nocsforge_dataset(root, {'val': frames})}:nocsforge:val"
+
+
+@pytest.mark.parametrize("make,refused", [(_zero_depth_folder, ", 2 of them refused by the reader"),
+                                          (_zero_depth_dataset, "")], ids=["rgbd folder", "dataset"])
+def test_fit_on_a_target_without_depth_is_a_one_line_error(tmp_path, capsys, make, refused):
+    from studies.fit.command import main
+
+    target = make(tmp_path / "target")
+    assert main([target, "--scene", "scenes/default.yaml", "--out", str(tmp_path / "fit")]) == 2
+    err = capsys.readouterr().err.splitlines()[-1]
+    assert err == (f"error: {target}: no depth to fit: every pixel of the 2 target frame(s) read is 0 / invalid"
+                   f"{refused} (fit measures the target's depth sensor; check the depth files and their unit)")
+    assert not (tmp_path / "fit").exists()
