@@ -54,10 +54,12 @@ def run_generate(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:  # generate logged the summary so far and wrote the manifest
         print(f"interrupted: {args.out} is partial; rerun the same command to finish it", file=sys.stderr)
         return 130
-    print(f"dataset: {args.out} (check it with: nocsforge inspect {args.out})")
     if summary.written == 0 and summary.skipped:
-        print("error: no frame could be made; see the skip reasons above", file=sys.stderr)
+        reasons = ", ".join(f"{n} x {r}: e.g. {summary.skip_examples.get(r, '')}" for r, n in sorted(summary.skipped.items()))
+        state = "is marked failed" if summary.already_done == 0 else "lists only the frames made before"
+        print(f"error: no frame could be made ({reasons}); {args.out}/manifest.json {state}", file=sys.stderr)
         return 1
+    print(f"dataset: {args.out} (check it with: nocsforge inspect {args.out})")
     return 0
 
 

@@ -112,8 +112,10 @@ def versions() -> dict:
 
 def write_manifest(job: GenerateJob, plan: RunPlan, summary: RunSummary | None, K, extra: dict | None = None) -> str:
     """Write ``job.out/manifest.json``; returns its status: ``complete`` when every planned
-    frame is written or was skipped by this run, ``partial`` otherwise (an interrupted run, or
-    one shard of several: rerun without ``--shard`` to finish)."""
+    frame is written or was skipped by this run, ``failed`` when this run ended with not one
+    frame in the dataset (every frame skipped: a dataset of nothing is no finished dataset),
+    ``partial`` otherwise (an interrupted run, or one shard of several: rerun without
+    ``--shard`` to finish)."""
     out, cfg = job.out, job.scene
     counts = {}
     n_done = 0
@@ -123,6 +125,8 @@ def write_manifest(job: GenerateJob, plan: RunPlan, summary: RunSummary | None, 
         counts[split] = {"frames_requested": n, "frames": done}
     n_skipped = sum(summary.skipped.values()) if summary else 0
     status = "complete" if summary is not None and n_done + n_skipped == plan.n_train + plan.n_val else "partial"
+    if status == "complete" and n_done == 0 and n_skipped:
+        status = "failed"
     manifest = {
         "format": "nocsforge", "version": MANIFEST_VERSION, "status": status,
         "layout": job.layout, "float_maps": bool(job.float_maps),

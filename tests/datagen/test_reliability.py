@@ -585,3 +585,41 @@ def test_unknown_category_folders_of_a_plain_layout_are_reported(tmp_path):
         (tmp_path / "m" / name / "a.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
     assert ignored_mesh_folders(_mesh_scene(tmp_path / "m")) == [str(tmp_path / "m" / "botle")]
     assert ignored_mesh_folders(load_scene()) == []
+
+
+# -- a run that wrote nothing ---------------------------------------------------------------------
+# (case, each planned frame's outcome: a skip reason or "written"; manifest status; exit status)
+_OUTCOMES = [
+    ("every frame skipped", ["render_error", "render_error", "nothing_visible"], "failed", 1),
+    ("some frames skipped", ["written", "render_error", "nothing_visible"], "complete", 0),
+    ("every frame written", ["written", "written", "written"], "complete", 0),
+]
+
+
+@pytest.mark.parametrize("case,outcomes,status,rc", _OUTCOMES, ids=[c[0] for c in _OUTCOMES])
+def test_a_run_that_wrote_nothing_is_not_complete(tmp_path, capsys, monkeypatch, case, outcomes, status, rc):
+    import datagen.executors as ex
+    from datagen.worker import FrameOutcome
+    from nocsforge_core.camera25 import frame_prefix
+
+    def run_frames(job, tasks, *a, **k):
+        for (split, i), what in zip(tasks, outcomes, strict=True):
+            if what == "written":  # a frame counts as made when its _meta.txt is there
+                meta = Path(f"{frame_prefix(job.out, split, i)}_meta.txt")
+                meta.parent.mkdir(parents=True, exist_ok=True)
+                meta.write_text("1 1 bottle\n")
+                yield FrameOutcome(split, i, "written")
+            else:
+                yield FrameOutcome(split, i, "skipped", what, f"{split}/{i}: {what}")
+
+    monkeypatch.setattr(ex, "run_frames", run_frames)
+    out = tmp_path / "o"
+    got, err = cli(["generate", "--out", str(out), "--frames", "3", "--val-frames", "0", "--no-progress",
+                    "--no-preview"], capsys)
+    assert got == rc and json.loads((out / "manifest.json").read_text())["status"] == status
+    if rc:
+        assert one_line(err) == (f"error: no frame could be made (1 x nothing_visible: e.g. train/2: nothing_visible, "
+                                 f"2 x render_error: e.g. train/0: render_error); {out}/manifest.json is "
+                                 f"marked failed")
+    else:
+        assert "error" not in err
