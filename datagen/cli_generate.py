@@ -28,7 +28,8 @@ def add_generate_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--no-preview", action="store_true", help="do not write preview.png")
     p.add_argument("--force", action="store_true",
-                   help="add to an --out holding frames but no manifest.json, or made from other asset files")
+                   help="add to an --out holding frames or other files but no manifest.json (written beside, "
+                        "never deleted), or made from other asset files")
 
 
 def run_generate(args: argparse.Namespace) -> int:

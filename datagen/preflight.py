@@ -4,7 +4,8 @@
   folder (a folder, writable), before anything is created;
 - that ``--out`` is a dataset this run may add to: one made with the same scene, seed,
   layout and asset contents (:func:`assets_digest`, recorded in ``manifest.json``), and not a
-  folder holding frames without a manifest (refused unless ``--force``);
+  folder holding frames or the user's own files without a manifest (refused, naming a file,
+  unless ``--force``, which writes beside them and deletes nothing);
 - the stale temporary files of a killed run: only nocsforge's own
   (:func:`nocsforge_core.files.is_own_tmp`), never a user's ``.*.tmp``.
 """
@@ -62,6 +63,19 @@ def frames_without_manifest(out: Path) -> str | None:
     return None
 
 
+def first_visible_file(root: Path) -> str | None:
+    """The first file under ``root`` (sorted walk, relative path) outside hidden files and
+    folders (nocsforge's own ``.cache`` and temporaries are hidden), None when there is none."""
+    if not root.is_dir():
+        return None
+    for folder, dirs, files in os.walk(root):
+        dirs[:] = sorted(d for d in dirs if not d.startswith("."))
+        visible = sorted(f for f in files if not f.startswith("."))
+        if visible:
+            return str((Path(folder) / visible[0]).relative_to(root))
+    return None
+
+
 def read_manifest(path: Path) -> dict:
     """The manifest of a dataset as a dict; ValueError naming the file otherwise."""
     try:
@@ -78,11 +92,15 @@ def check_compatible(out: Path, cfg: SceneConfig, seed: int, layout: str, float_
                      force: bool = False) -> None:
     """Refuse to add frames to ``out`` when that would mix datasets: a manifest of another
     scene, seed, layout or asset contents (``assets``: the :func:`assets_digest`, None: not
-    compared), or frames without a manifest (``force``: add anyway; the scene, seed and layout
-    must still match)."""
+    compared), or frames or any other visible file without a manifest: the user's own files,
+    which a run would overwrite (``force``: add anyway, beside them; nothing is deleted; the
+    scene, seed and layout must still match)."""
     mpath = out / "manifest.json"
     if not mpath.is_file():
         found = frames_without_manifest(out)
+        if not found:
+            user = first_visible_file(out)
+            found = f"files nocsforge did not write (e.g. {user})" if user else None
         if found and not force:
             raise ValueError(f"{out} holds {found} but no manifest.json, so what made them is unknown; "
                              f"use a new --out, or --force to add to it")

@@ -446,7 +446,20 @@ def _frames_no_manifest(tmp: Path):
     return "holds frames (e.g. val/00000/0003_meta.txt) but no manifest.json"
 
 
-@pytest.mark.parametrize("setup", [_out_is_a_file, _garbage_manifest, _list_manifest, _frames_no_manifest],
+def _user_file(rel: str):
+    def setup(tmp: Path):
+        (tmp / "out" / rel).parent.mkdir(parents=True, exist_ok=True)
+        (tmp / "out" / rel).write_text("the user's own")
+        (tmp / "out" / ".hidden-notes").write_text("hidden files are not looked at")
+        return f"holds files nocsforge did not write (e.g. {rel}) but no manifest.json"
+
+    setup.__name__ = f"_user_{rel.replace('/', '_')}"
+    return setup
+
+
+@pytest.mark.parametrize("setup", [_out_is_a_file, _garbage_manifest, _list_manifest, _frames_no_manifest,
+                                   _user_file("preview.png"), _user_file("train/00000/0000_color.png"),
+                                   _user_file("notes/todo.txt")],
                          ids=lambda f: f.__name__.strip("_"))
 def test_generate_refuses_a_bad_out_and_changes_nothing(tmp_path, capsys, setup):
     message = setup(tmp_path)
@@ -455,6 +468,17 @@ def test_generate_refuses_a_bad_out_and_changes_nothing(tmp_path, capsys, setup)
     rc, err = cli(["generate", "--out", str(out), "--frames", "1", "--no-progress"], capsys)
     assert rc == 2 and message in one_line(err) and str(out) in err
     assert sorted(str(p) for p in tmp_path.rglob("*")) == before
+
+
+def test_force_writes_beside_the_users_files_and_keeps_them(tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "preview.png").write_text("the user's own")
+    cfg = load_scene()
+    with pytest.raises(ValueError, match=r"files nocsforge did not write \(e.g. preview.png\)"):
+        check_compatible(out, cfg, 0, "nocsforge", False, "d", force=False)
+    check_compatible(out, cfg, 0, "nocsforge", False, "d", force=True)
+    assert (out / "preview.png").read_text() == "the user's own"
 
 
 @pytest.mark.skipif(os.geteuid() == 0, reason="root writes into read-only folders")
