@@ -23,11 +23,14 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from nocsforge_core.files import atomic_write_bytes
+from nocsforge_core.files import atomic_write_bytes, refuse_foreign_outputs
 from nocsforge_core.report import Card, Report, write_text
 from nocsforge_core.skips import Skipped
 
 VIEW_PX = 160
+# What an audit writes into DIR (cards/ holds one PNG per mesh); a user's file of one of these
+# names is never overwritten.
+AUDIT_OUTPUTS = ("assets.json", "index.html", "index.md", "contact_sheet.png")
 _AXIS_BGR = {"x": (0, 0, 230), "y": (0, 170, 0), "z": (230, 60, 0)}
 
 
@@ -76,6 +79,8 @@ def audit(target: str, out: Path, cache_dir=None, log=print) -> list[dict]:
     from datagen.assets.mesh_folders import MeshLibrary
     from datagen.render import Renderer, render_views
 
+    refuse_foreign_outputs(out, list(AUDIT_OUTPUTS), "assets.json", {"summary": None, "meshes": None},
+                           "nocsforge assets")
     folders = _library(target)
     lib = MeshLibrary(folders, cache_dir=cache_dir if cache_dir is not None else default_cache_dir())
     from datagen.assets.mesh_folders import NoUsableMeshError

@@ -109,6 +109,26 @@ def content_key(*parts: Any) -> str:
     return h.hexdigest()
 
 
+def refuse_foreign_outputs(out: str | os.PathLike, names: list[str], marker: str, marker_keys: dict[str, Any],
+                           command: str) -> None:
+    """Refuse to write the outputs ``names`` of ``command`` into ``out`` over a file nocsforge
+    did not write: ValueError naming the first such file. The folder counts as an earlier
+    output of ``command`` (whose files may be replaced) when its JSON file ``marker`` holds
+    ``marker_keys`` (a value of None: the key is present, any value); otherwise any of ``names``
+    already there is the user's own."""
+    out = Path(out)
+    try:
+        doc = json.loads((out / marker).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        doc = None
+    if isinstance(doc, dict) and all(k in doc and (v is None or doc[k] == v) for k, v in marker_keys.items()):
+        return
+    for name in names:
+        if (out / name).exists() or (out / name).is_symlink():
+            raise ValueError(f"{out / name}: already there and not written by {command}; refusing to overwrite "
+                             f"it (choose another --out, or move the file)")
+
+
 def file_stamp(*paths: str | os.PathLike) -> list[list]:
     """Cheap identity of files for cache keys: ``[absolute path, mtime_ns, size]`` each."""
     out = []

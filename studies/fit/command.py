@@ -24,12 +24,17 @@ import numpy as np
 import yaml
 
 from nocsforge_core.errors import ConfigError
-from nocsforge_core.files import atomic_write_text
+from nocsforge_core.files import atomic_write_text, refuse_foreign_outputs
 from nocsforge_core.skips import Skipped
 from studies.fit.measures import FitStats, measure_frame
 from studies.fit.space import MODELS, space
 from studies.gap.measure import GapConfig, open_spec, parse_dataset_spec, sample_frames
 from nocsforge_core.report import write_json
+
+
+# What a fit writes into FIT_DIR (figures/ holds the report's curves); a user's file of one of
+# these names is never overwritten.
+FIT_OUTPUTS = ("fit.json", "timings.json", "report.md", "report.html", "scene.yaml")
 
 
 def measure_target(text: str, max_frames: int, seed: int, gap_cfg: GapConfig, progress: bool = False) -> FitStats:
@@ -114,6 +119,7 @@ def fit_command(target: str, scene_path: str, out: Path, *, model: str = "struct
 
     cfg = load_scene(scene_path) if base is None else base
     space(model, harmonize, only)  # a bad parameter name fails before any work
+    refuse_foreign_outputs(out, list(FIT_OUTPUTS), "fit.json", {"format": "nocsforge-fit"}, "nocsforge fit")
     gap_cfg = GapConfig(max_frames=max_frames, seed=seed)
     t0 = time.perf_counter()
     tgt = measure_target(target, max_frames, seed, gap_cfg, progress)

@@ -47,3 +47,17 @@ def test_assets_audit_bad_target_is_a_one_line_error(tmp_path, capsys):
     assert main(["assets", str(tmp_path / "nope.yaml"), "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err
     assert err.startswith("error:") and "nope.yaml" in err
+
+
+@pytest.mark.parametrize("name", ["index.html", "index.md", "assets.json", "contact_sheet.png"])
+def test_assets_audit_never_overwrites_the_users_files(tmp_path, capsys, name):
+    from nocsforge.cli import main
+
+    (tmp_path / "lib" / "bottle").mkdir(parents=True)
+    out = tmp_path / "audit"
+    out.mkdir()
+    (out / name).write_text("the user's own")
+    assert main(["assets", str(tmp_path / "lib"), "--out", str(out), "--cache", str(tmp_path / "cache")]) == 2
+    assert capsys.readouterr().err == (f"error: {out / name}: already there and not written by nocsforge assets; "
+                                       f"refusing to overwrite it (choose another --out, or move the file)\n")
+    assert (out / name).read_text() == "the user's own" and sorted(p.name for p in out.iterdir()) == [name]

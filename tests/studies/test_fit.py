@@ -267,3 +267,30 @@ def test_fit_on_a_target_without_depth_is_a_one_line_error(tmp_path, capsys, mak
     assert err == (f"error: {target}: no depth to fit: every pixel of the 2 target frame(s) read is 0 / invalid"
                    f"{refused} (fit measures the target's depth sensor; check the depth files and their unit)")
     assert not (tmp_path / "fit").exists()
+
+
+@pytest.mark.parametrize("name", ["scene.yaml", "fit.json", "report.html"])
+def test_fit_never_overwrites_the_users_files(tmp_path, capsys, name):
+    from studies.fit.command import main
+
+    out = tmp_path / "fit"
+    out.mkdir()
+    (out / name).write_text("the user's own")
+    assert main([_zero_depth_folder(tmp_path / "target"), "--scene", "scenes/default.yaml", "--out", str(out)]) == 2
+    assert capsys.readouterr().err.splitlines()[-1] == (
+        f"error: {out / name}: already there and not written by nocsforge fit; refusing to overwrite it "
+        f"(choose another --out, or move the file)")
+    assert (out / name).read_text() == "the user's own" and sorted(p.name for p in out.iterdir()) == [name]
+
+
+def test_a_fit_folder_of_nocsforge_may_be_written_again(tmp_path):
+    from nocsforge_core.files import refuse_foreign_outputs
+
+    out = tmp_path / "fit"
+    out.mkdir()
+    (out / "scene.yaml").write_text("# fitted by nocsforge fit\n")
+    (out / "fit.json").write_text(json.dumps({"format": "nocsforge-fit", "version": 1}))
+    refuse_foreign_outputs(out, ["fit.json", "scene.yaml"], "fit.json", {"format": "nocsforge-fit"}, "nocsforge fit")
+    (out / "fit.json").write_text(json.dumps({"format": "something else"}))
+    with pytest.raises(ValueError, match="fit.json: already there and not written by nocsforge fit"):
+        refuse_foreign_outputs(out, ["fit.json", "scene.yaml"], "fit.json", {"format": "nocsforge-fit"}, "nocsforge fit")
