@@ -25,7 +25,7 @@ from datagen.preflight import (assets_digest, check_arguments, check_compatible,
                                 ignored_mesh_folders, remove_stale_temporaries)
 from nocsforge_core.categories import CATEGORY_NAMES
 from nocsforge_core.camera25 import frame_done
-from nocsforge_core.files import atomic_write_text
+from nocsforge_core.files import atomic_write_text, lock_output
 
 MANIFEST_VERSION = 1
 
@@ -174,25 +174,48 @@ def generate(cfg: SceneConfig, out: Path, frames: int = 100, seed: int = 0, work
 
     Bad arguments, a bad ``out`` and unusable assets raise ValueError before a frame is made;
     an ``out`` folder this call created is then removed again. Ctrl-C writes the manifest
-    (``partial``), logs the summary so far and raises KeyboardInterrupt.
+    (``partial``), logs the summary so far and raises KeyboardInterrupt. ``out`` is locked for
+    the run (:func:`nocsforge_core.files.lock_output`): a second run into it is refused.
     """
-    from datagen.assets.library import scene_intrinsics
-
     out = Path(out)
     check_arguments(frames, workers, layout, executor)
     plan = plan_frames(cfg, frames, val_frames)
     shard_i, shard_n = parse_shard(shard)
     check_out_folder(out)
+    # One writer per folder, from before the checks of what it holds to the manifest's last
+    # write (the shards of one run share it); an out made here goes again if nothing came of it.
+    created = not out.exists()
+    out.mkdir(parents=True, exist_ok=True)
+    try:
+        lock = lock_output(out, shared=shard_n > 1, log=log)
+    except ValueError:
+        if created:
+            out.rmdir()
+        raise
+    try:
+        return _generate_locked(cfg, out, plan, shard_i, shard_n, created, seed, workers, progress, preview,
+                                cache_dir, log, layout, float_maps, executor, address, prepare, force)
+    finally:
+        lock.release()
+        if created and out.is_dir() and not any(out.iterdir()):
+            out.rmdir()
+
+
+def _generate_locked(cfg: SceneConfig, out: Path, plan: RunPlan, shard_i: int, shard_n: int, created: bool, seed,
+                     workers, progress, preview, cache_dir, log, layout, float_maps, executor, address, prepare,
+                     force) -> RunSummary:
+    """:func:`generate` once ``out`` is locked (``created``: this call made it)."""
+    from datagen.assets.library import scene_intrinsics
+
     if cache_dir is None:  # shared by runs; every worker must read the same validated lists
         from datagen.assets.cache import default_cache_dir
 
         cache_dir = str(default_cache_dir())
     job = GenerateJob(cfg, int(seed), out, cache_dir, layout, float_maps)  # what every worker gets
     splits = tuple(s for s, n in (("train", plan.n_train), ("val", plan.n_val)) if n > 0)
-    created = not out.exists()
     try:
         K = scene_intrinsics(cfg)
-        if out.is_dir():  # before the asset library creates OUT/.cache
+        if not created:  # before the asset library creates OUT/.cache
             check_compatible(out, cfg, seed, layout, float_maps, None, force)
         assets = _checked_assets(cfg, cache_dir, log, splits)
         digest = assets_digest(cfg, cache_dir)

@@ -109,6 +109,74 @@ def content_key(*parts: Any) -> str:
     return h.hexdigest()
 
 
+# The lock file of an output folder (hidden: not part of the dataset, removed when the run ends).
+LOCK_NAME = ".nocsforge.lock"
+
+
+class OutputLock:
+    """A run's lock on its output folder (:func:`lock_output`); :meth:`release` on any exit."""
+
+    def __init__(self, fd: int, path: Path, shared: bool):
+        self.fd, self.path, self.shared = fd, path, shared
+
+    def release(self) -> None:
+        """Unlock; the last holder removes the lock file (a shared holder is the last when it
+        can take the lock exclusively)."""
+        import fcntl
+
+        if self.fd < 0:
+            return
+        try:
+            if self.shared:
+                fcntl.flock(self.fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            self.path.unlink(missing_ok=True)  # before the unlock: a waiting run re-opens the path
+        except BlockingIOError:
+            pass  # other shards still hold it: the last one removes it
+        finally:
+            os.close(self.fd)
+            self.fd = -1
+
+
+def _lock_holder(fd: int) -> str:
+    os.lseek(fd, 0, os.SEEK_SET)
+    return os.read(fd, 512).decode("utf-8", "replace").strip()
+
+
+def lock_output(folder: str | os.PathLike, *, shared: bool = False, log: Callable[[str], None] = print) -> OutputLock:
+    """Lock the existing ``folder`` for one run: exclusively, or ``shared`` by the shards of
+    one run (which write into one folder by design; a whole run then waits for none of them).
+    ValueError naming the folder and the holder when another run holds it. The kernel drops
+    the lock of a process that dies (``flock``), so a lock file still naming a holder when the
+    lock is free was left by a killed run: that is reported (``log``) and taken over."""
+    import fcntl
+    import socket
+
+    path = Path(folder) / LOCK_NAME
+    while True:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, (fcntl.LOCK_SH if shared else fcntl.LOCK_EX) | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = _lock_holder(fd) or "shards of one run"
+            os.close(fd)
+            raise ValueError(f"{folder}: another nocsforge run ({holder}) is writing into this folder; wait "
+                             f"for it to end or choose another --out") from None
+        try:  # the previous holder may have removed the file between our open and flock
+            same = os.fstat(fd).st_ino == os.stat(path).st_ino
+        except FileNotFoundError:
+            same = False
+        if same:
+            break
+        os.close(fd)
+    left = _lock_holder(fd)
+    if left:
+        log(f"warning: {path}: left by a run that ended without releasing it ({left}); taken over")
+        os.ftruncate(fd, 0)
+    if not shared:
+        os.pwrite(fd, f"pid {os.getpid()} on {socket.gethostname()}\n".encode(), 0)
+    return OutputLock(fd, path, shared)
+
+
 def refuse_foreign_outputs(out: str | os.PathLike, names: list[str], marker: str, marker_keys: dict[str, Any],
                            command: str) -> None:
     """Refuse to write the outputs ``names`` of ``command`` into ``out`` over a file nocsforge

@@ -647,3 +647,18 @@ def test_a_run_that_wrote_nothing_is_not_complete(tmp_path, capsys, monkeypatch,
                                  f"marked failed")
     else:
         assert "error" not in err
+
+
+def test_generate_refuses_an_out_another_run_is_writing(tmp_path, capsys):
+    from nocsforge_core.files import LOCK_NAME, lock_output
+
+    out = tmp_path / "out"
+    out.mkdir()
+    other = lock_output(out, log=pytest.fail)  # another run, as far as flock can tell (its own open file)
+    try:
+        rc, err = cli(["generate", "--out", str(out), "--frames", "1", "--no-progress"], capsys)
+        assert rc == 2 and one_line(err).startswith(f"error: {out}: another nocsforge run (pid {os.getpid()} on ")
+        assert sorted(p.name for p in out.iterdir()) == [LOCK_NAME]
+    finally:
+        other.release()
+    assert not any(out.iterdir())
