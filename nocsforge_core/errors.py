@@ -180,17 +180,18 @@ def parse_yaml(text: str, source: str = "<text>"):
     duplicate key."""
     import yaml
 
-    loader = _unique_key_loader(source)(text)
     try:
-        node = loader.get_single_node()
-        if node is None:
-            return None
-        _check_expanded_size(node, source)
-        return loader.construct_document(node)
+        loader = _unique_key_loader(source)(text)  # the reader refuses control characters here
+        try:
+            node = loader.get_single_node()
+            if node is None:
+                return None
+            _check_expanded_size(node, source)
+            return loader.construct_document(node)
+        finally:
+            loader.dispose()
     except yaml.YAMLError as err:
         raise ConfigError(f"{source}: not valid YAML: {' '.join(str(err).split())}") from None
-    finally:
-        loader.dispose()
 
 
 def _check_expanded_size(root, source: str) -> None:

@@ -135,3 +135,10 @@ def test_the_error_formatter_caps_a_shown_value(value):
     text = format_validation_error(err.value, M, "big.yaml")
     assert text.splitlines()[0] == "big.yaml: invalid configuration"
     assert all(len(line) < 400 for line in text.splitlines()) and "(got " in text
+
+
+def test_yaml_with_a_control_character_is_still_a_config_error():
+    from nocsforge_core.errors import ConfigError, parse_yaml
+
+    with pytest.raises(ConfigError, match=r"^x.yaml: not valid YAML: unacceptable character #x0000"):
+        parse_yaml("\x00name: a\n", "x.yaml")
