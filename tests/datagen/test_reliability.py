@@ -446,7 +446,20 @@ def _frames_no_manifest(tmp: Path):
     return "holds frames (e.g. val/00000/0003_meta.txt) but no manifest.json"
 
 
-@pytest.mark.parametrize("setup", [_out_is_a_file, _garbage_manifest, _list_manifest, _frames_no_manifest],
+def _user_file(rel: str):
+    def setup(tmp: Path):
+        (tmp / "out" / rel).parent.mkdir(parents=True, exist_ok=True)
+        (tmp / "out" / rel).write_text("the user's own")
+        (tmp / "out" / ".hidden-notes").write_text("hidden files are not looked at")
+        return f"holds files nocsforge did not write (e.g. {rel}) but no manifest.json"
+
+    setup.__name__ = f"_user_{rel.replace('/', '_')}"
+    return setup
+
+
+@pytest.mark.parametrize("setup", [_out_is_a_file, _garbage_manifest, _list_manifest, _frames_no_manifest,
+                                   _user_file("preview.png"), _user_file("train/00000/0000_color.png"),
+                                   _user_file("notes/todo.txt")],
                          ids=lambda f: f.__name__.strip("_"))
 def test_generate_refuses_a_bad_out_and_changes_nothing(tmp_path, capsys, setup):
     message = setup(tmp_path)
@@ -455,6 +468,17 @@ def test_generate_refuses_a_bad_out_and_changes_nothing(tmp_path, capsys, setup)
     rc, err = cli(["generate", "--out", str(out), "--frames", "1", "--no-progress"], capsys)
     assert rc == 2 and message in one_line(err) and str(out) in err
     assert sorted(str(p) for p in tmp_path.rglob("*")) == before
+
+
+def test_force_writes_beside_the_users_files_and_keeps_them(tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "preview.png").write_text("the user's own")
+    cfg = load_scene()
+    with pytest.raises(ValueError, match=r"files nocsforge did not write \(e.g. preview.png\)"):
+        check_compatible(out, cfg, 0, "nocsforge", False, "d", force=False)
+    check_compatible(out, cfg, 0, "nocsforge", False, "d", force=True)
+    assert (out / "preview.png").read_text() == "the user's own"
 
 
 @pytest.mark.skipif(os.geteuid() == 0, reason="root writes into read-only folders")
@@ -585,3 +609,56 @@ def test_unknown_category_folders_of_a_plain_layout_are_reported(tmp_path):
         (tmp_path / "m" / name / "a.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
     assert ignored_mesh_folders(_mesh_scene(tmp_path / "m")) == [str(tmp_path / "m" / "botle")]
     assert ignored_mesh_folders(load_scene()) == []
+
+
+# -- a run that wrote nothing ---------------------------------------------------------------------
+# (case, each planned frame's outcome: a skip reason or "written"; manifest status; exit status)
+_OUTCOMES = [
+    ("every frame skipped", ["render_error", "render_error", "nothing_visible"], "failed", 1),
+    ("some frames skipped", ["written", "render_error", "nothing_visible"], "complete", 0),
+    ("every frame written", ["written", "written", "written"], "complete", 0),
+]
+
+
+@pytest.mark.parametrize("case,outcomes,status,rc", _OUTCOMES, ids=[c[0] for c in _OUTCOMES])
+def test_a_run_that_wrote_nothing_is_not_complete(tmp_path, capsys, monkeypatch, case, outcomes, status, rc):
+    import datagen.executors as ex
+    from datagen.worker import FrameOutcome
+    from nocsforge_core.camera25 import frame_prefix
+
+    def run_frames(job, tasks, *a, **k):
+        for (split, i), what in zip(tasks, outcomes, strict=True):
+            if what == "written":  # a frame counts as made when its _meta.txt is there
+                meta = Path(f"{frame_prefix(job.out, split, i)}_meta.txt")
+                meta.parent.mkdir(parents=True, exist_ok=True)
+                meta.write_text("1 1 bottle\n")
+                yield FrameOutcome(split, i, "written")
+            else:
+                yield FrameOutcome(split, i, "skipped", what, f"{split}/{i}: {what}")
+
+    monkeypatch.setattr(ex, "run_frames", run_frames)
+    out = tmp_path / "o"
+    got, err = cli(["generate", "--out", str(out), "--frames", "3", "--val-frames", "0", "--no-progress",
+                    "--no-preview"], capsys)
+    assert got == rc and json.loads((out / "manifest.json").read_text())["status"] == status
+    if rc:
+        assert one_line(err) == (f"error: no frame could be made (1 x nothing_visible: e.g. train/2: nothing_visible, "
+                                 f"2 x render_error: e.g. train/0: render_error); {out}/manifest.json is "
+                                 f"marked failed")
+    else:
+        assert "error" not in err
+
+
+def test_generate_refuses_an_out_another_run_is_writing(tmp_path, capsys):
+    from nocsforge_core.files import LOCK_NAME, lock_output
+
+    out = tmp_path / "out"
+    out.mkdir()
+    other = lock_output(out, log=pytest.fail)  # another run, as far as flock can tell (its own open file)
+    try:
+        rc, err = cli(["generate", "--out", str(out), "--frames", "1", "--no-progress"], capsys)
+        assert rc == 2 and one_line(err).startswith(f"error: {out}: another nocsforge run (pid {os.getpid()} on ")
+        assert sorted(p.name for p in out.iterdir()) == [LOCK_NAME]
+    finally:
+        other.release()
+    assert not any(out.iterdir())
