@@ -370,3 +370,37 @@ def write_real275_dataset(root: Path, frames: list[FixtureFrame], split: str = "
             mesh.export(d / f"{o.model_id}.obj")
             np.savetxt(d / f"{o.model_id}.txt", (o.s * o.extents)[None], fmt="%.8f")
     return root
+
+
+def write_real275_release_extras(root: Path, frames: list[FixtureFrame], split: str = "train", scene: int = 1,
+                                 n_points: int = 1024) -> dict[str, tuple[np.ndarray, float]]:
+    """What SPD's preprocessing and the HS-Pose / GPV-Pose loaders open beside the REAL275
+    frames (write those with ``write_real275_dataset``): ``obj_models/real_{split}.pkl``
+    (model name -> ``n_points`` surface points in NOCS units, mugs re-centred on the body),
+    ``obj_models/mug_meta.pkl`` (mug name -> ``[shift, scale]``) by SPD's rule for scanned
+    mugs (``shift_x = (min z - max z) / 2 - min x``, ``scale = 1 / ||2 max|p + shift|||``),
+    and ``Real/{split}/mug_handle.pkl`` (``scene_N_res`` -> frame id -> 0 / 1, the handle's
+    visibility). Returns the mug_meta written."""
+    root = Path(root)
+    rng = np.random.default_rng(7)
+    points, mug_meta, handles = {}, {}, {}
+    for i, fr in enumerate(frames):
+        for o in fr.objects:
+            if o.cls_id == 0 or o.model_id in points:
+                continue
+            p = trimesh.sample.sample_surface(o.mesh(), n_points, seed=int(rng.integers(1 << 31)))[0]
+            if o.cls_id == 6:
+                shift = np.array([(p[:, 2].min() - p[:, 2].max()) / 2 - p[:, 0].min(), 0.0, 0.0])
+                scale = 1 / np.linalg.norm(2 * np.abs(p + shift).max(0))
+                p = (p + shift) * scale
+                mug_meta[o.model_id] = [shift, float(scale)]
+            points[o.model_id] = p.astype(np.float32)
+        mug = [o for o in fr.objects if o.cls_id == 6]
+        if mug:
+            handles.setdefault(f"scene_{scene}_res", {})[i] = int(mug[0].handle_visible)
+    (root / "obj_models").mkdir(parents=True, exist_ok=True)
+    (root / "obj_models" / f"real_{split}.pkl").write_bytes(pickle.dumps(points, protocol=2))
+    (root / "obj_models" / "mug_meta.pkl").write_bytes(pickle.dumps(mug_meta, protocol=2))
+    (root / "Real" / split).mkdir(parents=True, exist_ok=True)
+    (root / "Real" / split / "mug_handle.pkl").write_bytes(pickle.dumps(handles, protocol=2))
+    return mug_meta
