@@ -1,17 +1,27 @@
 """The field's own code, unchanged, on a small `nocsforge generate --layout camera25` dataset:
 SPD's preprocessing (mentian/object-deformnet ``preprocess/shape_data.py`` and ``pose_data.py``)
 builds its files, then the HS-Pose and GPV-Pose ``PoseDataset`` (Lynne-Zheng-Linfang/HS-Pose,
-lolrudy/GPV_Pose ``datasets/load_data.py``) load every train and val instance.
+lolrudy/GPV_Pose ``datasets/load_data.py``) and Query6DoF's (hustvl/Query6DoF
+``dataset/pose_dataset.py``) load every train and val instance. SGPA's ``data/pose_dataset.py``
+is SPD's file unchanged (docs/public-code.md), so it has no test of its own here. And SPD's
+``annotate_real_train`` on a REAL275 train folder in the release's naming.
 
 Needs, outside the project: ``NOCSFORGE_PUBLIC_CODE`` = a folder holding the checkouts
-``object-deformnet``, ``HS-Pose`` and ``GPV_Pose``, and a Python with what they import (numpy
-1.23, torch, torchvision, mmcv 1.x, opencv, h5py, absl-py, matplotlib, tqdm):
-``NOCSFORGE_PUBLIC_PYTHON``, else ``$NOCSFORGE_PUBLIC_CODE/venv/bin/python``. Skips, saying
-which, when any is absent. See docs/public-code.md.
+``object-deformnet``, ``HS-Pose`` and ``GPV_Pose`` (and ``Query6DoF``, whose test skips without
+it), and a Python with what they import (numpy 1.23, torch, torchvision, mmcv 1.x, opencv, h5py,
+absl-py, matplotlib, tqdm; mmengine for Query6DoF): ``NOCSFORGE_PUBLIC_PYTHON``, else
+``$NOCSFORGE_PUBLIC_CODE/venv/bin/python``. Skips, saying which, when any is absent. See
+docs/public-code.md.
 
 The only change to their code's run: the ``random`` module their loaders draw the frame and
 the instance with is replaced by a queue of the (frame, instance) pairs to load, so every
-instance is loaded once; HS-Pose's mask noise is turned off by its own flag.
+instance is loaded once; HS-Pose's mask noise and Query6DoF's augmentation are turned off by
+their own switches.
+
+Each loader test prints, and puts in its failure message, the worst value per split and
+category: rotation (deg) and translation (mm) against nocsforge's labels, scale, the size the
+loader trains on (%), against the model's own box (rim %), and the least fraction of points
+inside the model box.
 """
 import json
 import os
@@ -26,6 +36,10 @@ from scipy.spatial import cKDTree
 from datagen.config import load_scene
 from datagen.generate import generate
 from nocsforge_core.camera25 import read_bbox_extents, undo_spd_mug
+from nocsforge_core.categories import REAL_K
+from nocsforge_readers import open_dataset
+from nocsforge_testing.synthetic_data import (demo_objects, render_frame, write_real275_dataset,
+                                              write_real275_release_extras)
 
 pytestmark = [pytest.mark.slow, pytest.mark.integration]
 
@@ -98,17 +112,20 @@ import json, os, pickle, random, sys
 repo, data, mode, name = sys.argv[1:5]
 sys.path.insert(0, repo)
 os.chdir(repo)
-from config.config import *  # the repo's flags
-from absl import flags
-FLAGS = flags.FLAGS
-FLAGS([name, "--roi_mask_pro=0"])  # mask noise off
 import numpy as np
+if name == "Query6DoF":
+    import dataset.pose_dataset as ld
+else:
+    from config.config import *  # the repo's flags
+    from absl import flags
+    FLAGS = flags.FLAGS
+    FLAGS([name, "--roi_mask_pro=0"])  # mask noise off
+    import datasets.load_data as ld
 np.random.seed(0)  # the loaders' point subsampling and augmentation draws
-import datasets.load_data as ld
 
 
 class Queue:
-    # randint draws the loader's frame (HS-Pose) and instance (both) from a queue
+    # randint draws the loader's frame (HS-Pose) and instance (all three) from a queue
     def __init__(self):
         self.q = []
     def randint(self, a, b):
@@ -123,7 +140,11 @@ class Queue:
 
 queue = Queue()
 ld.random = queue
-ds = ld.PoseDataset(source="CAMERA", mode=mode, data_dir=data)
+if name == "Query6DoF":
+    # its own switch for the training augmentation (random box, rotation and bending deformations)
+    ds = ld.PoseDataset("CAMERA", mode, data, n_pts=1024, vis=False, use_augment=False)
+else:
+    ds = ld.PoseDataset(source="CAMERA", mode=mode, data_dir=data)
 out = []
 for f, line in enumerate(ds.img_list):
     with open(os.path.join(data, line + "_label.pkl"), "rb") as fh:
@@ -132,12 +153,17 @@ for f, line in enumerate(ds.img_list):
         queue.q = [f, k] if name == "HS-Pose" else [k]
         rec = {"line": line[len("CAMERA/"):], "inst": int(inst), "cls": int(gts["class_ids"][k])}
         try:
-            d = ds[f]
+            # Query6DoF reads item i from frame ds.random[i] (a permutation it shuffles once)
+            d = ds[ds.random.index(f)] if name == "Query6DoF" else ds[f]
         except LookupError as err:
             rec["error"] = str(err)
             out.append(rec)
             continue
-        d = {key: v.numpy() for key, v in d.items()}
+        d = {key: (v.numpy() if hasattr(v, "numpy") else v) for key, v in d.items()}
+        if name == "Query6DoF":
+            d = {"rotation": d["R"], "translation": d["t"], "nocs_scale": d["s"], "fsnet_scale": d["dimension_delta"],
+                 "mean_shape": d["mean_shape"], "pcl_in": d["points"], "model_point": d["model"],
+                 **({"handle_visibility": int(d["handle_visiblity"])} if "handle_visiblity" in d else {})}
         if "pcl_in" in d:
             pcl = d["pcl_in"]
         else:  # GPV-Pose hands the crop (depth in mm): its points, back-projected as HS-Pose does
@@ -145,9 +171,11 @@ for f, line in enumerate(ds.img_list):
             ok = (z > 0) & (d["roi_mask_deform"].reshape(-1) > 0)
             u, v, z = d["roi_coord_2d"][0].reshape(-1)[ok], d["roi_coord_2d"][1].reshape(-1)[ok], z[ok]
             pcl = np.stack([(u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], z], -1) / 1000.0
-        rec.update({key: d[key].tolist() for key in ("rotation", "translation", "fsnet_scale", "mean_shape", "nocs_scale")})
+        rec.update({key: np.asarray(d[key]).tolist() for key in ("rotation", "translation", "fsnet_scale", "mean_shape", "nocs_scale")})
+        if "handle_visibility" in d:
+            rec["handle_visibility"] = d["handle_visibility"]
         rec["pcl"] = np.asarray(pcl, np.float64).tolist()
-        rec["model"] = d["model_point"].tolist()
+        rec["model"] = np.asarray(d["model_point"]).tolist()
         out.append(rec)
 print("RESULT " + json.dumps(out))
 """
@@ -178,6 +206,30 @@ def tight(label: dict, k: int, mug_meta: dict) -> tuple[np.ndarray, np.ndarray, 
     return R, t, float(s)
 
 
+SYNSETS = {1: "02876657", 2: "02880940", 3: "02942699", 4: "02946921", 5: "03642806", 6: "03797390"}
+SYMMETRIC = (1, 2, 4)  # bottle, bowl, can: Query6DoF turns their label about y to a canonical one
+
+
+def loader_size_reference(repo: str, model: np.ndarray) -> np.ndarray:
+    """The model extents (NOCS units) a loader's ``fsnet_scale + mean_shape`` is made of:
+    HS-Pose and GPV-Pose take the box of the 1024 model points SPD sampled; Query6DoF takes
+    ``2 max|x|`` instead of the x extent (datasets/pose_dataset.py ``get_fs_net_scale``)."""
+    ext = model.max(0) - model.min(0)
+    if repo == "Query6DoF":
+        ext[0] = 2 * np.abs(model[:, 0]).max()
+    return ext
+
+
+def table(repo: str, worst: dict) -> str:
+    rows = [f"{repo}: worst per split and category (deg, mm: pose vs nocsforge's label; size %: loader's "
+            f"size vs nocsforge's scale x the loaded model points; rim %: vs the model's bbox.txt; inside: "
+            f"min fraction of pcl_in in the model box)"]
+    for (split, name), w in sorted(worst.items()):
+        rows.append(f"  {split:5} {name:7} n {w['n']:2d}  deg {w['deg']:.3f}  mm {w['mm']:.3f}  scale % {w['scale_pct']:.3f}"
+                    f"  size % {w['size_pct']:.3f}  rim % {w['rim_pct']:.2f}  inside {w['inside']:.3f}")
+    return "\n".join(rows)
+
+
 def check_loader(public, data, repo: str) -> dict:
     out, ours = data
     spd_meta = pickle.loads((out / "obj_models" / "mug_meta.pkl").read_bytes())
@@ -197,40 +249,63 @@ def check_loader(public, data, repo: str) -> dict:
             label = pickle.loads((out / "CAMERA" / f"{rec['line']}_label.pkl").read_bytes())
             meta = spd_meta if split == "train" else ours["mug_meta"]
             j = label["instance_ids"].index(rec["inst"])
-            assert np.allclose(rec["rotation"], label["rotations"][j]) and np.allclose(rec["translation"], label["translations"][j])
+            R_loaded = np.array(rec["rotation"])
+            if repo == "Query6DoF" and rec["cls"] in SYMMETRIC:  # same symmetry axis, same t
+                assert np.allclose(R_loaded[:, 1], label["rotations"][j][:, 1], atol=1e-5), rec["line"]
+            else:
+                assert np.allclose(R_loaded, label["rotations"][j]), rec["line"]
+            assert np.allclose(rec["translation"], label["translations"][j]), rec["line"]
+            if "handle_visibility" in rec:  # Query6DoF's test mode reads it
+                assert rec["handle_visibility"] == label["handle_visibility"][j]
             R1, t1, s1 = tight(label, j, meta)
             err = {"deg": angle_deg(R0, R1), "mm": 1000 * float(np.linalg.norm(t0 - t1)), "scale_pct": 100 * abs(s1 / s0 - 1)}
-            # the size the loader trains on: its model points' extents times nocs_scale
-            size = np.array(rec["fsnet_scale"]) + np.array(rec["mean_shape"])
-            synset = {1: "02876657", 2: "02880940", 3: "02942699", 4: "02946921", 5: "03642806", 6: "03797390"}[rec["cls"]]
-            ext = read_bbox_extents(out / "obj_models" / split / synset / model_id / "bbox.txt")
-            err["size_pct"] = 100 * float(np.max(np.abs(size / (s0 * np.abs(ext)) - 1)))
-            # pcl_in mapped back with the loaded pose and scale, against the loaded model's box
-            P = (np.array(rec["pcl"]) - np.array(rec["translation"])) @ np.array(rec["rotation"]) / rec["nocs_scale"]
+            # The size the loader trains on is made of the loaded model points (SPD's 1024
+            # samples; for mugs re-centred and scaled by SPD's mug_meta) times the label's
+            # scale: against nocsforge's scale times the same points it must agree within 1 %.
             model = np.array(rec["model"])
+            size = np.array(rec["fsnet_scale"]) + np.array(rec["mean_shape"])
+            ref = loader_size_reference(repo, model)
+            if rec["cls"] == 6:  # SPD's mug points are scale * (tight + shift): back to the tight frame
+                ref = ref / spd_meta[model_id][1]
+            err["size_pct"] = 100 * float(np.max(np.abs(size / (s0 * ref) - 1)))
+            # Against the model's own box (bbox.txt): the samples stop short of thin rims
+            # and edges, as they do on the released models; reported, bounded loosely.
+            ext = np.abs(read_bbox_extents(out / "obj_models" / split / SYNSETS[rec["cls"]] / model_id / "bbox.txt"))
+            if repo == "Query6DoF" and rec["cls"] == 6:  # its 2 max|x| of a body-centred mug
+                ext = None
+            err["rim_pct"] = 0.0 if ext is None else 100 * float(np.max(np.abs(size / (s0 * ext) - 1)))
+            # pcl_in mapped back with the loaded pose and scale, against the loaded model's box
+            P = (np.array(rec["pcl"]) - np.array(rec["translation"])) @ R_loaded / rec["nocs_scale"]
             lo, hi = model.min(0) - 0.01, model.max(0) + 0.01  # 1024 sampled points: the box's edge
-            err["inside"] = float(np.mean(np.all((P >= lo) & (P <= hi), axis=1)))
+            if repo == "Query6DoF" and rec["cls"] in SYMMETRIC:
+                # its label is turned about y, so the box's x and z are not the points' any more:
+                # the test is the cylinder about y that holds the model (a flat bottle is no cylinder)
+                r_max = np.hypot(model[:, 0], model[:, 2]).max() + 0.01
+                err["inside"] = float(np.mean((np.hypot(P[:, 0], P[:, 2]) <= r_max) & (P[:, 1] >= lo[1]) & (P[:, 1] <= hi[1])))
+            else:
+                err["inside"] = float(np.mean(np.all((P >= lo) & (P <= hi), axis=1)))
             name = NAMES[rec["cls"]]
-            worst = stats["worst"].setdefault((split, name), {"deg": 0.0, "mm": 0.0, "scale_pct": 0.0, "size_pct": 0.0,
-                                                              "inside": 1.0})
+            worst = stats["worst"].setdefault((split, name), {"n": 0, "deg": 0.0, "mm": 0.0, "scale_pct": 0.0,
+                                                              "size_pct": 0.0, "rim_pct": 0.0, "inside": 1.0})
+            worst["n"] += 1
             for key, v in err.items():
                 worst[key] = min(worst[key], v) if key == "inside" else max(worst[key], v)
             stats["loaded"] += 1
             stats["classes"].add(name)
-    print(repo, stats["loaded"], "instances; worst per split and category:")
-    for (split, name), w in sorted(stats["worst"].items()):
-        print(f"  {split:5} {name:7} " + " ".join(f"{k} {v:.4f}" for k, v in w.items()))
+    report = table(repo, stats["worst"])
+    print(report)
     for (split, name), w in stats["worst"].items():
+        where = f"{split} {name}\n{report}"
         # train: the labels SPD's pose_data.py recovered by RANSAC Umeyama (measured: <= 0.12 deg,
         # 0.2 mm, 0.05 %); val: nocsforge's own labels, loaded as written
-        assert w["deg"] <= (0.2 if split == "train" else 0.1), (repo, split, name, w)
-        assert w["mm"] <= 0.5 and w["scale_pct"] <= 1.0, (repo, split, name, w)
-        # the size they train on is the extent of SPD's 1024 sampled model points, which stop
-        # short of a thin rim or edge (measured over SPD's sampling: up to 2.5 % for bowls, cans
-        # and mugs, < 1 % otherwise)
-        assert w["size_pct"] <= 3.0, (repo, split, name, w)
-        assert w["inside"] >= 0.98, (repo, split, name, w)
-    assert stats["classes"] == set(NAMES.values()), stats["classes"]
+        assert w["deg"] <= (0.2 if split == "train" else 0.1), where
+        assert w["mm"] <= 0.5 and w["scale_pct"] <= 1.0, where
+        assert w["size_pct"] <= 1.0, where
+        # SPD's 1024 points stop short of a thin rim or edge (measured: up to 2.5 % for bowls,
+        # cans and mugs, < 1 % otherwise); the release's models give the same shortfall
+        assert w["rim_pct"] <= 3.0, where
+        assert w["inside"] >= 0.98, where
+    assert stats["classes"] == set(NAMES.values()), (stats["classes"], report)
     return stats
 
 
@@ -280,3 +355,80 @@ def test_hs_pose_loads_every_instance(public, data):
 
 def test_gpv_pose_loads_every_instance(public, data):
     check_loader(public, data, "GPV_Pose")
+
+
+def test_query6dof_loads_every_instance(public, data):
+    """Query6DoF (hustvl/Query6DoF ``dataset/pose_dataset.py``) reads SPD's files like SPD but
+    differs in what it hands on: all the mask's points (no crop), ``handle_visibility`` in test
+    mode, a canonical rotation for symmetric categories and its own size target."""
+    if not (public[0] / "Query6DoF").is_dir():
+        pytest.skip(f"NOCSFORGE_PUBLIC_CODE={public[0]} has no Query6DoF checkout")
+    check_loader(public, data, "Query6DoF")
+
+
+# SPD's REAL train annotation as its preprocess/README runs it: the lists, then PnP on the
+# NOCS map with the scanned diagonal from <name>_norm.txt, mugs re-labelled by mug_meta.pkl.
+SPD_REAL = r"""
+import sys
+import pose_data
+pose_data.create_img_list(sys.argv[1])
+pose_data.annotate_real_train(sys.argv[1])
+"""
+
+
+def test_spd_annotates_real_train(public, tmp_path):
+    """A REAL275 train folder in the release's naming (tests/readers/test_real275_release.py):
+    the poses SPD's ``annotate_real_train`` writes to ``_label.pkl`` are the rendered ones, and
+    nocsforge's REAL275 reader then reads SPD's labels (mugs from the map, as for the release)."""
+    root, py = public
+    frames = []
+    # variants 1 and 2: in variant 0 the camera (a wedge) shows two flat faces only, and SPD's
+    # cv2.solvePnP on the 8-bit map lands in a mirrored minimum (164 deg off; nocsforge's RANSAC
+    # Umeyama reader gets it within 0.5 deg): a flat-view weakness of PnP, not of the files
+    for v in (1, 2):
+        objs = demo_objects(v)
+        for o in objs:
+            o.model_id = f"{o.model_id}_norm"
+        frames.append(render_frame(objs, K=REAL_K))
+    write_real275_dataset(tmp_path, frames, split="train", gts=False)
+    mug_meta = write_real275_release_extras(tmp_path, frames, split="train")
+    for d in ("CAMERA/train", "CAMERA/val", "Real/test"):  # create_img_list lists all four
+        (tmp_path / d).mkdir(parents=True, exist_ok=True)
+    run = subprocess.run([py, "-c", SPD_REAL, str(tmp_path)], cwd=root / "object-deformnet" / "preprocess",
+                         capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr[-3000:]
+    assert (tmp_path / "Real" / "train_list.txt").read_text().split() == ["train/scene_1/0000", "train/scene_1/0001"]
+    worst = {}
+    for i, fr in enumerate(frames):
+        prefix = tmp_path / "Real" / "train" / "scene_1" / f"{i:04d}"
+        lab = pickle.loads(Path(f"{prefix}_label.pkl").read_bytes())
+        assert sorted(lab["instance_ids"]) == [1, 2, 3]
+        for k, inst in enumerate(lab["instance_ids"]):
+            o = next(o for o in fr.objects if o.inst_id == inst)
+            R, t, s = (np.asarray(lab[key][k], np.float64) for key in ("rotations", "translations", "scales"))
+            assert lab["model_list"][k] == o.model_id and lab["class_ids"][k] == o.cls_id
+            if o.cls_id == 6:
+                t, s = undo_spd_mug(R, t, float(s), *mug_meta[o.model_id])
+            w = worst.setdefault(NAMES[o.cls_id], {"deg": 0.0, "mm": 0.0, "scale_pct": 0.0})
+            w["deg"] = max(w["deg"], angle_deg(R, o.R))
+            w["mm"] = max(w["mm"], 1000 * float(np.linalg.norm(t - o.t)))
+            w["scale_pct"] = max(w["scale_pct"], 100 * abs(float(s) / o.s - 1))
+    report = "SPD annotate_real_train vs the rendered poses:\n" + "\n".join(
+        f"  {name:7} " + "  ".join(f"{key} {v:.3f}" for key, v in w.items()) for name, w in sorted(worst.items()))
+    print(report)
+    for name, w in worst.items():
+        # PnP on an 8-bit NOCS map (1/255 of the box per step) with the exact metric scale
+        assert w["deg"] <= 0.5 and w["mm"] <= 2.0 and w["scale_pct"] <= 1e-4, f"{name}\n{report}"
+    ix = open_dataset(tmp_path, "real275", "train")
+    for i, fr in enumerate(frames):
+        rec = ix.read(i, rgb=False)
+        lab = pickle.loads((tmp_path / "Real" / "train" / "scene_1" / f"{i:04d}_label.pkl").read_bytes())
+        assert sorted(x.inst_id for x in rec.instances) == [1, 2, 3]
+        for x in rec.instances:
+            j = lab["instance_ids"].index(x.inst_id)
+            if x.cls_id == 6:  # SPD's body-centred mug label: the reader recovers the map's pose
+                assert x.source == "recovered"
+            else:
+                assert x.source == "label"
+                np.testing.assert_allclose(x.R, lab["rotations"][j], atol=1e-6)
+                np.testing.assert_allclose(x.t, lab["translations"][j], atol=1e-6)

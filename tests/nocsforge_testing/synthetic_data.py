@@ -27,6 +27,7 @@ import trimesh
 from scipy.spatial import ConvexHull
 from scipy.spatial.transform import Rotation
 
+from nocsforge_core.camera25 import portable_pickle
 from nocsforge_core.categories import BY_ID, CAMERA_K
 from nocsforge_core.geometry import make_RT
 
@@ -380,7 +381,8 @@ def write_real275_release_extras(root: Path, frames: list[FixtureFrame], split: 
     ``obj_models/mug_meta.pkl`` (mug name -> ``[shift, scale]``) by SPD's rule for scanned
     mugs (``shift_x = (min z - max z) / 2 - min x``, ``scale = 1 / ||2 max|p + shift|||``),
     and ``Real/{split}/mug_handle.pkl`` (``scene_N_res`` -> frame id -> 0 / 1, the handle's
-    visibility). Returns the mug_meta written."""
+    visibility), pickled as numpy 1.x reads them (the public code runs on numpy 1.23).
+    Returns the mug_meta written."""
     root = Path(root)
     rng = np.random.default_rng(7)
     points, mug_meta, handles = {}, {}, {}
@@ -399,8 +401,8 @@ def write_real275_release_extras(root: Path, frames: list[FixtureFrame], split: 
         if mug:
             handles.setdefault(f"scene_{scene}_res", {})[i] = int(mug[0].handle_visible)
     (root / "obj_models").mkdir(parents=True, exist_ok=True)
-    (root / "obj_models" / f"real_{split}.pkl").write_bytes(pickle.dumps(points, protocol=2))
-    (root / "obj_models" / "mug_meta.pkl").write_bytes(pickle.dumps(mug_meta, protocol=2))
+    (root / "obj_models" / f"real_{split}.pkl").write_bytes(portable_pickle(points))
+    (root / "obj_models" / "mug_meta.pkl").write_bytes(portable_pickle(mug_meta))
     (root / "Real" / split).mkdir(parents=True, exist_ok=True)
-    (root / "Real" / split / "mug_handle.pkl").write_bytes(pickle.dumps(handles, protocol=2))
+    (root / "Real" / split / "mug_handle.pkl").write_bytes(portable_pickle(handles))
     return mug_meta
