@@ -27,6 +27,7 @@ import trimesh
 from scipy.spatial import ConvexHull
 from scipy.spatial.transform import Rotation
 
+from nocsforge_core.camera25 import portable_pickle
 from nocsforge_core.categories import BY_ID, CAMERA_K
 from nocsforge_core.geometry import make_RT
 
@@ -370,3 +371,38 @@ def write_real275_dataset(root: Path, frames: list[FixtureFrame], split: str = "
             mesh.export(d / f"{o.model_id}.obj")
             np.savetxt(d / f"{o.model_id}.txt", (o.s * o.extents)[None], fmt="%.8f")
     return root
+
+
+def write_real275_release_extras(root: Path, frames: list[FixtureFrame], split: str = "train", scene: int = 1,
+                                 n_points: int = 1024) -> dict[str, tuple[np.ndarray, float]]:
+    """What SPD's preprocessing and the HS-Pose / GPV-Pose loaders open beside the REAL275
+    frames (write those with ``write_real275_dataset``): ``obj_models/real_{split}.pkl``
+    (model name -> ``n_points`` surface points in NOCS units, mugs re-centred on the body),
+    ``obj_models/mug_meta.pkl`` (mug name -> ``[shift, scale]``) by SPD's rule for scanned
+    mugs (``shift_x = (min z - max z) / 2 - min x``, ``scale = 1 / ||2 max|p + shift|||``),
+    and ``Real/{split}/mug_handle.pkl`` (``scene_N_res`` -> frame id -> 0 / 1, the handle's
+    visibility), pickled as numpy 1.x reads them (the public code runs on numpy 1.23).
+    Returns the mug_meta written."""
+    root = Path(root)
+    rng = np.random.default_rng(7)
+    points, mug_meta, handles = {}, {}, {}
+    for i, fr in enumerate(frames):
+        for o in fr.objects:
+            if o.cls_id == 0 or o.model_id in points:
+                continue
+            p = trimesh.sample.sample_surface(o.mesh(), n_points, seed=int(rng.integers(1 << 31)))[0]
+            if o.cls_id == 6:
+                shift = np.array([(p[:, 2].min() - p[:, 2].max()) / 2 - p[:, 0].min(), 0.0, 0.0])
+                scale = 1 / np.linalg.norm(2 * np.abs(p + shift).max(0))
+                p = (p + shift) * scale
+                mug_meta[o.model_id] = [shift, float(scale)]
+            points[o.model_id] = p.astype(np.float32)
+        mug = [o for o in fr.objects if o.cls_id == 6]
+        if mug:
+            handles.setdefault(f"scene_{scene}_res", {})[i] = int(mug[0].handle_visible)
+    (root / "obj_models").mkdir(parents=True, exist_ok=True)
+    (root / "obj_models" / f"real_{split}.pkl").write_bytes(portable_pickle(points))
+    (root / "obj_models" / "mug_meta.pkl").write_bytes(portable_pickle(mug_meta))
+    (root / "Real" / split).mkdir(parents=True, exist_ok=True)
+    (root / "Real" / split / "mug_handle.pkl").write_bytes(portable_pickle(handles))
+    return mug_meta
