@@ -141,7 +141,11 @@ def ignored_mesh_folders(cfg: SceneConfig) -> list[str]:
 
 
 def _folder_files(root: Path) -> list[Path]:
-    return sorted(p for p in root.rglob("*") if p.is_file() and not any(part.startswith(".") for part in
+    # The mesh index's own listing (it follows directory symlinks): a digest that walked
+    # other files would miss an edited mesh behind a linked folder and accept the resume.
+    from datagen.assets.mesh_index import walk_files
+
+    return sorted(p for p in walk_files(root) if p.is_file() and not any(part.startswith(".") for part in
                                                                          p.relative_to(root).parts))
 
 

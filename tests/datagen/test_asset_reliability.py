@@ -1,0 +1,66 @@
+"""Issue 27, round two: asset libraries that are linked, oddly named, damaged or misspelt.
+
+One table per concern; each row names the input and what must happen. Nothing here renders.
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+from datagen.config import scene_from_dict
+from datagen.preflight import assets_digest
+
+OBJ = "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n"
+
+
+def _mesh_scene(folder: Path):
+    return scene_from_dict({"objects": {"source": "folders", "folders": [{"path": str(folder)}]}})
+
+
+# -- 1. the assets digest walks the files the mesh index reads ---------------------------------------
+def _linked_category(tmp: Path) -> Path:
+    """bottle/ is a symlink to a folder elsewhere; returns the mesh to edit."""
+    (tmp / "elsewhere").mkdir()
+    (tmp / "elsewhere" / "a.obj").write_text(OBJ)
+    (tmp / "meshes").mkdir()
+    os.symlink(tmp / "elsewhere", tmp / "meshes" / "bottle")
+    return tmp / "elsewhere" / "a.obj"
+
+
+def _linked_subfolder(tmp: Path) -> Path:
+    """bottle/ is real, bottle/set1 a symlink to a folder elsewhere."""
+    (tmp / "elsewhere").mkdir()
+    (tmp / "elsewhere" / "b.obj").write_text(OBJ)
+    (tmp / "meshes" / "bottle").mkdir(parents=True)
+    os.symlink(tmp / "elsewhere", tmp / "meshes" / "bottle" / "set1")
+    return tmp / "elsewhere" / "b.obj"
+
+
+def _linked_texture_folder(tmp: Path) -> Path:
+    """The mesh is real; its texture sits in a linked folder."""
+    (tmp / "tex").mkdir()
+    (tmp / "tex" / "t.png").write_bytes(b"png one")
+    (tmp / "meshes" / "bottle").mkdir(parents=True)
+    (tmp / "meshes" / "bottle" / "a.obj").write_text(OBJ)
+    os.symlink(tmp / "tex", tmp / "meshes" / "bottle" / "textures")
+    return tmp / "tex" / "t.png"
+
+
+@pytest.mark.parametrize("setup", [_linked_category, _linked_subfolder, _linked_texture_folder])
+def test_an_edit_behind_a_directory_symlink_changes_the_assets_digest(tmp_path, setup):
+    edited = setup(tmp_path)
+    cfg = _mesh_scene(tmp_path / "meshes")
+    d0 = assets_digest(cfg, tmp_path / "cache")
+    edited.write_bytes(edited.read_bytes() + b"\n# edited\n")
+    assert assets_digest(cfg, tmp_path / "cache") != d0
+
+
+def test_the_digest_covers_every_mesh_the_index_reads(tmp_path):
+    from datagen.assets.mesh_index import walk_files
+    from datagen.preflight import _folder_files
+
+    _linked_subfolder(tmp_path)
+    mesh_files = {p for p in walk_files(tmp_path / "meshes") if p.suffix == ".obj"}
+    assert mesh_files and mesh_files <= set(_folder_files(tmp_path / "meshes"))
