@@ -105,6 +105,40 @@ _TEXTURE_LINE = re.compile(rb"^[ \t]*(?:map_\w+|bump|disp|decal|refl)[ \t]+(.+?)
 _MTLLIB_LINE = re.compile(rb"^[ \t]*mtllib[ \t]+(.+?)[ \t]*\r?$", re.M)
 
 
+# MTL map options and how many arguments each takes (min, max); the file name is whatever follows
+# them, spaces included (the MTL spec's ``map_Kd [options] filename``).
+_MAP_OPTIONS = {"-blendu": (1, 1), "-blendv": (1, 1), "-cc": (1, 1), "-clamp": (1, 1), "-imfchan": (1, 1),
+                "-type": (1, 1), "-texres": (1, 1), "-bm": (1, 1), "-boost": (1, 1), "-mm": (1, 2),
+                "-o": (1, 3), "-s": (1, 3), "-t": (1, 3)}
+_TOKEN = re.compile(r"(\S+)\s*")
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+def map_file_name(spec: str) -> str:
+    """The file a texture statement names: ``spec`` is the text after ``map_Kd`` (or ``bump``,
+    ...), options first (``-o 0.5 0.5 -clamp on my texture.png`` names ``my texture.png``)."""
+    rest = spec.strip()
+    while True:
+        m = _TOKEN.match(rest)
+        if m is None or m.group(1).lower() not in _MAP_OPTIONS or m.end() >= len(rest):
+            return rest
+        least, most = _MAP_OPTIONS[m.group(1).lower()]
+        rest = rest[m.end():]
+        for i in range(most):
+            t = _TOKEN.match(rest)
+            # optional numeric arguments end at the first non-number; a name must remain
+            if t is None or t.end() >= len(rest) or (i >= least and not _is_number(t.group(1))):
+                break
+            rest = rest[t.end():]
+
+
 def referenced_files(path: str | Path, data: bytes | None = None) -> tuple[list[Path], list[str]]:
     """Files a mesh file pulls in: OBJ ``mtllib`` files and the maps they name, glTF buffer /
     image uris. Returns ``(existing paths, missing names)``; ``data``: the file's bytes."""
@@ -124,7 +158,7 @@ def referenced_files(path: str | Path, data: bytes | None = None) -> tuple[list[
             add(mtl, name)
             if mtl.is_file():
                 for t in _TEXTURE_LINE.finditer(mtl.read_bytes()):
-                    tex = t.group(1).decode("utf-8", "replace").split()[-1]  # options come first
+                    tex = map_file_name(t.group(1).decode("utf-8", "replace"))
                     add(path.parent / tex, tex)
     elif suffix == ".gltf":
         try:

@@ -64,3 +64,25 @@ def test_the_digest_covers_every_mesh_the_index_reads(tmp_path):
     _linked_subfolder(tmp_path)
     mesh_files = {p for p in walk_files(tmp_path / "meshes") if p.suffix == ".obj"}
     assert mesh_files and mesh_files <= set(_folder_files(tmp_path / "meshes"))
+
+
+# -- 2. a texture statement names the rest of its line, options first ---------------------------------
+@pytest.mark.parametrize("statement, name", [
+    ("map_Kd my texture.png", "my texture.png"),
+    ("map_Kd  two  spaces.png ", "two  spaces.png"),
+    ("map_Kd -o 0.5 0.5 -clamp on my texture.png", "my texture.png"),
+    ("map_Kd -s 1 1 1 -o 0 0 0 wood grain.jpg", "wood grain.jpg"),
+    ("map_Kd -o 1 plain.png", "plain.png"),
+    ("bump -bm 0.3 normal map.png", "normal map.png"),
+    ("map_Kd -mm 0 1 sub/a b.png", "sub/a b.png"),
+    ("map_Kd plain.png", "plain.png"),
+])
+def test_a_texture_name_with_spaces_is_found_and_keys_the_cache(tmp_path, statement, name):
+    from datagen.assets.mesh_load import referenced_files
+
+    (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
+    (tmp_path / name).write_bytes(b"texture")
+    (tmp_path / "m.mtl").write_text(f"newmtl a\n{statement}\n")
+    (tmp_path / "m.obj").write_text("mtllib m.mtl\n" + OBJ)
+    found, missing = referenced_files(tmp_path / "m.obj")
+    assert missing == [] and tmp_path / name in found
