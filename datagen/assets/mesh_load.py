@@ -212,8 +212,26 @@ def load_parts(path: str | Path, sandbox: str | Path | None = None) -> list[_Par
     for i, m in enumerate(meshes):
         meta = m.metadata or {}
         name = str(meta.get("node") or meta.get("name") or f"part{i}")
-        parts.append(_part_from_trimesh(m, name))
+        try:
+            parts.append(_part_from_trimesh(m, name))
+        except (OSError, SyntaxError, ValueError, EOFError) as e:  # PIL decodes textures lazily, here
+            raise Skipped.mesh("unreadable", path, f"texture {_unreadable_texture(path)}: "
+                                                   f"{type(e).__name__}: {e}") from None
     return parts
+
+
+def _unreadable_texture(path: Path) -> str:
+    """The first image file ``path`` names that PIL cannot decode (the mesh file itself when
+    none is found: a texture embedded in a binary file)."""
+    for dep in referenced_files(path)[0]:
+        if dep.suffix.lower() in (".mtl", ".bin"):
+            continue
+        try:
+            with Image.open(dep) as image:
+                image.load()
+        except Exception:  # any decoder error marks the culprit
+            return str(dep)
+    return str(path)
 
 
 def _untile(image: Image.Image, uv: np.ndarray) -> tuple[Image.Image, np.ndarray]:

@@ -86,3 +86,61 @@ def test_a_texture_name_with_spaces_is_found_and_keys_the_cache(tmp_path, statem
     (tmp_path / "m.obj").write_text("mtllib m.mtl\n" + OBJ)
     found, missing = referenced_files(tmp_path / "m.obj")
     assert missing == [] and tmp_path / name in found
+
+
+# -- 3. a texture that does not decode skips its mesh (reason unreadable, the texture named) -----------
+TEXTURED_OBJ = ("mtllib m.mtl\nusemtl a\nv 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nvt 0 0\nvt 1 0\nvt 0 1\nvt 1 1\n"
+                "f 1/1 2/2 3/3\nf 1/1 2/2 4/4\nf 1/1 3/3 4/4\nf 2/2 3/3 4/4\n")
+
+
+def _encoded(fmt: str) -> bytes:
+    import io
+
+    import numpy as np
+    from PIL import Image
+
+    buf = io.BytesIO()
+    Image.fromarray(np.random.default_rng(0).integers(0, 255, (64, 64, 3), dtype=np.uint8)).save(buf, fmt)
+    return buf.getvalue()
+
+
+BAD_TEXTURES = {  # file name -> bytes that PIL opens but cannot decode
+    "half.png": lambda: _encoded("PNG")[: len(_encoded("PNG")) // 2],
+    "three quarters.png": lambda: _encoded("PNG")[: 3 * len(_encoded("PNG")) // 4],
+    "half.jpg": lambda: _encoded("JPEG")[: len(_encoded("JPEG")) // 2],
+}
+
+
+def _textured_library(tmp: Path, texture: str) -> Path:
+    folder = tmp / "lib" / "bottle"
+    folder.mkdir(parents=True)
+    (folder / texture).write_bytes(BAD_TEXTURES[texture]())
+    (folder / "m.mtl").write_text(f"newmtl a\nKd 1 1 1\nmap_Kd {texture}\n")
+    (folder / "m.obj").write_text(TEXTURED_OBJ)
+    return tmp / "lib"
+
+
+@pytest.mark.parametrize("texture", sorted(BAD_TEXTURES))
+def test_generate_skips_a_mesh_whose_texture_does_not_decode(tmp_path, texture):
+    from datagen.assets.mesh_folders import MeshFolderConfig, MeshLibrary
+    from nocsforge_core.skips import Skipped
+
+    lib = MeshLibrary([MeshFolderConfig(path=str(_textured_library(tmp_path, texture)))], cache_dir=tmp_path / "c")
+    with pytest.raises(Skipped) as err:
+        lib.load(lib.entries[0].model_id)
+    assert err.value.kind == "mesh" and err.value.reason == "unreadable"
+    assert texture in err.value.detail and err.value.path.endswith("m.obj")
+    assert "unreadable" in lib.report.summary()
+
+
+@pytest.mark.parametrize("texture", sorted(BAD_TEXTURES))
+def test_assets_counts_a_mesh_whose_texture_does_not_decode(tmp_path, capsys, texture):
+    import json
+
+    from nocsforge.cli import main
+
+    root = _textured_library(tmp_path, texture)
+    out = tmp_path / "audit"
+    assert main(["assets", str(root), "--out", str(out), "--cache", str(tmp_path / "c")]) == 0
+    (rec,) = json.loads((out / "assets.json").read_text())["meshes"]
+    assert rec["skipped"] == "unreadable" and texture in rec["detail"]
