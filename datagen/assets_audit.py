@@ -77,11 +77,15 @@ def audit(target: str, out: Path, cache_dir=None, log=print) -> list[dict]:
     """Write the audit of ``target`` (a scene file or a mesh folder) into ``out``; the records."""
     from datagen.assets.cache import default_cache_dir
     from datagen.assets.mesh_folders import MeshLibrary
+    from datagen.preflight import unused_mesh_folders, unused_mesh_folders_warning
     from datagen.render import Renderer, render_views
 
     refuse_foreign_outputs(out, list(AUDIT_OUTPUTS), "assets.json", {"summary": None, "meshes": None},
                            "nocsforge assets")
     folders = _library(target)
+    unused = unused_mesh_folders_warning(unused_mesh_folders(folders))
+    if unused:
+        log(f"warning: {unused}")
     lib = MeshLibrary(folders, cache_dir=cache_dir if cache_dir is not None else default_cache_dir())
     from datagen.assets.mesh_folders import NoUsableMeshError
 

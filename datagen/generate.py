@@ -22,8 +22,8 @@ from datagen import executors
 from datagen.config import SceneConfig, scene_to_dict
 from datagen.job import GenerateJob
 from datagen.preflight import (assets_digest, check_arguments, check_compatible, check_out_folder,
-                                ignored_mesh_folders, remove_stale_temporaries)
-from nocsforge_core.categories import CATEGORY_NAMES
+                                ignored_mesh_folders, remove_stale_temporaries,
+                                unused_mesh_folders_warning)
 from nocsforge_core.camera25 import frame_done
 from nocsforge_core.files import atomic_write_text, lock_output
 
@@ -236,8 +236,7 @@ def _generate_locked(cfg: SceneConfig, out: Path, plan: RunPlan, shard_i: int, s
         prepare_assets(assets, workers if executor == "local" else 1, progress, log)
     ignored = ignored_mesh_folders(cfg)
     if ignored:
-        log(f"warning: {len(ignored)} mesh sub-folders are named after no category and are not used "
-            f"(e.g. {ignored[0]}); name them {list(CATEGORY_NAMES)} or 'distractor', or map them with the folder's 'categories'")
+        log(f"warning: {unused_mesh_folders_warning(ignored)}")
     extra = {"assets_digest": digest, "asset_skips": _asset_skips(assets), "ignored_mesh_folders": len(ignored)}
     write_manifest(job, plan, None, K, extra)
     t0, t0_wall = time.perf_counter(), time.time()

@@ -122,14 +122,20 @@ def ignored_mesh_folders(cfg: SceneConfig) -> list[str]:
     """Sub-folders of the scene's ``plain`` mesh folders (without a ``categories`` mapping)
     whose name is no category, so their meshes are not used: a misspelt ``botle/`` would
     otherwise vanish without a word. The run warns and counts them in the manifest."""
+    if cfg.objects.source != "folders":
+        return []
+    return unused_mesh_folders(cfg.objects.folders)
+
+
+def unused_mesh_folders(folders) -> list[str]:
+    """:func:`ignored_mesh_folders` of a list of mesh folder configs (``nocsforge assets``
+    audits folders without a scene)."""
     from datagen.assets.mesh_index import detect_mesh_layout
     from nocsforge_core.categories import CATEGORY_NAMES, DISTRACTOR_NAME
 
     known = {*CATEGORY_NAMES, DISTRACTOR_NAME}
     out = []
-    if cfg.objects.source != "folders":
-        return out
-    for f in cfg.objects.folders:
+    for f in folders:
         root = Path(f.path).expanduser()
         if f.categories is not None or not root.is_dir():
             continue
@@ -138,6 +144,28 @@ def ignored_mesh_folders(cfg: SceneConfig) -> list[str]:
         out += [str(root / d.name) for d in sorted(root.iterdir())
                 if d.is_dir() and not d.name.startswith(".") and d.name not in known]
     return out
+
+
+def unused_mesh_folders_warning(ignored: list[str]) -> str | None:
+    """The one warning line for :func:`unused_mesh_folders` (None when there are none), with
+    the closest category name of each misspelt folder (``Bottles`` -> ``bottle``)."""
+    import difflib
+
+    from nocsforge_core.categories import CATEGORY_NAMES, DISTRACTOR_NAME
+
+    if not ignored:
+        return None
+    names = [*CATEGORY_NAMES, DISTRACTOR_NAME]
+    close = []
+    for folder in ignored:
+        name = Path(folder).name
+        hit = difflib.get_close_matches(name.lower(), names, n=1, cutoff=0.6)
+        if hit:
+            close.append(f"{name} -> {hit[0]}")
+    text = (f"{len(ignored)} mesh sub-folders are named after no category and are not used "
+            f"(e.g. {ignored[0]}); name them {list(CATEGORY_NAMES)} or 'distractor', or map them with the "
+            f"folder's 'categories'")
+    return text + (f"; did you mean: {', '.join(close)}" if close else "")
 
 
 def _folder_files(root: Path) -> list[Path]:

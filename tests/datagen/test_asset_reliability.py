@@ -144,3 +144,31 @@ def test_assets_counts_a_mesh_whose_texture_does_not_decode(tmp_path, capsys, te
     assert main(["assets", str(root), "--out", str(out), "--cache", str(tmp_path / "c")]) == 0
     (rec,) = json.loads((out / "assets.json").read_text())["meshes"]
     assert rec["skipped"] == "unreadable" and texture in rec["detail"]
+
+
+# -- 4. assets warns about misspelt category folders, naming the closest category ---------------------
+@pytest.mark.parametrize("folder, closest", [
+    ("Bottles", "bottle"), ("mugs", "mug"), ("botle", "bottle"), ("Laptop", "laptop"), ("cameras", "camera"),
+    ("notes", None),
+])
+def test_assets_warns_about_a_misspelt_category_folder(tmp_path, capsys, folder, closest):
+    from nocsforge.cli import main
+
+    (tmp_path / "lib" / folder).mkdir(parents=True)
+    (tmp_path / "lib" / folder / "a.obj").write_text(OBJ)
+    main(["assets", str(tmp_path / "lib"), "--out", str(tmp_path / "audit"), "--cache", str(tmp_path / "c")])
+    out = capsys.readouterr().out
+    (line,) = [x for x in out.splitlines() if "named after no category" in x]
+    assert line.startswith("warning: 1 mesh sub-folders") and folder in line
+    assert (f"{folder} -> {closest}" in line) if closest else "did you mean" not in line
+
+
+def test_generate_names_the_closest_category_of_an_unused_folder(tmp_path):
+    from datagen.preflight import ignored_mesh_folders, unused_mesh_folders_warning
+
+    for name in ("Bottles", "mugs", "bowl"):
+        (tmp_path / "m" / name).mkdir(parents=True)
+    ignored = ignored_mesh_folders(_mesh_scene(tmp_path / "m"))
+    assert ignored == [str(tmp_path / "m" / "Bottles"), str(tmp_path / "m" / "mugs")]
+    assert unused_mesh_folders_warning(ignored).endswith("did you mean: Bottles -> bottle, mugs -> mug")
+    assert unused_mesh_folders_warning([]) is None
