@@ -11,13 +11,17 @@ on (scene, seed, split, index), so the bytes are the same with any executor and 
 """
 from __future__ import annotations
 
+import ctypes
 import multiprocessing as mp
 import os
 import signal
+import sys
 
 from datagen.job import GenerateJob
 
 _WORKER = None  # the FrameWorker of a local worker process
+_PARENT_PID = None  # the run's process, which a local worker process must not outlive
+_PR_SET_PDEATHSIG = 1  # prctl option: a signal for this process when its parent dies (Linux)
 
 
 def run_frames(job: GenerateJob, tasks: list[tuple[str, int]], workers: int, executor: str = "local",
@@ -35,11 +39,33 @@ def _lp_threads(workers: int) -> int:
     return max(1, (os.cpu_count() or 2) // max(1, workers))
 
 
-def _init_worker(job: GenerateJob, lp_threads: int) -> None:
+def exit_with_parent(parent_pid: int) -> None:
+    """End this process when ``parent_pid`` (its parent) dies: a killed run must not leave
+    workers writing frames into ``--out`` and printing BrokenPipeError tracebacks. On Linux the
+    kernel sends SIGTERM (whose default ends the process without a traceback); elsewhere
+    :func:`_run_chunk` checks the parent before each chunk."""
+    global _PARENT_PID
+    _PARENT_PID = parent_pid
+    if sys.platform.startswith("linux"):
+        try:
+            ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
+        except (OSError, AttributeError):  # no prctl: the check per chunk remains
+            pass
+    _exit_if_orphaned()  # the parent may have died before the request took effect
+
+
+def _exit_if_orphaned() -> None:
+    if _PARENT_PID is not None and os.getppid() != _PARENT_PID:
+        os._exit(0)
+
+
+def _init_worker(job: GenerateJob, lp_threads: int, parent_pid: int | None = None) -> None:
     os.environ["LP_NUM_THREADS"] = str(lp_threads)  # llvmpipe threads per process
     # Ctrl-C reaches the whole process group: the parent handles it (summary, manifest) and
     # ends the pool; workers printing their own KeyboardInterrupt tracebacks would bury that.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if parent_pid is not None:
+        exit_with_parent(parent_pid)
     global _WORKER
     from datagen.worker import FrameWorker
 
@@ -49,6 +75,7 @@ def _init_worker(job: GenerateJob, lp_threads: int) -> None:
 def _run_chunk(chunk: list[tuple[str, int]]):
     """A few frames in a row, each encoded and written while the next renders (the write is
     mostly fsync wait, which would otherwise leave the worker's core idle)."""
+    _exit_if_orphaned()
     return list(_WORKER.run_pipelined(chunk))
 
 
@@ -66,7 +93,7 @@ def run_local(job: GenerateJob, tasks: list[tuple[str, int]], workers: int, asse
             w.close()
         return
     ctx = mp.get_context("spawn")
-    with ctx.Pool(workers, initializer=_init_worker, initargs=(job, _lp_threads(workers))) as pool:
+    with ctx.Pool(workers, initializer=_init_worker, initargs=(job, _lp_threads(workers), os.getpid())) as pool:
         size = max(1, min(4, len(tasks) // (2 * workers)))  # small enough to keep the workers balanced
         chunks = [tasks[i:i + size] for i in range(0, len(tasks), size)]
         for outcomes in pool.imap_unordered(_run_chunk, chunks):

@@ -12,9 +12,12 @@ from __future__ import annotations
 import json
 import platform
 import shutil
+import signal
 import sys
+import threading
 import time
 from collections import Counter
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -156,6 +159,33 @@ def parse_shard(text: str | None) -> tuple[int, int]:
     return i, n
 
 
+class RunTerminated(KeyboardInterrupt):
+    """SIGTERM during a run: handled as Ctrl-C is (partial manifest, the summary so far), and
+    the command exits :attr:`exit_code` (128 + SIGTERM) instead of 130."""
+
+    exit_code = 128 + int(signal.SIGTERM)
+
+
+@contextmanager
+def _sigterm_as_interrupt():
+    """SIGTERM (a scheduler's or ``kill``'s stop) raises :class:`RunTerminated` in the run's
+    thread while the body runs; later ones are ignored so the manifest is written whole. Only
+    the main thread may take signals: elsewhere (a notebook's worker thread) nothing changes."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def stop(signum, frame):
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        raise RunTerminated
+
+    before = signal.signal(signal.SIGTERM, stop)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, before)
+
+
 def generate(cfg: SceneConfig, out: Path, frames: int = 100, seed: int = 0, workers: int = 1,
              val_frames: int | None = None, progress: bool = True, preview: bool = True,
              cache_dir=None, log=print, layout: str = "nocsforge", float_maps: bool = False,
@@ -174,7 +204,8 @@ def generate(cfg: SceneConfig, out: Path, frames: int = 100, seed: int = 0, work
 
     Bad arguments, a bad ``out`` and unusable assets raise ValueError before a frame is made;
     an ``out`` folder this call created is then removed again. Ctrl-C writes the manifest
-    (``partial``), logs the summary so far and raises KeyboardInterrupt. ``out`` is locked for
+    (``partial``), logs the summary so far and raises KeyboardInterrupt; so does SIGTERM, raising
+    :class:`RunTerminated` (a KeyboardInterrupt). ``out`` is locked for
     the run (:func:`nocsforge_core.files.lock_output`): a second run into it is refused.
     """
     out = Path(out)
@@ -193,8 +224,9 @@ def generate(cfg: SceneConfig, out: Path, frames: int = 100, seed: int = 0, work
             out.rmdir()
         raise
     try:
-        return _generate_locked(cfg, out, plan, shard_i, shard_n, created, seed, workers, progress, preview,
-                                cache_dir, log, layout, float_maps, executor, address, prepare, force)
+        with _sigterm_as_interrupt():
+            return _generate_locked(cfg, out, plan, shard_i, shard_n, created, seed, workers, progress, preview,
+                                    cache_dir, log, layout, float_maps, executor, address, prepare, force)
     finally:
         lock.release()
         if created and out.is_dir() and not any(out.iterdir()):
@@ -245,7 +277,7 @@ def _generate_locked(cfg: SceneConfig, out: Path, plan: RunPlan, shard_i: int, s
         from tqdm import tqdm
 
         bar = tqdm(total=len(tasks), unit="frame", desc="generate", file=sys.stderr, dynamic_ncols=True)
-    interrupted = False
+    interrupted: KeyboardInterrupt | None = None  # Ctrl-C or SIGTERM (RunTerminated)
     results = None
     try:
         results = executors.run_frames(job, tasks, workers, executor, address, assets)
@@ -256,8 +288,8 @@ def _generate_locked(cfg: SceneConfig, out: Path, plan: RunPlan, shard_i: int, s
                 bar.update(1)
                 if summary.skipped:
                     bar.set_postfix(skipped=sum(summary.skipped.values()))
-    except KeyboardInterrupt:
-        interrupted = True
+    except KeyboardInterrupt as err:
+        interrupted = err
     finally:
         if results is not None and hasattr(results, "close"):
             results.close()  # joins the writer thread / ends the pool before the manifest
@@ -274,7 +306,7 @@ def _generate_locked(cfg: SceneConfig, out: Path, plan: RunPlan, shard_i: int, s
     log(f"status: {status}" + (" (interrupted: rerun the same command to finish)" if interrupted else ""))
     if interrupted:
         log(summary.text())
-        raise KeyboardInterrupt
+        raise interrupted
     if preview:
         from datagen.preview import write_preview
 

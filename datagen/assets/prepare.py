@@ -14,6 +14,7 @@ nothing is done.
 from __future__ import annotations
 
 import multiprocessing as mp
+import os
 import sys
 from dataclasses import dataclass
 
@@ -86,9 +87,13 @@ def run_job(lib, job: tuple[str, str]) -> bool:
     return True
 
 
-def _init(cfg_json: str, cache_dir: str) -> None:
+def _init(cfg_json: str, cache_dir: str, parent_pid: int | None = None) -> None:
     global _LIB
     from datagen.assets.library import AssetLibrary
+    from datagen.executors import exit_with_parent
+
+    if parent_pid is not None:  # a killed run leaves no process filling the cache
+        exit_with_parent(parent_pid)
 
     _LIB = AssetLibrary(SceneConfig.model_validate_json(cfg_json), cache_dir=cache_dir)
 
@@ -117,7 +122,7 @@ def prepare_assets(lib, workers: int = 1, progress: bool = True, log=print) -> P
             pool = None
         else:
             pool = mp.get_context("spawn").Pool(workers, initializer=_init,
-                                                initargs=(lib.cfg.model_dump_json(), str(lib.cache_dir)))
+                                                initargs=(lib.cfg.model_dump_json(), str(lib.cache_dir), os.getpid()))
             results = pool.imap_unordered(_run, jobs, chunksize=4)
         try:
             for ok in results:

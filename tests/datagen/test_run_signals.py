@@ -1,0 +1,186 @@
+"""Issue 27, round two: a run stopped by SIGTERM, or whose parent dies, ends as Ctrl-C does.
+
+SIGTERM: the partial manifest, the summary, exit 143, no traceback. A local worker process
+whose run was killed exits instead of writing frames on its own.
+"""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from nocsforge_testing import REPO
+
+from datagen.config import load_scene
+
+
+def _stopped_by(signum: int):
+    """A fake executor: one frame, then ``signum`` to this process, then frames forever."""
+    from datagen.worker import FrameOutcome
+
+    def run_frames(job, tasks, *a, **k):
+        yield FrameOutcome("train", 0, "skipped", "nothing_visible", "train/0: nothing")
+        os.kill(os.getpid(), signum)
+        while True:
+            time.sleep(0.01)
+            yield FrameOutcome("train", 1, "skipped", "nothing_visible", "train/1: nothing")
+    return run_frames
+
+
+class Unhandled(Exception):
+    """SIGTERM reached the test's own handler: the run did not handle it."""
+
+
+@pytest.fixture(autouse=True)
+def sigterm_guard():
+    """A SIGTERM the run leaves unhandled fails the test instead of killing pytest."""
+    def unhandled(signum, frame):
+        raise Unhandled("SIGTERM was not handled by the run")
+
+    before = signal.signal(signal.SIGTERM, unhandled)
+    yield unhandled
+    signal.signal(signal.SIGTERM, before)
+
+
+def _during_frames(monkeypatch):
+    import datagen.executors as ex
+
+    monkeypatch.setattr(ex, "run_frames", _stopped_by(signal.SIGTERM))
+
+
+def _during_asset_checks(monkeypatch):
+    import datagen.generate as g
+
+    def checked(*a, **k):
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(5)  # the handler raises long before this ends
+    monkeypatch.setattr(g, "_checked_assets", checked)
+
+
+@pytest.mark.parametrize("when, manifest", [(_during_frames, "partial"), (_during_asset_checks, None)])
+def test_sigterm_ends_the_run_as_ctrl_c_does_and_exits_143(tmp_path, capsys, monkeypatch, sigterm_guard, when,
+                                                           manifest):
+    from nocsforge.cli import main
+
+    when(monkeypatch)
+    code = main(["generate", "--out", str(tmp_path / "o"), "--frames", "3", "--no-progress", "--no-preview",
+                 "--cache", str(tmp_path / "c")])
+    out, err = capsys.readouterr()
+    assert code == 143, err
+    assert "interrupted:" in err and "Traceback" not in err
+    assert signal.getsignal(signal.SIGTERM) is sigterm_guard  # the run's handler is gone with the run
+    if manifest is None:  # before the first frame: the folder this run made is gone again
+        assert not (tmp_path / "o").exists()
+        return
+    assert "status: partial (interrupted" in out and "skipped 1 x nothing_visible" in out
+    assert json.loads((tmp_path / "o" / "manifest.json").read_text())["status"] == manifest
+
+
+def test_generate_raises_run_terminated_a_keyboard_interrupt(tmp_path, monkeypatch):
+    import datagen.generate as g
+
+    _during_frames(monkeypatch)
+    with pytest.raises(g.RunTerminated):
+        g.generate(load_scene(), tmp_path / "o", frames=3, progress=False, preview=False,
+                   cache_dir=tmp_path / "c", log=lambda s: None)
+    assert issubclass(g.RunTerminated, KeyboardInterrupt) and g.RunTerminated.exit_code == 143
+
+
+ORPHAN = r"""
+import multiprocessing as mp, os, sys, time
+sys.path.insert(0, {repo!r})
+
+def child(parent, ready):
+    from datagen.executors import exit_with_parent
+    exit_with_parent(parent)
+    open(ready, "w").write(str(os.getpid()))
+    time.sleep(60)
+    open(ready + ".late", "w").write("still running after the parent died")
+
+if __name__ == "__main__":
+    p = mp.get_context("spawn").Process(target=child, args=(os.getpid(), sys.argv[1]))
+    p.start()
+    while not os.path.exists(sys.argv[1]):
+        if not p.is_alive():
+            sys.exit("the child died before it was ready")
+        time.sleep(0.02)
+    os._exit(0)  # the parent dies without ending its child (as a SIGKILL would)
+"""
+
+
+def test_a_worker_process_exits_when_its_run_dies(tmp_path):
+    script = tmp_path / "orphan.py"
+    script.write_text(ORPHAN.format(repo=str(REPO)))
+    ready = tmp_path / "ready"
+    subprocess.run([sys.executable, str(script), str(ready)], check=True, timeout=60)
+    pid = int(ready.read_text())
+    deadline = time.time() + 10
+    while time.time() < deadline:
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            break
+        if open(f"/proc/{pid}/stat").read().split(")")[-1].split()[0] == "Z":
+            break  # a zombie: it exited, its new parent has not reaped it yet
+        time.sleep(0.05)
+    else:
+        os.kill(pid, signal.SIGKILL)
+        pytest.fail("the worker outlived its parent")
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                stat = open(f"/proc/{d}/stat").read()
+            except OSError:
+                continue
+            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+                out.append(int(d))
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGKILL])
+def test_a_real_run_with_two_workers_stopped_by(tmp_path, signum):
+    """SIGTERM: exit 143, the summary, a partial manifest, no traceback. SIGKILL of the parent:
+    its workers exit too and write no frame after it."""
+    scene = tmp_path / "small.yaml"
+    scene.write_text("camera: {width: 96, height: 72}\n")
+    env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
+    p = subprocess.Popen([sys.executable, "-m", "nocsforge.cli", "generate", "--scene", str(scene), "--out",
+                          str(tmp_path / "o"), "--frames", "150", "--workers", "2", "--no-progress"],
+                         env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 240
+    while not any((tmp_path / "o").glob("*/*/*_color.png")) and time.time() < deadline and p.poll() is None:
+        time.sleep(0.05)
+    assert p.poll() is None, "the run ended before it could be stopped"
+    workers = _children(p.pid)
+    assert len(workers) >= 2, workers  # the pool is up (its first frame is on disk)
+    p.send_signal(signum)
+    p.wait(timeout=120)
+    written = len(list((tmp_path / "o").glob("*/*/*_meta.txt")))  # when the parent has gone
+    out, err = p.communicate(timeout=120)  # EOF once every process holding its pipes has gone too
+    assert "Traceback" not in err, err
+    if signum == signal.SIGTERM:
+        assert p.returncode == 143, err
+        assert "interrupted" in err and "frames written:" in out + err
+        assert json.loads((tmp_path / "o" / "manifest.json").read_text())["status"] == "partial"
+    deadline = time.time() + 20
+    while any(_alive(w) for w in workers) and time.time() < deadline:
+        time.sleep(0.1)
+    assert not any(_alive(w) for w in workers), "workers outlived the run"
+    assert len(list((tmp_path / "o").glob("*/*/*_meta.txt"))) == written  # no frame finished afterwards
