@@ -75,7 +75,7 @@ from nocsforge_core.report import (Report, curves_figure, heatmap_figure, mean_s
 from studies.config import (AuditConfig, AuditError, Log, load_audit_config, log_stderr, model_audit,
                                      training_setups)
 from studies.data import ensure_data
-from studies.runs import RunRecord, RunSpec, describe_plan, evaluate_runs, train_runs
+from studies.runs import RunRecord, RunSpec, check_executor, describe_plan, evaluate_runs, train_runs
 from studies.statistics import spread
 from studies.tables import (CLASSES, Table, curve_panels, curve_rows, delta_rows, gap_rows, mean_curves,
                                      metric_rows, summary_rows)
@@ -96,6 +96,7 @@ def execute_audit(cfg: AuditConfig, log: Log = log_stderr, config_path: str | No
     """Generate data, train every variant x seed, evaluate every target, write the report.
     Returns the content of ``results.json``. With ``models``, every model runs this audit
     (:mod:`studies.estimators`) and a models x variants report is added."""
+    check_executor(cfg.executor, cfg.address)  # before any data is generated or extracted
     if cfg.models:
         from studies.estimators import execute_model_audits
 

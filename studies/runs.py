@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import pickle
 import shutil
+import socket
 import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
@@ -61,6 +62,51 @@ def warm_cache(cfg: TrainConfig) -> None:
                 part.index.model_points(model_id, n)
 
 
+RAY_GCS_PORT, RAY_CLIENT_PORT = 6379, 10001  # Ray's default ports of "host" and "ray://host"
+_RAY_HINT = ("start one (ray start --head) and pass the address it prints, or leave out --address "
+             "to train on a local Ray instance")
+
+
+def check_executor(executor: str, address: str | None, timeout_s: float = 5.0) -> None:
+    """Before any work: with ``executor="ray"``, the ray package is there and a cluster
+    answers at ``address`` (``auto``: the one ``RAY_ADDRESS`` or ``ray start`` on this machine
+    names; ``host:port``; ``ray://host:port``); None (or ``local``) starts a local Ray, which
+    needs no cluster. Else an AuditError, one line naming the address and what to do; without
+    this check ``ray.init`` fails only after instance extraction, or waits minutes."""
+    if executor != "ray":
+        return
+    try:
+        import ray  # noqa: F401  (importable, or the error below)
+    except ImportError:
+        raise AuditError("executor 'ray' needs the ray package: pip install 'nocsforge[ray]'") from None
+    if address is None or address == "local":
+        return
+    if address.startswith("ray://"):
+        where, default_port = address[len("ray://"):], RAY_CLIENT_PORT
+    else:
+        where, default_port = address, RAY_GCS_PORT
+        if address == "auto":
+            from ray._private.services import canonicalize_bootstrap_address
+
+            try:
+                where = canonicalize_bootstrap_address(address)
+            except Exception:  # ConnectionError: no cluster recorded on this machine
+                where = None
+            if not where:
+                raise AuditError(f"executor 'ray': --address auto finds no running Ray cluster (no RAY_ADDRESS, "
+                                 f"none started on this machine); {_RAY_HINT}")
+    host, sep, port = where.rstrip("/").rpartition(":")
+    if not sep:
+        host, port = where.rstrip("/"), str(default_port)
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s).close()
+    except (OSError, ValueError) as err:
+        why = f"port {port!r} is no number" if isinstance(err, ValueError) else (err.strerror or str(err) or
+                                                                                type(err).__name__)
+        raise AuditError(f"executor 'ray': no Ray cluster answers at {address} ({host}:{port}: {why}); "
+                         f"{_RAY_HINT}") from None
+
+
 def _train_job(cfg: TrainConfig) -> dict:
     # The validated config travels pickled (a pydantic model pickles its values, with no
     # second validation in the worker).
@@ -96,6 +142,7 @@ def train_runs(runs: Sequence[RunSpec], jobs: int = 1, log: Log = log_stderr, ex
         todo.append(r)
     if not todo:
         return status
+    check_executor(executor, address)  # before the extraction below
     # Fill the extraction cache once per distinct training data, before any run starts.
     warmed: set[str] = set()
     for r in todo:
