@@ -15,6 +15,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from datagen.assets.cache import CacheWriteError
 from datagen.assets.base import Background
 from datagen.assets.library import AssetLibrary
 from datagen.compose import Frame, compose, depth_sensor_pipeline
@@ -126,6 +127,8 @@ class FrameWorker:
         frame's visible instances use (resolved here, in the rendering thread)."""
         try:
             frame, result = self.make(split, index)
+        except CacheWriteError:  # a full cache disk fails every frame alike: end the run
+            raise
         except Exception as err:  # noqa: BLE001 - one bad asset must not end a long run
             where = traceback.extract_tb(err.__traceback__)[-1]
             return None, FrameOutcome(split, index, "skipped", f"error:{type(err).__name__}",

@@ -57,6 +57,19 @@ def atomic_save_npz(path: str | os.PathLike, arrays: Mapping[str, np.ndarray]) -
     atomic_write_bytes(path, npz_bytes(arrays))
 
 
+class CacheWriteError(OSError):
+    """An asset cache entry could not be written (a full or read-only disk). It ends the run
+    with one line naming the entry: counted as a skip, every later frame needing an entry
+    would be skipped too, and the manifest would call the run complete."""
+
+
+def _write_entry(path: Path, data: bytes) -> None:
+    try:
+        atomic_write_bytes(path, data)
+    except OSError as err:
+        raise CacheWriteError(err.errno, f"cannot write the asset cache: {err.strerror or err}", str(path)) from None
+
+
 class DiskCache:
     """A folder of content-keyed entries: ``<root>/<namespace>/<key[:2]>/<key><suffix>``.
 
@@ -94,7 +107,7 @@ class DiskCache:
 
     def save_npz(self, key: str, arrays: Mapping[str, np.ndarray]) -> Path:
         p = self.path(key, ".npz")
-        atomic_save_npz(p, arrays)
+        _write_entry(p, npz_bytes(arrays))
         return p
 
     def load_json(self, key: str, suffix: str = ".json") -> Any | None:
@@ -111,7 +124,7 @@ class DiskCache:
 
     def save_json(self, key: str, value: Any, suffix: str = ".json") -> Path:
         p = self.path(key, suffix)
-        atomic_write_bytes(p, json.dumps(value, sort_keys=True, indent=1).encode())
+        _write_entry(p, json.dumps(value, sort_keys=True, indent=1).encode())
         return p
 
     def keys(self) -> Iterable[str]:

@@ -1,6 +1,8 @@
-"""Issue 27, round two: asset libraries that are linked, oddly named, damaged or misspelt.
+"""Issue 27, round two: asset libraries that are linked, oddly named, damaged or misspelt, and
+an asset cache that cannot be written.
 
-One table per concern; each row names the input and what must happen. Nothing here renders.
+One table per concern; each row names the input and what must happen. Nothing here renders
+more than a frame.
 """
 from __future__ import annotations
 
@@ -172,3 +174,29 @@ def test_generate_names_the_closest_category_of_an_unused_folder(tmp_path):
     assert ignored == [str(tmp_path / "m" / "Bottles"), str(tmp_path / "m" / "mugs")]
     assert unused_mesh_folders_warning(ignored).endswith("did you mean: Bottles -> bottle, mugs -> mug")
     assert unused_mesh_folders_warning([]) is None
+
+
+# -- 7. an asset cache that cannot be written ends the run with one line, not a "complete" of skips ----
+@pytest.mark.parametrize("code", ["ENOSPC", "EROFS", "EDQUOT"])
+def test_a_cache_write_error_ends_the_run_with_one_line(tmp_path, capsys, monkeypatch, code):
+    import errno
+    import json
+
+    import datagen.assets.cache as cache
+    from nocsforge.cli import main
+
+    def full(path, data, *a, **k):
+        raise OSError(getattr(errno, code), os.strerror(getattr(errno, code)))
+
+    monkeypatch.setattr(cache, "atomic_write_bytes", full)
+    scene = tmp_path / "small.yaml"
+    scene.write_text("camera: {width: 96, height: 72}\n")
+    out = tmp_path / "o"
+    rc = main(["generate", "--scene", str(scene), "--out", str(out), "--frames", "2", "--no-progress",
+               "--no-preview", "--cache", str(tmp_path / "c")])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and err.count("\n") == 0, err
+    assert err.startswith(f"error: {tmp_path / 'c'}") and "cannot write the asset cache" in err
+    assert os.strerror(getattr(errno, code)) in err and "error:OSError" not in err
+    # the first frame's background fills the cache: the run stops there, its manifest not complete
+    assert json.loads((out / "manifest.json").read_text())["status"] == "partial"
