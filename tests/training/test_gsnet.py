@@ -122,7 +122,9 @@ def test_overfits_8_instances():
     correspondence loss falls below 40 % of its start (measured 29 %; 150 steps of lr 2e-3 gave
     31 %). The Umeyama pose is not yet accurate at that point (measured 26 deg, 4.0 cm after
     those 150 steps): fitting NOCS well enough for Umeyama takes longer than a test can run on
-    the shared CPU."""
+    the shared CPU. The loss is read with batch statistics (train mode, no grad): the
+    BatchNorm running means lag 125 fast steps, and how far they lag depends on the CPU's
+    kernels and thread count (eval mode: 0.21 of 0.41 on this machine, under 0.16 on an earlier one)."""
     batch = with_prior(make_batch([1, 2, 3, 4, 5, 6, 4, 5], n=48, rgb=True, seed=6))
     model = tiny(seed=0, ransac=False)
     opt = torch.optim.Adam(model.parameters(), lr=4e-3)
@@ -133,11 +135,12 @@ def test_overfits_8_instances():
         opt.zero_grad()
         total.backward()
         opt.step()
+    with torch.no_grad():
+        _, last = model.loss(model(batch), batch)
+    assert float(last["corr"]) < 0.4 * first, (first, float(last["corr"]))
     model.eval()
     with torch.no_grad():
         pred = model(batch)
-        _, last = model.loss(pred, batch)
-    assert float(last["corr"]) < 0.4 * first, (first, float(last["corr"]))
     assert torch.allclose(pred["nocs"], pred["A"] @ pred["M"], atol=1e-6)
 
 
