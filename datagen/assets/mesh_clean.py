@@ -11,7 +11,7 @@ The steps, in order (:func:`prepare_mesh`):
    textured parts are packed into one texture atlas (trimesh's ``material.pack``) so that
    the result is one ``trimesh.Trimesh`` with one material, as the renderer needs;
 4. rotate the source's canonical axes (``up``, ``front``, or found from the geometry with
-   ``up: auto``: :mod:`datagen.assets.mesh_orient`) onto NOCS (+y up, front -z);
+   ``up: auto``: :mod:`nocsforge_core.mesh_orient`) onto NOCS (+y up, front -z);
 5. clean: merge duplicate vertices (not across UV / colour seams), drop degenerate and
    duplicate faces, make the winding consistent and outward (``trimesh.repair.fix_normals``);
    more than ``face_budget`` faces: decimated (:mod:`datagen.assets.mesh_simplify`), cleaned again;
@@ -22,7 +22,7 @@ The steps, in order (:func:`prepare_mesh`):
    their back faces are visible and must not be culled);
 8. mugs: handle faces from part names containing "handle" when the file labels them,
    otherwise from geometry (:func:`find_handle_faces`);
-9. the canonical-frame check (:func:`datagen.assets.mesh_orient.check_canonical`): a bottle,
+9. the canonical-frame check (:func:`nocsforge_core.mesh_orient.check_canonical`): a bottle,
    bowl, can or mug whose symmetry axis is not NOCS y is skipped ("orientation").
 
 The result is a dict of arrays (vertices, faces, uv + PNG texture bytes or vertex colours,
@@ -45,9 +45,11 @@ from PIL import Image
 from trimesh.visual.material import PBRMaterial
 from trimesh.visual.texture import TextureVisuals
 
-from datagen.assets import mesh_orient, mesh_simplify
+from datagen.assets import mesh_simplify
 from datagen.assets.mesh_handles import find_handle_faces
 from datagen.assets.mesh_load import load_parts, merge_parts, referenced_files
+from nocsforge_core import mesh_orient
+from nocsforge_core.mesh_orient import AXES, canonical_rotation, orientation as _orientation
 from nocsforge_core.skips import Skipped
 
 __all__ = ["AXES", "canonical_rotation", "load_parts", "merge_parts", "referenced_files",
@@ -55,32 +57,9 @@ __all__ = ["AXES", "canonical_rotation", "load_parts", "merge_parts", "reference
 
 log = logging.getLogger(__name__)
 
-AXES: dict[str, tuple[float, float, float]] = {
-    "+x": (1.0, 0.0, 0.0), "-x": (-1.0, 0.0, 0.0),
-    "+y": (0.0, 1.0, 0.0), "-y": (0.0, -1.0, 0.0),
-    "+z": (0.0, 0.0, 1.0), "-z": (0.0, 0.0, -1.0),
-}
 # pyrender's defaults for vertex-coloured meshes; textured meshes get the same so both kinds
 # look alike under one light (OBJ's Ns / Ks have no faithful metallic-roughness mapping).
 METALLIC, ROUGHNESS = 0.2, 0.8
-
-
-def canonical_rotation(up: str, front: str) -> np.ndarray:
-    """(3, 3) rotation taking the source's ``up`` axis to NOCS +y and ``front`` to NOCS -z.
-
-    up, front: one of ``+x -x +y -y +z -z``, perpendicular. Always a proper rotation (det +1):
-    a mirror would turn a mug's handle to the other side, so it is not expressible here.
-    """
-    for name, ax in (("up", up), ("front", front)):
-        if ax not in AXES:
-            raise ValueError(f"{name} axis {ax!r} is not one of {list(AXES)}")
-    u, f = np.array(AXES[up]), np.array(AXES[front])
-    if abs(u @ f) > 0.5:
-        raise ValueError(f"up {up!r} and front {front!r} must be perpendicular axes")
-    # Rows are the NOCS axes written in source coordinates: y = up, z = -front, x = y cross z.
-    y, z = u, -f
-    return np.stack([np.cross(y, z), y, z])
-
 
 
 # --------------------------------------------------------------------------- cleaning
@@ -164,19 +143,6 @@ def _unit_guess(diagonal: float) -> str:
     return "m" if diagonal < 3.0 else ("cm" if diagonal < 150.0 else "mm")
 
 
-def _orientation(vertices, faces, up: str, front: str, category: str):
-    """The rotation to NOCS and what it records (``up`` / ``front``: axes or "auto")."""
-    if up != "auto":
-        f = "-z" if front == "auto" else front
-        if abs(np.dot(AXES[up], AXES[f])) > 0.5:  # e.g. an override's up along the folder's front
-            f = next(a for a in ("-z", "+x", "-y", "+z", "-x", "+y") if abs(np.dot(AXES[up], AXES[a])) < 0.5)
-        R = canonical_rotation(up, f)
-        return mesh_orient.Orientation(R, list(AXES[up]), list(AXES[f]), "given")
-    if category in mesh_orient.SYMMETRIC:
-        return mesh_orient.auto_symmetric(vertices, faces, category)
-    return mesh_orient.auto_resting(vertices, faces, np.array(AXES["-z" if front == "auto" else front]))
-
-
 def prepare_mesh(path: str | Path, up: str = "+y", front: str = "-z", max_faces: int = 5_000_000,
                  detect_handle: bool = False, rng: np.random.Generator | None = None,
                  sandbox: str | Path | None = None, category: str = "distractor", face_budget: int = 10_000,
@@ -184,7 +150,7 @@ def prepare_mesh(path: str | Path, up: str = "+y", front: str = "-z", max_faces:
     """Load, check, orient, clean, simplify and normalise one mesh file; the array form of the result.
 
     Raises a mesh :class:`~nocsforge_core.skips.Skipped` for unusable files. ``up`` /
-    ``front``: the source's axes, or "auto" (:mod:`datagen.assets.mesh_orient`, by
+    ``front``: the source's axes, or "auto" (:mod:`nocsforge_core.mesh_orient`, by
     ``category``). ``detect_handle`` (mugs) adds ``handle_faces``; ``rng`` seeds the surface
     sampling of the handle fit; ``sandbox`` as in :func:`load_parts`. More than
     ``face_budget`` faces: decimated; a texture longer than ``max_texture_px``: downscaled;

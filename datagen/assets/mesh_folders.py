@@ -43,7 +43,8 @@ CACHE_VERSION = "nocsforge-mesh-2"  # with the code digest below: an edit never 
 @lru_cache(maxsize=1)
 def _code_version() -> str:
     """The code that prepares meshes (its digest is part of every mesh cache key)."""
-    from datagen.assets import mesh_handles, mesh_load, mesh_orient, mesh_simplify
+    from datagen.assets import mesh_handles, mesh_load, mesh_simplify
+    from nocsforge_core import mesh_orient
 
     return content_key(CACHE_VERSION, code_digest(mesh_clean, mesh_load, mesh_handles, mesh_orient, mesh_simplify))
 

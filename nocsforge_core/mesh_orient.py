@@ -15,6 +15,10 @@ the axis scores the median relative deviation of those outermost radii from thei
 median. A solid of revolution scores about 0 about its axis; about any other axis its sections
 are not round. The best axis within ``SNAP_DEG`` of a coordinate axis is snapped to it (scans
 are mostly axis-aligned, in some convention).
+
+It lives in ``nocsforge_core`` (pure geometry: numpy and trimesh) because two layers orient
+models with it: mesh folders (``datagen.assets.mesh_clean``) and the BOP reader
+(``nocsforge_readers.bop_models``), which sits below datagen.
 """
 from __future__ import annotations
 
@@ -266,3 +270,45 @@ def check_canonical(vertices: np.ndarray, faces: np.ndarray, category: str,
         if abs(ex - ez) > EXTENT_TOL * max(ex, ez):
             return f"x / z extents {ex:.3f} / {ez:.3f} differ by more than {EXTENT_TOL:.0%}"
     return None
+
+
+# -- axes given by name (mesh folders' up / front, per-file overrides, BOP category maps) --
+
+AXES: dict[str, tuple[float, float, float]] = {
+    "+x": (1.0, 0.0, 0.0), "-x": (-1.0, 0.0, 0.0),
+    "+y": (0.0, 1.0, 0.0), "-y": (0.0, -1.0, 0.0),
+    "+z": (0.0, 0.0, 1.0), "-z": (0.0, 0.0, -1.0),
+}
+
+
+def canonical_rotation(up: str, front: str) -> np.ndarray:
+    """(3, 3) rotation taking the source's ``up`` axis to NOCS +y and ``front`` to NOCS -z.
+
+    up, front: one of ``+x -x +y -y +z -z``, perpendicular. Always a proper rotation (det +1):
+    a mirror would turn a mug's handle to the other side, so it is not expressible here.
+    """
+    for name, ax in (("up", up), ("front", front)):
+        if ax not in AXES:
+            raise ValueError(f"{name} axis {ax!r} is not one of {list(AXES)}")
+    u, f = np.array(AXES[up]), np.array(AXES[front])
+    if abs(u @ f) > 0.5:
+        raise ValueError(f"up {up!r} and front {front!r} must be perpendicular axes")
+    # Rows are the NOCS axes written in source coordinates: y = up, z = -front, x = y cross z.
+    y, z = u, -f
+    return np.stack([np.cross(y, z), y, z])
+
+
+def orientation(vertices, faces, up: str, front: str, category: str):
+    """The rotation to NOCS and what it records: ``up`` / ``front`` given as axes (an ``up`` along
+    ``front`` takes the first perpendicular of -z, +x, -y, +z, -x, +y as front), or "auto"
+    (:func:`auto_symmetric` for the symmetric categories, else :func:`auto_resting`).
+    ``vertices``: centred, unit diagonal (the scale the thresholds assume)."""
+    if up != "auto":
+        f = "-z" if front == "auto" else front
+        if abs(np.dot(AXES[up], AXES[f])) > 0.5:  # e.g. an override's up along the folder's front
+            f = next(a for a in ("-z", "+x", "-y", "+z", "-x", "+y") if abs(np.dot(AXES[up], AXES[a])) < 0.5)
+        R = canonical_rotation(up, f)
+        return Orientation(R, list(AXES[up]), list(AXES[f]), "given")
+    if category in SYMMETRIC:
+        return auto_symmetric(vertices, faces, category)
+    return auto_resting(vertices, faces, np.array(AXES["-z" if front == "auto" else front]))
