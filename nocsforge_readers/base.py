@@ -41,6 +41,7 @@ from nocsforge_core.categories import MUG_ID
 from nocsforge_core.files import atomic_write, atomic_write_bytes, content_key, file_stamp
 from nocsforge_core.seeds import stable_seed
 from nocsforge_core.geometry import split_RT
+from nocsforge_readers.bop_format import looks_like_bop
 from nocsforge_readers.pose_recovery import RANSAC, recover_pose
 
 CACHE_VERSION = 1
@@ -349,16 +350,19 @@ def detect_layout(root: Path, split: str) -> str:
              if (root / sub / split).is_dir() or (root.name == sub and (root / split).is_dir())]
     if len(found) == 1:
         return found[0]
+    if not found and looks_like_bop(root, split):
+        return "bop"
     if len(found) > 1:
         raise ValueError(f"{root}: both CAMERA/{split} and Real/{split} are here; pass layout='camera25' or 'real275'")
     raise ValueError(f"{root}: cannot tell the layout for split {split!r}: expected manifest.json (nocsforge), "
-                     f"CAMERA/{split}/ (camera25) or Real/{split}/ (real275)")
+                     f"CAMERA/{split}/ (camera25), Real/{split}/ (real275) or models/models_info.json with "
+                     f"{split}/%06d/ scene folders (bop)")
 
 
 def open_dataset(root, layout: str = "auto", split: str = "train", *, depth: str = "auto",
                  cache_dir=None, max_frames: int | None = None) -> DatasetIndex:
     """List the frames of ``split`` under ``root``. layout: auto | nocsforge | camera25 |
-    real275; depth: auto | composed | object_only (see training.data_config.SourceConfig);
+    real275 | bop; depth: auto | composed | object_only (see training.data_config.SourceConfig);
     cache_dir: where recovered poses and sampled model points are kept across runs."""
     if depth not in ("auto", "composed", "object_only"):
         raise ValueError(f"depth must be 'auto', 'composed' or 'object_only', got {depth!r}")
