@@ -38,7 +38,7 @@ def generate(scene: str | Path | SceneConfig | None = None, out: str | Path = "o
 
 
 def read_dataset(root: str | Path, split: str = "train", layout: str = "auto", **options) -> DatasetIndex:
-    """The frames of ``split`` under ``root``; ``layout``: auto | nocsforge | camera25 | real275.
+    """The frames of ``split`` under ``root``; ``layout``: auto | nocsforge | camera25 | real275 | bop.
     ``options``: ``depth``, ``cache_dir``, ``max_frames`` of :func:`nocsforge_readers.open_dataset`.
     ``len(index)`` frames; ``index.read(i)`` -> a :class:`nocsforge_readers.FrameRecord`
     (images, and per instance the pose in the OpenCV camera frame, metres)."""

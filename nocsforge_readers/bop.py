@@ -16,6 +16,7 @@ index (cached in ``cache_dir``).
 """
 from __future__ import annotations
 
+import logging
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,6 +31,7 @@ from nocsforge_readers.bop_format import (SCENE_RE, inside, load_map, no_map_err
                                          read_scene_camera, read_scene_gt, read_targets)
 from nocsforge_readers.bop_models import ModelFrame, cached_frame
 
+log = logging.getLogger(__name__)
 IMAGE_EXTS = (".png", ".jpg", ".jpeg", ".tif")
 
 
@@ -100,13 +102,13 @@ class BopIndex(DatasetIndex):
 
     layout = "bop"
 
-    def __init__(self, root: Path, split: str, *, depth: str = "auto", cache_dir=None, need_map: bool = True):
+    def __init__(self, root: Path, split: str, *, depth: str = "auto", cache_dir=None):
         root = Path(root)
         if depth == "object_only":
             raise ValueError("BOP depth is the sensor's (composed); depth='object_only' does not apply to the bop layout")
         self.map, self.map_path = load_map(root)
-        if need_map and self.map_path is None:
-            raise FileNotFoundError(no_map_error(root))
+        if self.map_path is None:  # depth / image measures (fit, gap) need no map; labels do
+            log.warning("%s", no_map_error(root) + "; every object reads as a distractor (no labels)")
         split_dir = root / split
         if not split_dir.is_dir():
             have = sorted(d.name for d in root.iterdir() if d.is_dir() and any(SCENE_RE.match(s.name) for s in d.iterdir()))
@@ -114,7 +116,7 @@ class BopIndex(DatasetIndex):
         self.models_dir = root / self.map.models
         info_path = self.models_dir / "models_info.json"
         self.models_info = read_models_info(info_path) if info_path.is_file() else {}
-        if need_map and not info_path.is_file():
+        if self.map.objects and not info_path.is_file():
             raise FileNotFoundError(f"{info_path}: missing (BOP models_info.json with each object's diameter in mm)")
         targets = None
         tpath = root / "test_targets_bop19.json"

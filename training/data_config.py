@@ -10,6 +10,8 @@ Layouts (the readers are in :mod:`nocsforge_readers`):
 - ``camera25``: ``ROOT/CAMERA/{train,val}`` (+ ``camera_full_depths``, ``obj_models``,
   ``gts/val``), NOCS (Wang et al., CVPR 2019) with SPD's labels (Tian et al., ECCV 2020).
 - ``real275``: ``ROOT/Real/{train,test}`` (+ ``obj_models/real_*``, ``gts/real_test``).
+- ``bop``: a BOP dataset ``ROOT/{test,val,train_real,...}/%06d/`` + ``ROOT/models`` and its category
+  map (``nocsforge_readers.bop``).
 - ``auto``: detected from the folder; an error says why when it cannot be.
 """
 from __future__ import annotations
@@ -24,7 +26,7 @@ from nocsforge_core.config import StrictModel
 
 from augment.pipeline import AugmentBlock, BlockKey
 
-Layout = Literal["auto", "nocsforge", "camera25", "real275"]
+Layout = Literal["auto", "nocsforge", "camera25", "real275", "bop"]
 DepthMode = Literal["auto", "composed", "object_only"]
 
 
@@ -38,7 +40,7 @@ class SourceConfig(StrictModel):
         the composed ``camera_full_depths``; ``auto`` takes composed when that folder is there.
         nocsforge writes composed depth (``object_only`` masks it to the object pixels), or,
         made with ``--layout camera25``, CAMERA's two files (read as for CAMERA25);
-        REAL275 has only sensor depth (``object_only`` is refused).
+        REAL275 and BOP have only sensor depth (``object_only`` is refused).
     """
 
     layout: Layout = "auto"

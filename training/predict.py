@@ -239,8 +239,8 @@ def fit_scale_blind(root: str | Path, layout: str = "auto", split: str = "train"
 
 # -- CLI -----------------------------------------------------------------------------------
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--data", required=True, help="dataset root (nocsforge, CAMERA25 or REAL275 layout)")
-    parser.add_argument("--layout", default="auto", choices=["auto", "nocsforge", "camera25", "real275"])
+    parser.add_argument("--data", required=True, help="dataset root (nocsforge, CAMERA25, REAL275 or BOP layout)")
+    parser.add_argument("--layout", default="auto", choices=["auto", "nocsforge", "camera25", "real275", "bop"])
     parser.add_argument("--split", default="val", help="split to predict (default val)")
     parser.add_argument("--out", required=True, help="folder for results_*.pkl")
     which = parser.add_mutually_exclusive_group(required=True)

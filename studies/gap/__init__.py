@@ -1,7 +1,7 @@
 """The domain-gap report between two datasets (``nocsforge gap A B``, :mod:`studies.gap.command`).
 
 Datasets are given as ``PATH``, ``PATH:LAYOUT`` or ``PATH:LAYOUT:SPLIT`` (LAYOUT one of auto,
-nocsforge, camera25, real275; empty fields take the defaults, so ``PATH::test`` works). Default
+nocsforge, camera25, real275, bop; empty fields take the defaults, so ``PATH::test`` works). Default
 layout auto; default split ``val``, or ``test`` for REAL275 (which has no val split). At most
 ``--max-frames`` frames per set are measured, drawn without replacement by
 ``np.random.default_rng(seed)`` (one fresh generator per set, so a set's sample does not

@@ -69,7 +69,7 @@ def _bins(text: str) -> tuple[float, float, float]:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``nocsforge gap``."""
-    parser.add_argument("a", metavar="A", help=f"first dataset: {SPEC_SYNTAX}; default split val (test for real275)")
+    parser.add_argument("a", metavar="A", help=f"first dataset: {SPEC_SYNTAX}; default split val (test for real275 and bop)")
     parser.add_argument("b", metavar="B", help="second dataset, same syntax (e.g. the real one)")
     parser.add_argument("--out", type=Path, default=Path("gap_report"), help="output folder (default gap_report/)")
     parser.add_argument("--names", default="A,B", help="names of the two sets in the report (default A,B)")

@@ -14,8 +14,8 @@ from studies.gap.instances import INSTANCE_KEYS, box_visible_fraction, elevation
 from nocsforge_readers.instances import extract_instances, make_sample
 from nocsforge_readers import DatasetIndex, FrameRecord, detect_layout, open_dataset
 
-LAYOUT_NAMES = ("auto", "nocsforge", "camera25", "real275")
-SPEC_SYNTAX = "PATH, PATH:LAYOUT or PATH:LAYOUT:SPLIT (LAYOUT one of auto, nocsforge, camera25, real275)"
+LAYOUT_NAMES = ("auto", "nocsforge", "camera25", "real275", "bop")
+SPEC_SYNTAX = "PATH, PATH:LAYOUT or PATH:LAYOUT:SPLIT (LAYOUT one of auto, nocsforge, camera25, real275, bop)"
 
 
 @dataclass
@@ -77,7 +77,7 @@ def parse_dataset_spec(text: str) -> DatasetSpec:
 
 
 def open_spec(spec: DatasetSpec, *, depth: str = "auto", cache_dir=None) -> DatasetIndex:
-    """Open a dataset spec; default split ``val`` (``test`` for REAL275)."""
+    """Open a dataset spec; default split ``val`` (``test`` for REAL275 and BOP)."""
     if not spec.path.is_dir():
         raise FileNotFoundError(f"{spec.path}: dataset folder does not exist (dataset {spec.text or spec.path!s}; "
                                 f"expected {SPEC_SYNTAX})")
@@ -91,7 +91,7 @@ def open_spec(spec: DatasetSpec, *, depth: str = "auto", cache_dir=None) -> Data
                     layout = detect_layout(spec.path, "test")
                 except ValueError:
                     raise err_val from None
-        split = "test" if layout == "real275" else "val"
+        split = "test" if layout in ("real275", "bop") else "val"
     index = open_dataset(spec.path, layout, split, depth=depth, cache_dir=cache_dir)
     if len(index) == 0:
         raise ValueError(f"{spec.path}: split {split!r} ({index.layout} layout) has no complete frames "

@@ -29,7 +29,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--points", type=int, default=1024, help="points per prior (default 1024)")
     parser.add_argument("--seed", type=int, default=0, help="random: the draw; mean_embedding: the autoencoder")
     parser.add_argument("--split", default="train", help="split whose object models are used (default train)")
-    parser.add_argument("--layout", default="auto", choices=["auto", "nocsforge", "camera25", "real275"])
+    parser.add_argument("--layout", default="auto", choices=["auto", "nocsforge", "camera25", "real275", "bop"])
     parser.add_argument("--cache-dir", default=None, help="extraction and prior cache (as data.cache_dir)")
     parser.add_argument("--ae-epochs", type=int, default=None, help="mean_embedding: autoencoder epochs")
 
