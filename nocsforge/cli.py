@@ -25,6 +25,12 @@ def _assets() -> ModuleType:
     return assets_audit
 
 
+def _export() -> ModuleType:
+    from datagen import export_bop
+
+    return export_bop
+
+
 def _train() -> ModuleType:
     from training import train
     return train
@@ -75,6 +81,7 @@ COMMANDS: dict[str, tuple[Callable[[], ModuleType], str]] = {
     "generate": (_generate, "generate a CAMERA25-style dataset"),
     "inspect": (_generate, "validate a dataset and print statistics"),
     "assets": (_assets, "audit a mesh library: contact sheet, HTML cards and assets.json"),
+    "export": (_export, "write a dataset in another format (--format bop: the BOP format of bop_toolkit)"),
     "train": (_train, "train a pose/size estimator from a config"),
     "predict": (_predict, "write NOCS-format predictions for a dataset"),
     "evaluate": (_evaluate, "NOCS evaluation of a results folder"),

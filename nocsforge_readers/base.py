@@ -224,6 +224,15 @@ class DatasetIndex:
         self._models[key] = pts
         return pts
 
+    def model_mesh(self, model_id: str) -> trimesh.Trimesh:
+        """The model's mesh (geometry only) in its NOCS frame: tight box centred, unit diagonal."""
+        path = self._mesh_path(model_id)
+        mesh = trimesh.load(path, force="mesh", process=False, skip_materials=True)
+        if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
+            raise ValueError(f"{path}: not a triangle mesh")
+        v = self._mesh_to_nocs(np.asarray(mesh.vertices, dtype=np.float64), model_id)
+        return trimesh.Trimesh(v, np.asarray(mesh.faces), process=False)
+
     # labels: label file, else NOCS gts, else recovery from the NOCS map
     def _labels(self, f, mask, depth, nocs, meta):
         present = set(int(v) for v in np.unique(mask)) - {255}
