@@ -19,6 +19,7 @@ import cv2
 import numpy as np
 
 from datagen.assets.base import Background
+from datagen.assets.mesh_index import PLAIN_DISTRACTOR_SYNSET as CLUTTER_SYNSET
 from nocsforge_core.camera25 import mask_bbox, to_mm
 from nocsforge_core.images import image_noise_sigma
 from nocsforge_core.categories import MUG_ID
@@ -126,6 +127,40 @@ def sensor_depth(depth_mm: np.ndarray, visible: np.ndarray, K: np.ndarray, spec:
     return np.where(near, to_mm(noisy), depth_mm).astype(np.uint16)
 
 
+MAX_MASK_VALUES = 19  # distinct values of a frame's mask, 255 included (nocsforge inspect: fewer than 20)
+
+
+def _clutter_instances(background: Background, visible: np.ndarray, depth_mm: np.ndarray, mask: np.ndarray,
+                       nocs: np.ndarray, nocs_valid: np.ndarray, K: np.ndarray, min_pixels: int,
+                       last_id: int) -> list[InstanceLabel]:
+    """A BOP background's real objects (``info["clutter"]``, :mod:`datagen.assets.background_bop`)
+    as distractors (class 0) where the rendered objects leave them visible, with ids from 254
+    down (never a rendered id), largest first while the mask has room; written into ``mask`` and
+    ``nocs`` in place, as for rendered distractors."""
+    out: list[InstanceLabel] = []
+    room = MAX_MASK_VALUES - int(len(np.unique(mask)))
+    next_id = 254
+    for c in background.info.get("clutter", ()):
+        if len(out) >= room or next_id <= last_id:
+            break
+        m = c["mask"] & ~visible & (mask == 255)
+        n_vis = int(m.sum())
+        if n_vis < min_pixels:
+            continue
+        mask[m] = next_id
+        rows, cols = np.nonzero(m & (depth_mm > 0))
+        z = depth_mm[rows, cols].astype(np.float64) / 1000.0
+        X = np.stack([(cols - K[0, 2]) * z / K[0, 0], (rows - K[1, 2]) * z / K[1, 1], z], axis=1)
+        nocs[rows, cols] = np.clip((X - c["t"]) @ c["R"] / c["s"], -0.5, 0.5)
+        nocs_valid[rows, cols] = True
+        out.append(InstanceLabel(inst_id=next_id, cls_id=0, category="distractor", synset=CLUTTER_SYNSET,
+                                 model_id=f"bop-{c['model_id']}", R=c["R"], t=c["t"], s=c["s"],
+                                 nocs_extents=c["nocs_extents"], bbox=mask_bbox(m), visible_pixels=n_vis,
+                                 handle_visible=True))
+        next_id -= 1
+    return out
+
+
 def compose(background: Background, render: RenderOut, spec: FrameSpec, cfg: SceneConfig,
             noise_sigma: float | None = None, depth_sensor: "Pipeline | None" = None) -> Frame:
     """Compose ``render`` over ``background`` and derive every label of the frame.
@@ -192,6 +227,8 @@ def compose(background: Background, render: RenderOut, spec: FrameSpec, cfg: Sce
             model_id=obj.model_id, R=obj.R, t=obj.t, s=obj.s, nocs_extents=obj.nocs_extents,
             bbox=mask_bbox(m), visible_pixels=n_vis, handle_visible=handle_visible,
         ))
+    instances += _clutter_instances(background, visible, depth_mm, mask, nocs, nocs_valid, K, rc.min_visible_pixels,
+                                    max(len(spec.objects), max((o.inst_id for o in spec.objects), default=0)))
     if cfg.output.depth_sensor:
         sensed = depth_mm
         clean_bg = background.info.get("depth_clean") if cfg.output.depth_sensor_on_background else None

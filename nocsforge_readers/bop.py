@@ -27,7 +27,7 @@ import numpy as np
 from nocsforge_core.camera25 import mask_bbox
 from nocsforge_core.categories import BY_NAME, DISTRACTOR_NAME
 from nocsforge_readers.base import DatasetIndex, FrameRecord, GtInstance, register_layout
-from nocsforge_readers.bop_format import (SCENE_RE, inside, load_map, no_map_error, read_models_info,
+from nocsforge_readers.bop_format import (SCENE_RE, BopMap, inside, load_map, no_map_error, read_models_info,
                                          read_scene_camera, read_scene_gt, read_targets)
 from nocsforge_readers.bop_models import ModelFrame, cached_frame
 
@@ -102,12 +102,14 @@ class BopIndex(DatasetIndex):
 
     layout = "bop"
 
-    def __init__(self, root: Path, split: str, *, depth: str = "auto", cache_dir=None):
+    def __init__(self, root: Path, split: str, *, depth: str = "auto", cache_dir=None, labels: bool = True):
+        """``labels=False``: no category map is read (every object a distractor), for callers that
+        want only the images, the masks and the poses in the models' own frames (backgrounds)."""
         root = Path(root)
         if depth == "object_only":
             raise ValueError("BOP depth is the sensor's (composed); depth='object_only' does not apply to the bop layout")
-        self.map, self.map_path = load_map(root)
-        if self.map_path is None:  # depth / image measures (fit, gap) need no map; labels do
+        self.map, self.map_path = load_map(root) if labels else (BopMap(), None)
+        if self.map_path is None and labels:  # depth / image measures (fit, gap) need no map; labels do
             log.warning("%s", no_map_error(root) + "; every object reads as a distractor (no labels)")
         split_dir = root / split
         if not split_dir.is_dir():
@@ -213,6 +215,12 @@ class BopIndex(DatasetIndex):
         return {"continuous": [a.copy() for a in fr.sym_axes], "discrete": [m.copy() for m in fr.sym_discrete]}
 
     # -- frames -------------------------------------------------------------------------
+    def annotations(self, i: int) -> list[dict]:
+        """The ``scene_gt.json`` rows of frame ``i``: obj_id, R (3, 3), t (3,) mm, and the
+        instance id its pixels carry in :meth:`read`'s mask."""
+        f = self.frames[i]
+        return [{**g, "inst_id": g.get("inst_id", k + 1)} for k, g in enumerate(self._scene_gt(f.scene_dir).get(f.im_id, []))]
+
     def read(self, i: int, *, rgb: bool = True) -> FrameRecord:
         if not 0 <= i < len(self.frames):
             raise IndexError(f"frame {i} out of range for {len(self.frames)} frames of {self.root} ({self.split})")

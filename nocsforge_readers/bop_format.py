@@ -195,7 +195,8 @@ def read_scene_gt(path: Path) -> dict[int, list[dict]]:
 
 def read_models_info(path: Path) -> dict[int, dict]:
     """``models_info.json`` -> obj_id -> {diameter (mm), symmetries_continuous [(axis (3,), offset
-    (3,) mm)], symmetries_discrete [(4, 4) mm]} (the keys a model may lack: empty lists)."""
+    (3,) mm)], symmetries_discrete [(4, 4) mm]} (the keys a model may lack: empty lists), and
+    ``min`` / ``size`` (3,) mm of the model's box when ``min_x`` ... ``size_z`` are given."""
     data = read_json(path, "models_info.json")
     if not isinstance(data, dict):
         raise ValueError(f"{path}: expected a mapping of object ids to model infos")
@@ -217,6 +218,9 @@ def read_models_info(path: Path) -> dict[int, dict]:
             cont.append((a / np.linalg.norm(a), _numbers(s.get("offset", [0, 0, 0]), 3, where, "symmetries_continuous.offset")))
         disc = [_numbers(s, 16, where, "symmetries_discrete").reshape(4, 4) for s in info.get("symmetries_discrete", []) or []]
         out[int(k)] = {"diameter": float(d), "symmetries_continuous": cont, "symmetries_discrete": disc}
+        box = [info.get(f"{a}_{x}") for a in ("min", "size") for x in "xyz"]
+        if all(isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v) for v in box) and min(box[3:]) > 0:
+            out[int(k)]["min"], out[int(k)]["size"] = np.array(box[:3], float), np.array(box[3:], float)
     return out
 
 

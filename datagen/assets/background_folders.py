@@ -10,8 +10,12 @@ of a scene):
   anywhere under ``<root>``.
 - ``rgb_depth_dirs``: ``rgb/`` beside ``depth/`` (anywhere under ``<root>``), frames matched by
   file stem.
-- ``auto``: ``real275`` if there are ``scene_*`` folders (or ``%04d_color.png`` files in the
-  root), else ``rgb_depth_dirs`` if some folder has ``rgb/`` and ``depth/``, else ``paired``.
+- ``bop``: a BOP dataset (``models/models_info.json``, ``<bop_split>/%06d/`` scenes): each image's
+  own ``cam_K`` and ``depth_scale`` from ``scene_camera.json``, its annotated objects kept as
+  clutter or masked out (``bop_objects``; :mod:`datagen.assets.background_bop`).
+- ``auto``: ``bop`` for a BOP dataset root, else ``real275`` if there are ``scene_*`` folders (or
+  ``%04d_color.png`` files in the root), else ``rgb_depth_dirs`` if some folder has ``rgb/`` and
+  ``depth/``, else ``paired``.
 
 Colour: PNG / JPEG read with OpenCV and turned from BGR to RGB, 8-bit. Depth, stored as:
 
@@ -55,6 +59,7 @@ from pydantic import Field
 
 from datagen.assets.background_readers import (EXR_DEPTH_CHANNELS, IntrinsicsError, decode_image, read_depth,
                                                read_intrinsics)
+from datagen.assets.background_bop import is_bop_root, load_bop_background, open_bop
 from datagen.assets.base import Background
 from nocsforge_core.config import StrictModel
 from nocsforge_core.files import content_key, file_stamp
@@ -79,10 +84,14 @@ class BackgroundFolderConfig(StrictModel):
     """One entry of the scene YAML's ``backgrounds.folders`` list."""
 
     path: str
-    layout: Literal["real275", "paired", "rgb_depth_dirs", "auto"] = "auto"
+    layout: Literal["real275", "paired", "rgb_depth_dirs", "bop", "auto"] = "auto"
     depth_unit_m: float = Field(0.001, gt=0.0)  # metres per integer depth unit (PNG / TIFF)
     intrinsics: str | None = None  # a YAML / JSON file; default: searched (module docstring)
     split: Literal["train", "val", "both"] = "both"
+    # layout bop: which BOP split folder to read, and what becomes of its annotated objects
+    # (datagen.assets.background_bop): kept as distractors of known mask, or inpainted away.
+    bop_split: str = "test"
+    bop_objects: Literal["clutter", "mask_out"] = "clutter"
 
 
 
@@ -111,6 +120,7 @@ class FrameEntry:
     size: tuple[int, int] | None  # (width, height) declared by the intrinsics file
     intrinsics_file: Path
     folder: int
+    bop_frame: int | None = None  # layout bop: the frame's position in its folder's BopIndex
 
 
 def _sanitise(text: str) -> str:
@@ -156,6 +166,8 @@ def _pairs_rgb_depth(root: Path) -> list[tuple[Path, Path]]:
 
 
 def detect_background_layout(root: Path) -> str:
+    if is_bop_root(root):
+        return "bop"
     if any(p.is_dir() for p in root.glob("scene_*")) or any(_FRAME.match(c.stem) for c in root.glob("*_color.png")):
         return "real275"
     if any(p.is_dir() and (p.parent / "depth").is_dir() for p in [root / "rgb", *root.rglob("rgb")]):
@@ -188,6 +200,7 @@ class BackgroundLibrary:
         self._loaded: set[str] = set()
         self._keys: dict[str, str] = {}
         self._manifest = None
+        self._bop: dict = {}  # folder position -> its BopIndex (layout bop)
         if cache_dir is not None:
             (Path(cache_dir) / "backgrounds").mkdir(parents=True, exist_ok=True)
             self._manifest = StampedManifest(Path(cache_dir) / "backgrounds" / "skips.json")
@@ -208,6 +221,9 @@ class BackgroundLibrary:
         if not root.is_dir():
             raise FileNotFoundError(f"{where}.path: background folder {root} does not exist")
         layout = detect_background_layout(root) if cfg.layout == "auto" else cfg.layout
+        if layout == "bop":
+            self._index_bop(index, cfg, root, prefix, where)
+            return
         pairs = _PAIRS[layout](root)
         splits = SPLITS if cfg.split == "both" else (cfg.split,)
         lonely = [c for c, d in pairs if not d.is_file()]
@@ -250,6 +266,21 @@ class BackgroundLibrary:
             if bg_id in self._entries:
                 bg_id = f"{bg_id}-{hashlib.sha1(color.relative_to(root).as_posix().encode()).hexdigest()[:8]}"
             self._entries[bg_id] = FrameEntry(bg_id, color, depth, intr[1], intr[2], intr[0], index)
+            for s in splits:
+                self._split_ids[s].append(bg_id)
+
+    def _index_bop(self, index: int, cfg: BackgroundFolderConfig, root: Path, prefix: str, where: str) -> None:
+        bop = open_bop(root, cfg.bop_split, where)
+        if not len(bop):
+            raise FileNotFoundError(f"{where}: no RGB-D frames in {root / cfg.bop_split} (BOP layout: "
+                                    f"%06d/ scenes with rgb/ or gray/ and depth/)")
+        self._bop[index] = bop
+        splits = SPLITS if cfg.split == "both" else (cfg.split,)
+        for i, f in enumerate(bop.frames):
+            bg_id = f"{prefix}-{_sanitise(f.frame_id.replace('/', '-'))}"
+            K = bop._camera(f.scene_dir)[f.im_id][0]
+            self._entries[bg_id] = FrameEntry(bg_id, f.image, f.depth, K, None, f.scene_dir / "scene_camera.json",
+                                              index, i)
             for s in splits:
                 self._split_ids[s].append(bg_id)
 
@@ -309,6 +340,9 @@ class BackgroundLibrary:
         """sha256 of the frame's colour and depth bytes, K and depth unit (for caches)."""
         if bg_id not in self._keys:
             e = self.entry(bg_id)
+            if e.bop_frame is not None:  # what it reads depends on its masks and the bop_objects mode
+                self._keys[bg_id] = self.load(bg_id).info["content_key"]
+                return self._keys[bg_id]
             try:
                 c, d = e.color.read_bytes(), e.depth.read_bytes()
             except OSError as err:
@@ -336,6 +370,10 @@ class BackgroundLibrary:
         return bg
 
     def _read(self, e: FrameEntry) -> Background:
+        if e.bop_frame is not None:
+            bg = load_bop_background(self._bop[e.folder], e.bop_frame, e.bg_id, self.folders[e.folder].bop_objects)
+            self._keys[e.bg_id] = bg.info["content_key"]
+            return bg
         unit = self.folders[e.folder].depth_unit_m
         try:
             cdata, ddata = e.color.read_bytes(), e.depth.read_bytes()
