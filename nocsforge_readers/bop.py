@@ -106,6 +106,8 @@ class BopIndex(DatasetIndex):
         """``labels=False``: no category map is read (every object a distractor), for callers that
         want only the images, the masks and the poses in the models' own frames (backgrounds)."""
         root = Path(root)
+        if not root.is_dir():
+            raise FileNotFoundError(f"{root}: dataset folder does not exist (a BOP dataset: models/, test/%06d/ ...)")
         if depth == "object_only":
             raise ValueError("BOP depth is the sensor's (composed); depth='object_only' does not apply to the bop layout")
         self.map, self.map_path = load_map(root) if labels else (BopMap(), None)
