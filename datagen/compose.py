@@ -72,6 +72,9 @@ class Frame:
     K: np.ndarray
     spec: FrameSpec
     timings_ms: dict = field(default_factory=dict)
+    # model_id -> the background's clutter entry of each real object written as a distractor
+    # (a BOP background; the writer writes its model, datagen.assets.background_bop)
+    clutter: dict = field(default_factory=dict)
 
 
 def harmonize(obj_rgb: np.ndarray, alpha: np.ndarray, inst: np.ndarray, background: Background,
@@ -132,12 +135,12 @@ MAX_MASK_VALUES = 19  # distinct values of a frame's mask, 255 included (nocsfor
 
 def _clutter_instances(background: Background, visible: np.ndarray, depth_mm: np.ndarray, mask: np.ndarray,
                        nocs: np.ndarray, nocs_valid: np.ndarray, K: np.ndarray, min_pixels: int,
-                       last_id: int) -> list[InstanceLabel]:
+                       last_id: int) -> list[tuple[InstanceLabel, dict]]:
     """A BOP background's real objects (``info["clutter"]``, :mod:`datagen.assets.background_bop`)
     as distractors (class 0) where the rendered objects leave them visible, with ids from 254
     down (never a rendered id), largest first while the mask has room; written into ``mask`` and
-    ``nocs`` in place, as for rendered distractors."""
-    out: list[InstanceLabel] = []
+    ``nocs`` in place, as for rendered distractors. Returns (label, clutter entry) pairs."""
+    out: list[tuple[InstanceLabel, dict]] = []
     room = MAX_MASK_VALUES - int(len(np.unique(mask)))
     next_id = 254
     for c in background.info.get("clutter", ()):
@@ -153,10 +156,10 @@ def _clutter_instances(background: Background, visible: np.ndarray, depth_mm: np
         X = np.stack([(cols - K[0, 2]) * z / K[0, 0], (rows - K[1, 2]) * z / K[1, 1], z], axis=1)
         nocs[rows, cols] = np.clip((X - c["t"]) @ c["R"] / c["s"], -0.5, 0.5)
         nocs_valid[rows, cols] = True
-        out.append(InstanceLabel(inst_id=next_id, cls_id=0, category="distractor", synset=CLUTTER_SYNSET,
-                                 model_id=f"bop-{c['model_id']}", R=c["R"], t=c["t"], s=c["s"],
-                                 nocs_extents=c["nocs_extents"], bbox=mask_bbox(m), visible_pixels=n_vis,
-                                 handle_visible=True))
+        out.append((InstanceLabel(inst_id=next_id, cls_id=0, category="distractor", synset=CLUTTER_SYNSET,
+                                  model_id=c["model_id"], R=c["R"], t=c["t"], s=c["s"],
+                                  nocs_extents=c["nocs_extents"], bbox=mask_bbox(m), visible_pixels=n_vis,
+                                  handle_visible=True), c))
         next_id -= 1
     return out
 
@@ -227,8 +230,9 @@ def compose(background: Background, render: RenderOut, spec: FrameSpec, cfg: Sce
             model_id=obj.model_id, R=obj.R, t=obj.t, s=obj.s, nocs_extents=obj.nocs_extents,
             bbox=mask_bbox(m), visible_pixels=n_vis, handle_visible=handle_visible,
         ))
-    instances += _clutter_instances(background, visible, depth_mm, mask, nocs, nocs_valid, K, rc.min_visible_pixels,
-                                    max(len(spec.objects), max((o.inst_id for o in spec.objects), default=0)))
+    clutter = _clutter_instances(background, visible, depth_mm, mask, nocs, nocs_valid, K, rc.min_visible_pixels,
+                                 max(len(spec.objects), max((o.inst_id for o in spec.objects), default=0)))
+    instances += [lab for lab, _ in clutter]
     if cfg.output.depth_sensor:
         sensed = depth_mm
         clean_bg = background.info.get("depth_clean") if cfg.output.depth_sensor_on_background else None
@@ -237,4 +241,5 @@ def compose(background: Background, render: RenderOut, spec: FrameSpec, cfg: Sce
         pipe = depth_sensor if depth_sensor is not None else depth_sensor_pipeline(cfg)
         depth_mm = sensor_depth(sensed, visible, K, spec, cfg, pipe)
     return Frame(split=spec.split, index=spec.index, rgb=rgb, depth_mm=depth_mm, object_depth_mm=object_depth_mm,
-                 mask=mask, nocs=nocs, nocs_valid=nocs_valid, instances=instances, K=K, spec=spec)
+                 mask=mask, nocs=nocs, nocs_valid=nocs_valid, instances=instances, K=K, spec=spec,
+                 clutter={lab.model_id: c for lab, c in clutter})

@@ -24,6 +24,7 @@ from datagen.job import GenerateJob
 from datagen.render import Renderer, RenderOut
 from datagen.sample import FrameSpec, sample_frame
 from nocsforge_core.skips import Skipped
+from datagen.assets.background_bop import clutter_model
 from datagen.write import model_mug_meta, write_frame, write_model
 from nocsforge_core.camera25 import MUG_CLASS_ID
 
@@ -137,6 +138,7 @@ class FrameWorker:
             return None, result, []
         shown = {i.inst_id for i in frame.instances}
         models = [self.assets.model(o.model_id) for o in frame.spec.objects if o.inst_id in shown]
+        models += [clutter_model(mid, c) for mid, c in frame.clutter.items()]  # a BOP background's objects
         return frame, result, models
 
     def _write(self, frame: Frame, result: FrameOutcome, models: list) -> FrameOutcome:
@@ -144,8 +146,8 @@ class FrameWorker:
         layout = self.job.layout
         mug_meta = {}
         for model in models:
-            write_model(self.out_dir, frame.split, model,
-                        self.assets.model_obj(model.model_id) if layout == "nocsforge" else None, layout)
+            own = layout == "nocsforge" and model.model_id not in frame.clutter  # clutter: exported here
+            write_model(self.out_dir, frame.split, model, self.assets.model_obj(model.model_id) if own else None, layout)
             if layout == "camera25" and model.cls_id == MUG_CLASS_ID:
                 mug_meta[model.model_id] = model_mug_meta(model)
         t1 = time.perf_counter()

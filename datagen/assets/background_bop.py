@@ -13,16 +13,20 @@ kept as real clutter or masked out (``bop_objects`` of a background folder).
 """
 from __future__ import annotations
 
+from functools import lru_cache
 from pathlib import Path
 
 import cv2
 import numpy as np
+import trimesh
 
-from datagen.assets.base import Background
+from datagen.assets.base import Background, ObjectModel
+from datagen.assets.mesh_index import PLAIN_DISTRACTOR_SYNSET
 from nocsforge_core.files import content_key
 from nocsforge_core.skips import Skipped
 from nocsforge_readers.bop import BopIndex
 from nocsforge_readers.bop_format import SCENE_RE
+from nocsforge_readers.bop_models import load_mesh
 
 MASK_OUT_DILATE_PX = 4
 INPAINT_RADIUS_PX = 5
@@ -48,7 +52,7 @@ def open_bop(root: Path, split: str, where: str) -> BopIndex:
         raise FileNotFoundError(f"{where}: {err}") from None
 
 
-def _clutter(index: BopIndex, i: int, mask: np.ndarray, source: Path) -> list[dict]:
+def _clutter(index: BopIndex, i: int, mask: np.ndarray, source: Path, name: str) -> list[dict]:
     out = []
     for a in index.annotations(i):
         m = mask == a["inst_id"]
@@ -62,14 +66,16 @@ def _clutter(index: BopIndex, i: int, mask: np.ndarray, source: Path) -> list[di
         diag = float(np.linalg.norm(size))
         R = np.asarray(a["R"], np.float64)
         t = (R @ (lo + size / 2) + np.asarray(a["t"], np.float64)) / 1000.0
-        out.append({"mask": m, "obj_id": int(a["obj_id"]), "model_id": f"obj_{a['obj_id']:06d}", "R": R, "t": t,
-                    "s": diag / 1000.0, "nocs_extents": size / diag})
+        out.append({"mask": m, "obj_id": int(a["obj_id"]), "model_id": f"bop-{name}-obj_{a['obj_id']:06d}", "R": R,
+                    "t": t, "s": diag / 1000.0, "nocs_extents": size / diag, "box_mm": (lo, size),
+                    "ply": str(index.models_dir / f"obj_{a['obj_id']:06d}.ply")})
     out.sort(key=lambda c: -int(c["mask"].sum()))  # the largest first: they are kept when ids run short
     return out
 
 
-def load_bop_background(index: BopIndex, i: int, bg_id: str, mode: str) -> Background:
-    """Frame ``i`` of ``index`` as a :class:`Background` (module docstring); a background
+def load_bop_background(index: BopIndex, i: int, bg_id: str, mode: str, name: str) -> Background:
+    """Frame ``i`` of ``index`` as a :class:`Background` (module docstring; ``name``: the folder's
+    id prefix, part of each clutter model's id); a background
     :class:`~nocsforge_core.skips.Skipped` when a file is unreadable."""
     f = index.frames[i]
     try:
@@ -94,6 +100,24 @@ def load_bop_background(index: BopIndex, i: int, bg_id: str, mode: str) -> Backg
             filled = cv2.inpaint(depth, (hole | empty).astype(np.uint8), INPAINT_RADIUS_PX, cv2.INPAINT_NS)
             depth = np.where(empty, np.float32(0), filled).astype(np.float32)
     else:
-        info["clutter"] = _clutter(index, i, rec.mask, f.image)
+        info["clutter"] = _clutter(index, i, rec.mask, f.image, name)
     info["content_key"] = content_key(rgb.tobytes(), depth.tobytes(), rec.K.tolist(), mode, rec.mask.tobytes())
     return Background(bg_id=bg_id, rgb=rgb, depth=depth, K=rec.K.copy(), source=str(f.image), info=info)
+
+
+@lru_cache(maxsize=32)
+def _clutter_mesh(ply: str, lo: tuple, size: tuple) -> trimesh.Trimesh:
+    mesh = load_mesh(Path(ply))
+    c, diag = np.asarray(lo) + np.asarray(size) / 2, float(np.linalg.norm(size))
+    out = trimesh.Trimesh((np.asarray(mesh.vertices, np.float64) - c) / diag, np.asarray(mesh.faces), process=False)
+    out.visual.vertex_colors = np.tile([128, 128, 128, 255], (len(out.vertices), 1)).astype(np.uint8)
+    return out
+
+
+def clutter_model(model_id: str, entry: dict) -> ObjectModel:
+    """The model of a clutter object written into a frame (``obj_models/<split>/00000000/<id>/``):
+    the BOP mesh in the frame its pose is given in, its ``models_info.json`` box centred and scaled
+    to a unit diagonal. Geometry only (the object's colour is in the frame's image)."""
+    lo, size = entry["box_mm"]
+    mesh = _clutter_mesh(entry["ply"], tuple(float(x) for x in lo), tuple(float(x) for x in size))
+    return ObjectModel(model_id, "distractor", 0, PLAIN_DISTRACTOR_SYNSET, mesh.copy(), source=entry["ply"])

@@ -371,7 +371,8 @@ class BackgroundLibrary:
 
     def _read(self, e: FrameEntry) -> Background:
         if e.bop_frame is not None:
-            bg = load_bop_background(self._bop[e.folder], e.bop_frame, e.bg_id, self.folders[e.folder].bop_objects)
+            bg = load_bop_background(self._bop[e.folder], e.bop_frame, e.bg_id, self.folders[e.folder].bop_objects,
+                                     e.bg_id.split("-", 1)[0])
             self._keys[e.bg_id] = bg.info["content_key"]
             return bg
         unit = self.folders[e.folder].depth_unit_m

@@ -14,7 +14,7 @@ from datagen.render import RenderOut
 from datagen.sample import FrameSpec, LightSpec, ObjectSpec
 from nocsforge_core.categories import CAMERA_K
 from nocsforge_core.geometry import back_project
-from nocsforge_testing.bop_data import write_bop_dataset
+from nocsforge_testing.bop_data import tilt_table, write_bop_dataset
 from nocsforge_testing.synthetic_data import demo_objects, render_frame
 
 K_HALF = np.array([[CAMERA_K[0, 0] / 2, 0, 159.5], [0, CAMERA_K[1, 1] / 2, 119.5], [0, 0, 1.0]])
@@ -86,7 +86,7 @@ def test_compose_keeps_bop_clutter_as_distractors_where_visible(bop):
     frame = compose(bg, out, spec, EXACT)
     assert (frame.mask[:, : W // 2] == 1).all()
     clutter = [i for i in frame.instances if i.cls_id == 0]
-    assert clutter and all(i.inst_id >= 250 and i.model_id.startswith("bop-obj_") for i in clutter)
+    assert clutter and all(i.inst_id >= 250 and i.model_id.startswith("bop-ycbv_like-obj_") for i in clutter)
     right = frames[0].mask[:, W // 2:]
     for c in clutter:
         m = frame.mask == c.inst_id
@@ -94,3 +94,25 @@ def test_compose_keeps_bop_clutter_as_distractors_where_visible(bop):
     # every real object pixel to the right of the patch is a known distractor now
     assert ((frame.mask[:, W // 2:] != 255) == (right != 255)).all()
     assert sorted(set(np.unique(frame.mask)) - {255}) == sorted([1] + [c.inst_id for c in clutter])
+
+
+@pytest.mark.slow
+@pytest.mark.integration
+def test_generate_over_bop_backgrounds_passes_inspect(tmp_path):
+    """A run over a BOP scene (a table seen from above): its objects become distractors with
+    meta lines and models, so every mask id has its meta line (nocsforge inspect)."""
+    from datagen.config import scene_from_dict
+    from datagen.generate import generate
+    from datagen.inspect import inspect_dataset
+
+    frames = [tilt_table(render_frame(demo_objects(v))) for v in range(2)]
+    write_bop_dataset(tmp_path / "bop", frames, write_map=False)
+    cfg = scene_from_dict({"objects": {"count": [1, 2], "distractors": [0, 0]},
+                           "backgrounds": {"source": "folders", "folders": [{"path": str(tmp_path / "bop")}]}}, "bop")
+    summary = generate(cfg, tmp_path / "out", frames=2, val_frames=0, progress=False, preview=False, log=lambda *_: None)
+    assert summary.written == 2
+    report = inspect_dataset(tmp_path / "out")
+    assert report.ok, report.text()
+    metas = [p.read_text() for p in sorted((tmp_path / "out" / "train").rglob("*_meta.txt"))]
+    assert any(" 00000000 bop-bop-obj_" in m for m in metas)
+    assert any((tmp_path / "out" / "obj_models" / "train" / "00000000").glob("bop-bop-obj_*/model.obj"))

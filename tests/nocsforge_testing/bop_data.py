@@ -25,6 +25,25 @@ Q = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])  # NOCS axes 
 CATEGORY = {1: "bottle", 2: "bowl", 3: "camera", 4: "can", 5: "laptop", 6: "mug"}
 
 
+def tilt_table(fr: FixtureFrame, normal=(0.0, -0.8, -0.6), point=(0.0, 0.25, 1.2), far: float = 4.0) -> FixtureFrame:
+    """The frame's fronto-parallel background replaced by a table plane seen from above
+    (``normal`` . X = ``normal`` . ``point``, camera frame, metres; ``far`` where the ray misses
+    it), so the compositor finds a support plane; object pixels behind the table become table."""
+    K = fr.K
+    H, W = fr.mask.shape
+    v, u = np.mgrid[0:H, 0:W]
+    d = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones((H, W))], -1)
+    n = np.asarray(normal, float)
+    with np.errstate(divide="ignore"):
+        z = (n @ np.asarray(point, float)) / (d @ n)
+    z = np.where((z > 0) & (z < far), z, far)
+    front = (fr.mask != 255) & (fr.depth_m < z)
+    fr.mask = np.where(front, fr.mask, 255).astype(np.uint8)
+    fr.depth_m = np.where(front, fr.depth_m, z)
+    fr.pixels = {i: int((fr.mask == i).sum()) for i in fr.pixels}
+    return fr
+
+
 def _rot_z180() -> np.ndarray:
     return np.diag([-1.0, -1.0, 1.0])
 
