@@ -32,6 +32,7 @@ from nocsforge_readers.bop_format import (SCENE_RE, BopMap, inside, load_map, no
 from nocsforge_readers.bop_models import ModelFrame, cached_frame
 
 log = logging.getLogger(__name__)
+GT_SCENES_KEPT = 4  # parsed scene_gt.json files kept in memory (frames are read scene by scene)
 IMAGE_EXTS = (".png", ".jpg", ".jpeg", ".tif")
 
 
@@ -167,6 +168,8 @@ class BopIndex(DatasetIndex):
 
     def _scene_gt(self, sdir: Path) -> dict:
         if sdir not in self._gts:
+            if len(self._gts) >= GT_SCENES_KEPT:  # a train_pbr scene_gt.json parses to ~100 MB
+                self._gts.pop(next(iter(self._gts)))
             self._gts[sdir] = read_scene_gt(sdir / "scene_gt.json")
         return self._gts[sdir]
 
@@ -182,7 +185,7 @@ class BopIndex(DatasetIndex):
     def frame_files(self, i: int) -> list[Path]:
         f = self.frames[i]
         files = [f.image, f.depth, f.scene_dir / "scene_camera.json", f.scene_dir / "scene_gt.json"]
-        files += sorted((f.scene_dir / "mask_visib").glob(f"{f.im_id:06d}_*.png"))
+        files += [self._mask_path(f, k) for k in range(len(self._scene_gt(f.scene_dir).get(f.im_id, [])))]
         return files + [p for p in (self.map_path, self.models_dir / "models_info.json") if p is not None and p.is_file()]
 
     # -- models -------------------------------------------------------------------------
