@@ -207,3 +207,20 @@ def test_without_a_category_map_every_object_is_a_distractor(tmp_path, frames, c
     rec = index.read(0)
     assert rec.instances == [] and len(np.unique(rec.mask)) == 5  # four objects + background
     assert "nocsforge_bop.yaml" in caplog.text
+
+
+def test_builtin_maps_for_ycbv_and_hope_and_a_user_map_on_a_base(tmp_path):
+    from nocsforge_readers.bop_format import load_map
+
+    (tmp_path / "ycbv").mkdir()
+    m, src = load_map(tmp_path / "ycbv")
+    assert src.name == "ycbv.yaml" and m.category_of(13) == "bowl" and m.category_of(14) == "mug"
+    assert m.category_of(2) == "distractor" and sorted(m.objects) == [1, 4, 5, 6, 12, 13, 14]
+    (tmp_path / "HOPE").mkdir()
+    h, _ = load_map(tmp_path / "HOPE")
+    assert {o.category for o in h.objects.values()} == {"can", "bottle"} and len(h.objects) == 14
+    (tmp_path / "mine").mkdir()
+    (tmp_path / "mine" / "nocsforge_bop.yaml").write_text("base: ycbv\nmodel_unit: mm\nobjects:\n  2: {category: can}\n")
+    u, src = load_map(tmp_path / "mine")
+    assert src.name == "nocsforge_bop.yaml" and u.model_unit == "mm" and u.targets == "bop19"
+    assert u.category_of(2) == "can" and u.category_of(13) == "bowl"
