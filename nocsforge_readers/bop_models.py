@@ -14,12 +14,14 @@ A BOP pose ``X_cam = R_m2c p + t_m2c`` (mm) is then exactly the NOCS pose
 
 BOP's symmetries are carried over into the NOCS frame: a continuous axis ``a`` becomes
 ``R_o a``; a discrete ``(R_s, t_s)`` (mm) becomes ``R' = R_o R_s R_o^T``, ``t' = (R' c + R_o t_s - c) / d``.
-For a symmetric category whose model has a BOP continuous axis, that axis is the category's
-up (signed as the geometry says): BOP's annotators' axis is more reliable than a fit.
+For a bottle, bowl or can whose model has a BOP continuous axis, the card records the angle between
+it and the up found (a warning above ``AXIS_AGREE_DEG``: set ``up`` in the map); the found frame
+is kept, so the ``bop`` mesh-folder layout orients the same models identically.
 """
 from __future__ import annotations
 
 import json
+import logging
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -31,7 +33,8 @@ from nocsforge_core import mesh_orient
 from nocsforge_core.files import atomic_write_bytes, content_key, file_stamp
 from nocsforge_readers.bop_format import UNIT_MM, BopObject
 
-MODEL_VERSION = 1
+log = logging.getLogger(__name__)
+MODEL_VERSION = 2
 AXIS_AGREE_DEG = 3.0  # the geometry's symmetry axis vs BOP's: within this, no override is needed
 UNIT_TOL = 0.1  # model_unit auto: |ply diameter x unit / models_info diameter - 1| must be below this
 
@@ -124,17 +127,18 @@ def canonical_frame(path: Path, obj_id: int, obj: BopObject, model_unit: str, in
         raise ValueError(f"{path}: all vertices coincide")
     norm = (p - (lo + hi) / 2) / diag0
     o = mesh_orient.orientation(norm, faces, obj.up, obj.front, obj.category)
-    R_o, how = np.asarray(o.R, np.float64), o.how
-    card = {"orientation": how, "orientation_detail": o.detail, "unit": unit_how}
+    R_o = np.asarray(o.R, np.float64)
+    card = {"orientation": o.how, "orientation_detail": o.detail, "unit": unit_how}
     cont = info["symmetries_continuous"] if info else []
-    if cont and obj.category in ("bottle", "bowl", "can") and obj.up == "auto":  # a mug: handle turn kept
+    if cont and obj.category in ("bottle", "bowl", "can") and obj.up == "auto":
         a = cont[0][0]
         a = a if a @ np.asarray(o.up) >= 0 else -a  # sign from the geometry (bowls open up ...)
         angle = float(np.degrees(np.arccos(np.clip(abs(R_o @ a @ np.array([0.0, 1.0, 0.0])), 0, 1))))
         card["bop_axis_vs_geometry_deg"] = round(angle, 3)
-        if angle > AXIS_AGREE_DEG:
-            R_o = mesh_orient._rotation_to_y(a)
-            how = card["orientation"] = "bop_symmetry_axis"
+        if angle > AXIS_AGREE_DEG:  # kept as found, so mesh folders of these models agree; said loudly
+            log.warning("%s: the up found from the geometry is %.1f deg from models_info.json's symmetry axis "
+                        "%s; set up for object %d in the category map (nocsforge_bop.yaml) if BOP's axis is right",
+                        path, angle, np.round(cont[0][0], 3).tolist(), obj_id)
     q = p @ R_o.T
     qlo, qhi = q.min(0), q.max(0)
     c, d = (qlo + qhi) / 2, float(np.linalg.norm(qhi - qlo))

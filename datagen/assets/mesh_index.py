@@ -10,7 +10,12 @@ Layouts read (one :class:`MeshFolderConfig` each, the ``objects.folders`` entrie
   release concerns its poses, not ours).
 - ``plain``: ``<root>/<category>/**/*.{obj,ply,stl,off,glb,gltf}``; the folder name is a
   category name or ``distractor`` unless ``categories`` maps it.
-- ``auto``: ``nocs`` when ``<root>`` (or ``<root>/obj_models``) has ``train`` / ``val``
+- ``bop``: a BOP dataset's ``<root>/models/obj_%06d.ply`` (the ``models`` folder of its category
+  map, :mod:`nocsforge_readers.bop_format`): each object's category and ``up`` / ``front`` from
+  the map (``categories`` keyed by object id overrides it); unmapped objects are distractors.
+  Model ids ``<root name>-obj_%06d``.
+- ``auto``: ``bop`` for a BOP dataset root (``models*/models_info.json``), ``nocs`` when
+  ``<root>`` (or ``<root>/obj_models``) has ``train`` / ``val``
   folders of synset folders, ``shapenet`` when synset folders hold
   ``*/models/model_normalized.obj``, ``plain`` otherwise.
 
@@ -42,6 +47,7 @@ from nocsforge_core.categories import BY_NAME, BY_SYNSET, CATEGORY_NAMES, DISTRA
 from nocsforge_core.config import StrictModel
 from nocsforge_core.errors import ConfigError, format_validation_error, read_yaml
 from nocsforge_core.seeds import digest as seed_digest
+from nocsforge_readers.bop_format import load_map
 
 log = logging.getLogger(__name__)
 
@@ -56,12 +62,13 @@ class MeshFolderConfig(StrictModel):
     """One entry of the scene YAML's ``objects.folders`` list."""
 
     path: str
-    layout: Literal["shapenet", "nocs", "plain", "auto"] = "auto"
+    layout: Literal["shapenet", "nocs", "plain", "bop", "auto"] = "auto"
     # synset ids (shapenet / nocs) or sub-folder names (plain) -> category name or
     # "distractor"; None: the six NOCS synsets / folders named like a category.
     categories: dict[str, str] | None = None
     # The source's up axis (mapped to NOCS +y), or "auto": found per mesh from its geometry
-    # (datagen.assets.mesh_orient). None: "auto" for the plain layout, "+y" for shapenet / nocs.
+    # (nocsforge_core.mesh_orient). None: "auto" for the plain layout, "+z" for bop (objects the
+    # category map does not orient), "+y" for shapenet / nocs.
     up: Axis | Literal["auto"] | None = None
     # The source's front axis (mapped to NOCS -z); "auto" = "-z" for the categories whose front
     # comes from the folder (camera, laptop, distractors). Under up "auto" the symmetric
@@ -83,7 +90,9 @@ class MeshFolderConfig(StrictModel):
 
     def resolved_up(self, layout: str) -> str:
         """``up`` with None resolved for the folder's (detected) layout."""
-        return self.up if self.up is not None else ("auto" if layout == "plain" else "+y")
+        if self.up is not None:
+            return self.up
+        return {"plain": "auto", "bop": "+z"}.get(layout, "+y")  # BOP models stand z up
 
     @field_validator("categories")
     @classmethod
@@ -183,7 +192,9 @@ def _synset_dirs(root: Path) -> list[Path]:
 
 
 def detect_mesh_layout(root: Path) -> str:
-    """``nocs``, ``shapenet`` or ``plain`` for a folder (see the module docstring)."""
+    """``bop``, ``nocs``, ``shapenet`` or ``plain`` for a folder (see the module docstring)."""
+    if any(d.is_dir() and (d / "models_info.json").is_file() for d in root.glob("models*")):
+        return "bop"
     nroot = _nocs_root(root)
     if any((nroot / s).is_dir() and _synset_dirs(nroot / s) for s in SPLITS):
         return "nocs"
@@ -214,8 +225,11 @@ def index_folder(index: int, cfg: MeshFolderConfig, taken: set[str]) -> list[Mes
     if not root.is_dir():
         raise FileNotFoundError(f"objects.folders[{index}].path: mesh folder {root} does not exist")
     layout = detect_mesh_layout(root) if cfg.layout == "auto" else cfg.layout
+    axes: dict[str, tuple[str, str]] = {}
     if layout == "plain":
         found = _scan_plain(root, cfg, taken)
+    elif layout == "bop":
+        found, axes = _scan_bop(root, cfg)
     else:
         found = _scan_synsets(root, cfg, layout)
     if not found:
@@ -228,6 +242,8 @@ def index_folder(index: int, cfg: MeshFolderConfig, taken: set[str]) -> list[Mes
             category = ov.category
             synset = BY_NAME[category].synset if category in BY_NAME else PLAIN_DISTRACTOR_SYNSET
         up, front, how = up_default, cfg.front, "folder"
+        if model_id in axes:  # a BOP object's axes from its category map
+            up, front, how = *axes[model_id], "bop map"
         if ov is not None and (ov.up is not None or ov.front is not None):
             up, front, how = ov.up or up, ov.front or front, "override"
         cls_id = BY_NAME[category].cls_id if category in BY_NAME else DISTRACTOR_ID
@@ -329,3 +345,24 @@ def _scan_plain(root: Path, cfg: MeshFolderConfig, taken: set[str]):
             synset = BY_NAME[category].synset if category in BY_NAME else PLAIN_DISTRACTOR_SYNSET
             found.append((model_id, None, f, category, synset))
     return found
+
+
+def _scan_bop(root: Path, cfg: MeshFolderConfig):
+    """The models of a BOP dataset (module docstring), and each one's (up, front) from the map."""
+    bop_map, _ = load_map(root)
+    mdir = root / bop_map.models
+    ids = sorted(int(p.stem[4:]) for p in mdir.glob("obj_*.ply") if p.stem[4:].isdigit())
+    if cfg.categories is not None:
+        bad = sorted(set(cfg.categories) - {str(i) for i in ids})
+        if bad:
+            raise ValueError(f"mesh folder {root}: categories names objects {bad} that have no {mdir}/obj_%06d.ply")
+    found, axes, name = [], {}, sanitise(root.resolve().name)
+    for i in ids:
+        obj = bop_map.objects.get(i)
+        category = (cfg.categories or {}).get(str(i)) or (obj.category if obj is not None else DISTRACTOR_NAME)
+        model_id = f"{name}-obj_{i:06d}"
+        synset = BY_NAME[category].synset if category in BY_NAME else PLAIN_DISTRACTOR_SYNSET
+        found.append((model_id, None, mdir / f"obj_{i:06d}.ply", category, synset))
+        if obj is not None:
+            axes[model_id] = (obj.up, obj.front)
+    return found, axes
