@@ -247,7 +247,7 @@ class BopIndex(DatasetIndex):
             mp = self._mask_path(f, k)
             if not mp.is_file():
                 raise FileNotFoundError(f"{mp}: missing (the visible mask of annotation {k} of image {f.im_id})")
-            m = read_visib(mp, depth.shape) & (mask == 255)  # visible masks are disjoint; first one wins
+            m = read_visib(inside(self.root, mp), depth.shape) & (mask == 255)  # visible masks are disjoint; first one wins
             mask[m] = inst_id
         if len(set(ids)) != len(ids):
             raise ValueError(f"{f.scene_dir / 'scene_gt.json'} image {f.im_id}: instance ids {ids} repeat")
