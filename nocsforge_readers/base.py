@@ -41,6 +41,7 @@ from nocsforge_core.categories import MUG_ID
 from nocsforge_core.files import atomic_write, atomic_write_bytes, content_key, file_stamp
 from nocsforge_core.seeds import stable_seed
 from nocsforge_core.geometry import split_RT
+from nocsforge_readers.bop_format import looks_like_bop
 from nocsforge_readers.pose_recovery import RANSAC, recover_pose
 
 CACHE_VERSION = 1
@@ -223,6 +224,15 @@ class DatasetIndex:
         self._models[key] = pts
         return pts
 
+    def model_mesh(self, model_id: str) -> trimesh.Trimesh:
+        """The model's mesh (geometry only) in its NOCS frame: tight box centred, unit diagonal."""
+        path = self._mesh_path(model_id)
+        mesh = trimesh.load(path, force="mesh", process=False, skip_materials=True)
+        if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
+            raise ValueError(f"{path}: not a triangle mesh")
+        v = self._mesh_to_nocs(np.asarray(mesh.vertices, dtype=np.float64), model_id)
+        return trimesh.Trimesh(v, np.asarray(mesh.faces), process=False)
+
     # labels: label file, else NOCS gts, else recovery from the NOCS map
     def _labels(self, f, mask, depth, nocs, meta):
         present = set(int(v) for v in np.unique(mask)) - {255}
@@ -349,16 +359,19 @@ def detect_layout(root: Path, split: str) -> str:
              if (root / sub / split).is_dir() or (root.name == sub and (root / split).is_dir())]
     if len(found) == 1:
         return found[0]
+    if not found and looks_like_bop(root, split):
+        return "bop"
     if len(found) > 1:
         raise ValueError(f"{root}: both CAMERA/{split} and Real/{split} are here; pass layout='camera25' or 'real275'")
     raise ValueError(f"{root}: cannot tell the layout for split {split!r}: expected manifest.json (nocsforge), "
-                     f"CAMERA/{split}/ (camera25) or Real/{split}/ (real275)")
+                     f"CAMERA/{split}/ (camera25), Real/{split}/ (real275) or models/models_info.json with "
+                     f"{split}/%06d/ scene folders (bop)")
 
 
 def open_dataset(root, layout: str = "auto", split: str = "train", *, depth: str = "auto",
                  cache_dir=None, max_frames: int | None = None) -> DatasetIndex:
     """List the frames of ``split`` under ``root``. layout: auto | nocsforge | camera25 |
-    real275; depth: auto | composed | object_only (see training.data_config.SourceConfig);
+    real275 | bop; depth: auto | composed | object_only (see training.data_config.SourceConfig);
     cache_dir: where recovered poses and sampled model points are kept across runs."""
     if depth not in ("auto", "composed", "object_only"):
         raise ValueError(f"depth must be 'auto', 'composed' or 'object_only', got {depth!r}")
