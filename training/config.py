@@ -31,7 +31,9 @@ augment: []                  # the augment.pipeline block (list of dicts); [] = 
 model: {name: baseline, params: {}}   # a key of training.models.MODELS and its Config
 optim: {kind: adamw, lr: 1.0e-3, weight_decay: 1.0e-4, grad_clip: 5.0}   # adamw | adam | ranger
 schedule: {epochs: 10, kind: cosine, warmup_steps: 0}   # cosine | constant | step | flat_anneal | onecycle
-                             # (training.optim: step takes milestones + factors, flat_anneal anneal_start)
+                             # or {steps: 120000, epoch_steps: 8000, ...}: the length in optimiser steps
+                             # (ScheduleConfig; step takes milestones (epochs) or milestone_steps +
+                             # factors, flat_anneal anneal_start)
 log: {every_steps: 20, tensorboard: true, progress: true}
 val: {every_epochs: 1}
 ```
@@ -97,29 +99,66 @@ class OptimConfig(_Strict):
 
 
 class ScheduleConfig(_Strict):
-    """The per-step LR schedule (training.optim.lr_factor)."""
+    """The per-step LR schedule (training.optim.lr_factor) and the run's length.
 
-    epochs: int = Field(10, ge=1)
+    The length is given one of two ways:
+
+    - ``steps`` (optimiser steps in all, the unit of the public code's iteration counts), with
+      ``epoch_steps`` the steps of one epoch (the public code's fixed epoch length, e.g. SGPA's
+      8,000; None: one draw per training instance) and ``milestone_steps`` for ``kind: step``:
+      the run is the same number of iterations whatever the dataset size;
+    - ``epochs`` (the default; an epoch is one draw per training instance, so the number of
+      steps grows with the dataset) with ``milestones`` in epochs.
+    """
+
+    epochs: int = Field(10, ge=1, description="epochs of one draw per training instance (when steps is not given)")
+    steps: int | None = Field(None, ge=1, description="optimiser steps in all (then epochs is derived)")
+    epoch_steps: int | None = Field(None, ge=1, description="steps per epoch with steps (None: one draw per instance)")
     kind: Literal["cosine", "onecycle", "constant", "step", "flat_anneal"] = "cosine"
     warmup_steps: int = Field(0, ge=0)
     min_lr_ratio: float = Field(0.01, ge=0, le=1)
     milestones: list[int] = Field(default_factory=list, description="step: epochs done before each factor")
+    milestone_steps: list[int] = Field(default_factory=list, description="step: optimiser steps done before each factor")
     factors: list[float] = Field(default_factory=list, description="step: LR factors of the base LR")
     anneal_start: float = Field(0.72, ge=0, le=1, description="flat_anneal: fraction of the steps where cosine starts")
 
     @model_validator(mode="after")
     def _step_lists(self) -> "ScheduleConfig":
+        if self.steps is None and self.epoch_steps is not None:
+            raise ValueError("schedule.epoch_steps: only with schedule.steps (the run's length in optimiser steps)")
+        if self.steps is not None and "epochs" in self.model_fields_set:
+            raise ValueError(f"schedule.epochs: give the length as schedule.steps ({self.steps}) or as epochs, "
+                             "not both")
+        if self.milestones and self.milestone_steps:
+            raise ValueError("schedule.milestones / schedule.milestone_steps: give the decays in epochs or in steps, "
+                             "not both")
+        if self.steps is not None and self.milestones:
+            raise ValueError("schedule.milestones: a schedule given in steps takes milestone_steps (steps done "
+                             f"before each factor), got milestones {self.milestones}")
+        marks, key = (self.milestone_steps, "milestone_steps") if self.milestone_steps else (self.milestones, "milestones")
         if self.kind == "step":
-            if not self.milestones or len(self.milestones) != len(self.factors):
-                raise ValueError("schedule.milestones and schedule.factors: kind 'step' needs two lists of one "
-                                 f"length >= 1, got {self.milestones} and {self.factors}")
-            if any(b <= a for a, b in zip(self.milestones, self.milestones[1:])) or self.milestones[0] < 1:
-                raise ValueError(f"schedule.milestones: expected increasing epochs >= 1, got {self.milestones}")
+            if not marks or len(marks) != len(self.factors):
+                raise ValueError(f"schedule.{key} and schedule.factors: kind 'step' needs two lists of one "
+                                 f"length >= 1, got {marks} and {self.factors}")
+            if any(b <= a for a, b in zip(marks, marks[1:])) or marks[0] < 1:
+                unit = "steps" if self.milestone_steps else "epochs"
+                raise ValueError(f"schedule.{key}: expected increasing {unit} >= 1, got {marks}")
+            if self.steps is not None and marks[-1] >= self.steps:
+                raise ValueError(f"schedule.{key}: {marks[-1]} is not before the last of schedule.steps ({self.steps})")
             if any(f <= 0 for f in self.factors):
                 raise ValueError(f"schedule.factors: expected positive factors, got {self.factors}")
-        elif self.milestones or self.factors:
-            raise ValueError(f"schedule.milestones / schedule.factors: only for kind 'step', not {self.kind!r}")
+        elif marks or self.factors:
+            raise ValueError(f"schedule.{key} / schedule.factors: only for kind 'step', not {self.kind!r}")
         return self
+
+    def length(self, instance_steps: int) -> tuple[int, int, int]:
+        """(steps per epoch, epochs, total steps) for a training set of ``instance_steps`` batches
+        per epoch of one draw per instance; the last epoch is shorter when ``steps`` is not a
+        multiple of the epoch."""
+        if self.steps is None:
+            return instance_steps, self.epochs, instance_steps * self.epochs
+        per_epoch = min(self.epoch_steps or instance_steps, self.steps)
+        return per_epoch, -(-self.steps // per_epoch), self.steps
 
 
 class LogConfig(_Strict):
@@ -224,7 +263,42 @@ def select_recipe(data: Any, recipe: str | None, source: str) -> Any:
     name = recipe or data.get("default_recipe", "cpu")
     if name not in recipes:
         raise ConfigError(f"{source}: recipes.{name}: unknown recipe; expected one of {sorted(recipes)}")
-    return deep_merge(shared, recipes[name] or {})
+    chosen = dict(recipes[name] or {})
+    chosen.pop("reference", None)  # what the recipe follows (RecipeReference): read by recipe_summary
+    return deep_merge(shared, chosen)
+
+
+class RecipeReference(_Strict):
+    """A recipe's ``reference:`` block: the published figure it follows, in the paper's or the
+    public code's units (``steps``: optimiser iterations in all; None where none was published)."""
+
+    batch: int | None = Field(None, ge=1)
+    steps: int | None = Field(None, ge=1, description="published iterations in all (None: not published)")
+    figure: str = Field(min_length=1, description="the published figure in words, e.g. '15 epochs x 8,000 iterations'")
+    source: str = Field(min_length=1, description="where it is published (paper section, repository file)")
+
+
+def recipe_summary(path: str | Path, name: str, instances: int | None = None) -> dict:
+    """What recipe ``name`` of a model config file runs, in the papers' units: batch, total
+    optimiser steps (None for a recipe given in epochs of one draw per instance unless the
+    training ``instances`` are given), the steps per epoch, and its ``reference`` block
+    (:class:`RecipeReference`). Validates the recipe as :func:`load_config` does."""
+    data = read_yaml(path, "training config")
+    cfg = parse_config(select_recipe(data, name, str(path)), f"{path} (recipe {name})")
+    raw = ((data.get("recipes") or {}).get(name) or {}).get("reference")
+    ref = validate_model(RecipeReference, raw, f"{path} (recipe {name}): reference", "recipe reference",
+                         "expected {batch, steps, figure, source}") if raw is not None else None
+    s, bs = cfg.schedule, cfg.data.batch_size
+    if s.steps is not None and s.epoch_steps is None and instances is None:
+        per_epoch, epochs, total = None, None, s.steps  # an epoch is one pass: its length is the data's
+    elif s.steps is not None or instances is not None:
+        per_epoch, epochs, total = s.length((instances or 0) // bs)
+    else:
+        per_epoch, epochs, total = None, s.epochs, None
+    return {"recipe": name, "batch": bs, "total_steps": total, "epoch_steps": per_epoch, "epochs": epochs,
+            "samples": None if total is None else total * bs,
+            "milestone_steps": list(s.milestone_steps) or None, "schedule": s.kind,
+            "published": None if ref is None else ref.model_dump()}
 
 
 def recipe_names(path: str | Path) -> list[str]:

@@ -5,7 +5,9 @@
   (training.datasets.MixSampler, sources mixed by weight), the points of an instance of
   (seed, source, epoch, index), the augmentation generator of (seed, epoch, rank) and its
   state is checkpointed, so a resumed run continues bit-exactly. An epoch is as many draws
-  as there are training instances.
+  as there are training instances, or ``schedule.epoch_steps`` batches when the schedule is
+  given in steps (``schedule.steps``, the public code's iteration counts; the last epoch is
+  cut at ``steps``).
 - Checkpoints: ``OUT/checkpoint.pt`` after every epoch and when ``max_steps`` stops a run
   (written to a temporary file, then renamed: nocsforge_core.files.atomic_write), with model,
   optimiser, scheduler and augmentation-generator states, the position in the epoch and the
@@ -116,6 +118,12 @@ class _Data:
     val_loader: DataLoader | None
     per_rank: int  # draws per process and epoch
     steps_per_epoch: int
+    epochs: int  # epochs of the run (training.config.ScheduleConfig.length)
+    total_steps: int
+
+    def epoch_len(self, epoch: int) -> int:
+        """Steps of epoch ``epoch`` (0-based): the last one stops at ``total_steps``."""
+        return max(0, min(self.steps_per_epoch, self.total_steps - epoch * self.steps_per_epoch))
 
 
 @dataclass
@@ -165,10 +173,10 @@ def _train(cfg: TrainConfig, ctx: Dist, resume: bool | None, fresh: bool, max_st
     logs = Logs(out, ctx.main, cfg.log.tensorboard)
     run_start = time.perf_counter()
     stopped = False
-    while run.epoch < cfg.schedule.epochs and not stopped:
+    while run.epoch < data.epochs and not stopped:
         stopped = _train_epoch(cfg, ctx, run, data, logs, max_steps, state)
         state = None
-        if run.step_in_epoch >= data.steps_per_epoch:
+        if run.step_in_epoch >= data.epoch_len(run.epoch):
             run.epoch += 1
             run.step_in_epoch = 0
             _validate_epoch(cfg, ctx, run, data, logs)
@@ -230,7 +238,9 @@ def _build_data(cfg: TrainConfig, ctx: Dist) -> _Data:
     if val_set is not None and ctx.main:
         val_loader = DataLoader(val_set, batch_size=bs, shuffle=False, collate_fn=collate,
                                 num_workers=cfg.data.num_workers, pin_memory=ctx.device.type == "cuda")
-    return _Data(train_set, sampler_factory, val_loader, per_rank, per_rank // bs)
+    per_epoch, epochs, total = cfg.schedule.length(per_rank // bs)
+    # A schedule in steps may make an epoch longer than one draw per instance: draw that many.
+    return _Data(train_set, sampler_factory, val_loader, max(per_rank, per_epoch * bs), per_epoch, epochs, total)
 
 
 def _build_run(cfg: TrainConfig, ctx: Dist, data: _Data, state: dict | None) -> _Run:
@@ -247,7 +257,7 @@ def _build_run(cfg: TrainConfig, ctx: Dist, data: _Data, state: dict | None) -> 
     if ctx.world > 1:
         model = torch.nn.parallel.DistributedDataParallel(core, device_ids=[device.index] if device.type == "cuda" else None)
     opt = make_optimizer(core.parameters(), cfg.optim)
-    sched = make_scheduler(opt, cfg, data.steps_per_epoch * cfg.schedule.epochs, data.steps_per_epoch)
+    sched = make_scheduler(opt, cfg, data.total_steps, data.steps_per_epoch)
     run = _Run(model, core, opt, sched, cfg.augment.pipeline, torch.Generator(device=device))
     table = data.train_set.datasets[0].prior_table
     run.prior = None if table is None else torch.from_numpy(np.array(table))
@@ -269,15 +279,16 @@ def _train_epoch(cfg: TrainConfig, ctx: Dist, run: _Run, data: _Data, logs: Logs
     sampler = data.sampler_factory(num_samples=data.per_rank, epoch=run.epoch, rank=ctx.rank, world_size=ctx.world)
     data.train_set.set_epoch(run.epoch)
     run.core.set_epoch(run.epoch)
-    order = list(sampler)[run.step_in_epoch * bs: data.steps_per_epoch * bs]
+    epoch_len = data.epoch_len(run.epoch)
+    order = list(sampler)[run.step_in_epoch * bs: epoch_len * bs]
     if run.step_in_epoch == 0 or state is None or "augment_generator" not in state:
         run.aug_gen.manual_seed(torch_seed(cfg.seed, run.epoch, ctx.rank))
     else:  # resuming inside an epoch: continue the generator where it stopped
         run.aug_gen.set_state(state["augment_generator"])
     loader = DataLoader(data.train_set, batch_size=bs, sampler=order, collate_fn=collate, drop_last=True,
                         num_workers=cfg.data.num_workers, pin_memory=device.type == "cuda")
-    bar = tqdm(total=data.steps_per_epoch, initial=run.step_in_epoch,
-               desc=f"epoch {run.epoch + 1}/{cfg.schedule.epochs}",
+    bar = tqdm(total=epoch_len, initial=run.step_in_epoch,
+               desc=f"epoch {run.epoch + 1}/{data.epochs}",
                disable=not (ctx.main and cfg.log.progress), leave=False, dynamic_ncols=True)
 
     def new_window(t: float) -> dict:  # sums over the steps of one log row
@@ -327,7 +338,7 @@ def _train_epoch(cfg: TrainConfig, ctx: Dist, run: _Run, data: _Data, logs: Logs
         window["samples"] += n * ctx.world
         bar.update(1)
         bar.set_postfix(loss=f"{loss_value:.4f}")
-        if run.step % cfg.log.every_steps == 0 or run.step_in_epoch == data.steps_per_epoch:
+        if run.step % cfg.log.every_steps == 0 or run.step_in_epoch == epoch_len:
             dt = time.perf_counter() - window["t"]
             busy = sum(window[f"t_{k}"] for k in TIMED) or 1.0
             logs.write("train_log.csv", {
@@ -348,7 +359,7 @@ def _train_epoch(cfg: TrainConfig, ctx: Dist, run: _Run, data: _Data, logs: Logs
 
 def _validate_epoch(cfg: TrainConfig, ctx: Dist, run: _Run, data: _Data, logs: Logs) -> None:
     """Validate after epoch ``run.epoch`` when it is due (every ``val.every_epochs`` and the last)."""
-    if data.val_loader is None or not (run.epoch % cfg.val.every_epochs == 0 or run.epoch == cfg.schedule.epochs):
+    if data.val_loader is None or not (run.epoch % cfg.val.every_epochs == 0 or run.epoch == data.epochs):
         return
     run.last_val = validate(run.core, data.val_loader, ctx.device, cfg.val.max_batches)
     logs.write("val_log.csv", {"step": run.step, "epoch": run.epoch, **run.last_val}, run.step)

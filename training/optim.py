@@ -17,9 +17,10 @@ Schedules (``schedule.kind``), a factor of ``optim.lr`` per optimiser step, each
 optional linear warm-up of ``warmup_steps`` (factor ``(step + 1) / warmup_steps``):
 - ``cosine``: cosine from 1 to ``min_lr_ratio`` over the steps after the warm-up;
 - ``constant``: 1;
-- ``step``: ``factors[i]`` from the first step after ``milestones[i]`` epochs are done (the
-  factors are of the base LR, not cumulative; SGPA: milestones [5, 10], factors [0.6, 0.3]:
-  x0.6 in the 6th to 10th epoch, x0.3 from the 11th);
+- ``step``: ``factors[i]`` from the first step after ``milestone_steps[i]`` optimiser steps (or
+  ``milestones[i]`` epochs) are done (the factors are of the base LR, not cumulative; SGPA:
+  milestone_steps [40000, 80000], factors [0.6, 0.3]: x0.6 in its 6th to 10th epoch of 8,000
+  iterations, x0.3 from the 11th);
 - ``flat_anneal``: warm-up, flat at 1, then cosine to ``min_lr_ratio`` from the fraction
   ``anneal_start`` of all steps (HS-Pose's flat-and-anneal, anneal point 0.72);
 - ``onecycle``: torch's OneCycleLR over the whole run (no warm-up of its own).
@@ -100,9 +101,9 @@ def lr_factor(schedule_cfg, step: int, total_steps: int, steps_per_epoch: int) -
     if s.kind == "constant":
         return 1.0
     if s.kind == "step":
-        done = step // max(1, steps_per_epoch)
+        done = step if s.milestone_steps else step // max(1, steps_per_epoch)
         factor = 1.0
-        for milestone, f in zip(s.milestones, s.factors):
+        for milestone, f in zip(s.milestone_steps or s.milestones, s.factors):
             if done >= milestone:
                 factor = f
         return factor

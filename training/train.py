@@ -42,6 +42,9 @@ def run(args: argparse.Namespace) -> int:
             overrides["device"] = args.device
         if overrides:
             cfg = cfg.model_copy(update=overrides)
+        if args.epochs is not None and cfg.schedule.steps is not None:
+            raise ConfigError(f"--epochs: {args.config} gives its length in steps (schedule.steps "
+                              f"{cfg.schedule.steps}); use --max-steps to stop it earlier")
         if args.epochs is not None:
             cfg = cfg.model_copy(update={"schedule": cfg.schedule.model_copy(update={"epochs": args.epochs})})
         if args.no_progress:

@@ -26,16 +26,20 @@ model: {name: baseline}
 log: {every_steps: 25, tensorboard: true, progress: true}
 recipes:
   gpu:                        # the default model widths; not a published recipe (there is none)
+    reference: {figure: "none published (this project's model): 100 passes over the training instances",
+                source: "training/models/baseline.py"}
     out_dir: out/runs/baseline_gpu
     data: {batch_size: 64, num_workers: 8}
     optim: {kind: adamw, lr: 1.0e-3, weight_decay: 1.0e-4, grad_clip: 5.0}
     schedule: {epochs: 100, kind: cosine, warmup_steps: 500}
     val: {every_epochs: 5}
   cpu:                        # configs/quick.yaml: about 10 minutes on 2 cores
+    reference: {figure: "this project's budget: 2,120 steps of 32 (40 passes over the quick dataset's 1,707 instances)",
+                source: "configs/quick.yaml"}
     threads: 1
     out_dir: out/runs/baseline_cpu
     data: {batch_size: 32, num_workers: 1}
     model: {params: {n_sample: 256, width: 64, centres: [64, 16], neighbours: [16, 16], embed_dim: 32}}
     optim: {kind: adamw, lr: 2.0e-3, weight_decay: 1.0e-4, grad_clip: 5.0}
-    schedule: {epochs: 40, kind: cosine, warmup_steps: 100}
+    schedule: {steps: 2120, epoch_steps: 53, kind: cosine, warmup_steps: 100}
     val: {every_epochs: 5}

@@ -5,7 +5,8 @@
 # 10 cm, 10 deg, 10deg10cm (nocsforge evaluate computes them).
 #   nocsforge train --config configs/models/fapnet.yaml                 # cpu (default)
 #   nocsforge train --config configs/models/fapnet.yaml --recipe gpu   # the published recipe
-# Published recipe: batch 24, 20 epochs (phase two from epoch 10).
+# Published recipe: batch 24, 20 epochs (phase two from epoch 10); the paper gives no iteration
+# count, so the gpu recipe is the one given in epochs (passes over the training instances).
 default_recipe: cpu
 seed: 0
 device: auto
@@ -15,6 +16,8 @@ augment: [{name: canonicalize_symmetric}]
 log: {every_steps: 25, tensorboard: true, progress: true}
 recipes:
   gpu:
+    reference: {batch: 24, figure: "20 epochs of batch 24, phase two from epoch 10 (iterations not stated)",
+                source: "FAP-Net paper, implementation details"}
     out_dir: out/runs/fapnet_gpu
     data:
       train:
@@ -34,6 +37,8 @@ recipes:
     schedule: {epochs: 20, kind: cosine, warmup_steps: 0}
     val: {every_epochs: 1, max_batches: 50}
   cpu:                        # the quick dataset, 64 x 64 crops, ~1/60 of the width; README: 13.8 min on one core of a 2-core VM, one other training beside it
+    reference: {figure: "this project's budget: 1,696 steps of 16 (16 passes over the quick dataset's 1,707 instances)",
+                source: "README, The CPU recipes on the quick dataset"}
     threads: 1
     out_dir: out/runs/fapnet_cpu
     data:
@@ -54,5 +59,5 @@ recipes:
                pn2_sa_mlps: [[[16, 32], [16, 32]], [[32, 64], [32, 64]]], pn2_fp_mlps: [[32, 32], [64, 64]],
                switch_epoch: 4, feature_weight: 1.0}   # README: symmetric up-axis error 18 -> 9 deg
     optim: {kind: adam, lr: 1.0e-3, weight_decay: 0.0, grad_clip: 5.0}
-    schedule: {epochs: 16, kind: cosine, warmup_steps: 50, min_lr_ratio: 0.0}
+    schedule: {steps: 1696, epoch_steps: 106, kind: cosine, warmup_steps: 50, min_lr_ratio: 0.0}
     val: {every_epochs: 16}

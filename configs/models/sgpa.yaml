@@ -5,9 +5,9 @@
 # Published recipe (code): Adam lr 1e-4, batch 24, 15 epochs x 8000 iterations, lr x0.6 from
 # epoch 6 and x0.3 from epoch 11; CAMERA:Real 3:1; colour jitter, +-1 cm shift, 1 mm point
 # jitter; 192 x 192 crops; the prior is SPD's decoded mean embedding (1024 points).
-# Here an epoch is one draw per training instance; the schedule's milestones count epochs
-# done (5 and 10: x0.6 in the 6th to 10th epoch, x0.3 from the 11th). 15 x 8000 x 24 = 2.88 M
-# draws: scale epochs and milestones to your instance count to match the iterations.
+# The gpu recipe is that in optimiser steps: 120k steps in epochs of 8,000, x0.6 after 40k
+# and x0.3 after 80k (schedule.milestone_steps), whatever the dataset size. SGPA's code
+# re-creates Adam at each decay (its moments restart); here they carry on (`nocsforge models`).
 default_recipe: cpu
 seed: 0
 device: auto
@@ -19,6 +19,8 @@ augment:
 log: {every_steps: 25, tensorboard: true, progress: true}
 recipes:
   gpu:
+    reference: {batch: 24, steps: 120000, figure: "15 epochs x 8,000 iterations of batch 24, lr x0.6 / x0.3 after epochs 5 / 10",
+                source: "ck-kai/SGPA train.py"}
     out_dir: out/runs/sgpa_gpu
     data:
       train:
@@ -35,9 +37,11 @@ recipes:
       prior: {kind: mean_embedding, points: 1024}
     model: {name: sgpa}
     optim: {kind: adam, lr: 1.0e-4, weight_decay: 0.0, grad_clip: null}
-    schedule: {epochs: 15, kind: step, milestones: [5, 10], factors: [0.6, 0.3]}
+    schedule: {steps: 120000, epoch_steps: 8000, kind: step, milestone_steps: [40000, 80000], factors: [0.6, 0.3]}
     val: {every_epochs: 1, max_batches: 50}
   cpu:                        # the quick dataset, ~1/40 of the width; README: 40 min (prior included) on a loaded 2-core VM
+    reference: {figure: "this project's budget: 1,272 steps of 16 (12 passes over the quick dataset's 1,707 instances)",
+                source: "README, The CPU recipes on the quick dataset"}
     threads: 1
     out_dir: out/runs/sgpa_cpu
     data:
@@ -58,5 +62,5 @@ recipes:
                pn_radii: [[0.02, 0.04], [0.05, 0.1]], pn_nsamples: [[8, 16], [8, 16]],
                pn_sa_mlps: [[[16, 32], [16, 32]], [[32, 64], [32, 64]]], pn_fp_mlps: [[32, 32], [64, 64]]}
     optim: {kind: adam, lr: 1.0e-3, weight_decay: 0.0, grad_clip: 5.0}
-    schedule: {epochs: 12, kind: cosine, warmup_steps: 50, min_lr_ratio: 0.0}
+    schedule: {steps: 1272, epoch_steps: 106, kind: cosine, warmup_steps: 50, min_lr_ratio: 0.0}
     val: {every_epochs: 12}

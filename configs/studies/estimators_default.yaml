@@ -50,12 +50,12 @@ variants:
                                   overrides: {output: {depth_sensor: [{name: depth, model: structured_light, p: 1.0}]}}}}
 
 models:
-  baseline: {recipe: configs/models/baseline.yaml, label: baseline, train: {schedule: {epochs: 5}}}
-  query6dof: {recipe: configs/models/query6dof.yaml, label: Query6DoF, train: {schedule: {epochs: 5}}}
-  sgpa: {recipe: configs/models/sgpa.yaml, label: SGPA, train: {schedule: {epochs: 5}}}
-  lanet: {recipe: configs/models/lanet.yaml, label: LA-Net, train: {schedule: {epochs: 5}}}
-  gsnet: {recipe: configs/models/gsnet.yaml, label: GSNet, train: {schedule: {epochs: 5}}}
-  fapnet: {recipe: configs/models/fapnet.yaml, label: FAP-Net, train: {schedule: {epochs: 5}}}
+  baseline: {recipe: configs/models/baseline.yaml, label: baseline, train: {schedule: {steps: 55, epoch_steps: 11}}}
+  query6dof: {recipe: configs/models/query6dof.yaml, label: Query6DoF, train: {schedule: {steps: 55, epoch_steps: 11}}}
+  sgpa: {recipe: configs/models/sgpa.yaml, label: SGPA, train: {schedule: {steps: 55, epoch_steps: 11}}}
+  lanet: {recipe: configs/models/lanet.yaml, label: LA-Net, train: {schedule: {steps: 55, epoch_steps: 11}}}
+  gsnet: {recipe: configs/models/gsnet.yaml, label: GSNet, train: {schedule: {steps: 55, epoch_steps: 11}}}
+  fapnet: {recipe: configs/models/fapnet.yaml, label: FAP-Net, train: {schedule: {steps: 55, epoch_steps: 11}}}
 executor: local
 
 seeds: [0, 1, 2]

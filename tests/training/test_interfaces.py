@@ -170,7 +170,7 @@ def test_prior_command_writes_an_npz(tmp_path, dataset, capsys):
 # -- optimisers and schedules ------------------------------------------------------------------
 class _S:  # a schedule block
     def __init__(self, **kw):
-        self.__dict__.update({"warmup_steps": 0, "min_lr_ratio": 0.0, "milestones": [], "factors": [],
+        self.__dict__.update({"warmup_steps": 0, "min_lr_ratio": 0.0, "milestones": [], "milestone_steps": [], "factors": [],
                               "anneal_start": 0.72, **kw})
 
 
@@ -299,7 +299,7 @@ def test_model_recipes_validate(path):
         # A recipe naming an unregistered model is a misnamed recipe: fail, do not skip.
         assert model in MODELS, f"{path.name}: recipe {name!r} names model {model!r}, not one of {list(MODELS)}"
         cfg = load_config(path, name)
-        assert cfg.model.name == path.stem and cfg.schedule.epochs >= 1
+        assert cfg.model.name == path.stem and (cfg.schedule.epochs >= 1 or cfg.schedule.steps)
 
 
 def test_models_listing_json(capsys):
