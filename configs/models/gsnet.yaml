@@ -64,7 +64,8 @@ recipes:
     model:
       name: gsnet
       params: {n_prior: 256, rgb_dim: 8, cnn_base: 8, psp_channels: 32, gcn_dims: [16, 32], supports: 3,
-               neighbours: 6, sph_dim: 16, sph_grid: [8, 16], local_dim: 64, global_dim: 256, head_dims: [128, 64]}
+               neighbours: 6, sph_dim: 16, sph_grid: [8, 16], local_dim: 64, global_dim: 256, head_dims: [128, 64],
+               per_category_heads: false}   # as its README row was measured (SPD's per-category heads: true)
     optim: {kind: adam, lr: 1.0e-3, weight_decay: 0.0, grad_clip: 5.0}
     schedule: {steps: 848, epoch_steps: 106, kind: cosine, warmup_steps: 50, min_lr_ratio: 0.0}
     val: {every_epochs: 8}

@@ -10,7 +10,6 @@ from nocsforge_core.geometry import rotation_y
 from training.models.gsnet import (
     GSNet,
     GSNetConfig,
-    PriorAutoencoder,
     SphericalGridConv,
     chamfer,
 )
@@ -109,11 +108,20 @@ def test_spherical_grid_wraps_in_longitude():
     assert torch.allclose(sph(moved), out, atol=1e-4)
 
 
-def test_prior_autoencoder_reconstructs_shapes():
-    torch.manual_seed(0)
-    ae = PriorAutoencoder(n_points=16, latent=8, gcn_dims=(8, 8), supports=2, neighbours=4)
-    pts = make_batch([1, 2], n=16, n_model=32)["model_points"]
-    assert ae.decode(ae.encode(pts)).shape == (2, 16, 3) and torch.isfinite(ae.loss(pts))
+def test_heads_are_per_category_as_spd():
+    one = with_prior(make_batch([2], n=48, rgb=True))
+    # The same instance twice, labelled bowl and laptop: only the heads' category slice differs.
+    batch = {k: torch.cat([v, v]) if torch.is_tensor(v) and v.shape[:1] == (1,) else v for k, v in one.items()}
+    batch["cls_id"] = torch.tensor([2, 5])
+    model = tiny()
+    pred = model(batch)
+    assert not torch.allclose(pred["A"][0], pred["A"][1])
+    inst, inst_g, pri, pri_g = model._features(batch)
+    a_in = torch.cat([inst, inst_g.expand(-1, -1, 48), pri_g.expand(-1, -1, 48)], dim=1)
+    logits = model.assign(a_in).view(2, 6, 32, 48)  # six category slices of 32 prior points
+    assert torch.allclose(pred["A"][1], torch.softmax(logits[1, 4].T, dim=-1), atol=1e-6)  # laptop: id 5
+    shared = tiny(per_category_heads=False)(batch)
+    assert torch.allclose(shared["A"][0], shared["A"][1], atol=1e-6)
 
 
 @pytest.mark.slow

@@ -111,3 +111,39 @@ def test_a_run_in_steps_takes_that_many_steps_and_resumes_bit_exactly(tmp_path, 
     assert train(part, max_steps=6)["steps"] == 6  # inside the second, shorter epoch
     again = train(part)
     assert again["steps"] == 7 and again["weights_sha256"] == full["weights_sha256"]
+
+
+def test_departures_named_with_their_switches():
+    from training.models.listing import describe
+
+    def listed(name: str, *words: str) -> None:
+        deps = describe(name)["departures"]
+        assert any(all(w in d for w in words) for d in deps), f"{name}: no departure mentions {words}"
+
+    listed("lanet", "LS-Layer", "bias")
+    listed("lanet", "Fig. 6")
+    listed("lanet", "28 %", "anneal_start: 0.72")
+    listed("lanet", "mask augmentation")
+    listed("lanet", "gradient centralisation")
+    listed("gsnet", "spherical convolution")
+    listed("gsnet", "prior is SPD's", "medoid")
+    listed("gsnet", "per_category_heads")
+    listed("gsnet", "ICP", "refine_iters: 0")
+    listed("gsnet", "SPD's", "GSNet publishes none")
+    listed("sgpa", "re-creates Adam")
+    listed("fapnet", "switch_epoch", "val split")
+
+
+def test_lanet_gpu_recipes_train_each_dataset_as_published():
+    from training.config import load_config
+
+    path = REPO / "configs" / "models" / "lanet.yaml"
+    layouts = {}
+    for name in ("gpu", "gpu_camera"):
+        cfg = load_config(path, name)
+        layouts[name] = [s.layout for s in cfg.data.train]
+        assert cfg.optim.kind == "ranger" and cfg.optim.grad_clip == 5.0 and cfg.optim.betas == (0.95, 0.999)
+        assert cfg.optim.eps == 1e-5 and cfg.schedule.anneal_start == 0.28 and cfg.data.batch_size == 16
+        steps = {s.name for s in cfg.augment.pipeline.steps}
+        assert {"box_scale", "pose", "box_cage", "jitter"} <= steps, steps
+    assert layouts == {"gpu": ["real275"], "gpu_camera": ["camera25"]}

@@ -197,6 +197,11 @@ class FAPNet(PoseModel):
          "category's apparent size a_c (m; 0.75 |mean size| times a learnt per-category gain) spans the box's longer "
          "edge (pixels), f = (fx + fy) / 2. The paper's GI carries f / side, but an MLP learns the product with a "
          "per-category size slowly; the anchor starts the model near the RGB-only trivial predictor's depth"),
+        ("cpu recipe: phase two from epoch 4 and feature-mimicry weight 1 (the paper: epoch 10 and 10; the gpu recipe "
+        "keeps those: model.params.switch_epoch, feature_weight), chosen on the quick dataset's val split"),
+        ("both recipes canonicalise the ground truth of y-symmetric instances about y (SPD's rule; the augment "
+        "step canonicalize_symmetric): the paper's L2 rotation loss would ask for an arbitrary spin"),
+        ("gpu recipe: 20 passes over the training instances (the paper gives epochs, no iteration count)"),
     )
 
     def __init__(self, config: FAPNetConfig | None = None, **params) -> None:

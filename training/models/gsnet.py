@@ -13,7 +13,8 @@ symmetric loss; every choice is listed in ``GSNet.departures``.
   NOCS; 1x1 convs -> global feature.
 - Heads (SPD): A = softmax over the prior points of an MLP on [instance local, instance
   global, prior global]; deformation D = MLP on [prior local, prior global, instance global];
-  ``M = prior + D``; ``P = A M``.
+  ``M = prior + D``; ``P = A M``. As SPD's, the last layer of each head is per category (it
+  outputs one slice per category and the instance's own is kept; ``per_category_heads``).
 - Loss (Eq. 5): 5 x Chamfer(M, model points) (Eq. 3, squared distances, both directions
   averaged) + 1 x correspondence smooth-L1 with threshold 0.1 (Eq. 4); for y-symmetric
   instances against the ground-truth NOCS rotated about y by the best-matching angle, so any
@@ -22,8 +23,10 @@ symmetric loss; every choice is listed in ``GSNet.departures``.
   ``X_cam = s R X_nocs + t``, then refined by similarity ICP of the points to M (a stated
   departure: ``A M`` is shrunk towards the centre, which inflates Umeyama's scale); size =
   s * 2 * the 98th percentile of |M| per axis (SPD's max, robust to M's stray points).
-- :class:`PriorAutoencoder`: the paper's prior network (3D graph conv + point network encoder,
-  MLP decoder, Chamfer loss); ``decode`` of a category's mean latent gives its prior.
+- The prior is SPD's, not GSNet's own: the paper trains a prior autoencoder of its own (3D
+  graph conv + point network); here ``batch["prior"]`` comes from :mod:`training.priors`
+  (``mean_embedding``: SPD's autoencoder decoding the category's mean embedding, the gpu recipe;
+  ``medoid``: the category's most central training model, the cpu recipe), a stated departure.
 """
 from __future__ import annotations
 
@@ -37,7 +40,7 @@ from torch.nn import functional as F
 
 from nocsforge_core.config import StrictModel
 from nocsforge_core.categories import SYMMETRIC_IDS
-from training.models.base import PoseModel, symmetric_mask
+from training.models.base import N_CLASSES, PoseModel, symmetric_mask
 from training.models.gcn3d import GraphConv, SurfaceConv, conv_points
 from training.models.pose_fit import fit_poses, points_seed, refine_to_model, umeyama_batch
 from training.models.resnet_psp import ResNetPSP
@@ -58,6 +61,8 @@ class GSNetConfig(StrictModel):
     local_dim: int = Field(256, ge=8)
     global_dim: int = Field(1024, ge=8)
     head_dims: tuple[int, int] = (512, 256)
+    per_category_heads: bool = Field(True, description="SPD's per-category last layers of the assignment and "
+                                     "deformation heads (False: one shared head for all categories)")
     w_chamfer: float = Field(5.0, ge=0)
     w_corr: float = Field(1.0, ge=0)
     corr_beta: float = Field(0.1, gt=0)
@@ -165,14 +170,21 @@ class GSNet(PoseModel):
         "(DenseFusion-style, as SPD)"),
         ("symmetric instances: the correspondence term aligns the ground-truth NOCS about y to the prediction "
         "(closed-form best angle) rather than SPD's re-alignment from the ground-truth rotation"),
-        ("the prior autoencoder (PriorAutoencoder) is a separate module trained on model points; the estimator "
-        "reads the decoded prior from the batch ('prior')"),
+        ("the prior is SPD's (training.priors: mean_embedding, SPD's autoencoder decoding the category's mean "
+        "embedding, in the gpu recipe), not GSNet's own graph-conv prior autoencoder, which is not implemented; "
+        "the cpu recipe uses the medoid prior (the most central training model per category, SGPA's "
+        "nearest-neighbour ablation): data.prior.kind"),
+        ("the cpu recipe shares the heads' last layers across categories (per_category_heads: false, the setting "
+        "its README row was measured with); the default and the gpu recipe have SPD's per-category heads"),
         ("size = s * 2 * the 98th percentile of |M| per axis of the reconstructed model (SPD's rule is the max; "
          "the paper does not say): a few stray points of M inflated SPD's max by 1.13x (median, cpu recipe)"),
         ("at prediction the RANSAC + Umeyama pose is refined by 20 iterations of similarity ICP of the observed "
          "points to M (nearest 90 % of pairs): the soft correspondences A M are shrunk towards the centre (spread "
          "0.75 of the ground truth's), which made Umeyama's scale 1.33x too large; the paper uses RANSAC + "
-         "Umeyama alone (refine_iters: 0)"),
+         "Umeyama alone (refine_iters: 0, extent_quantile: 1.0); its settings were chosen on the quick "
+         "dataset's val split"),
+        ("the gpu recipe is SPD's (batch 32, 75k steps, lr x0.6 / 0.3 / 0.1 / 0.01 after 15k / 30k / 45k / 60k): "
+        "GSNet publishes none"),
     )
 
     def __init__(self, config: GSNetConfig | None = None, **params) -> None:
@@ -187,8 +199,10 @@ class GSNet(PoseModel):
         self.prior_local = conv_mlp([geo, cfg.local_dim])
         self.prior_global = conv_mlp([cfg.local_dim, 512, cfg.global_dim])
         h = cfg.head_dims
-        self.assign = conv_mlp([cfg.local_dim + 2 * cfg.global_dim, h[0], h[1], cfg.n_prior], last_act=False)
-        self.deform = conv_mlp([cfg.local_dim + 2 * cfg.global_dim, h[0], h[1], 3], last_act=False)
+        self.n_heads = N_CLASSES if cfg.per_category_heads else 1
+        self.assign = conv_mlp([cfg.local_dim + 2 * cfg.global_dim, h[0], h[1], self.n_heads * cfg.n_prior],
+                               last_act=False)
+        self.deform = conv_mlp([cfg.local_dim + 2 * cfg.global_dim, h[0], h[1], self.n_heads * 3], last_act=False)
         nn.init.normal_(self.deform[-1].weight, 0.0, 1e-4)  # start at the prior (as SPD)
         nn.init.zeros_(self.deform[-1].bias)
         self.feature_dim = cfg.global_dim
@@ -214,12 +228,21 @@ class GSNet(PoseModel):
         inst, inst_g, pri, pri_g = self._features(batch)
         N, P = inst.shape[2], pri.shape[2]
         a_in = torch.cat([inst, inst_g.expand(-1, -1, N), pri_g.expand(-1, -1, N)], dim=1)
-        A = torch.softmax(self.assign(a_in).transpose(1, 2), dim=-1)  # (B, N, P), rows sum to 1
+        A = torch.softmax(self._own_head(self.assign(a_in), batch["cls_id"]).transpose(1, 2), dim=-1)  # (B, N, P)
         d_in = torch.cat([pri, pri_g.expand(-1, -1, P), inst_g.expand(-1, -1, P)], dim=1)
-        M = batch["prior"] + self.deform(d_in).transpose(1, 2)
+        M = batch["prior"] + self._own_head(self.deform(d_in), batch["cls_id"]).transpose(1, 2)
         nocs = A @ M
         R, t, size = self.fit_pose(nocs.detach(), batch["points"], M.detach())
         return {"R": R, "t": t, "size": size, "nocs": nocs, "A": A, "M": M}
+
+    def _own_head(self, out: torch.Tensor, cls_id: torch.Tensor) -> torch.Tensor:
+        """(B, C, L) of a head's (B, n_heads * C, L) output: the instance's category's slice (SPD's
+        per-category heads; the one slice when they are shared)."""
+        if self.n_heads == 1:
+            return out
+        B, _, L = out.shape
+        out = out.view(B, self.n_heads, -1, L)
+        return out[torch.arange(B, device=out.device), (cls_id - 1).clamp(0, self.n_heads - 1)]
 
     def fit_pose(self, nocs: torch.Tensor, points: torch.Tensor, model: torch.Tensor):
         """RANSAC + Umeyama per instance (no grad): ``points ~ s R nocs + t``, then
@@ -268,31 +291,3 @@ def align_about_y(gt: torch.Tensor, pred: torch.Tensor) -> torch.Tensor:
     x = c * gt[..., 0] + s * gt[..., 2]
     z = -s * gt[..., 0] + c * gt[..., 2]
     return torch.stack([x, gt[..., 1], z], dim=-1)
-
-
-class PriorAutoencoder(nn.Module):
-    """GSNet's prior network (its Sec. III-B): a 3D graph-conv + point-network encoder of a
-    model's NOCS points (B, M, 3) to a latent z, an MLP decoder to (B, n_points, 3), trained
-    with the Chamfer distance; a category's prior is the decoding of its mean latent."""
-
-    def __init__(self, n_points: int = 1024, latent: int = 512, gcn_dims: tuple[int, int] = (64, 128),
-                 supports: int = 7, neighbours: int = 20) -> None:
-        super().__init__()
-        self.n_points, self.k = n_points, neighbours
-        self.surface = SurfaceConv(gcn_dims[0], supports)
-        self.conv = GraphConv(gcn_dims[0], gcn_dims[1], supports)
-        self.pointnet = conv_mlp([3, 64, 128, 256])
-        self.to_latent = nn.Linear(gcn_dims[1] + 256, latent)
-        self.decoder = nn.Sequential(nn.Linear(latent, 512), nn.ReLU(), nn.Linear(512, 1024), nn.ReLU(),
-                                     nn.Linear(1024, 3 * n_points))
-
-    def encode(self, model_points: torch.Tensor) -> torch.Tensor:
-        f = self.conv(model_points, torch.relu(self.surface(model_points, self.k)), self.k).amax(dim=1)
-        g = self.pointnet(model_points.transpose(1, 2)).amax(dim=2)
-        return self.to_latent(torch.cat([f, g], dim=-1))
-
-    def decode(self, z: torch.Tensor) -> torch.Tensor:
-        return self.decoder(z).view(-1, self.n_points, 3)
-
-    def loss(self, model_points: torch.Tensor) -> torch.Tensor:
-        return chamfer(self.decode(self.encode(model_points)), model_points).mean()

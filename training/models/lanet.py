@@ -164,6 +164,15 @@ class LANet(PoseModel):
         "(recon_head, face_head) are left out"),
         ("graph pooling keeps every 4th vertex at evaluation (HS-Pose: random also at test) for deterministic "
         "predictions"),
+        ("optimiser: Ranger as RAdam + Lookahead (k 6, alpha 0.5) with lessw2020's betas 0.95 / 0.999 and eps 1e-5, "
+        "without Ranger's gradient centralisation (training.optim)"),
+        ("gpu recipes: the cosine decay starts at 28 % of the run as LA-Net's text says; HS-Pose's code starts it at "
+        "72 % (schedule.anneal_start: 0.72)"),
+        ("gpu recipes: HS-Pose's 2-D mask augmentation (erosion of the detection mask before back-projection) is "
+        "not applied, as training reads cached back-projected points; its box scale, R/t, box cage and point "
+        "noise are on"),
+        ("cpu recipe: lr 1e-3, 256 points, widths /8, 2,120 steps, box scale and R/t augmentation only, cosine from "
+        "72 %, trained on the quick dataset's train split (the gpu recipes train CAMERA25 and REAL275 separately)"),
     )
 
     def __init__(self, config: LANetConfig | None = None, **params) -> None:

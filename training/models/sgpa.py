@@ -166,6 +166,10 @@ class SGPAModel(PoseModel):
         "prediction: a RANSAC failure falls back to a plain Umeyama fit (SPD writes an identity pose)",
         "RANSAC draws its 5-point samples without replacement (nocsforge_readers.pose_recovery)",
         "R, t, size are fitted in every forward (batched Umeyama while training); the code fits only at evaluation",
+        ("Adam's moments carry across the LR decays (after 40k and 80k steps); SGPA's code re-creates Adam at each "
+        "decay, restarting them"),
+        ("cpu recipe: ~1/40 of the width, 64 x 64 crops, 384 points, a 256-point prior from a small autoencoder, "
+        "lr 1e-3 with cosine decay over 1,272 steps (the gpu recipe is the code's)"),
     )
 
     def __init__(self, config: SGPAConfig | None = None, **params) -> None:
