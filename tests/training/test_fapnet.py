@@ -10,6 +10,7 @@ from training.models.fapnet import (
     FAPNetConfig,
     back_project,
     global_information,
+    mask_pixels,
 )
 from training.models.resnet_psp import ResNetPSP
 
@@ -61,6 +62,28 @@ def test_eval_prediction_ignores_points_and_nocs():
     del moved["points"]
     with torch.no_grad():
         assert torch.equal(model(moved)["t"], a["t"])
+
+
+def test_eval_pixels_come_from_the_rgb_mask_alone():
+    mask = torch.zeros(2, 4, 4, dtype=torch.bool)
+    mask[0, 1, 1:4] = True  # flat 5, 6, 7
+    fallback = torch.arange(6).view(2, 3)
+    # Three pixels spread over a three-pixel mask; an empty mask keeps its fallback row.
+    assert mask_pixels(mask, fallback).tolist() == [[5, 6, 7], [3, 4, 5]]
+    mask[0, 3, 3] = True  # flat 5, 6, 7, 15: linspace(0, 3, 3) -> 0, 2 (1.5 rounds to even), 3
+    assert mask_pixels(mask, fallback)[0].tolist() == [5, 7, 15]
+    batch = make_batch([1, 2, 5, 6], n=64, rgb=True, seed=1)
+    model = tiny().eval()
+    # The depth points' pixels (choose) are a depth signal: at evaluation they are not read.
+    other = dict(batch, choose=batch["choose"].flip(-1)[:, torch.randperm(64)])
+    with torch.no_grad():
+        a, b = model(batch), model(other)
+        assert torch.equal(a["t"], b["t"]) and torch.equal(a["R"], b["R"])
+        depth = tiny(test_pixels="depth").eval()
+        assert not torch.allclose(depth(batch)["t"], depth(other)["t"])
+        # The validation loss still pairs the batch's pixels with its points.
+        want = model.loss(model._student(batch), batch)[0]
+        assert torch.allclose(model.loss(a, batch)[0], want)
 
 
 def test_phase_switch_changes_the_loss_terms():

@@ -43,6 +43,7 @@ weight sharing, i.e. one more PointNet++) reads as the full training model, teac
 from __future__ import annotations
 
 import itertools
+from typing import Literal
 
 import torch
 from pydantic import Field, model_validator
@@ -87,6 +88,9 @@ class FAPNetConfig(StrictModel):
                                                  "(False: the paper's D_r + D_g alone)")
     box_ray: bool = Field(True, description="t as a residual to the box centre's ray at the points' mean depth "
                                             "(False: a residual to the points' mean)")
+    test_pixels: Literal["mask", "depth"] = Field("mask", description="pixels read at evaluation: 'mask', N spread "
+                                                  "over the crop's instance mask alone (RGB only); 'depth', the "
+                                                  "batch's choose, mask pixels with valid depth (a depth signal)")
 
     @model_validator(mode="after")
     def _teacher_width(self) -> FAPNetConfig:
@@ -128,6 +132,20 @@ def back_project(choose: torch.Tensor, depth: torch.Tensor, K: torch.Tensor, cro
     x = (u - K[:, None, 0, 2]) / K[:, None, 0, 0] * depth
     y = (v - K[:, None, 1, 2]) / K[:, None, 1, 1] * depth
     return torch.stack([x, y, depth], dim=-1)
+
+
+def mask_pixels(mask: torch.Tensor, fallback: torch.Tensor) -> torch.Tensor:
+    """(B, N) int64 flat crop indices: N pixels evenly spaced (row-major) over each instance's
+    crop mask (B, H, W) bool, repeated when it has fewer than N; deterministic, so a prediction
+    does not depend on an RNG. An empty mask keeps that row of ``fallback`` (B, N)."""
+    B, N = fallback.shape
+    out = fallback.clone()
+    flat = mask.flatten(1)
+    for b in range(B):
+        idx = flat[b].nonzero()[:, 0]
+        if len(idx):
+            out[b] = idx[torch.linspace(0, len(idx) - 1, N, device=idx.device).round().long()]
+    return out
 
 
 def gather_pixels(fmap: torch.Tensor, choose: torch.Tensor) -> torch.Tensor:
@@ -202,6 +220,9 @@ class FAPNet(PoseModel):
         ("both recipes canonicalise the ground truth of y-symmetric instances about y (SPD's rule; the augment "
         "step canonicalize_symmetric): the paper's L2 rotation loss would ask for an arbitrary spin"),
         ("gpu recipe: 20 passes over the training instances (the paper gives epochs, no iteration count)"),
+        ("at evaluation the N pixels are spread evenly over the crop's instance mask (test_pixels: mask; the paper "
+        "samples N mask pixels at random); in training they are the depth points' pixels, which the depth "
+        "terms need (test_pixels: depth keeps those at evaluation too)"),
     )
 
     def __init__(self, config: FAPNetConfig | None = None, **params) -> None:
@@ -271,8 +292,14 @@ class FAPNet(PoseModel):
         return self._student(batch)["pooled"]
 
     def forward(self, batch: dict) -> dict:
-        """Reads ``rgb``, ``choose``, ``K``, ``crop_box``, ``cls_id`` only (never ``points``)."""
-        return self._student(batch)
+        """Reads ``rgb``, ``choose``, ``K``, ``crop_box``, ``cls_id`` only (never ``points``); at
+        evaluation with ``test_pixels: mask`` (the default) also ``mask`` and not ``choose``: the
+        pixels come from the crop's instance mask alone, since ``choose`` holds only pixels with
+        valid depth, which an RGB-only model must not be told."""
+        if self.training or self.config.test_pixels == "depth":
+            return self._student(batch)
+        pred = self._student({**batch, "choose": mask_pixels(batch["mask"], batch["choose"])})
+        return {**pred, "mask_pixels": True}
 
     # -- teachers and loss ----------------------------------------------------------------------
     def _teachers(self, batch: dict) -> dict:
@@ -318,6 +345,8 @@ class FAPNet(PoseModel):
     def loss(self, pred: dict, batch: dict) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """Eq. 9, phase by ``set_epoch`` (see the module docstring); parts are unweighted."""
         cfg = self.config
+        if pred.get("mask_pixels"):  # the mimicry terms pair pixel i with point i: the batch's own pixels
+            pred = self._student(batch)
         teach = self._teachers(batch)
         if self.epoch < cfg.switch_epoch:
             parts = {"shape1": F.smooth_l1_loss(teach["p_r"], batch["points"]),
