@@ -75,6 +75,7 @@ from nocsforge_core.report import (Report, curves_figure, heatmap_figure, mean_s
 from studies.config import (AuditConfig, AuditError, Log, load_audit_config, log_stderr, model_audit,
                                      training_setups)
 from studies.data import ensure_data
+from studies.floor import DID_NOT_LEARN, floor_kind, floor_summary, learned_rows, verdict
 from studies.runs import RunRecord, RunSpec, check_executor, describe_plan, evaluate_runs, train_runs
 from studies.statistics import spread
 from studies.tables import (CLASSES, Table, curve_panels, curve_rows, delta_rows, gap_rows, mean_curves,
@@ -108,13 +109,24 @@ def execute_audit(cfg: AuditConfig, log: Log = log_stderr, config_path: str | No
     runs = plan_audit_runs(cfg)
     status = train_runs(runs, cfg.jobs, log, cfg.executor, cfg.address)
     records = evaluate_runs(cfg, runs, cfg.targets, status, log)
-    results = write_audit_outputs(cfg, records, time.perf_counter() - t0, config_path)
+    ref = floor_reference(cfg)
+    floor = floor_summary(cfg, ref, cfg.targets[ref], cfg.train.model.name, log)
+    results = write_audit_outputs(cfg, records, time.perf_counter() - t0, config_path, floor=floor)
     log(f"[audit] wrote {cfg.out / 'report.md'} and {cfg.out / 'report.html'}")
     return results
 
 
+def floor_reference(cfg: AuditConfig) -> str:
+    """The target a model's learning is judged on: ``gap_reference`` (the source's own val
+    split), else the first target."""
+    return cfg.gap_reference or next(iter(cfg.targets))
+
+
 def write_audit_outputs(cfg: AuditConfig, records: Sequence[RunRecord], wall_s: float,
-                        config_path: str | None = None) -> dict:
+                        config_path: str | None = None, floor: dict | None = None) -> dict:
+    """Every table, the report and ``results.json``. ``floor``: the trivial predictor's
+    evaluation summary on :func:`floor_reference` (studies.floor); with it every variant is
+    judged learned or not (``learned.csv``) and one that did not learn is reported so."""
     variants, targets, methods, seeds = list(cfg.variants), list(cfg.targets), list(cfg.iou_methods), list(cfg.seeds)
     rows = metric_rows(records)
     table = Table(rows)
@@ -128,6 +140,11 @@ def write_audit_outputs(cfg: AuditConfig, records: Sequence[RunRecord], wall_s: 
     write_csv(cfg.out / "deltas.csv", deltas)
     if gaps:
         write_csv(cfg.out / "gaps.csv", gaps)
+    learned = []
+    if floor is not None:
+        method, metric = cfg.floor()
+        learned = learned_rows(table, floor, variants, floor_reference(cfg), method, metric, seeds)
+        write_csv(cfg.out / "learned.csv", learned)
     results = {
         "name": cfg.name, "config": cfg.model_dump(mode="json"), "config_file": config_path, "wall_s": wall_s,
         "baseline": cfg.baseline_name, "units": "AP in [0, 1]",
@@ -135,12 +152,14 @@ def write_audit_outputs(cfg: AuditConfig, records: Sequence[RunRecord], wall_s: 
                   "train": {k: v for k, v in r.train_summary.items() if k != "weights_sha256"},
                   "targets": {t: {m: s["methods"][m]["metrics"] for m in s["iou_methods"]} for t, s in r.evals.items()}}
                  for r in records],
-        "summary": summary, "deltas": deltas, "gaps": gaps,
+        "summary": summary, "deltas": deltas, "gaps": gaps, "learned": learned,
+        "floor": None if floor is None else {"reference": floor_reference(cfg), "kind": floor_kind(cfg.train.model.name),
+                                             "metrics": {m: floor["methods"][m]["metrics"] for m in floor["iou_methods"]}},
     }
     write_json(cfg.out / "results.json", results)
-    report = audit_report(cfg, records, table, deltas, gaps, wall_s, config_path)
+    report = audit_report(cfg, records, table, deltas, gaps, wall_s, config_path, learned)
     report.write(cfg.out)
-    write_text(cfg.out / "readme_table.md", readme_table(cfg, table, deltas, gaps))
+    write_text(cfg.out / "readme_table.md", readme_table(cfg, table, deltas, gaps, learned))
     return results
 
 
@@ -148,8 +167,14 @@ def _cell_delta(deltas_by: dict, v, tg, method, metric, cls="mean") -> str:
     return signed_interval(deltas_by.get((v, tg, method, metric, cls), {}))
 
 
-def audit_report(cfg: AuditConfig, records, table: Table, deltas, gaps, wall_s: float, config_path) -> Report:
+def _not_learned(learned: Sequence[dict]) -> set:
+    return {r["variant"] for r in learned if not r["learned"]}
+
+
+def audit_report(cfg: AuditConfig, records, table: Table, deltas, gaps, wall_s: float, config_path,
+                 learned: Sequence[dict] = ()) -> Report:
     variants, seeds, base = list(cfg.variants), list(cfg.seeds), cfg.baseline_name
+    idle = _not_learned(learned)
     head = cfg.headline()
     dby = {(d["variant"], d["target"], d["iou_method"], d["metric"], d["class"]): d for d in deltas}
     rep = Report(f"Augmentation audit: {cfg.name}")
@@ -169,9 +194,17 @@ def audit_report(cfg: AuditConfig, records, table: Table, deltas, gaps, wall_s: 
                 or "none", "; ".join(s.describe() for s in (cfg.variants[v].sources or cfg.sources)),
                 cfg.variants[v].description] for v in variants])
     rep.table(["target", "data"], [[n, s.describe()] for n, s in cfg.targets.items()])
-    rep.text(f"Training per run: model `{t.model.name}` {json.dumps(t.model.params)}, {t.schedule.epochs} epochs "
+    length = f"{t.schedule.steps} steps" if t.schedule.steps else f"{t.schedule.epochs} epochs"
+    rep.text(f"Training per run: model `{t.model.name}` {json.dumps(t.model.params)}, {length} "
              f"({t.schedule.kind}), lr {t.optim.lr}, data {json.dumps(t.data)}. Predictions: ground-truth masks as "
              f"detections (score 1), points drawn with seed {cfg.predict.seed}, pose source {cfg.predict.pose_source}.")
+    if learned:
+        rep.heading("Did it learn?")
+        rep.table(["variant", f"{floor_reference(cfg)} against the trivial predictor"],
+                  [[cfg.label(r["variant"]), verdict(r)] for r in learned],
+                  f"mean over seeds of the class-mean AP, %, on {floor_reference(cfg)} (the source's val split); a "
+                  f"variant at or below the trivial predictor there {DID_NOT_LEARN}: its effects below are not "
+                  "reported (a difference between untrained models is noise)")
     for tg in cfg.targets:
         rep.heading(f"Target: {tg}")
         rows = []
@@ -185,7 +218,8 @@ def audit_report(cfg: AuditConfig, records, table: Table, deltas, gaps, wall_s: 
                   f"mAP (mean over classes), %, mean ± std over {len(seeds)} seeds")
         if len(variants) > 1:
             rep.table(["variant"] + [h[0] for h in head],
-                      [[cfg.label(v)] + [_cell_delta(dby, v, tg, m, metric) for _, m, metric in head]
+                      [[cfg.label(v)] + [DID_NOT_LEARN if {v, base} & idle else _cell_delta(dby, v, tg, m, metric)
+                                         for _, m, metric in head]
                        for v in variants if v != base],
                       f"paired difference to {cfg.label(base)} over seeds, points: mean ± std "
                       f"[{100 * cfg.confidence:.0f} % t interval], * = interval excludes 0")
@@ -217,8 +251,9 @@ def audit_report(cfg: AuditConfig, records, table: Table, deltas, gaps, wall_s: 
                 for _, m, metric in head:
                     g = gby[(v, tg, m, metric, "mean")]
                     drop = {k[5:]: x for k, x in g.items() if k.startswith("drop_")}
-                    closed = "" if g["gap_closed"] is None or v == base else f"; closes {100 * g['gap_closed']:+.0f} %"
-                    cells.append(signed_interval(drop) + closed)
+                    closed = "" if g["gap_closed"] is None or v == base or base in idle else \
+                        f"; closes {100 * g['gap_closed']:+.0f} %"
+                    cells.append(DID_NOT_LEARN if v in idle else signed_interval(drop) + closed)
                 rows.append([cfg.label(v)] + cells)
             rep.table(["variant"] + [h[0] for h in head], rows,
                       f"drop {cfg.gap_reference} - {tg} (points, paired over seeds) and the share of "
@@ -241,10 +276,13 @@ def audit_report(cfg: AuditConfig, records, table: Table, deltas, gaps, wall_s: 
     return rep
 
 
-def readme_table(cfg: AuditConfig, table: Table, deltas, gaps) -> str:
+def readme_table(cfg: AuditConfig, table: Table, deltas, gaps, learned: Sequence[dict] = ()) -> str:
     """A compact Markdown table per non-reference target for the README: mean ± std per
-    variant, the paired difference to the baseline, and (with a reference) the gap closed."""
+    variant, the paired difference to the baseline, (with a reference) the gap closed, and
+    (with ``learned``) the source-val result against the trivial predictor; a variant that did
+    not learn shows its numbers under that verdict, without effects."""
     seeds, base, head = list(cfg.seeds), cfg.baseline_name, cfg.headline()
+    idle, by_variant = _not_learned(learned), {r["variant"]: r for r in learned}
     dby = {(d["variant"], d["target"], d["iou_method"], d["metric"], d["class"]): d for d in deltas}
     gby = {(g["variant"], g["target"], g["iou_method"], g["metric"], g["class"]): g for g in gaps}
     lines = []
@@ -256,7 +294,8 @@ def readme_table(cfg: AuditConfig, table: Table, deltas, gaps) -> str:
                   + (f"; last columns: share of the baseline's {cfg.gap_reference} -> {tg} drop closed" if gaps else ""),
                   ""]
         closed_at = ("IoU50", "5deg5cm")
-        header = ["variant"] + [h[0] for h in head] + ([f"gap closed, {m}" for m in closed_at] if gaps else [])
+        header = ["variant"] + [h[0] for h in head] + ([f"gap closed, {m}" for m in closed_at] if gaps else []) + \
+            ([f"{floor_reference(cfg)} vs trivial"] if learned else [])
         lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
         for v in cfg.variants:
             cells = []
@@ -264,12 +303,15 @@ def readme_table(cfg: AuditConfig, table: Table, deltas, gaps) -> str:
                 s = spread(table.values(v, tg, m, metric, "mean", seeds))
                 d = dby.get((v, tg, m, metric, "mean"))
                 extra = ""
-                if d and d["mean"] is not None:
+                if d and d["mean"] is not None and not {v, base} & idle:
                     extra = f" ({100 * d['mean']:+.1f}{' *' if d['significant'] else ''})"
                 cells.append(pct(s["mean"]) + (f" ± {pct(s['std'])}" if s["std"] is not None else "") + extra)
             for m in (closed_at if gaps else ()):
                 g = gby.get((v, tg, cfg.primary_iou, m, "mean"))
-                cells.append("-" if v == base or not g or g["gap_closed"] is None else f"{100 * g['gap_closed']:+.0f} %")
+                cells.append("-" if v == base or {v, base} & idle or not g or g["gap_closed"] is None
+                             else f"{100 * g['gap_closed']:+.0f} %")
+            if learned:
+                cells.append(verdict(by_variant[v]) if v in by_variant else "-")
             lines.append(f"| {cfg.label(v)} | " + " | ".join(cells) + " |")
         lines.append("")
     return "\n".join(lines)

@@ -219,6 +219,8 @@ class StudyConfig(_Strict):
                                                                         min_length=1)
     metrics: list[str] = Field(default_factory=lambda: list(DEFAULT_METRICS), min_length=1)
     confidence: float = Field(0.95, gt=0, lt=1)
+    floor_metric: str = Field("IoU50", description="the metric a model must clear the trivial predictor on, on "
+                              "the source's val split, to count as learned (studies.floor)")
     # Derived once from the validated values (training_setups, model_audit) and handed on.
     _setups: dict[str, "TrainingSetup"] | None = PrivateAttr(None)
     _model_audits: dict[str, "AuditConfig"] | None = PrivateAttr(None)
@@ -244,6 +246,12 @@ class StudyConfig(_Strict):
             raise ValueError(f"seeds must be distinct non-negative integers, got {s}")
         return s
 
+    @field_validator("floor_metric")
+    @classmethod
+    def _floor_metric_parses(cls, m: str) -> str:
+        parse_metric(m)
+        return m
+
     @field_validator("metrics")
     @classmethod
     def _metrics_parse(cls, m: list[str]) -> list[str]:
@@ -266,6 +274,11 @@ class StudyConfig(_Strict):
     @property
     def cache(self) -> Path:
         return self.cache_dir if self.cache_dir is not None else self.out / "cache"
+
+    def floor(self) -> tuple[str, str]:
+        """(IoU method, metric name) of ``floor_metric``."""
+        method, name = parse_metric(self.floor_metric)
+        return method or self.primary_iou, name
 
     def headline(self) -> list[tuple[str, str, str]]:
         """(label, IoU method, metric name) of each headline metric."""

@@ -17,7 +17,9 @@ writes ``OUT/report.{md,html}``, ``OUT/models.csv``, ``OUT/results.json`` and
 ``OUT/readme_table.md``: for every model, the effect of each variant (the paired difference
 to that model's baseline variant over seeds, with its t interval) and the models x variants
 table of the share of the domain gap closed, so "does this augmentation help *my*
-architecture?" is read off one table.
+architecture?" is read off one table. Every (model, variant) carries its source-val result
+against the trivial predictor (:mod:`studies.floor`); one that does not clear it is reported
+as "did not learn in this budget" with its numbers, without effects or gap shares.
 """
 from __future__ import annotations
 
@@ -28,6 +30,7 @@ from typing import Callable
 from nocsforge_core.report import Report, pct, signed_interval, write_csv, write_json, write_text
 from studies.config import AuditConfig, Log, model_audit
 from studies.data import ensure_data
+from studies.floor import DID_NOT_LEARN, verdict
 
 GAP_METRICS = ("IoU50", "5deg5cm", "10deg5cm")
 
@@ -66,6 +69,7 @@ def comparison_rows(cfg: AuditConfig, per_model: dict[str, dict]) -> list[dict]:
     baseline variant (``delta_*``) and, with a gap reference, the share of the gap closed."""
     rows = []
     for key, res in per_model.items():
+        learned = {r["variant"]: r for r in res.get("learned", [])}
         summ = {(r["variant"], r["target"], r["iou_method"], r["metric"]): r for r in res["summary"]
                 if r["class"] == "mean"}
         deltas = {(r["variant"], r["target"], r["iou_method"], r["metric"]): r for r in res["deltas"]
@@ -80,8 +84,27 @@ def comparison_rows(cfg: AuditConfig, per_model: dict[str, dict]) -> list[dict]:
                     rows.append({"model": key, "variant": v, "target": tg, "iou_method": method, "metric": metric,
                                  "label": label, "mean": s.get("mean"), "std": s.get("std"),
                                  **{f"delta_{x}": d.get(x) for x in ("mean", "std", "ci_low", "ci_high", "significant")},
-                                 "gap_closed": g.get("gap_closed"), "baseline_gap": g.get("baseline_gap")})
+                                 "gap_closed": g.get("gap_closed"), "baseline_gap": g.get("baseline_gap"),
+                                 **_learned_fields(learned.get(v), learned.get(cfg.baseline_name))})
     return rows
+
+
+def _learned_fields(own: dict | None, base: dict | None) -> dict:
+    """The row's source-val result against the trivial predictor (studies.floor) and whether its
+    effects mean anything: both the variant and the model's baseline variant learned."""
+    if own is None:
+        return {"learned": None, "floor_metric": None, "source_val_mean": None, "trivial": None, "verdict": None}
+    return {"learned": own["learned"] and (base is None or base["learned"]), "floor_metric": own["metric"],
+            "source_val_mean": own["mean"], "trivial": own["trivial"], "verdict": verdict(own),
+            "own_learned": own["learned"]}
+
+
+def _idle(r: dict | None) -> bool:
+    return bool(r) and r.get("learned") is False
+
+
+def _idle_text(r: dict) -> str:
+    return DID_NOT_LEARN if not r.get("own_learned") else f"- (its baseline variant {DID_NOT_LEARN})"
 
 
 def _index(rows: list[dict]) -> dict:
@@ -89,12 +112,16 @@ def _index(rows: list[dict]) -> dict:
 
 
 def _delta_cell(r: dict | None) -> str:
+    if _idle(r):
+        return _idle_text(r)
     if not r or r.get("delta_mean") is None:
         return "-"
     return signed_interval({k[6:]: v for k, v in r.items() if k.startswith("delta_")})
 
 
 def _closed_cell(r: dict | None) -> str:
+    if _idle(r):
+        return _idle_text(r)
     return "-" if not r or r.get("gap_closed") is None else f"{100 * r['gap_closed']:+.0f} %"
 
 
@@ -114,9 +141,18 @@ def models_report(cfg: AuditConfig, rows: list[dict], per_model: dict[str, dict]
              f"this invocation {wall_s / 60:.1f} min" + (f"; config `{config_path}`." if config_path else ".")
              + " Each model's own report: `models/<model>/report.html`.")
     rep.heading("Models")
-    rep.table(["model", "estimator", "params (model.params)", "epochs", "optimiser"],
+    rep.table(["model", "estimator", "params (model.params)", "length", "optimiser"],
               [[cfg.model_label(k), (m := model_audit(cfg, k).train).model.name, json.dumps(m.model.params),
-                m.schedule.epochs, f"{getattr(m.optim, 'kind', 'adam')} lr {m.optim.lr}"] for k in cfg.models])
+                f"{m.schedule.steps} steps" if m.schedule.steps else f"{m.schedule.epochs} epochs",
+                f"{getattr(m.optim, 'kind', 'adam')} lr {m.optim.lr}"] for k in cfg.models])
+    tg0 = next(iter(cfg.targets))
+    if any(r.get("verdict") for r in rows):
+        rep.heading("Did it learn?")
+        rep.table(["model"] + [cfg.label(v) for v in cfg.variants],
+                  [[cfg.model_label(k)] + [(idx.get((k, v, tg0, cfg.headline()[0][0])) or {}).get("verdict") or "-"
+                                           for v in cfg.variants] for k in cfg.models],
+                  f"each model's source-val result against the trivial predictor (the RGB-only one for a model "
+                  f"that sees no depth); below it, the model {DID_NOT_LEARN} and its effects are not reported")
     for tg in _targets(cfg):
         rep.heading(f"Target: {tg}")
         for label, _, _ in cfg.headline():
@@ -169,6 +205,9 @@ def readme_table(cfg: AuditConfig, rows: list[dict]) -> str:
         closed = cfg.gap_reference and tg != cfg.gap_reference
         if closed:
             header += [f"gap closed, {x}" for x in labels]
+        judged = any(r.get("verdict") for r in rows)
+        if judged:
+            header += ["source val vs trivial"]
         lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
         for k in cfg.models:
             for v in cfg.variants:
@@ -176,11 +215,14 @@ def readme_table(cfg: AuditConfig, rows: list[dict]) -> str:
                 for label in labels:
                     r = idx.get((k, v, tg, label))
                     extra = ""
-                    if r and r.get("delta_mean") is not None:
+                    if r and r.get("delta_mean") is not None and not _idle(r):
                         extra = f" ({100 * r['delta_mean']:+.1f}{' *' if r['delta_significant'] else ''})"
                     cells.append(mean_cell(r) + extra)
                 if closed:
-                    cells += ["-" if v == base else _closed_cell(idx.get((k, v, tg, x))) for x in labels]
+                    cells += ["-" if v == base and not _idle(idx.get((k, v, tg, x))) else
+                              _closed_cell(idx.get((k, v, tg, x))) for x in labels]
+                if judged:
+                    cells.append((idx.get((k, v, tg, labels[0])) or {}).get("verdict") or "-")
                 lines.append(f"| {cfg.model_label(k)} | {cfg.label(v)} | " + " | ".join(cells) + " |")
         lines.append("")
     return "\n".join(lines)

@@ -20,6 +20,9 @@ metrics, resume rules, prediction with ground-truth masks) behave as documented 
 studies.audit. Outputs in ``out``: ``report.md``, ``report.html`` (self-contained),
 ``gaps.csv`` (per target, IoU method, metric, class: source mean, target mean, the paired
 drop with its interval), ``runs.csv``, ``curves.csv``, ``summary.csv``, ``results.json``.
+The models' source-val result is read against the trivial predictor (:mod:`studies.floor`,
+``floor_metric``): below it, the report says the model did not learn in this budget and gives
+its numbers without drops (a gap of an untrained model says nothing about the domains).
 """
 from __future__ import annotations
 
@@ -40,6 +43,7 @@ from nocsforge_core.report import (Report, curves_figure, heatmap_figure, mean_s
 from studies.config import (NAME_PATTERN, AuditError, DataSpec, Log, StudyConfig, VariantConfig, log_stderr,
                                      read_study_yaml, training_setups, validate_study)
 from studies.data import ensure_data
+from studies.floor import DID_NOT_LEARN, floor_kind, floor_summary, learned_rows, verdict
 from studies.runs import RunRecord, RunSpec, describe_plan, evaluate_runs, train_runs
 from studies.statistics import paired_stats, spread
 from studies.tables import CLASSES, Table, curve_panels, curve_rows, mean_curves, metric_rows, summary_rows
@@ -113,8 +117,9 @@ def _drop(row: dict) -> dict:
 
 
 def transfer_report(cfg: TransferConfig, records: Sequence[RunRecord], table: Table, gaps: list[dict],
-                    wall_s: float, config_path: str | None) -> Report:
+                    wall_s: float, config_path: str | None, learned: Sequence[dict] = ()) -> Report:
     seeds = [r.seed for r in records]
+    idle = any(not r["learned"] for r in learned)
     head = cfg.headline()
     gby = {(g["target"], g["iou_method"], g["metric"], g["class"]): g for g in gaps}
     rep = Report(f"Transfer study: {cfg.name}")
@@ -129,7 +134,13 @@ def transfer_report(cfg: TransferConfig, records: Sequence[RunRecord], table: Ta
                                  [SOURCE_VAL, cfg.source_val.describe()]]
               + [[f"target {n}", s.describe()] for n, s in cfg.targets.items()])
     rep.text("Augmentation: " + (", ".join(f"`{s['name']}`" for s in cfg.augment) or "none")
-             + f". Model `{cfg.train.model.name}`, {cfg.train.schedule.epochs} epochs. Ground-truth masks as detections.")
+             + f". Model `{cfg.train.model.name}`, "
+             + (f"{cfg.train.schedule.steps} steps" if cfg.train.schedule.steps else f"{cfg.train.schedule.epochs} epochs")
+             + ". Ground-truth masks as detections.")
+    for r in learned:
+        rep.text(f"**{SOURCE_VAL} against the trivial predictor: {verdict(r)}.**"
+                 + (" The drops below are not reported: an untrained model's gap says nothing about the domains."
+                    if not r["learned"] else ""))
     for tg in cfg.targets:
         rep.heading(f"Gap: {SOURCE_VAL} -> {tg}")
         rows = []
@@ -137,12 +148,13 @@ def transfer_report(cfg: TransferConfig, records: Sequence[RunRecord], table: Ta
             g = gby[(tg, m, metric, "mean")]
             rel = "-" if g["relative_drop"] is None else f"{100 * g['relative_drop']:.0f} %"
             rows.append([label, mean_std(g["source_mean"], g["source_std"]), mean_std(g["target_mean"], g["target_std"]),
-                         signed_interval(_drop(g)), rel])
+                         DID_NOT_LEARN if idle else signed_interval(_drop(g)), "-" if idle else rel])
         rep.table(["metric", f"{SOURCE_VAL}, %", f"{tg}, %", "drop, points", "relative drop"], rows,
                   f"mAP, mean ± std over models; drop = {SOURCE_VAL} - {tg} paired over models "
                   f"[{100 * cfg.confidence:.0f} % t interval], * = excludes 0")
         rep.table(["class"] + [h[0] for h in head],
-                  [[c] + [signed_interval(_drop(gby[(tg, m, metric, c)])) for _, m, metric in head] for c in CLASSES],
+                  [[c] + [DID_NOT_LEARN if idle else signed_interval(_drop(gby[(tg, m, metric, c)]))
+                          for _, m, metric in head] for c in CLASSES],
                   f"drop per class, points ({SOURCE_VAL} - {tg})")
     domains = list(cfg.eval_targets())
     panels = {label: {d: table.values(MODEL, d, m, metric, "mean", seeds) for d in domains} for label, m, metric in head}
@@ -188,6 +200,14 @@ def execute_transfer(cfg: TransferConfig, log: Log = log_stderr, config_path: st
     write_csv(cfg.out / "curves.csv", curve_rows(records))
     write_csv(cfg.out / "summary.csv", summary_rows(table, [MODEL], list(cfg.eval_targets()), cfg.iou_methods, seeds))
     write_csv(cfg.out / "gaps.csv", gaps)
+    model_name = cfg.train.model.name
+    if cfg.checkpoints:  # the checkpoints name their model
+        from training.inference import read_checkpoint
+
+        model_name = read_checkpoint(Path(cfg.checkpoints[0])).get("model_name", model_name)
+    floor = floor_summary(cfg, SOURCE_VAL, cfg.source_val, model_name, log)
+    method, metric = cfg.floor()
+    learned = learned_rows(table, floor, [MODEL], SOURCE_VAL, method, metric, seeds)
     wall = time.perf_counter() - t0
     results = {
         "name": cfg.name, "config": cfg.model_dump(mode="json"), "config_file": config_path, "wall_s": wall,
@@ -195,10 +215,12 @@ def execute_transfer(cfg: TransferConfig, log: Log = log_stderr, config_path: st
         "runs": [{"seed": r.seed, "run_dir": str(r.run_dir), "status": r.status,
                   "targets": {t: {m: s["methods"][m]["metrics"] for m in s["iou_methods"]} for t, s in r.evals.items()}}
                  for r in records],
-        "gaps": gaps,
+        "gaps": gaps, "learned": learned,
+        "floor": {"reference": SOURCE_VAL, "kind": floor_kind(model_name),
+                  "metrics": {m: floor["methods"][m]["metrics"] for m in floor["iou_methods"]}},
     }
     write_json(cfg.out / "results.json", results)
-    transfer_report(cfg, records, table, gaps, wall, config_path).write(cfg.out)
+    transfer_report(cfg, records, table, gaps, wall, config_path, learned).write(cfg.out)
     log(f"[transfer] wrote {cfg.out / 'report.md'} and {cfg.out / 'report.html'}")
     return results
 

@@ -148,9 +148,10 @@ def frame_from_dict(d: dict, source: str) -> FrameResult:
 
 
 def evaluate(frames: Sequence[FrameResult], out_dir: str | Path,
-             iou_methods: Sequence[str] = DEFAULT_IOU_METHODS) -> dict:
+             iou_methods: Sequence[str] = DEFAULT_IOU_METHODS, curves: bool = True) -> dict:
     """Evaluate ``frames`` with each IoU method; write metrics.json, metrics.md, metrics.html and
-    ap_curves.png to ``out_dir`` (created). Returns the JSON content (AP in [0, 1], NaN as None)."""
+    (``curves``) the AP curves to ``out_dir`` (created). Returns the JSON content (AP in [0, 1],
+    NaN as None)."""
     if not len(frames):
         raise ValueError("evaluate: no frames to evaluate")
     methods = parse_iou_methods(iou_methods)
@@ -161,7 +162,7 @@ def evaluate(frames: Sequence[FrameResult], out_dir: str | Path,
     summary["depth"] = _rounded(depth_error_table(frames))
     write_text(out / "metrics.json", to_json(summary))
     # The curves are embedded in metrics.html only: metrics.md keeps its text, ap_curves.png lies beside it.
-    evaluation_report(summary, plot_ap_curves(results)).write(out, stem="metrics", figure_dir="")
+    evaluation_report(summary, plot_ap_curves(results) if curves else None).write(out, stem="metrics", figure_dir="")
     return summary
 
 

@@ -262,6 +262,12 @@ def test_audit_runs_end_to_end(audited):
     assert len(rows) == 4 * 2 * 2 * len(METRICS) * 7
     saved = json.loads((out / "results.json").read_text())
     assert len(saved["runs"]) == 4 and saved["baseline"] == "none"
+    # Each variant against the trivial predictor on the source's val split (studies.floor).
+    floor = json.loads((out / "floor" / "centroid" / "val" / "metrics.json").read_text())
+    assert [r["variant"] for r in saved["learned"]] == ["none", "linear"] and len(read_csv(out / "learned.csv")) == 2
+    for r in saved["learned"]:
+        assert r["trivial"] == floor["methods"]["aligned"]["metrics"]["IoU50"]["mean"]
+        assert r["learned"] == (r["mean"] > r["trivial"]) and ("vs trivial" in md)
     for r in saved["runs"]:
         metrics = json.loads((Path(r["run_dir"]) / "eval" / "shifted" / "metrics.json").read_text())
         assert r["targets"]["shifted"]["aligned"] == metrics["methods"]["aligned"]["metrics"]

@@ -189,6 +189,7 @@ class FAPNet(PoseModel):
     """FAP-Net: RGB crop + box + intrinsics -> depth, camera points, NOCS, pose and size."""
 
     Config = FAPNetConfig
+    sees_depth = False  # points supervise training only: a study's floor is the RGB-only trivial predictor
     needs_rgb = True
     needs_intrinsics = True
     symmetric_ids = SYMMETRIC_IDS
