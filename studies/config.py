@@ -246,12 +246,6 @@ class StudyConfig(_Strict):
             raise ValueError(f"seeds must be distinct non-negative integers, got {s}")
         return s
 
-    @field_validator("floor_metric")
-    @classmethod
-    def _floor_metric_parses(cls, m: str) -> str:
-        parse_metric(m)
-        return m
-
     @field_validator("metrics")
     @classmethod
     def _metrics_parse(cls, m: list[str]) -> list[str]:
@@ -261,10 +255,13 @@ class StudyConfig(_Strict):
 
     @model_validator(mode="after")
     def _metric_methods_evaluated(self):
-        for spec in self.metrics:
-            method = parse_metric(spec)[0]
+        for key, spec in [("metrics", m) for m in self.metrics] + [("floor_metric", self.floor_metric)]:
+            try:
+                method = parse_metric(spec)[0]
+            except ValueError as err:
+                raise ValueError(f"{key}: {err}") from None
             if method is not None and method not in self.iou_methods:
-                raise ValueError(f"metrics: {spec!r} needs IoU method {method!r} in iou_methods {self.iou_methods}")
+                raise ValueError(f"{key}: {spec!r} needs IoU method {method!r} in iou_methods {self.iou_methods}")
         return self
 
     @property

@@ -120,3 +120,13 @@ def test_models_table_marks_each_model_that_did_not_learn(tmp_path, data):
     assert any("(+10.0 *)" in line for line in a)
     assert all(DID_NOT_LEARN in line and "+25 %" not in line and "(+10.0" not in line for line in b)
     assert all("vs trivial 38.0" in line for line in a + b)
+
+
+@pytest.mark.parametrize("bad", ["IoU51", "oriented/IoU50"])
+def test_floor_metric_is_validated(tmp_path, data, bad):
+    from training.config import ConfigError
+
+    cfg = study(data, tmp_path / "out").model_dump(mode="json")
+    cfg.update(floor_metric=bad)
+    with pytest.raises(ConfigError, match="floor_metric"):
+        validate_study(AuditConfig, cfg, "study.yaml")

@@ -1,19 +1,19 @@
-# Does an augmentation or a generation setting help *my* architecture? All six estimators x
-# none / +linear shape / +non-linear shape / +depth sensor x 3 seeds, on the default source
+# Does an augmentation or a generation setting help *my* architecture? Estimators x none /
+# +linear shape / +non-linear shape / +depth sensor x 3 seeds, on the default source
 # (scenes/default.yaml) and target (scenes/study_target.yaml) domains, each model trained with
-# its own CPU recipe (configs/models/<name>.yaml, the `cpu` block).
+# its own CPU recipe (configs/models/<name>.yaml, the `cpu` block), shortened here.
 #
 #   nocsforge audit --config configs/studies/estimators_default.yaml                 # local processes
 #   nocsforge audit --config configs/studies/estimators_default.yaml --executor ray --address auto
 #
-# 6 models x 4 variants x 3 seeds = 72 trainings. This default is the documented small one:
-# 120 source frames and 5 epochs per training (every model's cpu recipe, shortened by
-# `train.schedule.epochs` below): 55-115 steps per training, 2 h 10 min for all 72 on a 2-core VM
-# shared with other jobs (README, "Comparing estimators"), enough for the baseline and Query6DoF
-# to respond to the variants but not SGPA, LA-Net, GSNet or FAP-Net; the full study
-# is this file with `frames: 360` / `val_frames: 60` in the source blocks and the
-# `schedule: {epochs: 5}` overrides removed (the recipes' own epochs), best run on a cluster
-# with `--executor ray --address auto` (one Ray task per training; finished runs are reused).
+# Every row is read against the trivial predictor on the source's val split (studies.floor): a
+# model that does not clear it is reported as "did not learn in this budget", with its numbers.
+# This default holds the two models that responded to the variants in the earlier 55-step run
+# (baseline, Query6DoF; SGPA, LA-Net, GSNet and FAP-Net stayed at or near 0 there), 300 steps of
+# 16 each: 2 models x 4 variants x 3 seeds = 24 trainings, sized from the step times measured on
+# the 2-core VM (baseline ~0.15 s, Query6DoF ~1.9 s a step under load: about an hour with
+# `jobs: 2`); not yet run at this size. All six estimators with their recipes' own steps:
+# configs/studies/estimators_full.yaml (cost not yet measured; a cluster job).
 # Results: out/estimators_default/report.html (models x variants tables: each variant's effect
 # per model, and the share of each model's own gap closed), models/<model>/report.html.
 name: estimators_default
@@ -49,13 +49,9 @@ variants:
                                   frames: 90, val_frames: 0, seed: 0, workers: 2,
                                   overrides: {output: {depth_sensor: [{name: depth, model: structured_light, p: 1.0}]}}}}
 
-models:
-  baseline: {recipe: configs/models/baseline.yaml, label: baseline, train: {schedule: {steps: 55, epoch_steps: 11}}}
-  query6dof: {recipe: configs/models/query6dof.yaml, label: Query6DoF, train: {schedule: {steps: 55, epoch_steps: 11}}}
-  sgpa: {recipe: configs/models/sgpa.yaml, label: SGPA, train: {schedule: {steps: 55, epoch_steps: 11}}}
-  lanet: {recipe: configs/models/lanet.yaml, label: LA-Net, train: {schedule: {steps: 55, epoch_steps: 11}}}
-  gsnet: {recipe: configs/models/gsnet.yaml, label: GSNet, train: {schedule: {steps: 55, epoch_steps: 11}}}
-  fapnet: {recipe: configs/models/fapnet.yaml, label: FAP-Net, train: {schedule: {steps: 55, epoch_steps: 11}}}
+models:                      # 300 steps of 16: ~27 passes over the 176 training instances of 120 frames
+  baseline: {recipe: configs/models/baseline.yaml, label: baseline, train: {schedule: {steps: 300, epoch_steps: 11}}}
+  query6dof: {recipe: configs/models/query6dof.yaml, label: Query6DoF, train: {schedule: {steps: 300, epoch_steps: 11}}}
 executor: local
 
 seeds: [0, 1, 2]
