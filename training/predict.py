@@ -248,6 +248,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     which.add_argument("--model", choices=["trivial", "scale-blind"],
                        help="a non-learned predictor: trivial (the floor), or scale-blind (the ground truth at the "
                             "category's mean training diagonal about the camera centre: the ceiling of an RGB-only model)")
+    parser.add_argument("--fit-data", default=None, help="--model trivial / scale-blind: dataset root it is fitted "
+                                                         "on (default --data; e.g. the training set of a test folder)")
     parser.add_argument("--fit-split", default="train", help="--model trivial / scale-blind: split whose labels it "
                                                              "is fitted on")
     parser.add_argument("--trivial-rotation", default="mean", choices=["mean", "identity"])
@@ -269,15 +271,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     try:
         if args.model == "trivial":
-            predictor = fit_trivial(args.data, args.layout, args.fit_split, args.cache_dir, args.trivial_rotation,
-                                    args.trivial_translation)
+            predictor = fit_trivial(args.fit_data or args.data, args.layout, args.fit_split, args.cache_dir,
+                                    args.trivial_rotation, args.trivial_translation)
             n_points = args.n_points or 1024
             source = {"model": "trivial", "rotation": args.trivial_rotation, "translation": args.trivial_translation,
-                      "fit_split": args.fit_split}
+                      "fit_data": str(args.fit_data or args.data), "fit_split": args.fit_split}
             # "box" reads the crop's box and K, not the colour: the smallest crop will do.
             inputs = model_inputs(predictor, crop_size=8)
         elif args.model == "scale-blind":
-            predictor = fit_scale_blind(args.data, args.layout, args.fit_split, args.cache_dir, args.scale_gain)
+            predictor = fit_scale_blind(args.fit_data or args.data, args.layout, args.fit_split, args.cache_dir,
+                                        args.scale_gain)
             n_points = args.n_points or 1024
             source = {"model": "scale-blind", "scale_gain": args.scale_gain, "fit_split": args.fit_split}
             inputs = model_inputs(predictor)

@@ -111,6 +111,24 @@ def test_cli_trivial_is_deterministic_and_documents_itself(tmp_path, dataset):
     assert np.all(err > 1e-3) and np.all(err < 0.1)
 
 
+def test_cli_trivial_fit_data_fits_on_another_folder(tmp_path, dataset):
+    """--fit-data: the floor of a test folder fitted on a training folder equals the floor of one
+    folder holding that training split and those test frames."""
+    other = [render_frame(demo_objects(v)) for v in (10, 11)]
+    val = [render_frame(demo_objects(v)) for v in (4, 5)]  # the frames of dataset's val split
+    fit = write_nocsforge_dataset(tmp_path / "fit", {"train": other})
+    merged = write_nocsforge_dataset(tmp_path / "merged", {"train": other, "val": val})
+    args = ["--split", "val", "--model", "trivial", "--no-progress", "--n-points", "128"]
+    assert main(["--data", str(dataset), "--fit-data", str(fit)] + args + ["--out", str(tmp_path / "a")]) == 0
+    assert main(["--data", str(merged)] + args + ["--out", str(tmp_path / "b")]) == 0
+    assert main(["--data", str(dataset)] + args + ["--out", str(tmp_path / "c")]) == 0
+    name = results_name("val/00000/0001")
+    a, b, c = (pickle.loads((tmp_path / k / name).read_bytes()) for k in "abc")
+    assert np.array_equal(a["pred_scales"], b["pred_scales"]) and np.array_equal(a["pred_RTs"], b["pred_RTs"])
+    assert not np.array_equal(a["pred_RTs"], c["pred_RTs"])  # fitted on the other frames, not dataset's train
+    assert json.loads((tmp_path / "a" / "predict.json").read_text())["fit_data"] == str(fit)
+
+
 def test_cli_trivial_box_is_rgb_only_apparent_size_depth_on_the_box_ray(tmp_path, dataset):
     """--trivial-translation box (the floor of an RGB-only model): each prediction's depth times
     its box's longer edge over f is the median of that over the category's train instances, and
