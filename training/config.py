@@ -126,9 +126,10 @@ class ScheduleConfig(_Strict):
     def _step_lists(self) -> "ScheduleConfig":
         if self.steps is None and self.epoch_steps is not None:
             raise ValueError("schedule.epoch_steps: only with schedule.steps (the run's length in optimiser steps)")
-        if self.steps is not None and "epochs" in self.model_fields_set:
-            raise ValueError(f"schedule.epochs: give the length as schedule.steps ({self.steps}) or as epochs, "
-                             "not both")
+        # A dumped schedule carries the default epochs beside its steps: only another value conflicts.
+        if self.steps is not None and self.epochs != type(self).model_fields["epochs"].default:
+            raise ValueError(f"schedule.epochs: give the length as schedule.steps ({self.steps}) or as epochs "
+                             f"({self.epochs}), not both")
         if self.milestones and self.milestone_steps:
             raise ValueError("schedule.milestones / schedule.milestone_steps: give the decays in epochs or in steps, "
                              "not both")

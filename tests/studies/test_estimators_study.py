@@ -148,3 +148,22 @@ def test_ray_executor_trains_the_same_runs_as_local_processes(tmp_path, data, lo
     again = execute_audit(ray_cfg, log=lambda m: None)
     own = json.loads((ray_cfg.out / "models" / "tiny" / "results.json").read_text())
     assert [r["status"] for r in own["runs"]] == ["reused"] and again["models"]
+
+
+def test_shipped_study_runs_keep_the_recipes_steps():
+    """The recipes are given in steps: a study's dumped train block (with the default epochs) merged
+    with them keeps the steps through to each run's training config."""
+    from nocsforge_testing import REPO
+    from studies.audit import plan_audit_runs
+    from studies.config import load_audit_config
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        cfg = load_audit_config(REPO / "configs" / "studies" / "estimators_default.yaml")
+        full = load_audit_config(REPO / "configs" / "studies" / "estimators_full.yaml")
+    assert list(cfg.models) == ["baseline", "query6dof"] and len(full.models) == 6
+    for key in cfg.models:
+        runs = plan_audit_runs(model_audit(cfg, key))
+        assert len(runs) == 12 and {r.train_config.schedule.steps for r in runs} == {300}
+    sgpa = plan_audit_runs(model_audit(full, "sgpa"))[0].train_config.schedule
+    assert (sgpa.steps, sgpa.epoch_steps) == (1272, 106)  # its cpu recipe's own budget

@@ -65,7 +65,7 @@ def test_milestones_in_steps_hand_computed():
 
 
 @pytest.mark.parametrize("schedule,key", [
-    ({"steps": 10, "epochs": 3}, "schedule.epochs"),
+    ({"steps": 10, "epochs": 3}, "schedule.epochs"),  # (the default 10 beside steps is a dumped schedule)
     ({"epoch_steps": 5}, "schedule.epoch_steps"),
     ({"steps": 10, "kind": "step", "milestones": [2], "factors": [0.5]}, "schedule.milestones"),
     ({"steps": 10, "kind": "step", "milestone_steps": [4, 12], "factors": [0.5, 0.1]}, "schedule.milestone_steps"),
