@@ -5,7 +5,11 @@
 #   nocsforge predict --data out/quick --split val --model trivial --cache-dir out/cache --out out/runs/quick/pred_trivial
 #   nocsforge evaluate out/runs/quick/pred ; nocsforge evaluate out/runs/quick/pred_trivial
 # The val split uses held-out object instances (obj_models/val): it measures category-level
-# generalisation. Predictions use ground-truth masks as detections (training/predict.py).
+# generalisation, and it is the tuning split (this recipe was chosen on it). The test split
+# nothing is tuned on: a second seed's frames of those instances, read as its own folder's val:
+#   nocsforge generate --out out/quick_test --frames 100 --val-frames 100 --seed 1 --workers 2
+#   nocsforge predict --data out/quick_test --split val --checkpoint out/runs/quick/checkpoint.pt --out out/runs/quick/test
+# Predictions use ground-truth masks as detections (training/predict.py).
 # One run (seed 0, a shared 2-core CPU, an earlier generator: 1611 training instances), 2000 steps, 10.4 min;
 # val mAP (aligned IoU; 5deg/cm with it) IoU50 / IoU75 / 5deg5cm / 10deg5cm = 90.9 / 59.8 /
 # 38.2 / 55.2 against 38.0 / 0.2 / 0.1 / 2.3 for the trivial predictor (on today's data, README).

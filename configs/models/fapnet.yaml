@@ -57,7 +57,7 @@ recipes:
       params: {feature_dim: 32, cnn_base: 8, psp_channels: 32, gfa_neighbours: 8, attn_heads: 2, head_dim: 64,
                pn2_npoints: [128, 32], pn2_radii: [[0.02, 0.04], [0.05, 0.1]], pn2_nsamples: [[8, 16], [8, 16]],
                pn2_sa_mlps: [[[16, 32], [16, 32]], [[32, 64], [32, 64]]], pn2_fp_mlps: [[32, 32], [64, 64]],
-               switch_epoch: 4, feature_weight: 1.0}   # README: symmetric up-axis error 18 -> 9 deg
+               switch_epoch: 4, feature_weight: 1.0}   # chosen on out/quick val (the tuning split); README: symmetric up-axis error 18 -> 9 deg
     optim: {kind: adam, lr: 1.0e-3, weight_decay: 0.0, grad_clip: 5.0}
     schedule: {steps: 1696, epoch_steps: 106, kind: cosine, warmup_steps: 50, min_lr_ratio: 0.0}
     val: {every_epochs: 16}

@@ -1,6 +1,7 @@
 # GSNet (training/models/gsnet.py): RGB + points + a category prior; reconstructs the instance
 # model M and a correspondence matrix A (NOCS = A M); pose by RANSAC + Umeyama, refined against M
-# by a non-paper similarity ICP (model.params.refine_iters: 0 and extent_quantile: 1.0 turn it off).
+# by a non-paper similarity ICP (model.params.refine_iters: 0 and extent_quantile: 1.0 turn it off;
+# its 20 iterations and 98th-percentile size were chosen on out/quick val, the tuning split).
 # No public code and no published widths or recipe: an SPD-sized re-design, its choices listed
 # by `nocsforge models`. GSNet publishes no recipe; the gpu recipe is SPD's (Tian et al., ECCV
 # 2020; mentian/object-deformnet train_deform.py), which GSNet's losses (Chamfer x5 +

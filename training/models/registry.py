@@ -39,7 +39,10 @@ Contract (what :class:`~training.models.base.PoseModel` subclasses implement):
   training config, validated at load time); the constructor takes an instance of it.
 - Declarations (class attributes of :class:`~training.models.base.PoseModel`): ``needs_rgb``,
   ``needs_prior``, ``needs_intrinsics``, ``needs_model_points``, ``symmetric_ids``,
-  ``reference``, ``faithful``, ``departures``; ``set_epoch(epoch)`` is called at the start of
+  ``reference``, ``faithful``, ``departures`` (one line each, naming the switch that turns it off
+  where there is one); optionally ``sees_depth = False`` for a model that reads no depth points at
+  test time (FAP-Net), whose study floor is then the RGB-only trivial predictor
+  (:mod:`studies.floor`); ``set_epoch(epoch)`` is called at the start of
   each epoch; ``symmetric(batch)`` gives the (B,) symmetric mask a loss should use.
   ``nocsforge models`` lists them for every entry of :data:`MODELS`.
 - The per-category mean size table ``mean_size`` (a buffer, so it is checkpointed) is set
