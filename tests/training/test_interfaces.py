@@ -313,6 +313,10 @@ def test_models_listing_json(capsys):
     assert base["parameters"] == n and base["inputs"] == ["points"] and base["faithful"] in ("yes", "partial")
     assert "mug (handle hidden)" in base["symmetric"]
     assert describe("baseline") == base
+    # Each model's recipes in the papers' units (tests/training/test_recipes_in_steps.py checks the figures).
+    assert all(r["recipes"] and all(x["batch"] and x["published"]["source"] for x in r["recipes"]) for r in rows)
+    sgpa = next(r for r in rows if r["name"] == "sgpa")
+    assert next(x for x in sgpa["recipes"] if x["recipe"] == "gpu")["total_steps"] == 120000
     assert main(["models"]) == 0 and f"{n:,}" in capsys.readouterr().out
 
 

@@ -4,7 +4,6 @@ gpu recipe of ``configs/models`` runs its published iteration count (``nocsforge
 from __future__ import annotations
 
 import csv
-import json
 from pathlib import Path
 
 import pytest
@@ -23,12 +22,12 @@ def _schedule(**kw):
     return type("S", (), {**base, **kw})()
 
 
-def test_gpu_recipes_run_the_published_iterations(capsys):
-    from nocsforge.cli import main
+def test_gpu_recipes_run_the_published_iterations():
+    # `nocsforge models --json` lists these per model (test_interfaces.test_models_listing_json);
+    # read here without building every model at full width.
+    from training.models.listing import recipes
 
-    assert main(["models", "--json"]) == 0
-    rows = {r["name"]: r for r in json.loads(capsys.readouterr().out)}
-    assert set(rows) == set(MODELS)
+    rows = {name: {"recipes": recipes(name)} for name in MODELS}
     checked = []
     for name, row in rows.items():
         gpu = [r for r in row["recipes"] if r["recipe"].startswith("gpu")]
@@ -114,10 +113,8 @@ def test_a_run_in_steps_takes_that_many_steps_and_resumes_bit_exactly(tmp_path, 
 
 
 def test_departures_named_with_their_switches():
-    from training.models.listing import describe
-
     def listed(name: str, *words: str) -> None:
-        deps = describe(name)["departures"]
+        deps = MODELS[name].departures  # what `nocsforge models` prints
         assert any(all(w in d for w in words) for d in deps), f"{name}: no departure mentions {words}"
 
     listed("lanet", "LS-Layer", "bias")
