@@ -239,7 +239,9 @@ def _build_data(cfg: TrainConfig, ctx: Dist) -> _Data:
         val_loader = DataLoader(val_set, batch_size=bs, shuffle=False, collate_fn=collate,
                                 num_workers=cfg.data.num_workers, pin_memory=ctx.device.type == "cuda")
     per_epoch, epochs, total = cfg.schedule.length(per_rank // bs)
-    # A schedule in steps may make an epoch longer than one draw per instance: draw that many.
+    # A schedule in steps may make an epoch longer than one draw per instance: draw that many. A
+    # shorter one still draws one per instance and uses the first ones, so a recipe restated in
+    # steps draws exactly what it drew in epochs (the README's cpu rows stay reproducible).
     return _Data(train_set, sampler_factory, val_loader, max(per_rank, per_epoch * bs), per_epoch, epochs, total)
 
 
