@@ -219,6 +219,8 @@ class StudyConfig(_Strict):
                                                                         min_length=1)
     metrics: list[str] = Field(default_factory=lambda: list(DEFAULT_METRICS), min_length=1)
     confidence: float = Field(0.95, gt=0, lt=1)
+    floor_metric: str = Field("IoU50", description="the metric a model must clear the trivial predictor on, on "
+                              "the source's val split, to count as learned (studies.floor)")
     # Derived once from the validated values (training_setups, model_audit) and handed on.
     _setups: dict[str, "TrainingSetup"] | None = PrivateAttr(None)
     _model_audits: dict[str, "AuditConfig"] | None = PrivateAttr(None)
@@ -253,10 +255,13 @@ class StudyConfig(_Strict):
 
     @model_validator(mode="after")
     def _metric_methods_evaluated(self):
-        for spec in self.metrics:
-            method = parse_metric(spec)[0]
+        for key, spec in [("metrics", m) for m in self.metrics] + [("floor_metric", self.floor_metric)]:
+            try:
+                method = parse_metric(spec)[0]
+            except ValueError as err:
+                raise ValueError(f"{key}: {err}") from None
             if method is not None and method not in self.iou_methods:
-                raise ValueError(f"metrics: {spec!r} needs IoU method {method!r} in iou_methods {self.iou_methods}")
+                raise ValueError(f"{key}: {spec!r} needs IoU method {method!r} in iou_methods {self.iou_methods}")
         return self
 
     @property
@@ -266,6 +271,11 @@ class StudyConfig(_Strict):
     @property
     def cache(self) -> Path:
         return self.cache_dir if self.cache_dir is not None else self.out / "cache"
+
+    def floor(self) -> tuple[str, str]:
+        """(IoU method, metric name) of ``floor_metric``."""
+        method, name = parse_metric(self.floor_metric)
+        return method or self.primary_iou, name
 
     def headline(self) -> list[tuple[str, str, str]]:
         """(label, IoU method, metric name) of each headline metric."""

@@ -170,7 +170,7 @@ def test_prior_command_writes_an_npz(tmp_path, dataset, capsys):
 # -- optimisers and schedules ------------------------------------------------------------------
 class _S:  # a schedule block
     def __init__(self, **kw):
-        self.__dict__.update({"warmup_steps": 0, "min_lr_ratio": 0.0, "milestones": [], "factors": [],
+        self.__dict__.update({"warmup_steps": 0, "min_lr_ratio": 0.0, "milestones": [], "milestone_steps": [], "factors": [],
                               "anneal_start": 0.72, **kw})
 
 
@@ -299,7 +299,7 @@ def test_model_recipes_validate(path):
         # A recipe naming an unregistered model is a misnamed recipe: fail, do not skip.
         assert model in MODELS, f"{path.name}: recipe {name!r} names model {model!r}, not one of {list(MODELS)}"
         cfg = load_config(path, name)
-        assert cfg.model.name == path.stem and cfg.schedule.epochs >= 1
+        assert cfg.model.name == path.stem and (cfg.schedule.epochs >= 1 or cfg.schedule.steps)
 
 
 def test_models_listing_json(capsys):
@@ -313,6 +313,10 @@ def test_models_listing_json(capsys):
     assert base["parameters"] == n and base["inputs"] == ["points"] and base["faithful"] in ("yes", "partial")
     assert "mug (handle hidden)" in base["symmetric"]
     assert describe("baseline") == base
+    # Each model's recipes in the papers' units (tests/training/test_recipes_in_steps.py checks the figures).
+    assert all(r["recipes"] and all(x["batch"] and x["published"]["source"] for x in r["recipes"]) for r in rows)
+    sgpa = next(r for r in rows if r["name"] == "sgpa")
+    assert next(x for x in sgpa["recipes"] if x["recipe"] == "gpu")["total_steps"] == 120000
     assert main(["models"]) == 0 and f"{n:,}" in capsys.readouterr().out
 
 

@@ -43,6 +43,7 @@ weight sharing, i.e. one more PointNet++) reads as the full training model, teac
 from __future__ import annotations
 
 import itertools
+from typing import Literal
 
 import torch
 from pydantic import Field, model_validator
@@ -87,6 +88,9 @@ class FAPNetConfig(StrictModel):
                                                  "(False: the paper's D_r + D_g alone)")
     box_ray: bool = Field(True, description="t as a residual to the box centre's ray at the points' mean depth "
                                             "(False: a residual to the points' mean)")
+    test_pixels: Literal["mask", "depth"] = Field("mask", description="pixels read at evaluation: 'mask', N spread "
+                                                  "over the crop's instance mask alone (RGB only); 'depth', the "
+                                                  "batch's choose, mask pixels with valid depth (a depth signal)")
 
     @model_validator(mode="after")
     def _teacher_width(self) -> FAPNetConfig:
@@ -130,6 +134,20 @@ def back_project(choose: torch.Tensor, depth: torch.Tensor, K: torch.Tensor, cro
     return torch.stack([x, y, depth], dim=-1)
 
 
+def mask_pixels(mask: torch.Tensor, fallback: torch.Tensor) -> torch.Tensor:
+    """(B, N) int64 flat crop indices: N pixels evenly spaced (row-major) over each instance's
+    crop mask (B, H, W) bool, repeated when it has fewer than N; deterministic, so a prediction
+    does not depend on an RNG. An empty mask keeps that row of ``fallback`` (B, N)."""
+    B, N = fallback.shape
+    out = fallback.clone()
+    flat = mask.flatten(1)
+    for b in range(B):
+        idx = flat[b].nonzero()[:, 0]
+        if len(idx):
+            out[b] = idx[torch.linspace(0, len(idx) - 1, N, device=idx.device).round().long()]
+    return out
+
+
 def gather_pixels(fmap: torch.Tensor, choose: torch.Tensor) -> torch.Tensor:
     """fmap (B, C, H, W) at flat pixel indices choose (B, N) -> (B, N, C)."""
     flat = fmap.flatten(2)
@@ -171,6 +189,7 @@ class FAPNet(PoseModel):
     """FAP-Net: RGB crop + box + intrinsics -> depth, camera points, NOCS, pose and size."""
 
     Config = FAPNetConfig
+    sees_depth = False  # points supervise training only: a study's floor is the RGB-only trivial predictor
     needs_rgb = True
     needs_intrinsics = True
     symmetric_ids = SYMMETRIC_IDS
@@ -197,6 +216,14 @@ class FAPNet(PoseModel):
          "category's apparent size a_c (m; 0.75 |mean size| times a learnt per-category gain) spans the box's longer "
          "edge (pixels), f = (fx + fy) / 2. The paper's GI carries f / side, but an MLP learns the product with a "
          "per-category size slowly; the anchor starts the model near the RGB-only trivial predictor's depth"),
+        ("cpu recipe: phase two from epoch 4 and feature-mimicry weight 1 (the paper: epoch 10 and 10; the gpu recipe "
+        "keeps those: model.params.switch_epoch, feature_weight), chosen on the quick dataset's val split"),
+        ("both recipes canonicalise the ground truth of y-symmetric instances about y (SPD's rule; the augment "
+        "step canonicalize_symmetric): the paper's L2 rotation loss would ask for an arbitrary spin"),
+        ("gpu recipe: 20 passes over the training instances (the paper gives epochs, no iteration count)"),
+        ("at evaluation the N pixels are spread evenly over the crop's instance mask (test_pixels: mask; the paper "
+        "samples N mask pixels at random); in training they are the depth points' pixels, which the depth "
+        "terms need (test_pixels: depth keeps those at evaluation too)"),
     )
 
     def __init__(self, config: FAPNetConfig | None = None, **params) -> None:
@@ -266,8 +293,14 @@ class FAPNet(PoseModel):
         return self._student(batch)["pooled"]
 
     def forward(self, batch: dict) -> dict:
-        """Reads ``rgb``, ``choose``, ``K``, ``crop_box``, ``cls_id`` only (never ``points``)."""
-        return self._student(batch)
+        """Reads ``rgb``, ``choose``, ``K``, ``crop_box``, ``cls_id`` only (never ``points``); at
+        evaluation with ``test_pixels: mask`` (the default) also ``mask`` and not ``choose``: the
+        pixels come from the crop's instance mask alone, since ``choose`` holds only pixels with
+        valid depth, which an RGB-only model must not be told."""
+        if self.training or self.config.test_pixels == "depth":
+            return self._student(batch)
+        pred = self._student({**batch, "choose": mask_pixels(batch["mask"], batch["choose"])})
+        return {**pred, "mask_pixels": True}
 
     # -- teachers and loss ----------------------------------------------------------------------
     def _teachers(self, batch: dict) -> dict:
@@ -313,6 +346,8 @@ class FAPNet(PoseModel):
     def loss(self, pred: dict, batch: dict) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """Eq. 9, phase by ``set_epoch`` (see the module docstring); parts are unweighted."""
         cfg = self.config
+        if pred.get("mask_pixels"):  # the mimicry terms pair pixel i with point i: the batch's own pixels
+            pred = self._student(batch)
         teach = self._teachers(batch)
         if self.epoch < cfg.switch_epoch:
             parts = {"shape1": F.smooth_l1_loss(teach["p_r"], batch["points"]),
