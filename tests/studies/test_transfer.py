@@ -161,5 +161,8 @@ def test_shipped_transfer_configs_validate():
         for path in paths:
             cfg = load_transfer_config(path)
             assert cfg.source_val == audit.targets["source_val"] and cfg.sources == audit.sources, path
-            assert cfg.targets["target"] == audit.targets["target"], path
+            if path.name == "transfer_default.yaml":
+                assert cfg.targets["target"] == audit.targets["target"], path
+            else:  # a real-data target (transfer_ycbv.yaml: YCB-V in the BOP layout)
+                assert set(cfg.targets) and all(t.layout == "bop" for t in cfg.targets.values()), path
             assert cfg.checkpoints == [audit.out / "runs" / "none" / f"seed{s}" / "checkpoint.pt" for s in audit.seeds]
