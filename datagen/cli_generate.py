@@ -78,4 +78,5 @@ def run_inspect(args: argparse.Namespace) -> int:
         return 2
     report = inspect_dataset(root)
     print(report.text())
+    print(f"browse it: nocsforge view {root} --out {root.name}_view (an HTML page of its frames and distributions)")
     return 0 if report.ok else 1

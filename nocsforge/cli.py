@@ -65,6 +65,11 @@ def _gap() -> ModuleType:
     return command
 
 
+def _view() -> ModuleType:
+    from studies.view import command
+    return command
+
+
 def _fit() -> ModuleType:
     from studies.fit import command
     return command
@@ -81,6 +86,7 @@ COMMANDS: dict[str, tuple[Callable[[], ModuleType], str]] = {
     "audit": (_audit, "augmentation audit: variants x seeds, trained and evaluated, with a report"),
     "transfer": (_transfer, "synthetic-to-real transfer: train on sources, report the gap on targets"),
     "gap": (_gap, "domain-gap report between two datasets"),
+    "view": (_view, "dataset browser: one offline HTML page of a dataset's distributions, frames and skips"),
     "prior": (_prior, "category shape priors from a dataset's training models (.npz)"),
     "models": (_models, "list the registered estimators: inputs, parameters, symmetry, faithfulness"),
     "fit": (_fit, "fit a scene's depth sensor and harmonisation to a target's RGB-D frames"),

@@ -2,9 +2,12 @@
 (index.md / .html), the studies (``audit``, ``transfer``, the estimators study), ``gap`` and ``fit``.
 
 A :class:`Report` is a list of blocks (headings, paragraphs, bullet lists, tables, figures,
-galleries of cards) rendered two ways from the same content: Markdown (figures as PNG files in
-``figures/`` next to it) and one self-contained HTML page (the same PNGs embedded as base64,
-inline CSS, no scripts, nothing fetched). Figures are drawn with matplotlib's object API on the
+galleries of cards, a browser of tiles) rendered two ways from the same content: Markdown
+(figures as PNG files in ``figures/`` next to it) and one HTML page that fetches nothing: the
+same PNGs embedded as base64 (``embed=True``, the default: a single self-contained file) or
+linked by relative path to the PNG files beside it (``embed=False``, for pages of hundreds of
+images), inline CSS, and no script except the few lines that filter a browser's tiles and
+open one in a dialog (only on a page with a browser). Figures are drawn with matplotlib's object API on the
 Agg canvas (no pyplot, no global state); :func:`png_bytes` turns one into the bytes a figure
 block holds. :func:`write_csv` / :func:`write_json` store every number (JSON: NaN as null),
 :func:`write_text` any other text file of a report. Every file is written atomically
@@ -28,6 +31,7 @@ from typing import TYPE_CHECKING, Any, Mapping, Sequence
 import numpy as np
 
 from nocsforge_core.files import atomic_write_bytes, atomic_write_text, to_jsonable
+from nocsforge_core.report_browser import BROWSER_CSS, BROWSER_JS, Tile, browser_html
 
 if TYPE_CHECKING:  # matplotlib is imported where a figure is drawn: writing tables stays cheap to import
     from matplotlib.figure import Figure
@@ -152,6 +156,27 @@ class Report:
                 _check_name(c.name)
         self.blocks.append(("gallery", list(cards)))
 
+    def browser(self, tiles: Sequence[Tile], filters: Sequence[str] = ()) -> None:
+        """A grid of thumbnails with one drop-down per filter group in ``filters`` (its values:
+        those of the tiles, in first-seen order); a tile opens to its detail picture."""
+        for t in tiles:
+            _check_name(t.name)
+            for _text, href in t.links:
+                if re.match(r"[a-z][a-z0-9+.-]*:", href, re.I) or href.startswith("//"):
+                    raise ValueError(f"tile {t.name}: link {href!r} is not a relative path (the page fetches nothing)")
+        self.blocks.append(("browser", list(tiles), list(filters)))
+
+    def images(self) -> list[tuple[str, bytes]]:
+        """(file name without .png, PNG bytes) of every picture the document shows."""
+        out = [(b[1], b[2]) for b in self.blocks if b[0] == "figure"]
+        out += [(c.name, c.png) for b in self.blocks if b[0] == "gallery" for c in b[1] if c.png is not None]
+        for b in self.blocks:
+            if b[0] == "browser":
+                for t in b[1]:
+                    out += [(n, png) for n, png in ((t.name, t.thumb), (f"{t.name}-detail", t.detail))
+                            if png is not None]
+        return out
+
     def markdown(self, figure_dir: str = "figures") -> str:
         """The document as Markdown, figures linked as ``<figure_dir>/<name>.png`` (next to
         the Markdown file when ``figure_dir`` is empty)."""
@@ -184,11 +209,28 @@ class Report:
                     if c.png is not None:
                         out += [f"![{c.alt or c.name}]({prefix}{c.name}.png)", ""]
                     out += [f"- {line}" for line in c.lines] + ([f"- {c.note}"] if c.note else []) + [""]
+            elif kind == "browser":
+                out += ["| tile | facts | picture |", "|---|---|---|"]
+                for t in b[1]:
+                    facts = "; ".join([*t.lines, *(f"[{text}]({href})" for text, href in t.links)])
+                    pic = f"[open]({prefix}{t.name}-detail.png)" if t.detail is not None else ""
+                    out.append(_md_row([t.title, facts, pic]))
+                out.append("")
         return "\n".join(out)
 
-    def html(self) -> str:
-        # The gallery's rules only where there is a gallery: the other reports' pages stay as they were.
-        css = _CSS + (_GALLERY_CSS if any(b[0] == "gallery" for b in self.blocks) else "")
+    def html(self, image_dir: str | None = None) -> str:
+        """The page. ``image_dir``: None embeds every PNG (one self-contained file); a folder
+        name (relative to the page, "" for beside it) links ``<image_dir>/<name>.png`` instead."""
+        kinds = {b[0] for b in self.blocks}
+        # The gallery's and browser's rules only where they are used: the other reports' pages stay as they were.
+        css = _CSS + (_GALLERY_CSS if "gallery" in kinds else "") + (BROWSER_CSS if "browser" in kinds else "")
+
+        def img(name: str, png: bytes, alt: str) -> str:
+            if image_dir is None:
+                return _img(png, alt)
+            src = f"{image_dir}/{name}.png" if image_dir else f"{name}.png"
+            return f'<img alt="{html.escape(alt)}" loading="lazy" src="{html.escape(src)}">'
+
         parts = [f"<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><title>{html.escape(self.title)}"
                  f"</title>\n<style>{css}</style></head><body>\n<h1>{html.escape(self.title)}</h1>"]
         for b in self.blocks:
@@ -207,34 +249,41 @@ class Report:
                 parts.append(f"<table>{cap}<thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>")
             elif kind == "figure":
                 _, name, png, caption, alt, _linked = b
-                parts.append(f"<figure>{_img(png, alt)}"
+                parts.append(f"<figure>{img(name, png, alt)}"
                              + (f"<figcaption>{_inline(caption)}</figcaption>" if caption else "") + "</figure>")
             elif kind == "gallery":
                 cards = []
                 for c in b[1]:
-                    img = "" if c.png is None else _img(c.png, c.alt or c.name)
+                    pic = "" if c.png is None else img(c.name, c.png, c.alt or c.name)
                     facts = "".join(f"<div>{html.escape(line)}</div>" for line in c.lines)  # data, not markup
                     note = f'<div class="note">{html.escape(c.note)}</div>' if c.note else ""
-                    cards.append(f'<div class="card{" flagged" if c.flagged else ""}">{img}{facts}{note}</div>')
+                    # id: another page links a card as index.html#<name> (the dataset browser's asset links)
+                    cards.append(f'<div class="card{" flagged" if c.flagged else ""}" id="{html.escape(c.name)}">'
+                                 f"{pic}{facts}{note}</div>")
                 parts.append('<div class="gallery">' + "".join(cards) + "</div>")
+            elif kind == "browser":
+                parts.append(browser_html(b[1], b[2], img))
+        if "browser" in kinds:
+            parts.append(f"<dialog id=\"tile-dialog\"><button class=\"close\" type=\"button\">close</button>"
+                         f"<div class=\"body\"></div></dialog><script>{BROWSER_JS}</script>")
         parts.append("</body></html>\n")
         return "\n".join(parts)
 
-    def write(self, out_dir: str | Path, stem: str = "report", figure_dir: str = "figures") -> dict[str, Path]:
+    def write(self, out_dir: str | Path, stem: str = "report", figure_dir: str = "figures",
+              embed: bool = True) -> dict[str, Path]:
         """Write ``<stem>.md``, ``<stem>.html`` and ``<figure_dir>/*.png`` (``figure_dir`` ""
-        puts the PNGs next to the Markdown); returns their paths."""
+        puts the PNGs next to the Markdown); returns their paths. ``embed=False``: the HTML
+        links the PNG files instead of holding them (keep the folder together)."""
         out = Path(out_dir)
         fig_dir = out / figure_dir if figure_dir else out
         fig_dir.mkdir(parents=True, exist_ok=True)
-        pngs = [(b[1], b[2]) for b in self.blocks if b[0] == "figure"]
-        pngs += [(c.name, c.png) for b in self.blocks if b[0] == "gallery" for c in b[1] if c.png is not None]
         paths = {}
-        for name, png in pngs:
+        for name, png in self.images():
             p = fig_dir / f"{name}.png"
             atomic_write_bytes(p, png)
             paths[f"figure:{name}"] = p
         paths["markdown"] = write_text(out / f"{stem}.md", self.markdown(figure_dir))
-        paths["html"] = write_text(out / f"{stem}.html", self.html())
+        paths["html"] = write_text(out / f"{stem}.html", self.html(None if embed else figure_dir))
         return paths
 
 
@@ -270,9 +319,11 @@ def _md_row(cells: Sequence[str | None]) -> str:
 
 
 def _inline(s: str) -> str:
-    """Escape HTML, then render `code` and **bold** (the only Markdown the reports use)."""
+    """Escape HTML, then render `code`, **bold** and [text](relative/link) (the only Markdown the
+    reports use; a link with a scheme stays text: a page links only the files beside it)."""
     s = html.escape(s)
     s = re.sub(r"`([^`]+)`", r"<code>\1</code>", s)
+    s = re.sub(r"\[([^\]]+)\]\(((?![a-zA-Z][a-zA-Z0-9+.-]*:|//)[^)\s]+)\)", r'<a href="\2">\1</a>', s)
     return re.sub(r"\*\*([^*]+)\*\*", r"<b>\1</b>", s)
 
 

@@ -16,21 +16,26 @@ import numpy as np
 from nocsforge_core.seeds import make_rng
 from studies.gap.compare import compare_sets
 from studies.gap.features import compare_features, encode_samples
-from studies.gap.measure import SPEC_SYNTAX, GapConfig, measure_set, open_spec, parse_dataset_spec
+from studies.gap.measure import SPEC_SYNTAX, GapConfig, dataset_names, measure_set, open_spec, parse_dataset_spec
 from studies.gap.report import write_report
 
 
-def gap_report(spec_a: str, spec_b: str, out: Path, cfg: GapConfig, *, names: tuple[str, str] = ("A", "B"),
+def gap_report(spec_a: str, spec_b: str, out: Path, cfg: GapConfig, *, names: tuple[str, str] | None = None,
                checkpoint: str | None = None, device: str = "cpu", depth: str = "auto", cache_dir=None,
                progress: bool = False, timings: dict | None = None) -> dict:
     """Measure both datasets, compare them and write the report; returns the ``gap.json`` dict.
+    ``names``: the sets' names in the report (default: each dataset's own, its folder name,
+    :func:`studies.gap.measure.dataset_names`).
     ``timings``, when given, receives seconds per stage (kept out of ``gap.json``, whose bytes
     depend only on the inputs and the seed)."""
     clock = time.perf_counter
     t0 = clock()
+    specs = [parse_dataset_spec(s) for s in (spec_a, spec_b)]
+    if names is None:
+        names = dataset_names([sp.path for sp in specs])
     if names[0] == names[1]:
         raise ValueError(f"the two sets need different names, got {names}")
-    indexes = [open_spec(parse_dataset_spec(s), depth=depth, cache_dir=cache_dir) for s in (spec_a, spec_b)]
+    indexes = [open_spec(sp, depth=depth, cache_dir=cache_dir) for sp in specs]
     model, n_points = None, None
     if checkpoint:
         from training.inference import load_checkpoint, resolve_device  # torch: only with a checkpoint
@@ -72,7 +77,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("a", metavar="A", help=f"first dataset: {SPEC_SYNTAX}; default split val (test for real275)")
     parser.add_argument("b", metavar="B", help="second dataset, same syntax (e.g. the real one)")
     parser.add_argument("--out", type=Path, default=Path("gap_report"), help="output folder (default gap_report/)")
-    parser.add_argument("--names", default="A,B", help="names of the two sets in the report (default A,B)")
+    parser.add_argument("--names", default=None,
+                        help="NAME_A,NAME_B: the two sets' names in the report (default: their folder names)")
     parser.add_argument("--max-frames", type=int, default=200,
                         help="frames measured per set, seeded draw (default 200)")
     parser.add_argument("--seed", type=int, default=0)
@@ -97,9 +103,11 @@ def run(args: argparse.Namespace) -> int:
     """Run ``nocsforge gap``; 0 on success, 2 on bad input (the message names the file / key)."""
     timings: dict = {}
     try:
-        names = tuple(n.strip() for n in args.names.split(","))
-        if len(names) != 2 or not all(names):
-            raise ValueError(f"--names: expected two comma-separated names, got {args.names!r}")
+        names = None
+        if args.names is not None:
+            names = tuple(n.strip() for n in args.names.split(","))
+            if len(names) != 2 or not all(names):
+                raise ValueError(f"--names: expected two comma-separated names, got {args.names!r}")
         cfg = GapConfig(max_frames=args.max_frames, seed=args.seed, window=args.window,
                         plane_min_valid=args.plane_min_valid, distance_bins=args.distance_bins,
                         hole_window=args.hole_window, edge_band_px=args.edge_band, n_points=args.n_points)

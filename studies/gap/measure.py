@@ -76,6 +76,19 @@ def parse_dataset_spec(text: str) -> DatasetSpec:
     raise ValueError(f"dataset {text!r}: {bad!r} is not a layout; expected {SPEC_SYNTAX}")
 
 
+def dataset_names(paths) -> tuple[str, ...]:
+    """Each dataset's own name for a report: its folder's name (``out/demo`` -> ``demo``);
+    where two are the same, the folder with its parent (``a/demo``, ``b/demo``), and where
+    those are too, numbered (``demo (1)``, ``demo (2)``)."""
+    full = [Path(p).resolve() for p in paths]
+    names = [p.name or str(p) for p in full]
+    if len(set(names)) < len(names):
+        names = [f"{p.parent.name}/{p.name}" if p.parent.name else p.name or str(p) for p in full]
+    if len(set(names)) < len(names):
+        names = [f"{n} ({k + 1})" for k, n in enumerate(names)]
+    return tuple(names)
+
+
 def open_spec(spec: DatasetSpec, *, depth: str = "auto", cache_dir=None) -> DatasetIndex:
     """Open a dataset spec; default split ``val`` (``test`` for REAL275)."""
     if not spec.path.is_dir():
