@@ -76,7 +76,7 @@ def _chromium(binary: str, args: list[str], timeout: int) -> subprocess.Complete
     with tempfile.TemporaryDirectory(prefix="nocsforge-chromium-") as profile:
         cmd = [binary, "--headless", "--no-sandbox", "--disable-gpu", "--no-first-run", "--hide-scrollbars",
                f"--user-data-dir={profile}", "--enable-logging=stderr", "--v=0",
-               "--host-resolver-rules=MAP * ~NOTFOUND", "--virtual-time-budget=5000", *args]
+               "--host-resolver-rules=MAP * ~NOTFOUND", "--virtual-time-budget=1000", *args]
         return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
 
 
@@ -86,7 +86,12 @@ def check(page: Path, png: Path | None, thumbnails: int | None, plots: int | Non
     page = page.resolve()
     url = page.as_uri()
     failures = []
-    dom = _chromium(chromium, ["--dump-dom", url], timeout)
+    shot = []
+    if png is not None:  # one launch: the DOM after the scripts ran, and the screenshot
+        png = png.resolve()
+        png.parent.mkdir(parents=True, exist_ok=True)
+        shot = [f"--screenshot={png}", f"--window-size={width},{height}"]
+    dom = _chromium(chromium, [*shot, "--dump-dom", url], timeout)
     if dom.returncode != 0:
         return [f"chromium exited {dom.returncode}: {dom.stderr.strip()[-300:]}"]
     failures += [f"console: {m}" for m in re.findall(r":CONSOLE[^\]]*\]\s*(.*)", dom.stderr)]
@@ -101,20 +106,15 @@ def check(page: Path, png: Path | None, thumbnails: int | None, plots: int | Non
             target = (page.parent / unquote(u.path)).resolve()
             if not target.is_file():
                 failures.append(f"<img src={value!r}>: {target} does not exist")
-    if p.tiles and p.counts != [f"{p.tiles} shown"] and not all(c.endswith(" shown") for c in p.counts):
-        failures.append(f"the filter script did not run (counter {p.counts!r}, {p.tiles} tiles)")
-    elif p.tiles and sum(int(c.split()[0]) for c in p.counts if c) != p.tiles:
-        failures.append(f"the counters say {p.counts} but the page has {p.tiles} tiles")
+    shown = [int(c.split()[0]) for c in p.counts if re.fullmatch(r"\d+ shown", c)]
+    if p.tiles and sum(shown) != p.tiles:
+        failures.append(f"the filter script did not run or miscounted (counters {p.counts!r}, {p.tiles} tiles)")
     if thumbnails is not None and p.thumbs != thumbnails:
         failures.append(f"{p.thumbs} thumbnails, expected {thumbnails}")
     if plots is not None and p.figures != plots:
         failures.append(f"{p.figures} figures, expected {plots}")
-    if png is not None:
-        png = png.resolve()
-        png.parent.mkdir(parents=True, exist_ok=True)
-        shot = _chromium(chromium, [f"--screenshot={png}", f"--window-size={width},{height}", url], timeout)
-        if shot.returncode != 0 or not png.is_file():
-            failures.append(f"no screenshot written ({shot.stderr.strip()[-200:]})")
+    if png is not None and not png.is_file():
+        failures.append(f"no screenshot written ({dom.stderr.strip()[-200:]})")
     print(f"{page}: {p.tiles} tiles, {p.thumbs} thumbnails, {p.figures} figures, {len(p.refs)} references"
           + (f"; screenshot {png}" if png is not None and png.is_file() else ""))
     return failures

@@ -15,7 +15,7 @@ from nocsforge_core.categories import BY_ID
 from nocsforge_core.report import Report, Tile, write_json
 from studies.view.collect import OCCLUDED_BELOW, DatasetView, FrameView
 from studies.view.pictures import detail_png, thumb_png
-from studies.view.plots import QUANTITIES, plot_handles, plot_objects_per_frame, plot_quantity
+from studies.view.plots import QUANTITIES, plot_handles, plot_objects_per_frame, plot_quantity, plot_single
 
 OUTPUTS = ("index.html", "index.md", "view.json", "figures", "gap")  # what a view writes into --out
 MAX_SKIP_LINES = 60  # per dataset, in the skips section (view.json has them all)
@@ -184,16 +184,20 @@ def build_page(views: Sequence[DatasetView], out: Path, *, thumbnails: int = 48,
     rep.text(f"Per instance with mask pixels, per category. Visible fraction: mask pixels over the projected model's "
              f"hull (a frame with one under {OCCLUDED_BELOW:g} counts as occluded)."
              + (" Densities, so that sets of different sizes compare." if compare else ""))
-    for key, (title, *_r) in QUANTITIES.items():
-        png, counts = plot_quantity(views, key)
-        rep.figure(f"hist_{key}", png, alt=title)
-        doc["plots"][key] = counts
-    png, counts = plot_objects_per_frame(views)
-    rep.figure("hist_objects_per_frame", png, alt="objects per frame")
-    doc["plots"]["objects_per_frame"] = counts
-    png, counts = plot_handles(views)
-    rep.figure("hist_handle_visibility", png, alt="mug handle visibility")
-    doc["plots"]["handle_visibility"] = counts
+    if compare:
+        for key, (title, *_r) in QUANTITIES.items():
+            png, counts = plot_quantity(views, key)
+            rep.figure(f"hist_{key}", png, alt=title)
+            doc["plots"][key] = counts
+        png, counts = plot_objects_per_frame(views)
+        rep.figure("hist_objects_per_frame", png, alt="objects per frame")
+        doc["plots"]["objects_per_frame"] = counts
+        png, counts = plot_handles(views)
+        rep.figure("hist_handle_visibility", png, alt="mug handle visibility")
+        doc["plots"]["handle_visibility"] = counts
+    else:
+        png, doc["plots"] = plot_single(views[0])
+        rep.figure("distributions", png, alt="per-instance distributions, stacked by category")
     if gap is not None:
         rep.heading("Domain gap (nocsforge gap)")
         rep.text("The measurements and plots of `nocsforge gap` between the first two datasets (its own split "

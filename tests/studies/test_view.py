@@ -1,0 +1,165 @@
+"""``nocsforge view``: the dataset browser on fixture datasets of every layout with exactly known
+instances -- the page is well-formed HTML that fetches nothing, every picture it shows exists,
+the histograms count exactly the dataset's instances, skipped and unreadable frames are shown
+and counted, asset cards are linked, ``--compare`` names each set by its folder (in the gap
+report too) -- and headless Chromium renders it without a console message (when installed)."""
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from nocsforge.cli import main as cli_main
+from nocsforge_core.categories import BY_ID, CAMERA_K
+from nocsforge_testing import REPO
+from nocsforge_testing.html_pages import check_page
+from nocsforge_testing.synthetic_data import (demo_objects, render_frame, write_camera25_dataset,
+                                              write_nocsforge_dataset, write_real275_dataset)
+from studies.gap.measure import DatasetSpec, dataset_names
+from studies.view import collect, view
+
+N_FIGURES = 1  # one dataset: one figure of eight panels (six quantities, objects per frame, mug handles)
+N_COMPARED = 8  # compared: a figure each
+SCRIPT = REPO / "scripts" / "screenshot_report.py"
+
+
+def _kept(frames) -> list[list]:
+    """Per frame, its category objects with mask pixels (what the page must count)."""
+    return [[o for o in fr.objects if o.cls_id and fr.pixels[o.inst_id]] for fr in frames]
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory):
+    root = tmp_path_factory.mktemp("view")
+    K = CAMERA_K * np.array([[0.5], [0.5], [1.0]])  # the demo view at 320 x 240: a quarter of the ray casting
+    frames = [render_frame(demo_objects(v), K, 320, 240) for v in range(4)]
+    gen = write_nocsforge_dataset(root / "gen", {"train": frames[:3], "val": frames[3:]})
+    # A planned frame the run skipped (no files, the manifest counting it) and a frame whose colour is broken.
+    man = json.loads((gen / "manifest.json").read_text())
+    man["splits"]["train"]["frames_requested"] = 4
+    man["skipped"] = {"render_failed": 1}
+    (gen / "manifest.json").write_text(json.dumps(man))
+    (gen / "train" / "00000" / "0001_color.png").write_bytes(b"not a png")
+    assets = root / "assets"  # what nocsforge assets writes, reduced to what the links need
+    assets.mkdir()
+    (assets / "assets.json").write_text(json.dumps({"summary": "", "meshes": [{"model_id": "bottle_a"}]}))
+    (assets / "index.html").write_text("<!DOCTYPE html><html><body></body></html>")
+    sets = {"nocsforge": (gen, [frames[0], frames[2], frames[3]]),
+            "camera25": (write_camera25_dataset(root / "cam", frames[:2]), frames[:2]),
+            "real275": (write_real275_dataset(root / "real", frames[2:], split="test"), frames[2:])}
+    pages = {}
+    for layout, (path, _) in sets.items():
+        out = root / f"view_{layout}"
+        pages[layout] = (out, view([str(path)], out, thumbnails=10, assets=[assets], log=lambda *_: None))
+    return {"root": root, "sets": sets, "pages": pages, "assets": assets}
+
+
+@pytest.mark.parametrize("layout", ["nocsforge", "camera25", "real275"])
+def test_page_of_each_layout_counts_the_datasets_instances(data, layout):
+    path, frames = data["sets"][layout]
+    out, doc = data["pages"][layout]
+    facts = check_page(out / "index.html")  # well-formed, nothing fetched, every <img> exists
+    name = path.name
+    d = doc["datasets"][name]
+    kept = _kept(frames)
+    want = Counter(BY_ID[o.cls_id].name for objs in kept for o in objs)
+    assert d["instances_per_category"] == dict(sorted(want.items()))
+    assert d["frames_read"] == len(frames)
+    for key in ("distance_m", "elevation_deg", "inplane_deg", "visible_fraction", "diagonal_m", "pixels"):
+        counts = doc["plots"][key]
+        assert counts["all"] == {name: sum(want.values())}, key
+        assert {c: n[name] for c, n in counts.items() if c != "all"} == dict(want), key
+    per_frame = doc["plots"]["objects_per_frame"]
+    assert per_frame["all"] == {name: len(frames)}  # one value per frame read
+    mugs = [o for objs in kept for o in objs if o.cls_id == 6]
+    hidden = 0 if layout == "camera25" else sum(not o.handle_visible for o in mugs)  # SPD's CAMERA labels: no handle
+    assert doc["plots"]["handle_visibility"]["mug"][name] == {"visible": len(mugs) - hidden, "hidden": hidden}
+    assert facts.figures == N_FIGURES == doc["figures"]
+    assert facts.thumbnails == len(frames) == doc["thumbnails"]
+    drawn = sorted(json.loads(t)["category"] for t in facts.tile_tags if json.loads(t)["category"])
+    assert drawn == sorted(sorted({BY_ID[o.cls_id].name for o in objs}) for objs in kept)  # the filter's values
+    md = (out / "index.md").read_text()
+    assert "## Frames" in md and "## Distributions" in md
+    html = (out / "index.html").read_text()
+    assert html.count('href="../assets/index.html#bottle_a"') == sum(
+        any(o.model_id == "bottle_a" for o in objs) for objs in kept)  # each frame with the bottle links its card
+
+
+def test_measures_are_the_labels(data):
+    path, frames = data["sets"]["nocsforge"]
+    v = collect(DatasetSpec(path), "gen")
+    tab = v.instance_table()
+    objs = [(fr, o) for fr, kept in zip(frames, _kept(frames)) for o in kept]
+    assert np.allclose(np.sort(tab["distance_m"]), np.sort([np.linalg.norm(o.t) for _, o in objs]), atol=1e-9)
+    assert np.allclose(np.sort(tab["diagonal_m"]), np.sort([o.s for _, o in objs]), atol=1e-9)
+    assert np.array_equal(np.sort(tab["pixels"]), np.sort([fr.pixels[o.inst_id] for fr, o in objs]))
+    assert np.all((tab["visible_fraction"] > 0) & (tab["visible_fraction"] <= 1))
+    assert all(i["visible_from"] == "model" for f in v.frames for i in f.instances)  # the fixture's meshes
+
+
+def test_skipped_and_unreadable_frames_are_shown_and_counted(data):
+    out, doc = data["pages"]["nocsforge"]
+    d = doc["datasets"]["gen"]
+    assert (d["frames_read"], d["frames_missing"], d["frames_unreadable"]) == (3, 1, 1)
+    assert d["skips"]["frame missing"] == 1 and d["skips"]["frame unreadable"] == 1
+    status = {f["frame_id"]: f for f in d["frames"]}
+    assert status["train/00000/0003"]["status"] == "missing" and "render_failed" in status["train/00000/0003"]["skips"][0]
+    assert status["train/00000/0001"]["status"] == "unreadable" and "0001_color.png" in status["train/00000/0001"]["skips"][0]
+    facts = check_page(out / "index.html")
+    assert facts.tiles == 5 and facts.thumbnails == 3  # the two broken frames are listed, without a picture
+    assert sum(json.loads(t)["skips"] == ["yes"] for t in facts.tile_tags) == 2
+    html = (out / "index.html").read_text()
+    assert "train/00000/0003" in html and "render_failed" in html and "0001_color.png" in html
+
+
+def test_compare_names_each_set_by_its_folder(data, tmp_path):
+    gen, real = data["sets"]["nocsforge"][0], data["sets"]["real275"][0]
+    out = tmp_path / "cmp"
+    doc = view([str(gen), str(real)], out, thumbnails=1, log=lambda *_: None)
+    assert doc["names"] == ["gen", "real"]
+    assert set(doc["plots"]["distance_m"]["all"]) == {"gen", "real"}
+    facts = check_page(out / "index.html")
+    assert facts.figures == N_COMPARED + 3  # and the gap report's depth, holes and image plots
+    assert {tuple(json.loads(t)["dataset"]) for t in facts.tile_tags} == {("gen",), ("real",)}
+    gap_md = (out / "gap" / "report.md").read_text()
+    assert "- gen: " in gap_md and "- real: " in gap_md and "n A" not in gap_md
+    assert json.loads((out / "gap" / "gap.json").read_text())["names"] == {"A": "gen", "B": "real"}
+    assert dataset_names([Path("x/a/demo"), Path("x/b/demo")]) == ("a/demo", "b/demo")
+
+
+def test_cli_says_where_and_refuses_bad_input(data, tmp_path, capsys):
+    gen = data["sets"]["nocsforge"][0]
+    out = tmp_path / "v"
+    assert cli_main(["view", str(gen), "--out", str(out), "--thumbnails", "1", "--no-progress"]) == 0
+    said = capsys.readouterr().out
+    assert str(out / "index.html") in said and "gen: 3 frames" in said
+    assert cli_main(["view", str(tmp_path / "nope"), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "nope" in err
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "index.html").write_text("my page")
+    assert cli_main(["view", str(gen), "--out", str(mine), "--no-progress"]) == 2
+    assert (mine / "index.html").read_text() == "my page" and "refusing" in capsys.readouterr().err
+
+
+@pytest.mark.skipif(shutil.which("chromium") is None, reason="needs Debian's chromium (scripts/setup.sh installs it)")
+def test_chromium_renders_the_page(data, tmp_path):
+    out, doc = data["pages"]["nocsforge"]
+    png = tmp_path / "shot.png"
+    run = subprocess.run([sys.executable, str(SCRIPT), str(out / "index.html"), "--png", str(png),
+                          "--thumbnails", str(doc["thumbnails"]), "--plots", str(N_FIGURES), "--height", "900"],
+                         capture_output=True, text=True, timeout=180)
+    assert run.returncode == 0, run.stdout + run.stderr
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    bad = out / "bad.html"  # the same page with a script error: the check must fail it
+    bad.write_text((out / "index.html").read_text().replace("var dlg=", "undefinedCall();var dlg="))
+    run = subprocess.run([sys.executable, str(SCRIPT), str(bad)], capture_output=True, text=True, timeout=180)
+    bad.unlink()
+    assert run.returncode == 1 and "console" in run.stderr
