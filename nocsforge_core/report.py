@@ -432,3 +432,39 @@ def curves_figure(panels: Sequence[tuple[str, np.ndarray, Mapping[str, tuple[np.
     if title:
         fig.suptitle(title)
     return png_bytes(fig)
+
+
+def forest_figure(panels: Mapping[str, Sequence[tuple[str, Mapping[str, Any]]]], title: str = "",
+                  xlabel: str = "difference, AP points") -> bytes:
+    """A forest plot: one panel per metric, one row per (label, stats) with the mean as a dot and
+    the ``ci_low``-``ci_high`` interval as a bar (stats in [0, 1] units, shown in points, as
+    :func:`signed_interval` reads them); a line at 0; filled where the interval excludes 0
+    (``significant``), open otherwise; a row without an interval (fewer than 2 pairs) is its dot."""
+    names = list(panels)
+    rows = max((len(panels[n]) for n in names), default=1)
+    cols = min(len(names), 3)
+    nrows = max(1, math.ceil(len(names) / cols))
+    fig = _figure(3.6 * cols + 1.2, (0.32 * rows + 1.2) * nrows)
+    axes = np.atleast_1d(fig.subplots(nrows, cols, squeeze=False)).ravel()
+    for ax, name in zip(axes, names):
+        entries = list(panels[name])
+        for k, (label, st) in enumerate(entries):
+            y = len(entries) - 1 - k
+            m, lo, hi = (st.get(x) for x in ("mean", "ci_low", "ci_high"))
+            if m is None or not math.isfinite(m):
+                continue
+            colour = _PALETTE[k % len(_PALETTE)]
+            if lo is not None and hi is not None and math.isfinite(lo) and math.isfinite(hi):
+                ax.plot([100 * lo, 100 * hi], [y, y], color=colour, linewidth=2)
+            ax.plot([100 * m], [y], "o", color=colour, markerfacecolor=colour if st.get("significant") else "white")
+        ax.axvline(0.0, color="black", linewidth=0.8)
+        ax.set_yticks(range(len(entries)), [e[0] for e in reversed(entries)], fontsize="small")
+        ax.set_ylim(-0.6, len(entries) - 0.4)
+        ax.set_title(name, fontsize="medium")
+        ax.set_xlabel(xlabel, fontsize="small")
+        ax.grid(True, axis="x", alpha=0.4)
+    for ax in axes[len(names):]:
+        ax.set_visible(False)
+    if title:
+        fig.suptitle(title)
+    return png_bytes(fig)

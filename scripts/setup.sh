@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Installs everything nocsforge needs on a fresh Debian machine, idempotently:
-# the Debian GL libraries for headless pyrender (EGL on Mesa llvmpipe), a venv in .venv,
+# the Debian GL libraries for headless pyrender (EGL on Mesa llvmpipe) and Chromium (the headless
+# render check of the HTML reports, scripts/screenshot_report.py), a venv in .venv,
 # the pinned CPU build of torch first (a bare `torch` requirement would pull a multi-GB
 # CUDA build), then the project in editable mode with its test extras.
 set -euo pipefail

@@ -70,8 +70,8 @@ from typing import Sequence
 import numpy as np
 
 from training.config import ConfigError
-from nocsforge_core.report import (Report, curves_figure, heatmap_figure, mean_std, pct, seed_points_figure,
-                             signed_interval, write_csv, write_json, write_text)
+from nocsforge_core.report import (Report, curves_figure, forest_figure, heatmap_figure, mean_std, pct,
+                             seed_points_figure, signed_interval, write_csv, write_json, write_text)
 from studies.config import (AuditConfig, AuditError, Log, load_audit_config, log_stderr, model_audit,
                                      training_setups)
 from studies.data import ensure_data
@@ -189,6 +189,11 @@ def audit_report(cfg: AuditConfig, records, table: Table, deltas, gaps, wall_s: 
                        for v in variants if v != base],
                       f"paired difference to {cfg.label(base)} over seeds, points: mean ± std "
                       f"[{100 * cfg.confidence:.0f} % t interval], * = interval excludes 0")
+            forest = {label: [(cfg.label(v), dby.get((v, tg, m, metric, "mean"), {})) for v in variants if v != base]
+                      for label, m, metric in head}
+            rep.figure(f"{tg}_effects", forest_figure(forest, f"{tg}: effect of each variant vs {cfg.label(base)}"),
+                       f"{tg}: paired difference to {cfg.label(base)} (dot: mean over seeds; bar: "
+                       f"{100 * cfg.confidence:.0f} % t interval; filled: the interval excludes 0)")
         panels = {label: {cfg.label(v): table.values(v, tg, m, metric, "mean", seeds) for v in variants}
                   for label, m, metric in head}
         rep.figure(f"{tg}_per_variant", seed_points_figure(panels, f"{tg}: mAP per variant (points: seeds)"),

@@ -25,7 +25,7 @@ import json
 import time
 from typing import Callable
 
-from nocsforge_core.report import Report, pct, signed_interval, write_csv, write_json, write_text
+from nocsforge_core.report import Report, forest_figure, pct, signed_interval, write_csv, write_json, write_text
 from studies.config import AuditConfig, Log, model_audit
 from studies.data import ensure_data
 
@@ -131,6 +131,12 @@ def models_report(cfg: AuditConfig, rows: list[dict], per_model: dict[str, dict]
                           f"{cfg.label(base)} over seeds, points [{100 * cfg.confidence:.0f} % t interval], "
                           "* = interval excludes 0")
         if cfg.gap_reference and tg != cfg.gap_reference:
+            drops = drop_panels(cfg, per_model, tg)
+            if drops:
+                rep.figure(f"{tg}_drop_per_model", forest_figure(drops, f"{cfg.gap_reference} -> {tg}: drop per model",
+                                                                 "drop, AP points (reference - target)"),
+                           f"{cfg.gap_reference} -> {tg}: each model's drop per variant (dot: mean over seeds, bar: "
+                           f"{100 * cfg.confidence:.0f} % t interval of the paired drop; filled: excludes 0)")
             for label in [h[0] for h in cfg.headline() if h[2] in GAP_METRICS]:
                 rep.table(["model"] + [cfg.label(v) for v in others],
                           [[cfg.model_label(k)] + [_closed_cell(idx.get((k, v, tg, label))) for v in others]
@@ -145,6 +151,27 @@ def models_report(cfg: AuditConfig, rows: list[dict], per_model: dict[str, dict]
         "Every number: models.csv, results.json, and per model models/<model>/{runs,summary,deltas,gaps}.csv.",
     ])
     return rep
+
+
+def drop_panels(cfg: AuditConfig, per_model: dict[str, dict], tg: str) -> dict[str, list]:
+    """Per headline metric: one (``model / variant``, paired drop stats) row per model and
+    variant, from each model's ``gaps`` rows (class mean), for :func:`forest_figure`."""
+    panels = {}
+    for label, method, metric in cfg.headline():
+        if metric not in GAP_METRICS:
+            continue
+        entries = []
+        for k, res in per_model.items():
+            by = {(g["variant"], g["iou_method"], g["metric"]): g for g in res["gaps"]
+                  if g["class"] == "mean" and g["target"] == tg}
+            for v in cfg.variants:
+                g = by.get((v, method, metric))
+                if g is not None:
+                    entries.append((f"{cfg.model_label(k)} / {cfg.label(v)}",
+                                    {x: g.get(f"drop_{x}") for x in ("mean", "ci_low", "ci_high", "significant")}))
+        if entries:
+            panels[label] = entries
+    return panels
 
 
 def mean_cell(r: dict | None) -> str:

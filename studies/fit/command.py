@@ -143,7 +143,7 @@ def fit_command(target: str, scene_path: str, out: Path, *, model: str = "struct
     atomic_write_text(out / "scene.yaml", f"# fitted by nocsforge fit to {target} from {scene_path} (seed {seed})\n"
                       + yaml.safe_dump(data, sort_keys=False))
     log(f"fit: {res.evaluations} evaluations, total {timings['total_s']:.1f} s; wrote {out}/scene.yaml, fit.json, "
-        "report.html")
+        "report.html, curves.html")
     return doc
 
 

@@ -98,3 +98,6 @@ def write_fit_report(out: Path, res, target: FitStats, gap_cfg: GapConfig, doc: 
     rep.heading("Search trace")
     rep.figure("trace", _trace_figure(doc), caption="objective per evaluation")
     rep.write(out)
+    from studies.view.fit_page import write_fit_curves  # every curve before / after on one page: curves.html
+
+    write_fit_curves(out)

@@ -251,7 +251,8 @@ def test_audit_runs_end_to_end(audited):
                  "results.json", "readme_table.md"):
         assert (out / name).is_file() and (out / name).stat().st_size > 0, name
     figures = sorted(p.name for p in (out / "figures").glob("*.png"))
-    assert figures == sorted(f"{t}_{k}.png" for t in ("val", "shifted") for k in ("per_variant", "class_deltas", "ap_curves"))
+    assert figures == sorted(f"{t}_{k}.png" for t in ("val", "shifted")
+                             for k in ("per_variant", "effects", "class_deltas", "ap_curves"))
     # The HTML page is self-contained: every figure embedded, nothing linked.
     page = (out / "report.html").read_text()
     assert page.count("data:image/png;base64,") == len(figures) and "figures/" not in page and "http" not in page

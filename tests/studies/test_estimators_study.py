@@ -19,6 +19,7 @@ from nocsforge_testing.synthetic_data import demo_objects, render_frame, write_n
 from training.config import ConfigError
 from studies.audit import execute_audit
 from studies.config import AuditConfig, model_audit, validate_study
+from studies.estimators import drop_panels
 
 
 @pytest.fixture(scope="module")
@@ -125,6 +126,16 @@ def test_models_by_variants_report_matches_each_models_audit(local_audit):
         assert len(list(csv.DictReader(f))) == len(res["comparison"]) == 2 * 2 * 2 * len(cfg.headline())
     md = (cfg.out / "report.md").read_text()
     assert "tiny baseline" in md and "effect of each variant for each model" in md
+    # The drop plot shows each model's own paired drop val -> shifted, with its interval.
+    own = {k: json.loads((cfg.out / "models" / k / "results.json").read_text()) for k in ("tiny", "wider")}
+    entries = dict(drop_panels(cfg, own, "shifted")["IoU50"])
+    assert len(entries) == 2 * 2  # models x variants
+    for key in ("tiny", "wider"):
+        gap = next(g for g in own[key]["gaps"] if g["variant"] == "linear" and g["target"] == "shifted"
+                   and g["iou_method"] == "aligned" and g["metric"] == "IoU50" and g["class"] == "mean")
+        e = entries[f"{cfg.model_label(key)} / {cfg.label('linear')}"]
+        assert (e["mean"], e["ci_low"], e["ci_high"]) == (gap["drop_mean"], gap["drop_ci_low"], gap["drop_ci_high"])
+    assert "figures/shifted_drop_per_model.png" in md
     assert (cfg.out / "report.html").is_file() and "| tiny baseline | none |" in (cfg.out / "readme_table.md").read_text()
     # The two models trained with different widths, so their weights differ.
     assert weights_digest(cfg.out, "tiny") != weights_digest(cfg.out, "wider")

@@ -163,3 +163,25 @@ def test_chromium_renders_the_page(data, tmp_path):
     run = subprocess.run([sys.executable, str(SCRIPT), str(bad)], capture_output=True, text=True, timeout=180)
     bad.unlink()
     assert run.returncode == 1 and "console" in run.stderr
+
+
+def test_fit_curves_page_from_a_fit_json(tmp_path):
+    from studies.view.fit_page import write_fit_curves
+
+    doc = {"format": "nocsforge-fit", "version": 1, "scene": "s.yaml", "target_spec": "t", "model": "structured_light",
+           "evaluations": 12, "improved": True, "bins_m": [0.5, 1.0, 1.5], "angle_bins_deg": [0, 30, 60],
+           "params_start": {"sigma": 0.001}, "params_fitted": {"sigma": 0.003},
+           "distances": {"noise_vs_distance": {"unit": "mm", "before": 2.0, "after": 1.0},
+                         "hole_rate": {"unit": "", "before": None, "after": 0.1}},
+           "curves": {k: {"target": [1.0, 2.0], "before": [0.5, None], "after": [0.9, 2.1]}
+                      for k in ("noise_vs_distance", "noise_vs_angle", "hole_rate_vs_distance", "quantisation_step")},
+           "scalars": {"target": {"holes": 0.1}, "before": {"holes": 0.0}, "after": {"holes": 0.09}}}
+    (tmp_path / "fit.json").write_text(json.dumps(doc))
+    page = write_fit_curves(tmp_path)
+    facts = check_page(page)
+    assert page.name == "curves.html" and facts.figures == 1 and (tmp_path / "figures" / "curves.png").is_file()
+    text = " ".join(facts.text)
+    assert "-50 %" in text and "0.003" in text and "report.html" in text  # the change, the fitted value, the link
+    (tmp_path / "fit.json").write_text(json.dumps({"format": "something else"}))
+    with pytest.raises(ValueError, match="not written by nocsforge fit"):
+        write_fit_curves(tmp_path)
