@@ -110,9 +110,8 @@ def pick_tiles(view: DatasetView, n: int) -> list[FrameView]:
     read = view.measured
     flagged = [f for f in read if f.has_skips][:n]
     rest = [f for f in read if not f.has_skips]
-    k = max(n - len(flagged), 0)
-    step = len(rest) / k if k and rest else 1
-    chosen = flagged + ([rest[int(j * step)] for j in range(min(k, len(rest)))] if k else [])
+    k = min(max(n - len(flagged), 0), len(rest))
+    chosen = flagged + [rest[int(j * len(rest) / k)] for j in range(k)]  # distinct: the step is >= 1
     chosen.sort(key=lambda f: (f.split, f.position))
     return chosen + [f for f in view.frames if f.status == "missing"][:n]
 
@@ -125,9 +124,9 @@ def build_page(views: Sequence[DatasetView], out: Path, *, thumbnails: int = 48,
     names = [v.name for v in views]
     rep = Report("nocsforge view: " + " vs ".join(names))
     doc: dict = {"format": "nocsforge-view", "version": 1, "names": names, "datasets": {}, "plots": {}}
-    rep.text("Dataset browser: the frames (pick a category, split, skips or occlusion to filter; click a frame for "
-             "its colour, NOCS map, depth and masks with each label's projected 3D box and axes, x red, y green, "
-             "z blue), then the distributions.")
+    rep.text("Dataset browser: what was skipped, the frames (pick a category, split, skips or occlusion to filter; "
+             "click a frame for its colour, NOCS map, depth and masks with each label's projected 3D box and axes, "
+             "x red, y green, z blue), the distributions, then the run's manifest.")
     rows = []
     for v in views:
         tab = v.instance_table()
@@ -146,11 +145,6 @@ def build_page(views: Sequence[DatasetView], out: Path, *, thumbnails: int = 48,
     rep.heading("Summary")
     rep.table(["dataset", "folder", "layout", "frames listed", "read", "missing", "unreadable", "instances",
                "per category"], rows)
-    manifests = [manifest_rows(v.manifest) for v in views]
-    if any(manifests):
-        rep.heading("The run's manifest")
-        keys = list(dict.fromkeys(k for m in manifests for k in m))
-        rep.table(["", *names], [[k, *(m.get(k, "-") for m in manifests)] for k in keys])
     rep.heading("Skips")
     reasons = sorted({r for v in views for r in v.skip_counts()})
     if reasons:
@@ -198,6 +192,11 @@ def build_page(views: Sequence[DatasetView], out: Path, *, thumbnails: int = 48,
     else:
         png, doc["plots"] = plot_single(views[0])
         rep.figure("distributions", png, alt="per-instance distributions, stacked by category")
+    manifests = [manifest_rows(v.manifest) for v in views]
+    if any(manifests):
+        rep.heading("The run's manifest")
+        keys = list(dict.fromkeys(k for m in manifests for k in m))
+        rep.table(["", *names], [[k, *(m.get(k, "-") for m in manifests)] for k in keys])
     if gap is not None:
         rep.heading("Domain gap (nocsforge gap)")
         rep.text("The measurements and plots of `nocsforge gap` between the first two datasets (its own split "

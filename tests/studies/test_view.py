@@ -185,3 +185,16 @@ def test_fit_curves_page_from_a_fit_json(tmp_path):
     (tmp_path / "fit.json").write_text(json.dumps({"format": "something else"}))
     with pytest.raises(ValueError, match="not written by nocsforge fit"):
         write_fit_curves(tmp_path)
+
+
+def test_tiles_are_distinct_frames_spread_over_the_dataset():
+    from studies.view.collect import DatasetView, FrameView
+    from studies.view.page import pick_tiles
+
+    frames = [FrameView("d", "train", f"train/00000/{i:04d}", "ok", i) for i in range(10)]
+    frames[7].reader_skips = [(1, "no_gt_match")]
+    v = DatasetView("d", Path("d"), "nocsforge", {"train": 10}, None, frames)
+    for n in (3, 10, 48):
+        ids = [f.frame_id for f in pick_tiles(v, n)]
+        assert len(ids) == len(set(ids)) == min(n, 10) and "train/00000/0007" in ids  # the frame with skips first
+    assert [f.position for f in pick_tiles(v, 4)] == [0, 3, 6, 7]  # spread evenly, in order
