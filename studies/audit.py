@@ -75,6 +75,7 @@ from nocsforge_core.report import (Report, curves_figure, forest_figure, heatmap
 from studies.config import (AuditConfig, AuditError, Log, load_audit_config, log_stderr, model_audit,
                                      training_setups)
 from studies.data import ensure_data
+from studies.progress import ProgressLog
 from studies.runs import RunRecord, RunSpec, check_executor, describe_plan, evaluate_runs, train_runs
 from studies.statistics import spread
 from studies.tables import (CLASSES, Table, curve_panels, curve_rows, delta_rows, gap_rows, mean_curves,
@@ -286,6 +287,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", required=True, help="audit config YAML (see studies/audit.py)")
     parser.add_argument("--jobs", type=int, default=None, help="override jobs: training processes at once")
     parser.add_argument("--dry-run", action="store_true", help="validate, print the plan and exit")
+    parser.add_argument("--no-progress", action="store_true",
+                        help="no progress bars (the phases: generating, training runs, evaluating)")
     parser.add_argument("--executor", choices=["local", "ray"], default=None,
                         help="override executor: local processes (default) or one Ray task per training")
     parser.add_argument("--address", default=None, help="Ray cluster address (with --executor ray; e.g. auto)")
@@ -318,7 +321,8 @@ def run(args: argparse.Namespace) -> int:
             subs = [model_audit(cfg, k) for k in cfg.models] or [cfg]
             print("\n".join(describe_plan(c, plan_audit_runs(c)) for c in subs))
             return 0
-        execute_audit(cfg, config_path=args.config)
+        log = log_stderr if getattr(args, "no_progress", False) else ProgressLog()  # bars per phase, as generate
+        execute_audit(cfg, log, config_path=args.config)
     except (ConfigError, AuditError) as err:
         print(f"nocsforge audit: {err}", file=sys.stderr)
         return 2

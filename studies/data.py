@@ -44,7 +44,7 @@ def ensure_data(cfg: StudyConfig, log: Log = log_stderr) -> None:
         # One asset cache for all of a study's datasets (keyed by content): the sensor-depth copy
         # of a training set does not rebuild its backgrounds.
         summary = generate(g.generated_scene(), g.out, frames=g.frames, seed=g.seed, workers=g.workers,
-                           val_frames=g.val_frames, progress=False, preview=False, cache_dir=str(cfg.cache / "datagen"),
+                           val_frames=g.val_frames, progress=getattr(log, "progress", False), preview=False, cache_dir=str(cfg.cache / "datagen"),
                            log=log)
         if summary.written == 0 and summary.already_done == 0:
             raise AuditError(f"{key}.generate: no frame of {g.out} could be made; see the skip reasons above")

@@ -23,6 +23,7 @@ from training.predict import PreparedFrames, model_inputs, predict_prepared
 from nocsforge_core.report import write_json
 from studies.config import AuditError, DataSpec, Log, StudyConfig, all_data, log_stderr
 from studies.data import data_stamp, generated_complete, prepare_target
+from studies.progress import phase_bar
 
 
 @dataclass(frozen=True)
@@ -152,11 +153,13 @@ def train_runs(runs: Sequence[RunSpec], jobs: int = 1, log: Log = log_stderr, ex
             log(f"[study] extracting training instances of {[str(s.root) for s in r.train_config.data.train]}")
             warm_cache(r.train_config)
     t0 = time.perf_counter()
+    bar = phase_bar(log, len(todo), "training runs")
 
     def finished(k: int, r: RunSpec, summary: dict) -> None:
         write_json(r.run_dir / "run.json", {"identity": r.train_config.identity(), "summary": summary,
                                             "finished": time.strftime("%Y-%m-%dT%H:%M:%S")})
         status[(r.variant, r.seed)] = "trained"
+        bar.update(1)
         left = (time.perf_counter() - t0) / (k + 1) * (len(todo) - k - 1)
         log(f"[study] trained {r.variant} seed {r.seed} ({k + 1}/{len(todo)}) in {summary.get('wall_s', 0):.0f} s; "
             f"about {left / 60:.0f} min of training left")
@@ -173,6 +176,7 @@ def train_runs(runs: Sequence[RunSpec], jobs: int = 1, log: Log = log_stderr, ex
             futures = [(r, pool.submit(_train_job, r.train_config)) for r in todo]
             for k, (r, fut) in enumerate(futures):
                 finished(k, r, fut.result())
+    bar.close()
     return status
 
 
@@ -217,6 +221,7 @@ def evaluate_runs(cfg: StudyConfig, runs: Sequence[RunSpec], targets: dict[str, 
     targets are prepared once and shared by all runs."""
     prepared: dict[tuple, PreparedFrames] = {}
     records = []
+    bar = phase_bar(log, len(runs) * len(targets), "evaluating runs x targets", unit="eval")
     for r in runs:
         ckpt = r.checkpoint_path
         rec = RunRecord(r.variant, r.seed, r.run_dir, status[(r.variant, r.seed)])
@@ -233,6 +238,7 @@ def evaluate_runs(cfg: StudyConfig, runs: Sequence[RunSpec], targets: dict[str, 
             if (edir / "eval.json").is_file() and (edir / "metrics.json").is_file():
                 if json.loads((edir / "eval.json").read_text()) == stamp:
                     rec.evals[name] = json.loads((edir / "metrics.json").read_text())
+                    bar.update(1)
                     continue
             if inputs is None:
                 try:
@@ -264,7 +270,9 @@ def evaluate_runs(cfg: StudyConfig, runs: Sequence[RunSpec], targets: dict[str, 
             rec.evals[name] = evaluate(frames, edir, cfg.iou_methods)
             write_json(edir / "eval.json", stamp)
             log(f"[study] evaluated {r.variant} seed {r.seed} on {name}")
+            bar.update(1)
         records.append(rec)
+    bar.close()
     return records
 
 

@@ -40,6 +40,7 @@ from nocsforge_core.report import (Report, curves_figure, heatmap_figure, mean_s
 from studies.config import (NAME_PATTERN, AuditError, DataSpec, Log, StudyConfig, VariantConfig, log_stderr,
                                      read_study_yaml, training_setups, validate_study)
 from studies.data import ensure_data
+from studies.progress import ProgressLog
 from studies.runs import RunRecord, RunSpec, describe_plan, evaluate_runs, train_runs
 from studies.statistics import paired_stats, spread
 from studies.tables import CLASSES, Table, curve_panels, curve_rows, mean_curves, metric_rows, summary_rows
@@ -209,6 +210,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", required=True, help="transfer config YAML (see studies/transfer.py)")
     parser.add_argument("--jobs", type=int, default=None, help="override jobs: training processes at once")
     parser.add_argument("--dry-run", action="store_true", help="validate, print the plan and exit")
+    parser.add_argument("--no-progress", action="store_true",
+                        help="no progress bars (the phases: generating, training runs, evaluating)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -219,7 +222,8 @@ def run(args: argparse.Namespace) -> int:
         if args.dry_run:
             print(describe_plan(cfg, plan_transfer_runs(cfg)))
             return 0
-        results = execute_transfer(cfg, config_path=args.config)
+        log = log_stderr if getattr(args, "no_progress", False) else ProgressLog()  # bars per phase, as generate
+        results = execute_transfer(cfg, log, config_path=args.config)
     except (ConfigError, AuditError) as err:
         print(f"nocsforge transfer: {err}", file=sys.stderr)
         return 2

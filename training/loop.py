@@ -289,6 +289,8 @@ def _train_epoch(cfg: TrainConfig, ctx: Dist, run: _Run, data: _Data, logs: Logs
 
     stopped = False
     t0 = time.perf_counter()
+    t_start, step_start = t0, run.step
+    total_steps = min(data.steps_per_epoch * cfg.schedule.epochs, max_steps or 1 << 62)
     window = new_window(t0)
     for batch in loader:
         t1 = time.perf_counter()
@@ -326,7 +328,9 @@ def _train_epoch(cfg: TrainConfig, ctx: Dist, run: _Run, data: _Data, logs: Logs
         window["n"] += 1
         window["samples"] += n * ctx.world
         bar.update(1)
-        bar.set_postfix(loss=f"{loss_value:.4f}")
+        # the whole run's time left, at this epoch's mean step time (the bar's own ETA is the epoch's)
+        left_s = (time.perf_counter() - t_start) / (run.step - step_start) * (total_steps - run.step)
+        bar.set_postfix(loss=f"{loss_value:.4f}", run_left=f"{left_s / 60:.1f} min")
         if run.step % cfg.log.every_steps == 0 or run.step_in_epoch == data.steps_per_epoch:
             dt = time.perf_counter() - window["t"]
             busy = sum(window[f"t_{k}"] for k in TIMED) or 1.0

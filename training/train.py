@@ -52,6 +52,7 @@ def run(args: argparse.Namespace) -> int:
         return 2
     if int(os.environ.get("RANK", "0")) == 0:
         print(json.dumps({k: v for k, v in summary.items() if k != "weights_sha256"}, indent=2))
+        print(f"nocsforge train: wrote {cfg.out_dir / 'checkpoint.pt'} and its logs in {cfg.out_dir}", file=sys.stderr)
     return 0
 
 

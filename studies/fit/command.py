@@ -30,6 +30,7 @@ from studies.fit.measures import FitStats, measure_frame
 from studies.fit.space import MODELS, space
 from studies.gap.measure import GapConfig, open_spec, parse_dataset_spec, sample_frames
 from nocsforge_core.report import write_json
+from studies.progress import ProgressLog, phase_bar
 
 
 # What a fit writes into FIT_DIR (figures/ holds the report's curves); a user's file of one of
@@ -128,8 +129,11 @@ def fit_command(target: str, scene_path: str, out: Path, *, model: str = "struct
     cache = render_frames(cfg, frames, seed, cache_dir=cache_dir, progress=progress)
     t2 = time.perf_counter()
     log(f"fit: rendered {len(cache)} source frames in {t2 - t1:.1f} s")
+    bar = phase_bar(ProgressLog() if progress else None, budget, "fit: searching", unit="eval")
     res = fit(tgt, cfg, cache, model=model, seed=seed, budget=budget, harmonize=harmonize, only=only,
-              on_background=background, gap_cfg=gap_cfg, log=log)
+              on_background=background, gap_cfg=gap_cfg, log=log,
+              on_evaluation=lambda n, best: (bar.update(1), bar.set_postfix_str(f"best objective {best:.3f}")))
+    bar.close()
     out.mkdir(parents=True, exist_ok=True)
     data = scene_to_dict(res.scene)
     doc = fit_json(res, tgt, gap_cfg, target_spec=target, scene=str(scene_path), frames=len(cache), seed=seed, budget=budget)
@@ -161,7 +165,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--objects-only", action="store_true",
                    help="apply the sensor to the objects only (default: the whole frame with built-in backgrounds)")
     p.add_argument("--cache-dir", default=None)
-    p.add_argument("--progress", action="store_true")
+    p.add_argument("--progress", action="store_true", help=argparse.SUPPRESS)  # the default now; kept for old scripts
+    p.add_argument("--no-progress", action="store_true",
+                   help="no progress bars (measuring the target, rendering, searching)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -173,7 +179,7 @@ def run(args: argparse.Namespace) -> int:
         fit_command(args.target, args.scene, args.out, model=args.model, frames=args.frames,
                     max_frames=args.max_frames, seed=args.seed, budget=args.budget, harmonize=not args.no_harmonize,
                     only=args.params, background=False if args.objects_only else None, cache_dir=args.cache_dir,
-                    progress=args.progress)
+                    progress=not args.no_progress)
     except (ConfigError, ValueError, FileNotFoundError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

@@ -129,10 +129,12 @@ class FitResult:
 
 def fit(target: FitStats, cfg: SceneConfig, cache: list[CachedFrame], *, model: str = "structured_light",
         seed: int = 0, budget: int = 60, harmonize: bool = True, only: list[str] | None = None,
-        on_background: bool | None = None, gap_cfg: GapConfig | None = None, log=None) -> FitResult:
+        on_background: bool | None = None, gap_cfg: GapConfig | None = None, log=None,
+        on_evaluation=None) -> FitResult:
     """Search ``model``'s (and harmonize's) parameters so that ``cache`` composed with them
     matches ``target``. ``on_background``: run the sensor on the background depth too (default:
-    when the backgrounds are built-in). ``budget``: at most this many candidate evaluations."""
+    when the backgrounds are built-in). ``budget``: at most this many candidate evaluations.
+    ``on_evaluation(n, best)``: called after each evaluation (n so far, the best objective)."""
     gap_cfg = gap_cfg or GapConfig()
     if on_background is None:
         on_background = cfg.backgrounds.source == "builtin"
@@ -152,6 +154,8 @@ def fit(target: FitStats, cfg: SceneConfig, cache: list[CachedFrame], *, model: 
         d = distances(measure_frames(cache, cand, gap_cfg), target, gap_cfg)
         obj = objective(d, scale)
         trace.append({"evaluation": len(trace), "params": values, "objective": obj})
+        if on_evaluation is not None:  # the command's progress bar
+            on_evaluation(len(trace), min(t["objective"] for t in trace))
         if log is not None and len(trace) % 10 == 0:
             log(f"fit: {len(trace)} evaluations, best objective {min(t['objective'] for t in trace):.3f}")
         return obj

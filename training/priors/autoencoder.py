@@ -51,10 +51,11 @@ class PointAutoencoder(nn.Module):
 
 
 def train_autoencoder(models: np.ndarray, *, code_dim: int, n_points: int, epochs: int, lr: float,
-                      batch_size: int, seed: int, width: int = 1) -> tuple[PointAutoencoder, list[float]]:
+                      batch_size: int, seed: int, width: int = 1,
+                      progress: bool = False) -> tuple[PointAutoencoder, list[float]]:
     """Train on ``models`` (K, P, 3) NOCS points (every category together, as SPD) with Adam;
     seeded (init and batch order) without touching the global RNG. Returns the model (eval
-    mode) and the mean Chamfer loss of each epoch."""
+    mode) and the mean Chamfer loss of each epoch. ``progress``: a bar over the epochs."""
     data = torch.as_tensor(np.asarray(models, np.float32))
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
@@ -63,7 +64,10 @@ def train_autoencoder(models: np.ndarray, *, code_dim: int, n_points: int, epoch
     gen = torch.Generator().manual_seed(seed)
     history = []
     net.train()
-    for _ in range(epochs):
+    from tqdm import tqdm
+
+    for _ in tqdm(range(epochs), desc="prior: autoencoder epochs", unit="epoch", disable=not progress,
+                  dynamic_ncols=True):
         order = torch.randperm(len(data), generator=gen)
         total = 0.0
         for a in range(0, len(data), batch_size):

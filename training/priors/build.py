@@ -93,8 +93,9 @@ def medoid_index(points: np.ndarray, chunk: int = 16) -> int:
     return int(torch.argmin(dist.sum(1)))
 
 
-def build_priors(models: dict[int, list[tuple[str, np.ndarray]]], cfg: PriorConfig) -> dict:
-    """The prior table and metadata (the ``.npz`` fields of the module docstring)."""
+def build_priors(models: dict[int, list[tuple[str, np.ndarray]]], cfg: PriorConfig, progress: bool = False) -> dict:
+    """The prior table and metadata (the ``.npz`` fields of the module docstring); ``progress``:
+    a bar over the autoencoder's epochs."""
     P = cfg.points
     priors = np.zeros((len(CATEGORIES), P, 3), np.float32)
     present = np.zeros(len(CATEGORIES), bool)
@@ -105,7 +106,7 @@ def build_priors(models: dict[int, list[tuple[str, np.ndarray]]], cfg: PriorConf
         allpts = np.stack([p for c in CATEGORIES for _, p in models[c.cls_id]])
         a = cfg.autoencoder
         net, ae_loss = train_autoencoder(allpts, code_dim=a.code_dim, n_points=P, epochs=a.epochs, lr=a.lr,
-                                         batch_size=a.batch_size, seed=a.seed, width=a.width)
+                                         batch_size=a.batch_size, seed=a.seed, width=a.width, progress=progress)
     for j, c in enumerate(CATEGORIES):
         items = models.get(c.cls_id, [])
         counts[j] = len(items)
@@ -155,16 +156,16 @@ def load_priors(path: str | Path) -> dict:
     return table
 
 
-def cached_priors(datasets, cfg: PriorConfig, cache_dir: str | Path | None) -> dict:
+def cached_priors(datasets, cfg: PriorConfig, cache_dir: str | Path | None, progress: bool = False) -> dict:
     """The prior table of ``datasets``' training models, read from ``cache_dir/priors`` when
     built before with the same config and models, else built (and saved there)."""
     models = collect_models(datasets, cfg.points)
     if cache_dir is None:
-        return {**build_priors(models, cfg), "key": np.array(prior_key(models, cfg))}
+        return {**build_priors(models, cfg, progress), "key": np.array(prior_key(models, cfg))}
     key = prior_key(models, cfg)
     path = Path(cache_dir) / "priors" / f"{key}.npz"
     if path.is_file():
         return load_priors(path)
-    table = {**build_priors(models, cfg), "key": np.array(key)}
+    table = {**build_priors(models, cfg, progress), "key": np.array(key)}
     save_priors(path, table)
     return table

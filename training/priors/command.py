@@ -2,7 +2,7 @@
 
     nocsforge prior --data DIR --out PRIOR.npz [--kind mean_embedding|medoid|random]
                     [--points 1024] [--seed 0] [--split train] [--layout auto]
-                    [--cache-dir DIR] [--ae-epochs 200]
+                    [--cache-dir DIR] [--ae-epochs 200] [--no-progress]
 
 Writes the ``.npz`` of :mod:`training.priors.build` (``priors`` (6, P, 3) NOCS points, bottle ..
 mug, and metadata; read it with ``np.load(PATH, allow_pickle=False)``) and prints one line per
@@ -32,6 +32,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--layout", default="auto", choices=["auto", "nocsforge", "camera25", "real275"])
     parser.add_argument("--cache-dir", default=None, help="extraction and prior cache (as data.cache_dir)")
     parser.add_argument("--ae-epochs", type=int, default=None, help="mean_embedding: autoencoder epochs")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bars (extraction, autoencoder)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -44,9 +45,10 @@ def run(args: argparse.Namespace) -> int:
         print(f"nocsforge prior: {bad}", file=sys.stderr)
         return 2
     try:
+        progress = not getattr(args, "no_progress", False)
         train_set, _ = build_dataset([{"layout": args.layout, "root": args.data, "split": args.split}], n_points=1,
-                                     n_model_points=0, cache_dir=args.cache_dir)
-        table = cached_priors(train_set, cfg, args.cache_dir)
+                                     n_model_points=0, cache_dir=args.cache_dir, progress=progress)
+        table = cached_priors(train_set, cfg, args.cache_dir, progress)
     except (FileNotFoundError, ValueError) as err:
         print(f"nocsforge prior: {err}", file=sys.stderr)
         return 2
