@@ -27,10 +27,11 @@ from datagen.job import GenerateJob
 from datagen.preflight import (assets_digest, check_arguments, check_compatible, check_out_folder,
                                 ignored_mesh_folders, remove_stale_temporaries,
                                 unused_mesh_folders_warning)
-from nocsforge_core.camera25 import frame_done
+from nocsforge_core.camera25 import FRAMES_PER_FOLDER, frame_done
 from nocsforge_core.files import atomic_write_text, lock_output
 
 MANIFEST_VERSION = 1
+MAX_LISTED_SKIPS = 200  # skipped frames (per reason) and asset files (per kind) named in the manifest
 
 
 @dataclass
@@ -59,6 +60,9 @@ class RunSummary:
     already_done: int = 0
     skipped: Counter = field(default_factory=Counter)
     skip_examples: dict = field(default_factory=dict)
+    # reason -> [{"frame": split/%05d/%04d, "detail": ...}] (at most MAX_LISTED_SKIPS each): the manifest's
+    # list of which frames were skipped and why, for nocsforge view
+    skipped_frames: dict = field(default_factory=dict)
     timings_ms: dict = field(default_factory=dict)
     frames_timed: int = 0
     wall_s: float = 0.0
@@ -84,6 +88,10 @@ class RunSummary:
         else:
             self.skipped[result.reason] += 1
             self.skip_examples.setdefault(result.reason, result.detail)
+            listed = self.skipped_frames.setdefault(result.reason, [])
+            if len(listed) < MAX_LISTED_SKIPS:
+                folder, j = divmod(int(result.index), FRAMES_PER_FOLDER)
+                listed.append({"frame": f"{result.split}/{folder:05d}/{j:04d}", "detail": str(result.detail)[:300]})
 
     def text(self) -> str:
         rate = self.written / self.wall_s if self.wall_s > 0 else 0.0
@@ -138,6 +146,9 @@ def write_manifest(job: GenerateJob, plan: RunPlan, summary: RunSummary | None, 
         "intrinsics": {"fx": float(K[0, 0]), "fy": float(K[1, 1]), "cx": float(K[0, 2]), "cy": float(K[1, 2])},
         "splits": counts,
         "skipped": dict(sorted(summary.skipped.items())) if summary else {},
+        # only when a frame was skipped: a run without skips writes the manifest it always did
+        **({"skipped_frames": dict(sorted(summary.skipped_frames.items()))} if summary and summary.skipped_frames
+           else {}),
         "scene": scene_to_dict(cfg),
         "versions": versions(),
         **(extra or {}),
@@ -270,6 +281,9 @@ def _generate_locked(cfg: SceneConfig, out: Path, plan: RunPlan, shard_i: int, s
     if ignored:
         log(f"warning: {unused_mesh_folders_warning(ignored)}")
     extra = {"assets_digest": digest, "asset_skips": _asset_skips(assets), "ignored_mesh_folders": len(ignored)}
+    files = _asset_skip_files(assets)
+    if files:  # only then: a run without skipped assets writes the manifest it always did
+        extra["asset_skip_files"] = files
     write_manifest(job, plan, None, K, extra)
     t0, t0_wall = time.perf_counter(), time.time()
     bar = None
@@ -313,6 +327,18 @@ def _generate_locked(cfg: SceneConfig, out: Path, plan: RunPlan, shard_i: int, s
         write_preview(out, out / "preview.png")
     log(summary.text())
     return summary
+
+
+def _asset_skip_files(assets) -> dict:
+    """Which asset files the validation skipped and why (kind -> [{path, reason, detail}], at most
+    MAX_LISTED_SKIPS each; for the manifest, only when there are any)."""
+    out = {}
+    for kind, report in getattr(assets, "reports", {}).items():
+        files = getattr(report, "files", None)
+        if files:
+            out[kind] = [{"path": str(path), "reason": reason, "detail": str(detail)[:300]}
+                         for path, reason, detail in list(files)[:MAX_LISTED_SKIPS]]
+    return out
 
 
 def _asset_skips(assets) -> dict:

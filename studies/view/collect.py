@@ -208,7 +208,13 @@ def collect(spec: DatasetSpec, name: str, *, max_frames: int = 500, seed: int = 
     why = "files missing (not copied completely?)"
     if isinstance(manifest, dict) and isinstance(manifest.get("skipped"), dict) and manifest["skipped"]:
         why = "files missing; the run's skips: " + ", ".join(f"{n} x {r}" for r, n in sorted(manifest["skipped"].items()))
+    named = {}  # frame id -> why, where the run's manifest names its skipped frames (nocsforge generate)
+    listed_skips = manifest.get("skipped_frames") if isinstance(manifest, dict) else None
+    for reason, entries in (listed_skips.items() if isinstance(listed_skips, dict) else ()):
+        for e in entries if isinstance(entries, list) else ():
+            if isinstance(e, dict) and isinstance(e.get("frame"), str):
+                named[e["frame"]] = f"skipped by the run: {reason} ({e.get('detail', '')})"
     for split, ix in indexes.items():
-        frames += [FrameView(name, split, fid, "missing", detail=why) for fid in ix.missing]
+        frames += [FrameView(name, split, fid, "missing", detail=named.get(fid, why)) for fid in ix.missing]
     return DatasetView(name, spec.path, first.layout, {s: len(ix) for s, ix in indexes.items()}, manifest, frames,
                        indexes)

@@ -158,6 +158,13 @@ def build_page(views: Sequence[DatasetView], out: Path, *, thumbnails: int = 48,
                 rep.bullets(lines[:MAX_SKIP_LINES])
     else:
         rep.text("None: every listed frame was read and every labelled instance kept by the field's filters.")
+    for v in views:
+        files = v.manifest.get("asset_skip_files") if isinstance(v.manifest, dict) else None
+        if isinstance(files, dict) and files:
+            rep.text(f"**{v.name}**: the asset files the run skipped (from its manifest)")
+            rep.bullets([f"{kind}: {e.get('path')}: {e.get('reason')}" + (f" ({e['detail']})" if e.get("detail") else "")
+                         for kind, entries in files.items() if isinstance(entries, list)
+                         for e in entries[:MAX_SKIP_LINES] if isinstance(e, dict)])
     cards = asset_cards(assets, out)
     tiles = []
     todo = [(v, f) for v in views for f in pick_tiles(v, thumbnails)]

@@ -512,11 +512,13 @@ def test_asset_skips_go_to_the_manifest():
     from collections import Counter
     from types import SimpleNamespace
 
-    from datagen.generate import _asset_skips
+    from datagen.generate import _asset_skip_files, _asset_skips
 
     lib = SimpleNamespace(reports={"meshes": SimpleNamespace(skipped=Counter(too_many_faces=2, degenerate=1)),
                                    "backgrounds": None})
     assert _asset_skips(lib) == {"meshes": {"degenerate": 1, "too_many_faces": 2}}
+    lib.reports["meshes"].files = [("/m/a.obj", "degenerate", "no faces")]
+    assert _asset_skip_files(lib) == {"meshes": [{"path": "/m/a.obj", "reason": "degenerate", "detail": "no faces"}]}
 
 
 # -- Ctrl-C -------------------------------------------------------------------------------------
@@ -640,7 +642,14 @@ def test_a_run_that_wrote_nothing_is_not_complete(tmp_path, capsys, monkeypatch,
     out = tmp_path / "o"
     got, err = cli(["generate", "--out", str(out), "--frames", "3", "--val-frames", "0", "--no-progress",
                     "--no-preview"], capsys)
-    assert got == rc and json.loads((out / "manifest.json").read_text())["status"] == status
+    man = json.loads((out / "manifest.json").read_text())
+    assert got == rc and man["status"] == status
+    # which frames were skipped and why, for nocsforge view; no key at all when none was
+    want = {}
+    for i, what in enumerate(outcomes):
+        if what != "written":
+            want.setdefault(what, []).append({"frame": f"train/00000/{i:04d}", "detail": f"train/{i}: {what}"})
+    assert man.get("skipped_frames") == (want or None)
     if rc:
         assert one_line(err) == (f"error: no frame could be made (1 x nothing_visible: e.g. train/2: nothing_visible, "
                                  f"2 x render_error: e.g. train/0: render_error); {out}/manifest.json is "

@@ -44,6 +44,8 @@ def data(tmp_path_factory):
     man = json.loads((gen / "manifest.json").read_text())
     man["splits"]["train"]["frames_requested"] = 4
     man["skipped"] = {"render_failed": 1}
+    man["skipped_frames"] = {"render_failed": [{"frame": "train/00000/0003", "detail": "the renderer gave up"}]}
+    man["asset_skip_files"] = {"meshes": [{"path": "/lib/mug_9.obj", "reason": "degenerate", "detail": "no faces"}]}
     (gen / "manifest.json").write_text(json.dumps(man))
     (gen / "train" / "00000" / "0001_color.png").write_bytes(b"not a png")
     assets = root / "assets"  # what nocsforge assets writes, reduced to what the links need
@@ -109,13 +111,15 @@ def test_skipped_and_unreadable_frames_are_shown_and_counted(data):
     assert (d["frames_read"], d["frames_missing"], d["frames_unreadable"]) == (3, 1, 1)
     assert d["skips"]["frame missing"] == 1 and d["skips"]["frame unreadable"] == 1
     status = {f["frame_id"]: f for f in d["frames"]}
-    assert status["train/00000/0003"]["status"] == "missing" and "render_failed" in status["train/00000/0003"]["skips"][0]
+    missing = status["train/00000/0003"]
+    assert missing["status"] == "missing" and "render_failed (the renderer gave up)" in missing["skips"][0]
     assert status["train/00000/0001"]["status"] == "unreadable" and "0001_color.png" in status["train/00000/0001"]["skips"][0]
     facts = check_page(out / "index.html")
     assert facts.tiles == 5 and facts.thumbnails == 3  # the two broken frames are listed, without a picture
     assert sum(json.loads(t)["skips"] == ["yes"] for t in facts.tile_tags) == 2
     html = (out / "index.html").read_text()
     assert "train/00000/0003" in html and "render_failed" in html and "0001_color.png" in html
+    assert "meshes: /lib/mug_9.obj: degenerate (no faces)" in html  # the run's skipped asset files
 
 
 def test_compare_names_each_set_by_its_folder(data, tmp_path):
