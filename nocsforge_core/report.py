@@ -1,5 +1,6 @@
 """The one report writer: ``nocsforge evaluate`` (metrics.md / .html), ``nocsforge assets``
-(index.md / .html), the studies (``audit``, ``transfer``, the estimators study), ``gap`` and ``fit``.
+(index.md / .html), the studies (``audit``, ``transfer``, the estimators study), ``gap``, ``fit``
+and the dataset browser ``view``.
 
 A :class:`Report` is a list of blocks (headings, paragraphs, bullet lists, tables, figures,
 galleries of cards, a browser of tiles) rendered two ways from the same content: Markdown
@@ -7,8 +8,8 @@ galleries of cards, a browser of tiles) rendered two ways from the same content:
 same PNGs embedded as base64 (``embed=True``, the default: a single self-contained file) or
 linked by relative path to the PNG files beside it (``embed=False``, for pages of hundreds of
 images), inline CSS, and no script except the few lines that filter a browser's tiles and
-open one in a dialog (only on a page with a browser). Figures are drawn with matplotlib's object API on the
-Agg canvas (no pyplot, no global state); :func:`png_bytes` turns one into the bytes a figure
+open one in a dialog (only on a page with a browser; :mod:`nocsforge_core.report_browser`).
+Figures are drawn with matplotlib's object API on the Agg canvas (no pyplot, no global state); :func:`png_bytes` turns one into the bytes a figure
 block holds. :func:`write_csv` / :func:`write_json` store every number (JSON: NaN as null),
 :func:`write_text` any other text file of a report. Every file is written atomically
 (:mod:`nocsforge_core.files`), so an interrupted run never leaves half a report behind.
