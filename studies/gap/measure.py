@@ -2,6 +2,7 @@
 the seeded choice of frames, and everything measured on them (:class:`SetMeasures`)."""
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -80,7 +81,7 @@ def dataset_names(paths) -> tuple[str, ...]:
     """Each dataset's own name for a report: its folder's name (``out/demo`` -> ``demo``);
     where two are the same, the folder with its parent (``a/demo``, ``b/demo``), and where
     those are too, numbered (``demo (1)``, ``demo (2)``)."""
-    full = [Path(p).resolve() for p in paths]
+    full = [Path(os.path.abspath(p)) for p in paths]  # "." named by its folder; a link by its own name
     names = [p.name or str(p) for p in full]
     if len(set(names)) < len(names):
         names = [f"{p.parent.name}/{p.name}" if p.parent.name else p.name or str(p) for p in full]

@@ -357,3 +357,21 @@ def test_bad_input_names_the_path(data, tmp_path, capsys):
                  "--out", str(tmp_path / "o")]) == 2
     assert "no such checkpoint" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
+
+
+def test_sets_are_named_by_their_folders_by_default(data, tmp_path, monkeypatch):
+    import studies.gap.command as command
+
+    (tmp_path / "synthetic").symlink_to(data["A"])
+    (tmp_path / "kinect").symlink_to(data["B"])
+    seen = []
+
+    def measured(index, cfg, rng, name, *a, **k):  # the names the report is written with; stop there
+        seen.append(name)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(command, "measure_set", measured)
+    with pytest.raises(KeyboardInterrupt):
+        gap_report(str(tmp_path / "synthetic"), f"{tmp_path / 'kinect'}:nocsforge:val", tmp_path / "o", CFG)
+    assert seen == ["synthetic"]
+    assert command.dataset_names([tmp_path / "synthetic", tmp_path / "kinect"]) == ("synthetic", "kinect")

@@ -5,6 +5,8 @@ and counted, asset cards are linked, ``--compare`` names each set by its folder 
 report too) -- and headless Chromium renders it without a console message (when installed)."""
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 import shutil
 import subprocess
@@ -55,11 +57,17 @@ def data(tmp_path_factory):
     sets = {"nocsforge": (gen, [frames[0], frames[2], frames[3]]),
             "camera25": (write_camera25_dataset(root / "cam", frames[:2]), frames[:2]),
             "real275": (write_real275_dataset(root / "real", frames[2:], split="test"), frames[2:])}
-    pages = {}
+    pages, said = {}, io.StringIO()
     for layout, (path, _) in sets.items():
         out = root / f"view_{layout}"
-        pages[layout] = (out, view([str(path)], out, thumbnails=10, assets=[assets], log=lambda *_: None))
-    return {"root": root, "sets": sets, "pages": pages, "assets": assets}
+        if layout == "camera25":  # this one through the command line, as a user runs it
+            with contextlib.redirect_stdout(said):
+                assert cli_main(["view", str(path), "--out", str(out), "--thumbnails", "10", "--assets", str(assets),
+                                 "--no-progress"]) == 0
+            pages[layout] = (out, json.loads((out / "view.json").read_text()))
+        else:
+            pages[layout] = (out, view([str(path)], out, thumbnails=10, assets=[assets], log=lambda *_: None))
+    return {"root": root, "sets": sets, "pages": pages, "assets": assets, "said": said.getvalue()}
 
 
 @pytest.mark.parametrize("layout", ["nocsforge", "camera25", "real275"])
@@ -122,27 +130,38 @@ def test_skipped_and_unreadable_frames_are_shown_and_counted(data):
     assert "meshes: /lib/mug_9.obj: degenerate (no faces)" in html  # the run's skipped asset files
 
 
-def test_compare_names_each_set_by_its_folder(data, tmp_path):
+def test_compare_names_each_set_by_its_folder_and_shows_the_gap_plots(data, tmp_path):
+    from studies.view.page import write_page
+
     gen, real = data["sets"]["nocsforge"][0], data["sets"]["real275"][0]
-    out = tmp_path / "cmp"
-    doc = view([str(gen), str(real)], out, thumbnails=1, log=lambda *_: None)
-    assert doc["names"] == ["gen", "real"]
-    assert set(doc["plots"]["distance_m"]["all"]) == {"gen", "real"}
-    facts = check_page(out / "index.html")
-    assert facts.figures == N_COMPARED + 3  # and the gap report's depth, holes and image plots
-    assert {tuple(json.loads(t)["dataset"]) for t in facts.tile_tags} == {("gen",), ("real",)}
-    gap_md = (out / "gap" / "report.md").read_text()
-    assert "- gen: " in gap_md and "- real: " in gap_md and "n A" not in gap_md
-    assert json.loads((out / "gap" / "gap.json").read_text())["names"] == {"A": "gen", "B": "real"}
+    names = dataset_names([gen, real])
+    assert names == ("gen", "real")
     assert dataset_names([Path("x/a/demo"), Path("x/b/demo")]) == ("a/demo", "b/demo")
+    assert dataset_names([Path("x/demo"), Path("x/demo")]) == ("x/demo (1)", "x/demo (2)")
+    views = [collect(DatasetSpec(p), n) for p, n in zip((gen, real), names)]
+    # The gap report's own run is tested with nocsforge gap (its plots cost more than the whole page);
+    # here its result and PNGs as view() hands them over.
+    (tmp_path / "gap").mkdir()
+    png = (data["pages"]["nocsforge"][0] / "figures" / "distributions.png").read_bytes()
+    for name in ("depth_vs_distance", "holes", "images"):
+        (tmp_path / "gap" / f"{name}.png").write_bytes(png)
+    paths, doc = write_page(views, tmp_path, thumbnails=1, gap={"sentences": ["real's depth is noisier than gen's."]})
+    assert doc["names"] == ["gen", "real"]
+    n_gen = sum(map(len, _kept(data["sets"]["nocsforge"][1])))
+    n_real = sum(map(len, _kept(data["sets"]["real275"][1])))
+    for key in ("distance_m", "visible_fraction", "pixels"):
+        assert doc["plots"][key]["all"] == {"gen": n_gen, "real": n_real}, key  # each set's own, overlaid
+    facts = check_page(paths["html"])
+    assert facts.figures == doc["figures"] == N_COMPARED + 3
+    assert {tuple(json.loads(t)["dataset"]) for t in facts.tile_tags} == {("gen",), ("real",)}
+    html = paths["html"].read_text()
+    assert "real&#x27;s depth is noisier than gen&#x27;s." in html and '<a href="gap/report.html">' in html
 
 
 def test_cli_says_where_and_refuses_bad_input(data, tmp_path, capsys):
+    out = data["pages"]["camera25"][0]
+    assert str(out / "index.html") in data["said"] and "cam: 2 frames" in data["said"]
     gen = data["sets"]["nocsforge"][0]
-    out = tmp_path / "v"
-    assert cli_main(["view", str(gen), "--out", str(out), "--thumbnails", "1", "--no-progress"]) == 0
-    said = capsys.readouterr().out
-    assert str(out / "index.html") in said and "gen: 3 frames" in said
     assert cli_main(["view", str(tmp_path / "nope"), "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "nope" in err
@@ -162,11 +181,10 @@ def test_chromium_renders_the_page(data, tmp_path):
                          capture_output=True, text=True, timeout=180)
     assert run.returncode == 0, run.stdout + run.stderr
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    bad = out / "bad.html"  # the same page with a script error: the check must fail it
-    bad.write_text((out / "index.html").read_text().replace("var dlg=", "undefinedCall();var dlg="))
+    bad = tmp_path / "bad.html"  # a script error and a missing image: the check must fail both
+    bad.write_text('<!DOCTYPE html><html><body><img src="none.png"><script>undefinedCall();</script></body></html>')
     run = subprocess.run([sys.executable, str(SCRIPT), str(bad)], capture_output=True, text=True, timeout=180)
-    bad.unlink()
-    assert run.returncode == 1 and "console" in run.stderr
+    assert run.returncode == 1 and "console" in run.stderr and "none.png" in run.stderr
 
 
 def test_fit_curves_page_from_a_fit_json(tmp_path):
