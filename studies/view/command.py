@@ -25,6 +25,8 @@ def view(specs: list[str], out: Path, *, names: tuple[str, ...] | None = None, m
     refuse_foreign_outputs(out, list(OUTPUTS), "view.json", {"format": "nocsforge-view"}, "nocsforge view")
     views = [collect(p, n, max_frames=max_frames, seed=seed, cache_dir=cache_dir, progress=progress)
              for p, n in zip(parsed, names)]
+    # A dataset holding the audit of its meshes (DATASET/assets/, nocsforge assets --out) links its cards itself.
+    assets = [*assets, *(p.path / "assets" for p in parsed if (p.path / "assets" / "assets.json").is_file())]
     gap_res = None
     if gap and len(parsed) >= 2:
         from studies.gap.command import gap_report
@@ -49,7 +51,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--thumbnails", type=int, default=48, help="frames drawn per dataset (default 48)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--assets", action="append", default=[], type=Path, metavar="DIR",
-                   help="an --out folder of nocsforge assets: each frame links its models' cards (repeatable)")
+                   help="an --out folder of nocsforge assets: each frame links its models' cards (repeatable; "
+                        "DATASET/assets/ is used when it holds one)")
     p.add_argument("--cache-dir", default=None, help="readers' cache of recovered poses (CAMERA25 without labels)")
     p.add_argument("--no-gap", action="store_true", help="with --compare: leave out the nocsforge gap plots")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")

@@ -200,7 +200,8 @@ def plot_single(view: DatasetView) -> tuple[bytes, dict]:
         ax.set_xlabel(xlabel, fontsize="x-small")
         ax.set_ylabel("instances", fontsize="x-small")
         ax.tick_params(labelsize="x-small")
-    axes[0].legend(fontsize="x-small", loc="upper right")
+    if cats:
+        axes[0].legend(fontsize="x-small", loc="upper right")
     per = view.objects_per_frame()
     edges = _edges(per.astype(np.float64), "int")
     h, _ = np.histogram(per, edges)

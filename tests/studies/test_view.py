@@ -50,7 +50,7 @@ def data(tmp_path_factory):
     man["asset_skip_files"] = {"meshes": [{"path": "/lib/mug_9.obj", "reason": "degenerate", "detail": "no faces"}]}
     (gen / "manifest.json").write_text(json.dumps(man))
     (gen / "train" / "00000" / "0001_color.png").write_bytes(b"not a png")
-    assets = root / "assets"  # what nocsforge assets writes, reduced to what the links need
+    assets = gen / "assets"  # what nocsforge assets writes, reduced to what the links need; found there by itself
     assets.mkdir()
     (assets / "assets.json").write_text(json.dumps({"summary": "", "meshes": [{"model_id": "bottle_a"}]}))
     (assets / "index.html").write_text("<!DOCTYPE html><html><body></body></html>")
@@ -66,7 +66,8 @@ def data(tmp_path_factory):
                                  "--no-progress"]) == 0
             pages[layout] = (out, json.loads((out / "view.json").read_text()))
         else:
-            pages[layout] = (out, view([str(path)], out, thumbnails=10, assets=[assets], log=lambda *_: None))
+            pages[layout] = (out, view([str(path)], out, thumbnails=10, assets=[assets] if layout != "nocsforge" else [],
+                                       log=lambda *_: None))
     return {"root": root, "sets": sets, "pages": pages, "assets": assets, "said": said.getvalue()}
 
 
@@ -97,7 +98,7 @@ def test_page_of_each_layout_counts_the_datasets_instances(data, layout):
     md = (out / "index.md").read_text()
     assert "## Frames" in md and "## Distributions" in md
     html = (out / "index.html").read_text()
-    assert html.count('href="../assets/index.html#bottle_a"') == sum(
+    assert html.count('href="../gen/assets/index.html#bottle_a"') == sum(
         any(o.model_id == "bottle_a" for o in objs) for objs in kept)  # each frame with the bottle links its card
 
 
