@@ -1,44 +1,35 @@
-"""The categories of the NOCS benchmarks and the camera intrinsics of CAMERA25 / REAL275.
+"""The categories of the NOCS benchmarks (the built-in default category set) and the camera intrinsics of CAMERA25 / REAL275.
 
 Ids are the 1-based class ids written to files (``_meta.txt``, ``_label.pkl``): 0 is a
 distractor / background object, 1..6 the six categories (NOCS, Wang et al., CVPR 2019).
 Symmetry: bottle, bowl and can are rotationally symmetric about the NOCS y axis; a mug only
 when its handle is not visible in the frame. :func:`is_symmetric` is the one home of that rule;
 :data:`SYMMETRY_TABLE` and :func:`symmetric_mask` are its batch form (the torch form,
-``augment.step.symmetric_tensor``, indexes the same table).
+``augment.step.symmetric_tensor``, indexes the same table). Any other set of categories, its
+symmetries included: :mod:`nocsforge_core.category_set` (this module is its NOCS view).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
-
-@dataclass(frozen=True)
-class Category:
-    cls_id: int
-    name: str
-    synset: str
-    symmetric: bool  # rotational symmetry about NOCS +y (mug: only with hidden handle)
-    # Default metric size range of the tight box diagonal, metres (from real objects in
-    # REAL275 / ShapeNet-sized household objects). Sampling draws the diagonal from here.
-    diagonal_range_m: tuple[float, float]
-
-
-CATEGORIES: tuple[Category, ...] = (
-    Category(1, "bottle", "02876657", True, (0.16, 0.32)),
-    Category(2, "bowl", "02880940", True, (0.13, 0.24)),
-    Category(3, "camera", "02942699", False, (0.12, 0.20)),
-    Category(4, "can", "02946921", True, (0.12, 0.20)),
-    Category(5, "laptop", "03642806", False, (0.30, 0.48)),
-    Category(6, "mug", "03797390", False, (0.12, 0.18)),
+from nocsforge_core.category_set import (  # noqa: F401  (re-exported)
+    DISTRACTOR_ID,
+    DISTRACTOR_NAME,
+    CategoryDef,
+    CategorySet,
+    load_category_set,
 )
-CATEGORY_NAMES: tuple[str, ...] = tuple(c.name for c in CATEGORIES)
-BY_NAME: dict[str, Category] = {c.name: c for c in CATEGORIES}
-BY_ID: dict[int, Category] = {c.cls_id: c for c in CATEGORIES}
-BY_SYNSET: dict[str, Category] = {c.synset: c for c in CATEGORIES}
-DISTRACTOR_NAME = "distractor"
-DISTRACTOR_ID = 0
+
+Category = CategoryDef  # the name this module's categories had; ``cls_id`` / ``symmetric`` kept
+
+# The built-in NOCS set (nocsforge_core/builtin/categories/nocs.yaml): the module-level names
+# below are its view, so code that knows only the six categories keeps working unchanged.
+NOCS: CategorySet = load_category_set("nocs")
+CATEGORIES: tuple[Category, ...] = NOCS.categories
+CATEGORY_NAMES: tuple[str, ...] = NOCS.names
+BY_NAME: dict[str, Category] = NOCS.by_name
+BY_ID: dict[int, Category] = NOCS.by_id
+BY_SYNSET: dict[str, Category] = NOCS.by_synset
 SYMMETRIC_IDS = frozenset(c.cls_id for c in CATEGORIES if c.symmetric)
 MUG_ID = BY_NAME["mug"].cls_id
 
@@ -57,24 +48,20 @@ def category(name_or_id: str | int) -> Category:
 
 def is_symmetric(cls_id: int, handle_visible: bool | int = True) -> bool:
     """Whether rotation about NOCS +y is unobservable for this instance: bottle, bowl, can
-    always; a mug only when its handle is hidden (``handle_visible`` false)."""
-    if cls_id == MUG_ID:
-        return not bool(handle_visible)
-    return cls_id in SYMMETRIC_IDS
+    always; a mug only when its handle is hidden (``handle_visible`` false). The rule of any
+    set: :meth:`CategorySet.is_symmetric`."""
+    return NOCS.is_symmetric(cls_id, handle_visible)
 
 
 # is_symmetric for every class id 0..255 (the range of a uint8 class map): row 0 with the
 # handle hidden, row 1 visible; index ``SYMMETRY_TABLE[handle_visible, cls_id]``.
-SYMMETRY_TABLE = np.array([[is_symmetric(c, visible) for c in range(256)] for visible in (False, True)])
-SYMMETRY_TABLE.setflags(write=False)
+SYMMETRY_TABLE = NOCS.symmetry_table
 
 
 def symmetric_mask(cls_id, handle_visible=None) -> np.ndarray:
     """:func:`is_symmetric` per instance: ``cls_id`` (K,) 1-based ids, ``handle_visible`` (K,)
     bools (None: all visible) -> (K,) bool."""
-    ids = np.asarray(cls_id, dtype=np.int64)
-    visible = np.ones(ids.shape, bool) if handle_visible is None else np.asarray(handle_visible, dtype=bool)
-    return SYMMETRY_TABLE[visible.astype(np.int64), ids]
+    return NOCS.symmetric_mask(cls_id, handle_visible)
 
 
 # Intrinsics, OpenCV convention (pixel centres at integer coordinates), 640x480.

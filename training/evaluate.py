@@ -4,7 +4,9 @@ Results format (the one NOCS, Wang et al. CVPR 2019, and SPD, Tian et al. ECCV 2
 and ``nocsforge predict`` writes): one pickle per frame, named ``results_*.pkl``, holding a
 dict (or a list of such dicts, as SPD also accepts) with
 
-- ``gt_class_ids`` (G,) int, 1-based (1 bottle, 2 bowl, 3 camera, 4 can, 5 laptop, 6 mug)
+- ``gt_class_ids`` (G,) int, 1-based (1 bottle, 2 bowl, 3 camera, 4 can, 5 laptop, 6 mug; or the
+  ids of another category set: ``--categories NAME_OR_YAML``, else the ``categories.yaml`` that
+  ``nocsforge predict`` writes beside the results, else NOCS's six)
 - ``gt_RTs`` (G, 4, 4): ``s R | t``, s the box diagonal folded into the 3x3 block, t metres,
   NOCS frame -> OpenCV camera frame
 - ``gt_scales`` (G, 3): NOCS box extents (norm 1)
@@ -41,7 +43,8 @@ from typing import Sequence
 import numpy as np
 
 from nocsforge_core.camera25 import load_pickle
-from nocsforge_core.categories import CATEGORY_NAMES
+from nocsforge_core.categories import NOCS, CategorySet, load_category_set
+from nocsforge_core.errors import ConfigError
 from nocsforge_core.files import to_jsonable
 from nocsforge_core.report import Report, png_bytes, write_text
 from training.metrics import (DEPTH_STATS, IOU_METHOD_LABELS, IOU_METHODS, METRICS, APResult, FrameResult,
@@ -53,6 +56,15 @@ DEFAULT_IOU_METHODS = ("legacy", "aligned", "oriented")
 _COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:pink", "tab:olive", "tab:purple")
 
 
+def _colour(k: int):
+    """The six NOCS colours, then matplotlib's tab20 for larger sets."""
+    if k < len(_COLOURS):
+        return _COLOURS[k]
+    from matplotlib import colormaps
+
+    return colormaps["tab20"]((k - len(_COLOURS)) % 20)
+
+
 class ResultsFormatError(ValueError):
     """A results file that does not hold the NOCS results format; names the file and key."""
 
@@ -60,12 +72,26 @@ class ResultsFormatError(ValueError):
 # ----------------------------------------------------------------------------- reading
 
 
-def load_results(paths: str | Path | Sequence[str | Path]) -> list[FrameResult]:
+CATEGORIES_FILE = "categories.yaml"  # the category set of a results folder (nocsforge predict)
+
+
+def results_category_set(paths: str | Path | Sequence[str | Path], spec=None) -> CategorySet:
+    """``spec`` (a set's name, YAML path or set) when given; else the ``categories.yaml`` of the
+    first results folder (or of a results file's folder); else NOCS."""
+    if spec is not None:
+        return load_category_set(spec)
+    first = Path(paths if isinstance(paths, (str, Path)) else next(iter(paths)))
+    f = (first if first.is_dir() else first.parent) / CATEGORIES_FILE
+    return load_category_set(f) if f.is_file() else NOCS
+
+
+def load_results(paths: str | Path | Sequence[str | Path], categories: CategorySet | None = None) -> list[FrameResult]:
     """Frames of NOCS-format results, in sorted file order (the order NOCS / SPD use).
 
     paths: a folder (every ``results_*.pkl`` below it), a pickle file, or a list of these.
     Raises ``FileNotFoundError`` for a missing path or a folder without results and
-    :class:`ResultsFormatError` naming the file and key for a malformed pickle.
+    :class:`ResultsFormatError` naming the file and key for a malformed pickle. ``categories``:
+    the set the class ids belong to (None: NOCS).
     """
     if isinstance(paths, (str, Path)):
         paths = [paths]
@@ -86,7 +112,7 @@ def load_results(paths: str | Path | Sequence[str | Path]) -> list[FrameResult]:
                                      f"NOCS results (or a list of them) with keys {list(REQUIRED_KEYS)}")
         nonfinite = 0
         for d, source in entries:
-            frame = frame_from_dict(d, source)
+            frame = frame_from_dict(d, source, categories)
             image = d.get("image_path")
             if image is not None:
                 key = image.decode("latin1") if isinstance(image, bytes) else str(image)
@@ -126,7 +152,7 @@ def _read_pickle(path: Path):
         raise ResultsFormatError(f"{path}: not a readable pickle ({type(e).__name__}: {e})") from None
 
 
-def frame_from_dict(d: dict, source: str) -> FrameResult:
+def frame_from_dict(d: dict, source: str, categories: CategorySet | None = None) -> FrameResult:
     """One :class:`FrameResult` from a NOCS results dict; ``source`` names it in errors."""
     if not isinstance(d, dict):
         raise ResultsFormatError(f"{source}: holds a {type(d).__name__}; expected a dict with keys {list(REQUIRED_KEYS)}")
@@ -139,7 +165,8 @@ def frame_from_dict(d: dict, source: str) -> FrameResult:
         return FrameResult(gt_class_ids=d["gt_class_ids"], gt_RTs=d["gt_RTs"], gt_scales=d["gt_scales"],
                            pred_class_ids=d["pred_class_ids"], pred_RTs=d["pred_RTs"],
                            pred_scales=d["pred_scales"], pred_scores=d["pred_scores"],
-                           gt_handle_visibility=hv, source=source)
+                           gt_handle_visibility=hv, source=source,
+                           categories=None if categories is None or categories is NOCS else categories)
     except ValueError as e:
         raise ResultsFormatError(str(e)) from None
 
@@ -155,13 +182,14 @@ def evaluate(frames: Sequence[FrameResult], out_dir: str | Path,
         raise ValueError("evaluate: no frames to evaluate")
     methods = parse_iou_methods(iou_methods)
     results = {m: compute_ap_tables(frames, m) for m in methods}
+    names = frames[0].category_set.names
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    summary = _summary(frames, results)
+    summary = _summary(frames, results, names)
     summary["depth"] = _rounded(depth_error_table(frames))
     write_text(out / "metrics.json", to_json(summary))
     # The curves are embedded in metrics.html only: metrics.md keeps its text, ap_curves.png lies beside it.
-    evaluation_report(summary, plot_ap_curves(results)).write(out, stem="metrics", figure_dir="")
+    evaluation_report(summary, plot_ap_curves(results, names)).write(out, stem="metrics", figure_dir="")
     return summary
 
 
@@ -189,11 +217,11 @@ def _rounded(x, digits: int = 6):
     return round(x, digits) if isinstance(x, float) else x
 
 
-def _per_class(values: np.ndarray, mean) -> dict:
-    return {**dict(zip(CATEGORY_NAMES, values)), "mean": mean}
+def _per_class(values: np.ndarray, mean, names: Sequence[str]) -> dict:
+    return {**dict(zip(names, values)), "mean": mean}
 
 
-def _summary(frames: Sequence[FrameResult], results: dict[str, APResult]) -> dict:
+def _summary(frames: Sequence[FrameResult], results: dict[str, APResult], names: Sequence[str] = NOCS.names) -> dict:
     first = next(iter(results.values()))
     methods = {}
     for name, r in results.items():
@@ -201,16 +229,16 @@ def _summary(frames: Sequence[FrameResult], results: dict[str, APResult]) -> dic
         methods[name] = {
             "label": IOU_METHOD_LABELS[name],
             "metrics": r.table(),
-            "num_pose_gt": dict(zip(CATEGORY_NAMES, r.num_pose_gt)),
+            "num_pose_gt": dict(zip(names, r.num_pose_gt)),
             "curves": {
-                "iou": {"thresholds": r.iou_thresholds, "ap": _per_class(r.iou_ap, r.mean_iou_ap)},
+                "iou": {"thresholds": r.iou_thresholds, "ap": _per_class(r.iou_ap, r.mean_iou_ap, names)},
                 "degrees": {"thresholds": r.degree_thresholds[:-1], "at_cm": r.shift_thresholds[d_cm],
-                            "ap": _per_class(r.pose_ap[:, :-1, d_cm], r.mean_pose_ap[:-1, d_cm])},
+                            "ap": _per_class(r.pose_ap[:, :-1, d_cm], r.mean_pose_ap[:-1, d_cm], names)},
                 "cm": {"thresholds": r.shift_thresholds[:-1], "at_degrees": r.degree_thresholds[s_deg],
-                       "ap": _per_class(r.pose_ap[:, s_deg, :-1], r.mean_pose_ap[s_deg, :-1])},
+                       "ap": _per_class(r.pose_ap[:, s_deg, :-1], r.mean_pose_ap[s_deg, :-1], names)},
             },
             "pose_grid": {"degree_thresholds": r.degree_thresholds, "shift_thresholds": r.shift_thresholds,
-                          "ap": _per_class(r.pose_ap, r.mean_pose_ap)},
+                          "ap": _per_class(r.pose_ap, r.mean_pose_ap, names)},
         }
     return _rounded(to_jsonable({
         "protocol": "NOCS / SPD evaluation: IoU matching (strict >) by score, pose matching among pairs "
@@ -218,8 +246,10 @@ def _summary(frames: Sequence[FrameResult], results: dict[str, APResult]) -> dic
                     "classes with ground truth",
         "unit": "AP in [0, 1]; thresholds: IoU fraction, degrees, cm",
         "num_frames": len(frames),
-        "num_gt": dict(zip(CATEGORY_NAMES, first.num_gt)),
-        "num_pred": dict(zip(CATEGORY_NAMES, first.num_pred)),
+        "category_set": frames[0].category_set.name,
+        "categories": list(names),
+        "num_gt": dict(zip(names, first.num_gt)),
+        "num_pred": dict(zip(names, first.num_pred)),
         "num_invalid_pred": first.num_invalid_pred,
         "pose_iou_threshold": first.pose_iou_threshold,
         "iou_methods": list(results),
@@ -237,9 +267,10 @@ def evaluation_report(summary: dict, curves_png: bytes | None = None) -> Report:
     """The report of a :func:`evaluate` summary: the AP tables (percent), one per IoU method,
     the depth errors and the notes; ``curves_png`` (ap_curves.png) is shown in the HTML only."""
     names = list(METRICS)
+    classes = summary.get("categories", list(NOCS.names))
     rep = Report("NOCS evaluation")
     rep.text(f"{summary['num_frames']} frames; ground truths / predictions per class: "
-             + ", ".join(f"{c} {summary['num_gt'][c]}/{summary['num_pred'][c]}" for c in CATEGORY_NAMES)
+             + ", ".join(f"{c} {summary['num_gt'][c]}/{summary['num_pred'][c]}" for c in classes)
              + f"; {summary['num_invalid_pred']} predictions with an invalid pose (never matched).")
     for method in summary["iou_methods"]:
         m = summary["methods"][method]
@@ -247,7 +278,7 @@ def evaluation_report(summary: dict, curves_png: bytes | None = None) -> Report:
         rep.table(["class", *names],
                   [[f"**{row}**" if row == "mean" else row,
                     *("-" if m["metrics"][k][row] is None else f"{100 * m['metrics'][k][row]:.1f}" for k in names)]
-                   for row in list(CATEGORY_NAMES) + ["mean"]])
+                   for row in list(classes) + ["mean"]])
     if curves_png is not None:
         rep.figure("ap_curves", curves_png, alt="AP against the IoU, rotation and translation thresholds",
                    linked=False)
@@ -261,8 +292,10 @@ def evaluation_report(summary: dict, curves_png: bytes | None = None) -> Report:
         "**legacy** reproduces NOCS `compute_3d_iou_new` with its reduction over the wrong axis: "
         "compare it with published tables; it is not a correct IoU. **aligned** is the corrected IoU "
         "(CATRE); **oriented** the exact IoU of the oriented boxes.",
-        "Bottle, bowl, can (and mugs with hidden handle): IoU maximised over 20 rotations of the "
-        "prediction about its y axis; rotation error between y axes only.",
+        "Bottle, bowl, can (and mugs with hidden handle), or the categories of the set continuous about y: IoU "
+        "maximised over 20 rotations of the prediction about its y axis; rotation error between y axes only. "
+        "A category with a discrete symmetry group (n-fold, a box's half turns): rotation error the minimum "
+        "over the group.",
         "'-': no ground truth of that class; the mean is over the classes with ground truth.",
     ])
     return rep
@@ -282,7 +315,7 @@ def _depth_section(rep: Report, depth: dict) -> None:
     rep.table(["class", "pairs", "unpaired gt", *heads], rows)
 
 
-def plot_ap_curves(results: dict[str, APResult]) -> bytes:
+def plot_ap_curves(results: dict[str, APResult], names: Sequence[str] = NOCS.names) -> bytes:
     """PNG (bytes) of AP against IoU, degrees (at the 100 cm sentinel) and cm (at 360 degrees):
     one row per IoU method, one line per class and the mean (dashed)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg  # no pyplot: no global state
@@ -305,9 +338,9 @@ def plot_ap_curves(results: dict[str, APResult]) -> bytes:
             (r.shift_thresholds[:-1], r.pose_ap[:, s_deg, :-1], r.mean_pose_ap[s_deg, :-1], "translation, cm", (0, 10)),
         ]
         for ax, (x, per_class, mean, xlabel, xlim) in zip(axes[row], curves):
-            for k, name in enumerate(CATEGORY_NAMES):
+            for k, name in enumerate(names):
                 if not np.all(np.isnan(per_class[k])):
-                    ax.plot(x, 100 * per_class[k], color=_COLOURS[k], label=name)
+                    ax.plot(x, 100 * per_class[k], color=_colour(k), label=name)
             ax.plot(x, 100 * mean, color="black", linestyle="--", label="mean")
             ax.set(xlim=xlim, ylim=(0, 100), xlabel=xlabel)
             ax.grid(True, alpha=0.4)
@@ -328,6 +361,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--iou", default=",".join(DEFAULT_IOU_METHODS),
                         help=f"comma-separated IoU methods from {','.join(IOU_METHODS)} "
                              f"(default: %(default)s); legacy is the one of the published tables")
+    parser.add_argument("--categories", default=None,
+                        help="category set of the class ids: a built-in name (nocs, housecat6d, boxes) or a YAML "
+                             f"file (default: {CATEGORIES_FILE} beside the results, else nocs)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -335,9 +371,10 @@ def run(args: argparse.Namespace) -> int:
     try:
         methods = parse_iou_methods(args.iou)
         t0 = time.perf_counter()
-        frames = load_results(args.results)
+        cats = results_category_set(args.results, args.categories)
+        frames = load_results(args.results, cats)
         t_load = time.perf_counter() - t0
-    except (FileNotFoundError, ValueError) as e:
+    except (FileNotFoundError, ValueError, ConfigError) as e:
         print(f"nocsforge evaluate: error: {e}", file=sys.stderr)
         return 2
     first = Path(args.results[0])

@@ -8,11 +8,11 @@ from typing import Sequence
 
 import numpy as np
 
-from nocsforge_core.categories import CATEGORY_NAMES, symmetric_mask
-from training.metrics.frames import N_CLASSES, FrameResult
+from nocsforge_core.categories import CATEGORY_NAMES, CategorySet
+from training.metrics.frames import FrameResult
 from training.metrics.iou import IoUMethod, check_iou_method, iou_3d_batch
 from training.metrics.matching import match_by_iou, match_by_pose
-from training.metrics.pose_errors import rot_trans_error_batch
+from training.metrics.pose_errors import rot_trans_error_groups
 
 # Thresholds of SPD's evaluate.py: the IoU list has no sentinel; degrees and shifts end with
 # the 360 deg / 100 cm sentinels that stand for "no rotation / translation condition".
@@ -78,9 +78,9 @@ def ap_from_matches(scores: np.ndarray, matched: np.ndarray, n_gt: int) -> np.nd
 
 @dataclass(frozen=True)
 class APResult:
-    """AP of one evaluation: per class (rows in ``CATEGORIES`` order, bottle .. mug).
+    """AP of one evaluation: per class (rows in the category set's id order; NOCS: bottle .. mug).
 
-    iou_ap: (6, T) over ``iou_thresholds``; pose_ap: (6, D, S) over ``degree_thresholds``
+    iou_ap: (N, T) over ``iou_thresholds``; pose_ap: (6, D, S) over ``degree_thresholds``
     (degrees, last = 360 sentinel) x ``shift_thresholds`` (cm, last = 100 sentinel). A class
     without ground truth has NaN rows and is left out of the means. num_gt, num_pred: (6,)
     instance counts; num_pose_gt: (6,) ground truths matched at IoU > ``pose_iou_threshold``,
@@ -98,6 +98,7 @@ class APResult:
     num_pose_gt: np.ndarray
     num_invalid_pred: int
     pose_iou_threshold: float = POSE_IOU_THRESHOLD
+    names: tuple[str, ...] = CATEGORY_NAMES  # the row names: the set's categories
 
     @property
     def mean_iou_ap(self) -> np.ndarray:
@@ -125,7 +126,7 @@ class APResult:
         out = {}
         for name, spec in METRICS.items():
             values = self.iou_at(spec[1]) if spec[0] == "iou" else self.pose_at(spec[1], spec[2])
-            out[name] = dict(zip(list(CATEGORY_NAMES) + ["mean"], (float(v) for v in values)))
+            out[name] = dict(zip(list(self.names) + ["mean"], (float(v) for v in values)))
         return out
 
 
@@ -152,7 +153,8 @@ def compute_ap_tables(frames: Sequence[FrameResult], iou_method: IoUMethod = "le
                       iou_thresholds: np.ndarray = IOU_THRESHOLDS,
                       degree_thresholds: np.ndarray = DEGREE_THRESHOLDS,
                       shift_thresholds: np.ndarray = SHIFT_THRESHOLDS,
-                      pose_iou_threshold: float = POSE_IOU_THRESHOLD) -> APResult:
+                      pose_iou_threshold: float = POSE_IOU_THRESHOLD,
+                      categories: CategorySet | None = None) -> APResult:
     """NOCS IoU and pose AP of a set of frames, per class, over all thresholds.
 
     Per frame and class: predictions sorted by score; IoU matching (:func:`match_by_iou`) at
@@ -164,7 +166,14 @@ def compute_ap_tables(frames: Sequence[FrameResult], iou_method: IoUMethod = "le
     in a float32 array) and ties in scores or IoU are ordered as NOCS's reversed argsort.
     Departure: a class with no ground truth in the set gets NaN (NOCS: 0 or NaN) and is left
     out of the mean, so subsets without, e.g., laptops are not pulled down.
+
+    ``categories``: the set the ids belong to (None: the frames' own, else NOCS); one AP row
+    per category, and the rotation error is the minimum over each category's symmetry group.
     """
+    cats = categories if categories is not None else (frames[0].category_set if len(frames) else None)
+    if cats is None:
+        from nocsforge_core.categories import NOCS as cats
+    N_CLASSES = cats.n_classes
     check_iou_method(iou_method)
     iou_thr = np.asarray(iou_thresholds, dtype=np.float64)
     deg_thr = np.asarray(degree_thresholds, dtype=np.float64)
@@ -181,7 +190,7 @@ def compute_ap_tables(frames: Sequence[FrameResult], iou_method: IoUMethod = "le
     pred_start = np.cumsum([0] + [len(fr.pred_class_ids) for fr in frames])
     gt_start = np.cumsum([0] + [len(fr.gt_class_ids) for fr in frames])
 
-    groups, pair_pred, pair_gt, pair_sym = [], [], [], []
+    groups, pair_pred, pair_gt, pair_sym, pair_vis = [], [], [], [], []
     n_pairs = 0
     for f, fr in enumerate(frames):
         for c in range(1, N_CLASSES + 1):
@@ -192,18 +201,23 @@ def compute_ap_tables(frames: Sequence[FrameResult], iou_method: IoUMethod = "le
             p = p[np.argsort(fr.pred_scores[p], kind="stable")[::-1]]  # as NOCS's reversed argsort
             groups.append((c, p + pred_start[f], g + gt_start[f], n_pairs))
             if len(p) and len(g):
-                sym = symmetric_mask(fr.gt_class_ids[g], fr.gt_handle_visibility[g])
+                sym = cats.symmetric_mask(fr.gt_class_ids[g], fr.gt_handle_visibility[g])
                 pair_pred.append(np.repeat(p + pred_start[f], len(g)))
                 pair_gt.append(np.tile(g + gt_start[f], len(p)))
                 pair_sym.append(np.tile(sym, len(p)))
+                pair_vis.append(np.tile(fr.gt_handle_visibility[g], len(p)))
                 n_pairs += len(p) * len(g)
     pair_pred = np.concatenate(pair_pred) if pair_pred else np.zeros(0, np.int64)
     pair_gt = np.concatenate(pair_gt) if pair_gt else np.zeros(0, np.int64)
     pair_sym = np.concatenate(pair_sym) if pair_sym else np.zeros(0, bool)
+    pair_vis = np.concatenate(pair_vis) if pair_vis else np.zeros(0, bool)
+    gt_ids = _stack([fr.gt_class_ids for fr in frames], ()).astype(np.int64)
     pR, gR = pred_RTs[pair_pred], gt_RTs[pair_gt]
     ious = iou_3d_batch(pR, gR, pred_scales[pair_pred], gt_scales[pair_gt], pair_sym, iou_method)
     ious = ious.astype(np.float32)  # NOCS keeps IoUs in float32: same threshold tests
-    degs, cms = rot_trans_error_batch(pR, gR, pair_sym)
+    # Box IoU needs no discrete group: a rotation of a box's symmetry group (half turns about its
+    # axes, quarter turns of a square base) maps the box onto itself.
+    degs, cms = rot_trans_error_groups(pR, gR, gt_ids[pair_gt], pair_vis, cats)
 
     iou_scores = [[] for _ in range(N_CLASSES)]
     iou_hits = [[] for _ in range(N_CLASSES)]
@@ -249,4 +263,4 @@ def compute_ap_tables(frames: Sequence[FrameResult], iou_method: IoUMethod = "le
                                      int(num_pose_gt[k])).reshape(len(deg_thr), len(cm_thr))
     n_invalid = int(sum(int((~fr.valid_pred).sum()) for fr in frames))
     return APResult(iou_method, iou_thr, deg_thr, cm_thr, iou_ap, pose_ap, num_gt, num_pred,
-                    num_pose_gt, n_invalid, float(pose_iou_threshold))
+                    num_pose_gt, n_invalid, float(pose_iou_threshold), cats.names)

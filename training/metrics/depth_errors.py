@@ -18,8 +18,8 @@ from typing import Sequence
 
 import numpy as np
 
-from nocsforge_core.categories import CATEGORY_NAMES
-from training.metrics.frames import N_CLASSES, FrameResult
+from nocsforge_core.categories import NOCS
+from training.metrics.frames import FrameResult
 
 DEPTH_TOLERANCES = (0.05, 0.10)
 DEPTH_STATS = ("median_abs", "median", *(f"within_{round(100 * t)}" for t in DEPTH_TOLERANCES))
@@ -53,6 +53,7 @@ def depth_errors(frames: Sequence[FrameResult]) -> tuple[np.ndarray, np.ndarray,
     """(e (K,) relative depth errors of the pairs, their class ids (K,), unpaired ground
     truths per class (N_CLASSES,)) over ``frames``; predictions that are not similarities
     never pair."""
+    N_CLASSES = frames[0].category_set.n_classes if len(frames) else NOCS.n_classes
     errors, classes = [], []
     unpaired = np.zeros(N_CLASSES, dtype=np.int64)
     for fr in frames:
@@ -76,7 +77,8 @@ def depth_error_table(frames: Sequence[FrameResult]) -> dict:
     is over the classes with pairs."""
     e, cls, unpaired = depth_errors(frames)
     table = {}
-    for c, name in enumerate(CATEGORY_NAMES, start=1):
+    names = frames[0].category_set.names if len(frames) else NOCS.names
+    for c, name in enumerate(names, start=1):
         ec = e[cls == c]
         row: dict = {"pairs": int(len(ec)), "unpaired_gt": int(unpaired[c - 1])}
         if len(ec):

@@ -6,9 +6,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from nocsforge_core.categories import CATEGORIES
+from nocsforge_core.categories import CATEGORIES, NOCS, CategorySet
 
-N_CLASSES = len(CATEGORIES)
+N_CLASSES = len(CATEGORIES)  # of the default (NOCS) set; a frame of another set reads its own
 
 
 @dataclass(frozen=True)
@@ -19,6 +19,7 @@ class FrameResult:
     NOCS extents. gt_handle_visibility: (G,) 0/1, only read for mugs (None: all visible).
     pred_class_ids: (P,) int, 1-based. pred_RTs: (P, 4, 4). pred_scales: (P, 3).
     pred_scores: (P,) detection confidences. source: where the frame came from (errors).
+    categories: the category set the ids belong to (None: the six NOCS categories).
 
     Arrays are converted and checked on construction; a bad one raises ``ValueError`` naming
     ``source`` and the key. Prediction poses that are not similarities (non-finite, last row
@@ -34,12 +35,14 @@ class FrameResult:
     pred_scores: np.ndarray
     gt_handle_visibility: np.ndarray | None = None
     source: str = ""
+    categories: CategorySet | None = None
     valid_pred: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         where = self.source or "frame"
-        G = _check_ids(self.gt_class_ids, "gt_class_ids", where)
-        P = _check_ids(self.pred_class_ids, "pred_class_ids", where)
+        cats = self.category_set
+        G = _check_ids(self.gt_class_ids, "gt_class_ids", where, cats)
+        P = _check_ids(self.pred_class_ids, "pred_class_ids", where, cats)
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731 (frozen dataclass)
         set_("gt_class_ids", np.asarray(self.gt_class_ids, dtype=np.int64).reshape(-1))
         set_("pred_class_ids", np.asarray(self.pred_class_ids, dtype=np.int64).reshape(-1))
@@ -63,14 +66,20 @@ class FrameResult:
         set_("valid_pred", valid_similarity(self.pred_RTs) & np.all(np.isfinite(self.pred_scales), axis=1))
 
 
-def _check_ids(ids, key: str, where: str) -> int:
+    @property
+    def category_set(self) -> CategorySet:
+        return NOCS if self.categories is None else self.categories
+
+
+def _check_ids(ids, key: str, where: str, cats: CategorySet = NOCS) -> int:
     a = np.asarray(ids)
     if a.ndim > 1 or (a.size and not np.issubdtype(a.dtype, np.number)):
         raise ValueError(f"{where}: '{key}' must be a 1-D array of class ids, got shape {a.shape} dtype {a.dtype}")
     a = a.reshape(-1)
-    if a.size and (np.any(a != np.round(a)) or a.min() < 1 or a.max() > N_CLASSES):
+    if a.size and (np.any(a != np.round(a)) or a.min() < 1 or a.max() > cats.n_classes):
+        named = ", ".join(f"{c.cls_id}={c.name}" for c in cats.categories[:12]) + (", ..." if cats.n_classes > 12 else "")
         raise ValueError(f"{where}: '{key}' holds {sorted(set(a.tolist()))}; expected 1-based class ids "
-                         f"1..{N_CLASSES} ({', '.join(f'{c.cls_id}={c.name}' for c in CATEGORIES)})")
+                         f"1..{cats.n_classes} of category set {cats.name!r} ({named})")
     return int(a.size)
 
 

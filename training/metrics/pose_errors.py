@@ -1,10 +1,12 @@
 """Rotation (degrees) and translation (cm) errors between predicted and ground-truth poses,
-the y axes only for symmetric instances (NOCS / SPD)."""
+the y axes only for symmetric instances (NOCS / SPD), the minimum over each category's discrete
+symmetry group where its set gives one (:mod:`nocsforge_core.symmetry`)."""
 from __future__ import annotations
 
 import numpy as np
 
-from nocsforge_core.categories import is_symmetric
+from nocsforge_core.categories import NOCS, CategorySet
+from nocsforge_core.symmetry import rotation_error_deg
 from training.metrics.frames import as_shape
 
 
@@ -29,11 +31,38 @@ def rot_trans_error_batch(RT1: np.ndarray, RT2: np.ndarray, symmetric: np.ndarra
     return degrees, cm
 
 
+def rot_trans_error_groups(RT1: np.ndarray, RT2: np.ndarray, cls_id: np.ndarray, part_visible: np.ndarray,
+                           categories: CategorySet = NOCS) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`rot_trans_error_batch` under each ground truth's symmetry group in ``categories``:
+    (N,) class ids and part (handle) visibilities of the ground truths. The rotation error is
+    ``min over S in G of angle(R1, R2 S)`` (continuous about y: between the y axes of R1 and
+    R2 S). Pairs whose group has one element take :func:`rot_trans_error_batch`'s numbers."""
+    cls_id = np.asarray(cls_id, np.int64).reshape(-1)
+    visible = np.ones(cls_id.shape, bool) if part_visible is None else np.asarray(part_visible, bool).reshape(-1)
+    deg, cm = rot_trans_error_batch(RT1, RT2, categories.symmetric_mask(cls_id, visible))
+    for c in np.unique(cls_id):
+        for v in (False, True):
+            sel = np.nonzero((cls_id == c) & (visible == v))[0]
+            if not len(sel):
+                continue
+            continuous, elements = categories.group(int(c), v)
+            if len(elements) == 1:
+                continue
+            A = np.asarray(RT1, np.float64)[sel, :3, :3]
+            B = np.asarray(RT2, np.float64)[sel, :3, :3]
+            with np.errstate(invalid="ignore", divide="ignore"):
+                A = A / np.cbrt(np.linalg.det(A))[:, None, None]
+                B = B / np.cbrt(np.linalg.det(B))[:, None, None]
+            deg[sel] = rotation_error_deg(A, B, continuous, elements)
+    return deg, cm
+
+
 def rot_trans_error(RT1: np.ndarray, RT2: np.ndarray, cls_id: int,
-                    handle_visible: bool | int = True) -> tuple[float, float]:
-    """(degrees, cm) between prediction 1 and ground truth 2 of class ``cls_id`` (1-based);
-    RT: (4, 4) s R | t in metres; symmetric classes compare only the y axes."""
+                    handle_visible: bool | int = True, categories: CategorySet = NOCS) -> tuple[float, float]:
+    """(degrees, cm) between prediction 1 and ground truth 2 of class ``cls_id`` (1-based in
+    ``categories``); RT: (4, 4) s R | t in metres; the minimum over the class's symmetry group
+    (continuous about y: only the y axes are compared)."""
     RT1, RT2 = as_shape(RT1, (4, 4), "RT1"), as_shape(RT2, (4, 4), "RT2")
-    sym = np.array([is_symmetric(int(cls_id), handle_visible)])
-    deg, cm = rot_trans_error_batch(RT1[None], RT2[None], sym)
+    deg, cm = rot_trans_error_groups(RT1[None], RT2[None], np.array([int(cls_id)]),
+                                     np.array([bool(handle_visible)]), categories)
     return float(deg[0]), float(cm[0])
