@@ -6,7 +6,9 @@ cache) and shown on a card: front, side and top views of the NOCS-normalised mes
 NOCS axes (x red, y green, z blue, from the box centre) and its tight box drawn, and the facts
 a user checks before a long run: category, source file, detected up / front and how (auto,
 stable pose, folder, override), the unit guessed, faces before and after simplification,
-texture size, handle found, split, and the skip reason of the skipped ones.
+texture size, handle found, split, and the skip reason of the skipped ones. The categories
+are the scene's ``category_set`` (a folder: ``--categories NAME_OR_YAML``, default NOCS's six),
+so a folder of ``teapot/`` and ``shoe/`` meshes is audited under a set that names them.
 
 Writes ``DIR/contact_sheet.png`` (all cards), ``DIR/index.html`` (one card per mesh, the
 images embedded: a self-contained page), ``DIR/index.md`` (the same cards, the images in
@@ -56,12 +58,15 @@ def _draw(rgba: np.ndarray, P: np.ndarray, extents: np.ndarray) -> np.ndarray:
     return img
 
 
-def _library(target: str):
+def _library(target: str, categories=None):
+    """(the mesh folder configs, the category set) of a scene file or one folder."""
     from datagen.assets.mesh_folders import MeshFolderConfig
+    from nocsforge_core.category_set import load_category_set
 
     path = Path(target)
     if path.is_dir():
         folders = [MeshFolderConfig(path=str(path))]
+        cats = load_category_set(categories)
     else:
         from datagen.config import load_scene
 
@@ -70,11 +75,13 @@ def _library(target: str):
             raise ValueError(f"{target}: the scene uses the built-in meshes (objects.source: builtin); "
                              "nothing to audit. Pass a scene with objects.folders or a mesh folder")
         folders = list(cfg.objects.folders)
-    return folders
+        cats = cfg.category_set if categories is None else load_category_set(categories)
+    return folders, cats
 
 
-def audit(target: str, out: Path, cache_dir=None, log=print) -> list[dict]:
-    """Write the audit of ``target`` (a scene file or a mesh folder) into ``out``; the records."""
+def audit(target: str, out: Path, cache_dir=None, log=print, categories=None) -> list[dict]:
+    """Write the audit of ``target`` (a scene file or a mesh folder) into ``out``; the records.
+    ``categories``: a category set's name or file (None: the scene's, or NOCS for a folder)."""
     from datagen.assets.cache import default_cache_dir
     from datagen.assets.mesh_folders import MeshLibrary
     from datagen.preflight import unused_mesh_folders, unused_mesh_folders_warning
@@ -82,11 +89,12 @@ def audit(target: str, out: Path, cache_dir=None, log=print) -> list[dict]:
 
     refuse_foreign_outputs(out, list(AUDIT_OUTPUTS), "assets.json", {"summary": None, "meshes": None},
                            "nocsforge assets")
-    folders = _library(target)
-    unused = unused_mesh_folders_warning(unused_mesh_folders(folders))
+    folders, cats = _library(target, categories)
+    unused = unused_mesh_folders_warning(unused_mesh_folders(folders, cats), cats)
     if unused:
         log(f"warning: {unused}")
-    lib = MeshLibrary(folders, cache_dir=cache_dir if cache_dir is not None else default_cache_dir())
+    lib = MeshLibrary(folders, cache_dir=cache_dir if cache_dir is not None else default_cache_dir(),
+                      categories=cats)
     from datagen.assets.mesh_folders import NoUsableMeshError
 
     try:  # the splits a run draws: seeded over the usable meshes
@@ -98,7 +106,8 @@ def audit(target: str, out: Path, cache_dir=None, log=print) -> list[dict]:
     records, cards, pngs = [], [], {}
     try:
         for entry in lib.entries:
-            rec = {"model_id": entry.model_id, "category": entry.category, "source": str(entry.path),
+            rec = {"model_id": entry.model_id, "category": entry.category, "cls_id": entry.cls_id,
+                   "category_set": cats.name, "source": str(entry.path),
                    "split": entry.split, "up_from": entry.how, "up_setting": entry.up, "front_setting": entry.front}
             try:
                 model = lib.load(entry.model_id)
@@ -182,13 +191,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("target", help="a scene YAML with objects.folders, or a mesh folder")
     p.add_argument("--out", required=True, help="folder for contact_sheet.png, index.html, index.md, assets.json")
     p.add_argument("--cache", default=None, help="asset cache folder (default: the user's, as nocsforge generate)")
+    p.add_argument("--categories", default=None,
+                   help="category set: a built-in name (nocs, housecat6d, boxes) or a YAML file (default: the "
+                        "scene's category_set; nocs for a folder)")
 
 
 def run(args: argparse.Namespace) -> int:
     from nocsforge_core.errors import ConfigError
 
     try:
-        audit(args.target, Path(args.out), args.cache)
+        audit(args.target, Path(args.out), args.cache, categories=args.categories)
     except (ConfigError, ValueError, FileNotFoundError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

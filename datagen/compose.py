@@ -21,7 +21,6 @@ import numpy as np
 from datagen.assets.base import Background
 from nocsforge_core.camera25 import mask_bbox, to_mm
 from nocsforge_core.images import image_noise_sigma
-from nocsforge_core.categories import MUG_ID
 from datagen.config import HarmonizeConfig, SceneConfig
 from datagen.render import RenderOut
 from datagen.sample import FrameSpec, frame_rng
@@ -185,7 +184,7 @@ def compose(background: Background, render: RenderOut, spec: FrameSpec, cfg: Sce
         nocs[rows, cols] = np.clip(n, -0.5, 0.5)
         nocs_valid[rows, cols] = True
         handle_visible = True
-        if obj.cls_id == MUG_ID:
+        if obj.cls_id in cfg.category_set.part_ids:  # the mug rule: is its part (handle) seen?
             handle_visible = int((m & render.handle).sum()) >= rc.handle_min_pixels
         instances.append(InstanceLabel(
             inst_id=obj.inst_id, cls_id=obj.cls_id, category=obj.category, synset=obj.synset,

@@ -14,7 +14,8 @@ from pydantic import ConfigDict, Field, field_validator, model_validator
 
 from datagen.assets.background_folders import BackgroundFolderConfig
 from datagen.assets.mesh_index import MeshFolderConfig
-from nocsforge_core.categories import CATEGORY_NAMES
+from nocsforge_core.categories import CATEGORY_NAMES, DISTRACTOR_NAME, NOCS
+from nocsforge_core.category_set import CategorySet, category_set_from_dict, load_category_set
 from nocsforge_core.config import StrictModel, load_model, validate_model
 from nocsforge_core.errors import ConfigError  # noqa: F401  (re-exported)
 from nocsforge_core.resources import DEFAULT_SCENE, resolve_path
@@ -57,7 +58,9 @@ class CameraConfig(_Strict):
 class ObjectsConfig(_Strict):
     """Which objects a frame holds. ``count`` and ``distractors`` are inclusive ranges of
     category objects and class-0 distractors per frame; ``categories`` are mix weights;
-    ``diagonal_m`` overrides the metric box-diagonal range of a category."""
+    ``diagonal_m`` overrides the metric box-diagonal range of a category. Category names are
+    those of the scene's ``category_set`` (checked by :class:`SceneConfig`); the default weights
+    are 1 for each of its categories."""
 
     source: Literal["builtin", "folders"] = "builtin"
     folders: list[MeshFolderConfig] = Field(default_factory=list)
@@ -75,14 +78,6 @@ class ObjectsConfig(_Strict):
         if lo < 0 or hi > 18:
             raise ValueError("counts must lie in 0..18 (the NOCS loaders accept fewer than 20 mask values)")
         return (int(lo), int(hi))
-
-    @field_validator("categories", "diagonal_m")
-    @classmethod
-    def _check_names(cls, v):
-        bad = sorted(set(v) - set(CATEGORY_NAMES))
-        if bad:
-            raise ValueError(f"unknown categories {bad}; allowed: {list(CATEGORY_NAMES)}")
-        return v
 
     @field_validator("categories")
     @classmethod
@@ -200,11 +195,28 @@ class OutputConfig(_Strict):
     depth_sensor_on_background: bool = False
 
 
+def _category_set(v: Any) -> CategorySet:
+    """A scene's ``category_set``: a built-in name, a YAML path, an inline mapping or a set."""
+    if isinstance(v, CategorySet):
+        return v
+    if isinstance(v, dict):
+        return category_set_from_dict(v, "category_set")
+    if isinstance(v, (str, Path)):
+        return load_category_set(v)
+    raise ValueError(f"category_set must be a built-in set name (nocs, housecat6d, boxes), a YAML file or a "
+                     f"mapping with 'categories', got {type(v).__name__}")
+
+
 class SceneConfig(_Strict):
-    """A whole scene file. Every section is optional and defaults to the built-in demo."""
+    """A whole scene file. Every section is optional and defaults to the built-in demo.
+
+    ``category_set``: the categories of the dataset (:mod:`nocsforge_core.category_set`): a
+    built-in name (``nocs``, the default; ``housecat6d``; ``boxes``) or a YAML file (a path
+    relative to the working directory); the set is written into the dataset."""
 
     name: str = "scene"
     description: str = ""
+    category_set: CategorySet = NOCS
     camera: CameraConfig = CameraConfig()
     objects: ObjectsConfig = ObjectsConfig()
     backgrounds: BackgroundsConfig = BackgroundsConfig()
@@ -217,6 +229,47 @@ class SceneConfig(_Strict):
     # steps: box_scale, box_cage, nonlinear); each placed train object becomes a new
     # deformed instance whose NOCS map, model file and labels come from the deformed mesh.
     shape_augment: list[dict[str, Any]] = Field(default_factory=list)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _resolve_set(cls, data):
+        if not isinstance(data, dict) or data.get("category_set") is None:
+            return data
+        from nocsforge_core.errors import ConfigError
+
+        try:
+            cats = _category_set(data["category_set"])
+        except ConfigError as e:  # a set file's own error, named as it is
+            raise ValueError(f"category_set: {e}") from None
+        data = {**data, "category_set": cats}
+        objects = data.get("objects")
+        if cats != NOCS and (objects is None or (isinstance(objects, dict) and "categories" not in objects)):
+            data["objects"] = {**(objects or {}), "categories": {n: 1.0 for n in cats.names}}
+        return data
+
+    @model_validator(mode="after")
+    def _check_names(self):
+        cats = self.category_set
+        for key in ("categories", "diagonal_m"):
+            bad = sorted(set(getattr(self.objects, key)) - set(cats.names))
+            if bad:
+                raise ValueError(f"objects.{key}: unknown categories {bad}; allowed (category set "
+                                 f"{cats.name!r}): {list(cats.names)}")
+        allowed = (*cats.names, DISTRACTOR_NAME)
+        for i, f in enumerate(self.objects.folders):
+            bad = {k: c for k, c in (f.categories or {}).items() if c not in allowed}
+            if bad:
+                raise ValueError(f"objects.folders[{i}].categories maps {bad} to unknown names; allowed "
+                                 f"(category set {cats.name!r}): {list(allowed)}")
+        if self.objects.source == "builtin":
+            wanted = [n for n, w in self.objects.categories.items() if w > 0]
+            none = [n for n in wanted if not (cats.by_name[n].builtin_meshes and n in CATEGORY_NAMES)]
+            if none:
+                raise ValueError(f"objects.categories: {none} have no built-in meshes (category set {cats.name!r}; "
+                                 f"built-in meshes exist for {list(CATEGORY_NAMES)}); "
+                                 f"give objects.source: folders with a folder per category (plain layout: "
+                                 f"<root>/{none[0]}/*.obj), or set their weight to 0")
+        return self
 
     @model_validator(mode="after")
     def _check_blocks(self):
@@ -251,5 +304,10 @@ def load_scene(path: str | Path | None = None) -> SceneConfig:
 
 
 def scene_to_dict(cfg: SceneConfig) -> dict:
-    """JSON-ready form (tuples as lists), for the manifest."""
-    return cfg.model_dump(mode="json")
+    """JSON-ready form (tuples as lists), for the manifest; ``scene_from_dict`` reads it back.
+    The default NOCS set is left out (a scene of the six categories reads as before), any
+    other set is written whole."""
+    data = cfg.model_dump(mode="json", exclude={"category_set"})
+    if cfg.category_set != NOCS:
+        return {**data, "category_set": cfg.category_set.to_dict()}
+    return data

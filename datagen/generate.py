@@ -28,6 +28,7 @@ from datagen.preflight import (assets_digest, check_arguments, check_compatible,
                                 ignored_mesh_folders, remove_stale_temporaries,
                                 unused_mesh_folders_warning)
 from nocsforge_core.camera25 import frame_done
+from nocsforge_core.category_set import CATEGORIES_FILE
 from nocsforge_core.files import atomic_write_text, lock_output
 
 MANIFEST_VERSION = 1
@@ -139,9 +140,13 @@ def write_manifest(job: GenerateJob, plan: RunPlan, summary: RunSummary | None, 
         "splits": counts,
         "skipped": dict(sorted(summary.skipped.items())) if summary else {},
         "scene": scene_to_dict(cfg),
+        "categories": {"file": CATEGORIES_FILE, "name": cfg.category_set.name, "digest": cfg.category_set.digest,
+                       "names": list(cfg.category_set.names)},
         "versions": versions(),
         **(extra or {}),
     }
+    # The set first: a reader that finds the manifest finds what its class ids mean.
+    atomic_write_text(out / CATEGORIES_FILE, cfg.category_set.to_yaml())
     atomic_write_text(out / "manifest.json", json.dumps(manifest, indent=2, sort_keys=True) + "\n")
     return status
 
@@ -209,7 +214,7 @@ def generate(cfg: SceneConfig, out: Path, frames: int = 100, seed: int = 0, work
     the run (:func:`nocsforge_core.files.lock_output`): a second run into it is refused.
     """
     out = Path(out)
-    check_arguments(frames, workers, layout, executor)
+    check_arguments(frames, workers, layout, executor, cfg.category_set)
     plan = plan_frames(cfg, frames, val_frames)
     shard_i, shard_n = parse_shard(shard)
     check_out_folder(out)
@@ -268,7 +273,7 @@ def _generate_locked(cfg: SceneConfig, out: Path, plan: RunPlan, shard_i: int, s
         prepare_assets(assets, workers if executor == "local" else 1, progress, log)
     ignored = ignored_mesh_folders(cfg)
     if ignored:
-        log(f"warning: {unused_mesh_folders_warning(ignored)}")
+        log(f"warning: {unused_mesh_folders_warning(ignored, cfg.category_set)}")
     extra = {"assets_digest": digest, "asset_skips": _asset_skips(assets), "ignored_mesh_folders": len(ignored)}
     write_manifest(job, plan, None, K, extra)
     t0, t0_wall = time.perf_counter(), time.time()
@@ -299,7 +304,7 @@ def _generate_locked(cfg: SceneConfig, out: Path, plan: RunPlan, shard_i: int, s
     if layout == "camera25":  # mug_meta.pkl from every mug model written so far, this run's and earlier
         from datagen.write import write_camera25_extras
 
-        write_camera25_extras(out, {"train": plan.n_train, "val": plan.n_val})
+        write_camera25_extras(out, {"train": plan.n_train, "val": plan.n_val}, cfg.category_set)
     if shard_n > 1:
         summary.skipped.clear()  # another shard's frames may still be running: not "complete"
     status = write_manifest(job, plan, None if interrupted else summary, K, extra)
@@ -329,10 +334,9 @@ def _checked_assets(cfg: SceneConfig, cache_dir, log=print, splits: tuple[str, .
     """This process's AssetLibrary, validated: fail before any frame is rendered when a
     requested category has no usable model or a split (of those the run renders) no background."""
     from datagen.assets.library import AssetLibrary
-    from nocsforge_core.categories import CATEGORY_NAMES
 
     lib = AssetLibrary(cfg, cache_dir=cache_dir)
-    wanted = [c for c in CATEGORY_NAMES if cfg.objects.categories.get(c, 0) > 0]
+    wanted = [c for c in cfg.category_set.names if cfg.objects.categories.get(c, 0) > 0]
     lib.validate(wanted, log, splits)
     for split in splits:
         missing = [c for c in wanted if not lib.model_ids(c, split)]

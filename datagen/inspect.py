@@ -27,7 +27,9 @@ from nocsforge_core.camera25 import (CAMERA_Z_FLIP, MUG_CLASS_ID, MUG_SYNSET, ca
                                 frame_done, frame_prefix, load_pickle, mask_bbox, model_dir, mug_recentre,
                                 read_bbox_extents, read_color, read_depth_mm, read_label_dict, read_mask, read_meta,
                                 read_obj_positions, undo_spd_mug)
-from nocsforge_core.categories import BY_ID
+from nocsforge_core.categories import NOCS, CategorySet
+from nocsforge_core.category_set import dataset_category_set
+from nocsforge_core.errors import ConfigError
 from nocsforge_core.files import to_jsonable
 
 # A NOCS value is stored with 8 bits: rounding error <= 0.5/255; allow float slack on top.
@@ -47,6 +49,7 @@ class InspectReport:
     diagonal_m: dict = field(default_factory=lambda: defaultdict(list))
     max_nocs_error: float = 0.0
     models_checked: int = 0
+    categories: CategorySet = NOCS  # the dataset's set (its categories.yaml)
 
     @property
     def ok(self) -> bool:
@@ -58,12 +61,15 @@ class InspectReport:
                  f"largest NOCS back-projection error: {self.max_nocs_error:.5f} (tolerance {NOCS_TOLERANCE:.5f})"]
         lines.append(f"{'category':<8} {'inst':>6} {'px med':>7} {'dist m':>12} {'diag m':>12}")
         for cls_id in sorted(self.instances):
-            name = BY_ID[cls_id].name
+            c = self.categories.by_id.get(cls_id)
+            name = c.name if c is not None else f"id {cls_id}"
             px, dist, diag = self.visible_pixels[cls_id], self.distance_m[cls_id], self.diagonal_m[cls_id]
             lines.append(f"{name:<8} {self.instances[cls_id]:>6} {np.median(px):>7.0f} "
                          f"{np.min(dist):>5.2f}-{np.max(dist):<5.2f} {np.min(diag):>5.3f}-{np.max(diag):<5.3f}")
-        if self.instances.get(6):
-            lines.append(f"mug handle visible: {self.handle_visible[1]} of {self.instances[6]}")
+        for cls_id, part in sorted(self.categories.part_ids.items()):
+            if self.instances.get(cls_id):
+                name = self.categories.by_id[cls_id].name
+                lines.append(f"{name} {part} visible: {self.handle_visible[1]} of {self.instances[cls_id]}")
         if self.failures:
             lines.append(f"FAILED: {len(self.failures)} problems")
             lines += [f"  - {f}" for f in self.failures[:max_failures]]
@@ -166,7 +172,7 @@ def check_frame(prefix: Path, K: np.ndarray, report: InspectReport, sensor_depth
         report.visible_pixels[cls_id].append(int(m.sum()))
         report.distance_m[cls_id].append(float(np.linalg.norm(t)))
         report.diagonal_m[cls_id].append(s)
-        if cls_id == 6:
+        if cls_id in report.categories.part_ids:
             report.handle_visible[int(labels["handle_visibility"][k])] += 1
 
 
@@ -222,6 +228,11 @@ def inspect_dataset(root: Path) -> InspectReport:
         splits = {s: int(info["frames_requested"]) for s, info in manifest["splits"].items()}
     except (ValueError, KeyError, TypeError, AttributeError) as err:
         report.failures.append(f"{mpath}: not a nocsforge manifest ({type(err).__name__}: {err})")
+        return report
+    try:
+        report.categories = dataset_category_set(root)
+    except ConfigError as err:
+        report.failures.append(str(err))
         return report
     used: dict[tuple[str, str, str], list] = defaultdict(list)
     layout = manifest.get("layout", "nocsforge")

@@ -24,8 +24,9 @@ from nocsforge_core.files import TMP_PREFIX, TMP_SUFFIX, content_key, file_stamp
 STALE_CACHE_TMP_S = 3600.0
 
 
-def check_arguments(frames: int, workers: int, layout: str, executor: str) -> None:
-    """ValueError naming the option for an argument no run can use."""
+def check_arguments(frames: int, workers: int, layout: str, executor: str, categories=None) -> None:
+    """ValueError naming the option for an argument no run can use (``categories``: the
+    scene's set; the camera25 layout is the six NOCS categories' format)."""
     if frames < 1:
         raise ValueError(f"--frames must be >= 1, got {frames}")
     if workers < 1:
@@ -34,6 +35,12 @@ def check_arguments(frames: int, workers: int, layout: str, executor: str) -> No
         raise ValueError(f"--layout must be nocsforge or camera25, got {layout!r}")
     if executor not in ("local", "ray"):
         raise ValueError(f"--executor must be local or ray, got {executor!r}")
+    if layout == "camera25" and categories is not None:
+        from nocsforge_core.categories import NOCS
+
+        if categories != NOCS:
+            raise ValueError(f"--layout camera25 is the format of the six NOCS categories (SPD's and HS-Pose's "
+                             f"loaders know only those); category set {categories.name!r} needs --layout nocsforge")
 
 
 def check_out_folder(out: Path) -> None:
@@ -124,16 +131,16 @@ def ignored_mesh_folders(cfg: SceneConfig) -> list[str]:
     otherwise vanish without a word. The run warns and counts them in the manifest."""
     if cfg.objects.source != "folders":
         return []
-    return unused_mesh_folders(cfg.objects.folders)
+    return unused_mesh_folders(cfg.objects.folders, cfg.category_set)
 
 
-def unused_mesh_folders(folders) -> list[str]:
+def unused_mesh_folders(folders, categories=None) -> list[str]:
     """:func:`ignored_mesh_folders` of a list of mesh folder configs (``nocsforge assets``
-    audits folders without a scene)."""
+    audits folders without a scene); ``categories``: the set (None: NOCS)."""
     from datagen.assets.mesh_index import detect_mesh_layout
-    from nocsforge_core.categories import CATEGORY_NAMES, DISTRACTOR_NAME
+    from nocsforge_core.categories import DISTRACTOR_NAME, NOCS
 
-    known = {*CATEGORY_NAMES, DISTRACTOR_NAME}
+    known = {*(categories or NOCS).names, DISTRACTOR_NAME}
     out = []
     for f in folders:
         root = Path(f.path).expanduser()
@@ -146,16 +153,17 @@ def unused_mesh_folders(folders) -> list[str]:
     return out
 
 
-def unused_mesh_folders_warning(ignored: list[str]) -> str | None:
+def unused_mesh_folders_warning(ignored: list[str], categories=None) -> str | None:
     """The one warning line for :func:`unused_mesh_folders` (None when there are none), with
     the closest category name of each misspelt folder (``Bottles`` -> ``bottle``)."""
     import difflib
 
-    from nocsforge_core.categories import CATEGORY_NAMES, DISTRACTOR_NAME
+    from nocsforge_core.categories import DISTRACTOR_NAME, NOCS
 
     if not ignored:
         return None
-    names = [*CATEGORY_NAMES, DISTRACTOR_NAME]
+    cats = categories or NOCS
+    names = [*cats.names, DISTRACTOR_NAME]
     close = []
     for folder in ignored:
         name = Path(folder).name
@@ -163,8 +171,9 @@ def unused_mesh_folders_warning(ignored: list[str]) -> str | None:
         if hit:
             close.append(f"{name} -> {hit[0]}")
     text = (f"{len(ignored)} mesh sub-folders are named after no category and are not used "
-            f"(e.g. {ignored[0]}); name them {list(CATEGORY_NAMES)} or 'distractor', or map them with the "
-            f"folder's 'categories'")
+            f"(e.g. {ignored[0]}); name them {list(cats.names)} or 'distractor', or map them with the "
+            f"folder's 'categories'" + ("" if cats != NOCS else "; other categories need a category set "
+                                        "(the scene's category_set)"))
     return text + (f"; did you mean: {', '.join(close)}" if close else "")
 
 

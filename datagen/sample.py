@@ -15,7 +15,7 @@ import numpy as np
 
 from datagen.config import SceneConfig
 from nocsforge_core.skips import Skipped
-from nocsforge_core.categories import BY_NAME, CATEGORY_NAMES, DISTRACTOR_NAME
+from nocsforge_core.categories import DISTRACTOR_NAME
 from nocsforge_core.geometry import rotation_y
 from nocsforge_core.seeds import make_rng
 
@@ -95,7 +95,7 @@ def _upright_rotation(normal: np.ndarray, axis_u: np.ndarray, yaw: float) -> np.
 def _choose_models(cfg: SceneConfig, assets, split: str, rng: np.random.Generator) -> list[tuple[str, str]]:
     """(category, model_id) of the category objects then the distractors of a frame."""
     oc = cfg.objects
-    names = [n for n in CATEGORY_NAMES if oc.categories.get(n, 0.0) > 0 and assets.model_ids(n, split)]
+    names = [n for n in cfg.category_set.names if oc.categories.get(n, 0.0) > 0 and assets.model_ids(n, split)]
     if not names:
         raise Skipped("no_models", f"no category has models in split {split!r}")
     weights = np.array([oc.categories[n] for n in names], dtype=np.float64)
@@ -171,7 +171,7 @@ def sample_frame(cfg: SceneConfig, seed: int, split: str, index: int, assets, at
         if name == DISTRACTOR_NAME:
             drange = cfg.objects.distractor_diagonal_m
         else:
-            drange = cfg.objects.diagonal_m.get(name, BY_NAME[name].diagonal_range_m)
+            drange = cfg.objects.diagonal_m.get(name, cfg.category_set.by_name[name].diagonal_range_m)
         s = float(rng.uniform(*drange))
         radius = 0.5 * s * float(np.hypot(ext[0], ext[2]))
         yaw = float(rng.uniform(0.0, 2.0 * np.pi))

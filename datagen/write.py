@@ -26,7 +26,7 @@ from nocsforge_core.camera25 import (CAMERA_Z_FLIP, MUG_SYNSET, SPLITS, MetaLine
                                 composed_depth_path, encode_coord, format_bbox_txt, format_camera_obj, format_meta,
                                 frame_done, frame_prefix, label_files, make_label, model_dir, mug_recentre,
                                 portable_pickle, read_meta, read_obj_positions, spd_label)
-from nocsforge_core.categories import CATEGORIES
+from nocsforge_core.categories import NOCS, CategorySet
 from nocsforge_core.files import atomic_write_bytes, atomic_write_text
 
 LAYOUTS = ("nocsforge", "camera25")
@@ -159,7 +159,7 @@ def model_mug_meta(model: ObjectModel) -> tuple[np.ndarray, float, np.ndarray]:
     return mug_recentre(camera_obj_positions(model.mesh.vertices) * CAMERA_Z_FLIP, model.model_id)
 
 
-def write_camera25_extras(root: Path, n_frames: dict[str, int]) -> None:
+def write_camera25_extras(root: Path, n_frames: dict[str, int], categories: CategorySet = NOCS) -> None:
     """The camera25 files that hold more than one frame, so that SPD's preprocessing and the
     HS-Pose / GPV-Pose loaders run unchanged on ``root`` (rewritten from the files on disk at
     the end of every run, so a resumed run counts every frame and mug):
@@ -180,10 +180,11 @@ def write_camera25_extras(root: Path, n_frames: dict[str, int]) -> None:
     root = Path(root)
     meta = {}
     for split in SPLITS:
-        for cat in CATEGORIES:
-            (root / "obj_models" / split / cat.synset).mkdir(parents=True, exist_ok=True)
+        for cat in categories.categories:  # SPD's loaders list a folder per category's synset
+            (root / "obj_models" / split / cat.file_synset).mkdir(parents=True, exist_ok=True)
         mugs = root / "obj_models" / split / MUG_SYNSET
-        for d in sorted(p for p in mugs.iterdir() if (p / "model.obj").is_file()):
+        found = sorted(p for p in mugs.iterdir() if (p / "model.obj").is_file()) if mugs.is_dir() else []
+        for d in found:
             shift, scale, _ = mug_recentre(read_obj_positions(d / "model.obj") * CAMERA_Z_FLIP, d.name)
             meta[d.name] = [shift, float(scale)]
     atomic_write_bytes(root / "obj_models" / "mug_meta.pkl", portable_pickle(dict(sorted(meta.items()))))

@@ -37,6 +37,8 @@ DISTRACTOR_NAME = "distractor"
 DISTRACTOR_ID = 0
 MAX_ID = 255  # class ids are written into uint8 maps
 BUILTIN_SETS = ("nocs", "housecat6d", "boxes")
+# The set of a dataset (beside its manifest.json) or of a results folder (beside the pickles).
+CATEGORIES_FILE = "categories.yaml"
 _NAME = re.compile(r"^[a-z0-9][a-z0-9_-]*$")
 
 
@@ -230,6 +232,22 @@ def load_category_set(spec: str | Path | CategorySet | None = None) -> CategoryS
                           f"such file")
     return load_model(CategorySet, p, "category set", file_kind="category set file",
                       not_mapping="a category set file holds a mapping with a 'categories' list")
+
+
+MAX_SET_BYTES = 4 << 20  # a set file of a dataset is untrusted: bound what is read
+
+
+def dataset_category_set(root: str | Path) -> CategorySet:
+    """The set of a dataset or results folder: its ``categories.yaml`` (validated; a
+    ConfigError naming the file when it is bad), NOCS's six categories when it has none (every
+    dataset made before sets were data, CAMERA25, REAL275)."""
+    f = Path(root) / CATEGORIES_FILE
+    if not f.is_file():
+        return _builtin("nocs")
+    if f.stat().st_size > MAX_SET_BYTES:
+        raise ConfigError(f"{f}: {f.stat().st_size} bytes, more than a category set file holds "
+                          f"({MAX_SET_BYTES >> 20} MB at most)")
+    return load_category_set(f)
 
 
 _CACHE: dict[str, CategorySet] = {}

@@ -37,7 +37,7 @@ import numpy as np
 import trimesh
 
 from nocsforge_core.camera25 import load_gts, load_label, mask_bbox, read_color, read_depth_m, read_mask, read_meta, read_nocs
-from nocsforge_core.categories import MUG_ID
+from nocsforge_core.categories import MUG_ID, NOCS, CategorySet
 from nocsforge_core.files import atomic_write, atomic_write_bytes, content_key, file_stamp
 from nocsforge_core.seeds import stable_seed
 from nocsforge_core.geometry import split_RT
@@ -102,7 +102,8 @@ class DatasetIndex:
     """The frames of one split of one dataset. ``len(index)``, ``index.frame_ids``,
     ``index.read(i)``, ``index.model_points(model_id, n)``; ``index.missing`` lists frames
     skipped because a file was missing (the CAMERA loaders' rule). A layout subclasses it,
-    lists its frames into ``frames`` and overrides the hooks below."""
+    lists its frames into ``frames`` and overrides the hooks below. ``index.categories``: the
+    dataset's category set (what its class ids mean; NOCS's six unless the dataset says)."""
 
     layout: ClassVar[str] = ""
     spd_labels: ClassVar[bool] = False  # label files come from SPD's preprocessing
@@ -118,6 +119,7 @@ class DatasetIndex:
         self.missing: list[str] = []
         self._models: dict[tuple[str, int], np.ndarray] = {}
         self._poses: dict[str, dict] = {}
+        self.categories: CategorySet = NOCS
 
     # layout hooks
     def _list_frame(self, fid: str, prefix: Path, names: set[str], composed_dir: Path | None = None,

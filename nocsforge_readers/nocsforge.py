@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from nocsforge_core.camera25 import CAMERA_Z_FLIP, FRAMES_PER_FOLDER, camera_convention, frames_root
+from nocsforge_core.category_set import CATEGORIES_FILE, dataset_category_set
 from nocsforge_readers.base import DatasetIndex, FrameFiles, register_layout
 from nocsforge_readers.folders import listdir
 from nocsforge_readers.camera25 import ObjModelsMixin
@@ -40,6 +41,11 @@ class NocsforgeIndex(ObjModelsMixin, DatasetIndex):
         super().__init__(root, split, depth="composed" if depth == "auto" else depth, cache_dir=cache_dir, K=K)
         self.manifest = man
         self.manifest_path = manifest_path
+        self.categories = dataset_category_set(self.root)  # its categories.yaml: what id 7 means
+        listed = man.get("categories")
+        if isinstance(listed, dict) and listed.get("digest") not in (None, self.categories.digest):
+            raise ValueError(f"{self.root / CATEGORIES_FILE}: not the category set {manifest_path} was written with "
+                             f"(digest {self.categories.digest} != {listed.get('digest')}); restore the file")
         frames_dir = frames_root(self.root, self.written_layout)
         self._camera = camera_convention(self.root, self.written_layout)
         self.spd_labels = self._camera  # mug labels re-centred as SPD's: recovered from the map

@@ -44,6 +44,7 @@ import numpy as np
 
 from nocsforge_core.camera25 import load_pickle
 from nocsforge_core.categories import NOCS, CategorySet, load_category_set
+from nocsforge_core.category_set import CATEGORIES_FILE  # the set of a results folder (nocsforge predict)
 from nocsforge_core.errors import ConfigError
 from nocsforge_core.files import to_jsonable
 from nocsforge_core.report import Report, png_bytes, write_text
@@ -72,7 +73,6 @@ class ResultsFormatError(ValueError):
 # ----------------------------------------------------------------------------- reading
 
 
-CATEGORIES_FILE = "categories.yaml"  # the category set of a results folder (nocsforge predict)
 
 
 def results_category_set(paths: str | Path | Sequence[str | Path], spec=None) -> CategorySet:

@@ -45,8 +45,8 @@ def scene_intrinsics(cfg: SceneConfig) -> np.ndarray:
 def mesh_source(cfg: SceneConfig, cache_dir=None) -> MeshSource:
     """The scene's ``objects.source``."""
     if cfg.objects.source == "builtin":
-        return BuiltinMeshes(DiskCache(cache_dir, "meshes") if cache_dir is not None else None)
-    return MeshLibrary(list(cfg.objects.folders), cache_dir=cache_dir)
+        return BuiltinMeshes(DiskCache(cache_dir, "meshes") if cache_dir is not None else None, cfg.category_set)
+    return MeshLibrary(list(cfg.objects.folders), cache_dir=cache_dir, categories=cfg.category_set)
 
 
 def background_source(cfg: SceneConfig, cache_dir=None) -> BackgroundSource:

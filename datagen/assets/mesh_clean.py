@@ -164,7 +164,7 @@ def _unit_guess(diagonal: float) -> str:
     return "m" if diagonal < 3.0 else ("cm" if diagonal < 150.0 else "mm")
 
 
-def _orientation(vertices, faces, up: str, front: str, category: str):
+def _orientation(vertices, faces, up: str, front: str, rule: mesh_orient.OrientRule):
     """The rotation to NOCS and what it records (``up`` / ``front``: axes or "auto")."""
     if up != "auto":
         f = "-z" if front == "auto" else front
@@ -172,20 +172,21 @@ def _orientation(vertices, faces, up: str, front: str, category: str):
             f = next(a for a in ("-z", "+x", "-y", "+z", "-x", "+y") if abs(np.dot(AXES[up], AXES[a])) < 0.5)
         R = canonical_rotation(up, f)
         return mesh_orient.Orientation(R, list(AXES[up]), list(AXES[f]), "given")
-    if category in mesh_orient.SYMMETRIC:
-        return mesh_orient.auto_symmetric(vertices, faces, category)
+    if rule.orient != "resting":
+        return mesh_orient.auto_symmetric(vertices, faces, rule)
     return mesh_orient.auto_resting(vertices, faces, np.array(AXES["-z" if front == "auto" else front]))
 
 
 def prepare_mesh(path: str | Path, up: str = "+y", front: str = "-z", max_faces: int = 5_000_000,
                  detect_handle: bool = False, rng: np.random.Generator | None = None,
                  sandbox: str | Path | None = None, category: str = "distractor", face_budget: int = 10_000,
-                 max_texture_px: int = 2048, min_thickness: float = 0.01, check_frame: bool = True) -> dict:
+                 max_texture_px: int = 2048, min_thickness: float = 0.01, check_frame: bool = True,
+                 rule: mesh_orient.OrientRule | None = None) -> dict:
     """Load, check, orient, clean, simplify and normalise one mesh file; the array form of the result.
 
     Raises a mesh :class:`~nocsforge_core.skips.Skipped` for unusable files. ``up`` /
-    ``front``: the source's axes, or "auto" (:mod:`datagen.assets.mesh_orient`, by
-    ``category``). ``detect_handle`` (mugs) adds ``handle_faces``; ``rng`` seeds the surface
+    ``front``: the source's axes, or "auto" (:mod:`datagen.assets.mesh_orient`, by ``rule``,
+    default the NOCS ``category``'s). ``detect_handle`` (mugs) adds ``handle_faces``; ``rng`` seeds the surface
     sampling of the handle fit; ``sandbox`` as in :func:`load_parts`. More than
     ``face_budget`` faces: decimated; a texture longer than ``max_texture_px``: downscaled;
     smallest / largest box extent below ``min_thickness``: skipped ("flat"); ``check_frame``:
@@ -193,6 +194,7 @@ def prepare_mesh(path: str | Path, up: str = "+y", front: str = "-z", max_faces:
     missing is logged (the flat colour is used instead).
     """
     path = Path(path)
+    rule = mesh_orient.OrientRule.of(category) if rule is None else rule
     if path.suffix.lower() in (".obj", ".gltf") and path.is_file():
         missing = referenced_files(path)[1]
         if missing:
@@ -240,7 +242,7 @@ def prepare_mesh(path: str | Path, up: str = "+y", front: str = "-z", max_faces:
         raise Skipped.mesh("flat", path, f"extents {np.round(extents[::-1], 6).tolist()} along its principal axes: "
                           f"thinner than min_thickness={min_thickness} of the largest (a single sheet)")
     try:
-        orient = _orientation((vertices - (lo + hi) / 2) / source_diag, faces, up, front, category)
+        orient = _orientation((vertices - (lo + hi) / 2) / source_diag, faces, up, front, rule)
     except Exception as e:  # e.g. a degenerate convex hull; the mesh cannot be oriented
         raise Skipped.mesh("orientation", path, f"up: auto failed: {type(e).__name__}: {e}") from None
     vertices = vertices @ orient.R.T
@@ -290,7 +292,7 @@ def prepare_mesh(path: str | Path, up: str = "+y", front: str = "-z", max_faces:
         arrays["handle_faces"] = handle
         info["handle_found"] = bool(handle.any())
     if check_frame:
-        why = mesh_orient.check_canonical(vertices, faces, category, handle)
+        why = mesh_orient.check_canonical(vertices, faces, rule, handle)
         if why is not None:
             raise Skipped.mesh("orientation", path, f"{why}; up was {up!r}" + (
                 "" if up == "auto" else " (try up: auto, or a per-file override)"))

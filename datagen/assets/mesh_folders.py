@@ -22,13 +22,13 @@ from pathlib import Path
 
 import numpy as np
 
-from datagen.assets import mesh_clean
+from datagen.assets import mesh_clean, mesh_orient
 from datagen.assets.base import ObjectModel
 from datagen.assets.cache import DiskCache, StampedManifest, code_digest
 from datagen.assets.mesh_index import (MESH_SUFFIXES, PLAIN_DISTRACTOR_SYNSET, SPLITS, MeshEntry, MeshFolderConfig,
                                        MeshOverride, assign_splits, detect_mesh_layout, index_folder, sanitise,
                                        seeded_val_ids)
-from nocsforge_core.categories import CATEGORY_NAMES, DISTRACTOR_NAME, MUG_ID
+from nocsforge_core.categories import DISTRACTOR_NAME, NOCS, CategorySet
 from nocsforge_core.files import content_key, file_stamp, sha256_bytes, sha256_file
 from nocsforge_core.skips import Skipped
 
@@ -87,11 +87,13 @@ class MeshLibrary:
 
     cache_dir: where prepared meshes are kept (``<cache_dir>/meshes``); None keeps only the
     last ``memory_items`` in memory. rng_seed: seeds the surface sampling of the mug-handle
-    fit (so it is part of a mug's cache key).
+    fit (so it is part of a mug's cache key). categories: the category set whose folders,
+    synsets, ids and orientation rules are read (default NOCS).
     """
 
     def __init__(self, folders: list[MeshFolderConfig], cache_dir: Path | None = None, rng_seed: int = 0,
-                 memory_items: int = 16):
+                 memory_items: int = 16, categories: CategorySet = NOCS):
+        self.categories = categories
         self.folders = [f if isinstance(f, MeshFolderConfig) else MeshFolderConfig.model_validate(f)
                         for f in folders]
         self.cache = DiskCache(cache_dir, "meshes") if cache_dir is not None else None
@@ -109,7 +111,7 @@ class MeshLibrary:
         for i, cfg in enumerate(self.folders):
             root = Path(cfg.path).expanduser()
             self._layouts.append(cfg.layout if cfg.layout != "auto" or not root.is_dir() else detect_mesh_layout(root))
-            for entry in index_folder(i, cfg, set(self._entries)):
+            for entry in index_folder(i, cfg, set(self._entries), categories):
                 self._add(entry)
         self._by_key: dict[tuple[str, str], list[str]] = {}
         self._apply_skip_manifest()
@@ -163,10 +165,10 @@ class MeshLibrary:
         self._manifest.update(changes)
 
     # -- queries ----------------------------------------------------------------------------
-    @staticmethod
-    def _check_query(category: str, split: str) -> None:
-        if category not in (*CATEGORY_NAMES, DISTRACTOR_NAME):
-            raise KeyError(f"unknown category {category!r}; expected one of {[*CATEGORY_NAMES, DISTRACTOR_NAME]}")
+    def _check_query(self, category: str, split: str) -> None:
+        names = self.categories.names
+        if category not in (*names, DISTRACTOR_NAME):
+            raise KeyError(f"unknown category {category!r}; expected one of {[*names, DISTRACTOR_NAME]}")
         if split not in SPLITS:
             raise KeyError(f"unknown split {split!r}; expected one of {SPLITS}")
 
@@ -210,13 +212,14 @@ class MeshLibrary:
         settings = {"up": entry.up, "front": entry.front, "category": entry.category, "handle": detect_handle,
                     "seed": self.rng_seed if detect_handle else None, "face_budget": cfg.face_budget,
                     "max_texture_px": cfg.max_texture_px, "min_thickness": cfg.min_thickness,
-                    "check_frame": cfg.check_frame}
+                    "check_frame": cfg.check_frame,
+                    "rule": mesh_orient.OrientRule.of(entry.category, self.categories).key()}
         key = self._keys[entry.model_id] = content_key(_code_version(), sha256_bytes(data), deps, settings)
         return key
 
     def _arrays(self, entry: MeshEntry) -> dict:
         cfg = self.folders[entry.folder]
-        detect_handle = entry.cls_id == MUG_ID
+        detect_handle = entry.cls_id in self.categories.part_ids
         if entry.override is not None and entry.override.skip:
             why = entry.override.skip if isinstance(entry.override.skip, str) else "skip: true"
             raise Skipped.mesh("override", entry.path, f"per-file override: {why}")
@@ -238,7 +241,8 @@ class MeshLibrary:
             arrays = mesh_clean.prepare_mesh(entry.path, entry.up, entry.front, cfg.max_faces, detect_handle, rng,
                                              sandbox=Path(cfg.path).expanduser(), category=entry.category,
                                              face_budget=cfg.face_budget, max_texture_px=cfg.max_texture_px,
-                                             min_thickness=cfg.min_thickness, check_frame=cfg.check_frame)
+                                             min_thickness=cfg.min_thickness, check_frame=cfg.check_frame,
+                                             rule=mesh_orient.OrientRule.of(entry.category, self.categories))
         except Skipped as err:
             # Remember verdicts that depend on the bytes alone; "unreadable" may also mean a
             # missing optional package or a passing I/O error, so it is retried next run.
@@ -263,7 +267,8 @@ class MeshLibrary:
         mesh.metadata.update({"model_id": model_id, "source": str(entry.path), **info})
         return ObjectModel(model_id=model_id, category=entry.category, cls_id=entry.cls_id,
                            synset=entry.synset, mesh=mesh,
-                           handle_faces=handle if entry.cls_id == MUG_ID else None, source=str(entry.path))
+                           handle_faces=handle if entry.cls_id in self.categories.part_ids else None,
+                           source=str(entry.path))
 
     @property
     def memory_hits(self) -> int:

@@ -35,10 +35,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
-from pydantic import Field, ValidationError, field_validator, model_validator
+from pydantic import Field, ValidationError, model_validator
 
 from datagen.assets.mesh_clean import canonical_rotation
-from nocsforge_core.categories import BY_NAME, BY_SYNSET, CATEGORY_NAMES, DISTRACTOR_ID, DISTRACTOR_NAME
+from nocsforge_core.categories import DISTRACTOR_ID, DISTRACTOR_NAME, NOCS, CategorySet
 from nocsforge_core.config import StrictModel
 from nocsforge_core.errors import ConfigError, format_validation_error, read_yaml
 from nocsforge_core.seeds import digest as seed_digest
@@ -58,7 +58,7 @@ class MeshFolderConfig(StrictModel):
     path: str
     layout: Literal["shapenet", "nocs", "plain", "auto"] = "auto"
     # synset ids (shapenet / nocs) or sub-folder names (plain) -> category name or
-    # "distractor"; None: the six NOCS synsets / folders named like a category.
+    # "distractor"; None: the category set's synsets / folders named like a category.
     categories: dict[str, str] | None = None
     # The source's up axis (mapped to NOCS +y), or "auto": found per mesh from its geometry
     # (datagen.assets.mesh_orient). None: "auto" for the plain layout, "+y" for shapenet / nocs.
@@ -85,16 +85,6 @@ class MeshFolderConfig(StrictModel):
         """``up`` with None resolved for the folder's (detected) layout."""
         return self.up if self.up is not None else ("auto" if layout == "plain" else "+y")
 
-    @field_validator("categories")
-    @classmethod
-    def _check_categories(cls, v):
-        if v is not None:
-            allowed = (*CATEGORY_NAMES, DISTRACTOR_NAME)
-            bad = {k: c for k, c in v.items() if c not in allowed}
-            if bad:
-                raise ValueError(f"categories maps {bad} to unknown names; allowed: {list(allowed)}")
-        return v
-
     @model_validator(mode="after")
     def _check_axes(self):
         if self.up not in (None, "auto") and self.front != "auto":
@@ -111,13 +101,6 @@ class MeshOverride(StrictModel):
     unit: Literal["mm", "cm", "m", "in"] | None = None  # reported (NOCS normalises the size away)
     category: str | None = None
     skip: bool | str = False  # true or a reason: left out (counted as "override")
-
-    @field_validator("category")
-    @classmethod
-    def _known(cls, v):
-        if v is not None and v not in (*CATEGORY_NAMES, DISTRACTOR_NAME):
-            raise ValueError(f"unknown category {v!r}; allowed: {[*CATEGORY_NAMES, DISTRACTOR_NAME]}")
-        return v
 
     @model_validator(mode="after")
     def _check_axes(self):
@@ -207,17 +190,28 @@ def seeded_val_ids(ids: list[str], val_fraction: float, seed: int) -> set[str]:
 
 
 
-def index_folder(index: int, cfg: MeshFolderConfig, taken: set[str]) -> list[MeshEntry]:
+def check_folder_categories(index: int, cfg: MeshFolderConfig, cats: CategorySet) -> None:
+    """ValueError when the folder's ``categories`` map to names outside ``cats``."""
+    allowed = (*cats.names, DISTRACTOR_NAME)
+    bad = {k: c for k, c in (cfg.categories or {}).items() if c not in allowed}
+    if bad:
+        raise ValueError(f"objects.folders[{index}].categories maps {bad} to unknown names; allowed (category set "
+                         f"{cats.name!r}): {list(allowed)}")
+
+
+def index_folder(index: int, cfg: MeshFolderConfig, taken: set[str], cats: CategorySet = NOCS) -> list[MeshEntry]:
     """The meshes of folder ``index`` of a library, with their splits (nothing loaded).
-    ``taken``: ids of earlier folders (a plain file whose id is taken gets a hash suffix)."""
+    ``taken``: ids of earlier folders (a plain file whose id is taken gets a hash suffix);
+    ``cats``: the category set whose folders / synsets are read and whose ids are given."""
     root = Path(cfg.path).expanduser()
     if not root.is_dir():
         raise FileNotFoundError(f"objects.folders[{index}].path: mesh folder {root} does not exist")
+    check_folder_categories(index, cfg, cats)
     layout = detect_mesh_layout(root) if cfg.layout == "auto" else cfg.layout
     if layout == "plain":
-        found = _scan_plain(root, cfg, taken)
+        found = _scan_plain(root, cfg, taken, cats)
     else:
-        found = _scan_synsets(root, cfg, layout)
+        found = _scan_synsets(root, cfg, layout, cats)
     if not found:
         log.warning("mesh folder %s (layout %s) holds no mesh of a mapped category", root, layout)
     up_default = cfg.resolved_up(layout)
@@ -225,12 +219,15 @@ def index_folder(index: int, cfg: MeshFolderConfig, taken: set[str]) -> list[Mes
     for model_id, folder_split, path, category, synset in found:
         ov = read_override(path)
         if ov is not None and ov.category is not None and ov.category != category:
+            if ov.category not in (*cats.names, DISTRACTOR_NAME):
+                raise ConfigError(f"{path}: override category {ov.category!r} is not in category set {cats.name!r}; "
+                                  f"allowed: {[*cats.names, DISTRACTOR_NAME]}")
             category = ov.category
-            synset = BY_NAME[category].synset if category in BY_NAME else PLAIN_DISTRACTOR_SYNSET
+            synset = cats.by_name[category].file_synset if category in cats.by_name else PLAIN_DISTRACTOR_SYNSET
         up, front, how = up_default, cfg.front, "folder"
         if ov is not None and (ov.up is not None or ov.front is not None):
             up, front, how = ov.up or up, ov.front or front, "override"
-        cls_id = BY_NAME[category].cls_id if category in BY_NAME else DISTRACTOR_ID
+        cls_id = cats.by_name[category].cls_id if category in cats.by_name else DISTRACTOR_ID
         entries.append(MeshEntry(model_id, category, cls_id, synset, folder_split or "train", path, index,
                                  up, front, how, ov, folder_split))
     return assign_splits(entries, cfg, layout)
@@ -267,7 +264,7 @@ def _mapping(cfg: MeshFolderConfig, available: list[str], default: dict[str, str
     return dict(cfg.categories)
 
 
-def _scan_synsets(root: Path, cfg: MeshFolderConfig, layout: str):
+def _scan_synsets(root: Path, cfg: MeshFolderConfig, layout: str, cats: CategorySet = NOCS):
     found = []
     if layout == "nocs":
         nroot = _nocs_root(root)
@@ -279,7 +276,7 @@ def _scan_synsets(root: Path, cfg: MeshFolderConfig, layout: str):
     else:
         bases, pattern = [(root, None)], "models/model_normalized.obj"
     synsets = sorted({d.name for base, _ in bases for d in _synset_dirs(base)})
-    default = {s: c.name for s, c in BY_SYNSET.items()}
+    default = {s: c.name for s, c in cats.by_synset.items()}
     mapping = _mapping(cfg, synsets, default, root, "synsets")
     for base, folder_split in bases:
         for synset, category in sorted(mapping.items()):
@@ -311,9 +308,9 @@ def walk_files(top: Path) -> list[Path]:
     return out
 
 
-def _scan_plain(root: Path, cfg: MeshFolderConfig, taken: set[str]):
+def _scan_plain(root: Path, cfg: MeshFolderConfig, taken: set[str], cats: CategorySet = NOCS):
     subdirs = sorted(p.name for p in root.iterdir() if p.is_dir())
-    default = {n: n for n in subdirs if n in (*CATEGORY_NAMES, DISTRACTOR_NAME)}
+    default = {n: n for n in subdirs if n in (*cats.names, DISTRACTOR_NAME)}
     mapping = _mapping(cfg, subdirs, default, root, "folders")
     found, taken = [], set(taken)
     for folder, category in sorted(mapping.items()):
@@ -326,6 +323,6 @@ def _scan_plain(root: Path, cfg: MeshFolderConfig, taken: set[str]):
                 digest = hashlib.sha1(f"{root.resolve()}/{f.relative_to(root).as_posix()}".encode()).hexdigest()
                 model_id = f"{model_id}-{digest[:8]}"
             taken.add(model_id)
-            synset = BY_NAME[category].synset if category in BY_NAME else PLAIN_DISTRACTOR_SYNSET
+            synset = cats.by_name[category].file_synset if category in cats.by_name else PLAIN_DISTRACTOR_SYNSET
             found.append((model_id, None, f, category, synset))
     return found

@@ -23,11 +23,38 @@ from dataclasses import dataclass
 import numpy as np
 import trimesh
 
-SYMMETRIC = ("bottle", "bowl", "can", "mug")  # mug: its body
+from nocsforge_core.categories import NOCS, CategorySet
+
+SYMMETRIC = ("bottle", "bowl", "can", "mug")  # of the NOCS set (mug: its body)
 SNAP_DEG = 4.0
 ROUND_TOL = 0.04  # the canonical-frame check: median radial deviation about y, relative
 EXTENT_TOL = 0.08  # ... and |x extent - z extent| / max of the two (the body's, for mugs)
 _N_SAMPLES, _N_BINS, _N_SECTORS = 6000, 10, 24
+
+
+@dataclass(frozen=True)
+class OrientRule:
+    """How ``up: auto`` orients a category's meshes and whether the canonical-frame check
+    applies: ``orient`` (``neck_up``, ``opening_up``, ``heavier_down``: a symmetry axis, see
+    :func:`auto_symmetric`; ``resting``: :func:`auto_resting`), ``symmetric`` (round about y:
+    continuous symmetry or the mug rule) and ``handle`` (the mug rule: the handle is turned to
+    +x and left out of the roundness check)."""
+
+    orient: str = "resting"
+    symmetric: bool = False
+    handle: bool = False
+
+    @classmethod
+    def of(cls, category: str, cats: CategorySet = NOCS) -> "OrientRule":
+        """The rule of a category of ``cats`` (a distractor or unknown name: resting)."""
+        c = cats.by_name.get(category)
+        if c is None:
+            return cls()
+        kind = c.symmetry.kind
+        return cls(c.orientation_rule, kind in ("continuous_y", "mug_rule"), kind == "mug_rule")
+
+    def key(self) -> list:
+        return [self.orient, self.symmetric, self.handle]
 
 
 @dataclass
@@ -179,17 +206,19 @@ def _snap(a: np.ndarray, deg: float) -> np.ndarray:
     return np.eye(3)[k] * np.sign(a[k]) if np.degrees(np.arccos(min(abs(a[k]), 1.0))) <= deg else a
 
 
-def auto_symmetric(vertices: np.ndarray, faces: np.ndarray, category: str) -> Orientation:
-    """``up: auto`` for bottle / bowl / can / mug (module docstring)."""
+def auto_symmetric(vertices: np.ndarray, faces: np.ndarray, rule: OrientRule | str) -> Orientation:
+    """``up: auto`` for bottle / bowl / can / mug, or any category of a rule with a symmetry
+    axis (module docstring); ``rule`` may be a NOCS category name."""
+    rule = OrientRule.of(rule) if isinstance(rule, str) else rule
     pts = samples(vertices, faces)
     a, score = symmetry_axis(pts)
     p = profile(pts, a)
     detail = f"axis score {score:.3f}"
-    if category in ("bowl", "mug"):
+    if rule.orient == "opening_up":
         bottom, top = _end_fractions(p)
         flip = top > bottom + 0.05  # the top end is the closed one: the opening is at -a
         detail += f", closed-end fractions {bottom:.2f}/{top:.2f}"
-    elif category == "bottle":
+    elif rule.orient == "neck_up":
         rb, rt = _end_radii(p)
         flip = rt > rb  # the neck (narrower end) goes up
         detail += f", end radii {rb:.3f}/{rt:.3f}"
@@ -199,7 +228,7 @@ def auto_symmetric(vertices: np.ndarray, faces: np.ndarray, category: str) -> Or
     a = -a if flip else a
     R = _rotation_to_y(a)
     handle = None
-    if category == "mug":
+    if rule.handle:
         q = profile(pts @ R.T, np.array([0.0, 1.0, 0.0]))
         out = q.radius > 1.12 * np.maximum(q.body_r, 1e-9)
         handle = bool(out.sum() >= 0.01 * len(out))
@@ -247,20 +276,22 @@ def auto_resting(vertices: np.ndarray, faces: np.ndarray, front: np.ndarray) -> 
                        f"pose probability {float(probs[best]):.2f}, contact x probability {best_key[0]:.3f}")
 
 
-def check_canonical(vertices: np.ndarray, faces: np.ndarray, category: str,
+def check_canonical(vertices: np.ndarray, faces: np.ndarray, rule: OrientRule | str,
                     handle_faces: np.ndarray | None = None) -> str | None:
     """The canonical-frame check of a normalised mesh (NOCS frame): None when it passes, else
     why not. Symmetric categories: the radial spread about y (median relative deviation of the
     outermost radius, a fitted vertical axis) below ``ROUND_TOL`` and the x / z extents of the
-    body (a mug without its handle faces) equal within ``EXTENT_TOL``. Other categories: none."""
-    if category not in SYMMETRIC:
+    body (a mug without its handle faces) equal within ``EXTENT_TOL``. Other categories: none.
+    ``rule``: the category's :class:`OrientRule` or a NOCS category name."""
+    rule = OrientRule.of(rule) if isinstance(rule, str) else rule
+    if not rule.symmetric:
         return None
     body = faces if handle_faces is None or not np.any(handle_faces) else faces[~np.asarray(handle_faces, bool)]
     pts = samples(vertices, body)
     score = profile(pts, np.array([0.0, 1.0, 0.0])).score
     if score > ROUND_TOL:
         return f"not round about NOCS y: radial spread {score:.3f} > {ROUND_TOL} (symmetry axis elsewhere?)"
-    if category != "mug" or (handle_faces is not None and np.any(handle_faces)):
+    if not rule.handle or (handle_faces is not None and np.any(handle_faces)):
         used = vertices[np.unique(body)]
         ex, ez = np.ptp(used[:, 0]), np.ptp(used[:, 2])
         if abs(ex - ez) > EXTENT_TOL * max(ex, ez):

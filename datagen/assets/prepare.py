@@ -21,7 +21,7 @@ from dataclasses import dataclass
 from datagen.assets.sources import BuiltinBackgrounds, BuiltinMeshes
 from datagen.config import SceneConfig
 from nocsforge_core.skips import Skipped
-from nocsforge_core.categories import CATEGORY_NAMES, DISTRACTOR_NAME
+from nocsforge_core.categories import DISTRACTOR_NAME
 
 _LIB = None  # the AssetLibrary of a preparation process
 # Runs this long prepare by default: a full pool costs ~1 min of CPU once per machine, which a
@@ -59,7 +59,7 @@ def pending_jobs(lib) -> tuple[list[tuple[str, str]], int]:
                 jobs.append(("plane", bg_id))
     if isinstance(lib.meshes, BuiltinMeshes) and lib.meshes.cache is not None:
         oc = lib.cfg.objects
-        cats = [c for c in CATEGORY_NAMES if oc.categories.get(c, 0.0) > 0]
+        cats = [c for c in lib.cfg.category_set.names if oc.categories.get(c, 0.0) > 0]
         if oc.distractors[1] > 0:
             cats.append(DISTRACTOR_NAME)
         for split in ("train", "val"):

@@ -20,6 +20,7 @@ background statistics, the size check, counted skips).
 """
 from __future__ import annotations
 
+import dataclasses
 import gzip
 import json
 from collections.abc import Sequence
@@ -32,7 +33,7 @@ import augment.depth
 from datagen.assets import procedural_backgrounds, procedural_meshes
 from datagen.assets.base import Background, ObjectModel
 from datagen.assets.cache import DiskCache, code_digest
-from nocsforge_core.categories import CATEGORY_NAMES, DISTRACTOR_NAME
+from nocsforge_core.categories import CATEGORY_NAMES, DISTRACTOR_NAME, NOCS, CategorySet
 from nocsforge_core.files import atomic_write_bytes, content_key, to_jsonable
 
 __all__ = ["MeshSource", "BackgroundSource", "Report", "BuiltinMeshes", "BuiltinBackgrounds",
@@ -99,13 +100,29 @@ class BuiltinMeshes:
     With a ``cache`` (namespace ``meshes``) a model is built once per machine: its arrays go
     to ``<key>.npz`` and its ``model.obj`` text (trimesh's export, as :func:`datagen.write.write_model`
     writes it) to ``<key>.obj``; a cached and a fresh model have the same vertices, faces,
-    colours and handle faces, so frames render the same pixels."""
+    colours and handle faces, so frames render the same pixels.
 
-    def __init__(self, cache: DiskCache | None = None):
+    ``categories``: the scene's set; its categories with ``builtin_meshes`` take the
+    procedural meshes of the NOCS category of that name, with the set's id and synset."""
+
+    def __init__(self, cache: DiskCache | None = None, categories: CategorySet = NOCS):
         self.cache = cache
+        self.categories = categories
+        self._remap = categories != NOCS  # by value: a set reaches workers pickled
 
     def model_ids(self, category: str, split: str) -> tuple[str, ...]:
+        if self._remap and category != DISTRACTOR_NAME:
+            c = self.categories.by_name.get(category)
+            if c is None or not c.builtin_meshes or category not in CATEGORY_NAMES:
+                return ()
         return tuple(procedural_meshes.builtin_model_ids(category, split))
+
+    def load(self, model_id: str) -> ObjectModel:
+        model = self._load(model_id)
+        if not self._remap or model.category == DISTRACTOR_NAME:
+            return model
+        c = self.categories.by_name[model.category]
+        return dataclasses.replace(model, cls_id=c.cls_id, synset=c.file_synset)
 
     def content_key(self, model_id: str) -> str:
         return content_key(_mesh_generator_digest(), model_id)
@@ -117,7 +134,7 @@ class BuiltinMeshes:
         key = self.content_key(model_id)
         return self.cache.path(key, ".npz").is_file() and self.cache.path(key, _OBJ).is_file()
 
-    def load(self, model_id: str) -> ObjectModel:
+    def _load(self, model_id: str) -> ObjectModel:
         category, split, index = parse_builtin_model_id(model_id)
         if self.cache is None:
             return procedural_meshes.builtin_model(category, split, index)

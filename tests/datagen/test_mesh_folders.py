@@ -362,8 +362,9 @@ def test_category_without_usable_mesh_is_a_clear_error(tmp_path):
 def test_config_errors_name_the_key(tmp_path):
     with pytest.raises(ValidationError, match="layuot"):
         MeshFolderConfig(path="x", layuot="plain")
-    with pytest.raises(ValidationError, match="teapot"):
-        MeshFolderConfig(path="x", categories={"03797390": "teapot"})
+    # names are those of the category set, checked where the set is known (scene, library)
+    with pytest.raises(ValueError, match="teapot.*category set 'nocs'"):
+        MeshLibrary([MeshFolderConfig(path=str(tmp_path), categories={"03797390": "teapot"})], None)
     with pytest.raises(ValidationError, match="perpendicular"):
         MeshFolderConfig(path="x", up="+y", front="-y")
     with pytest.raises(FileNotFoundError, match="does not exist"):
