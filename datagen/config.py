@@ -10,7 +10,7 @@ import math
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import ConfigDict, Field, field_validator, model_validator
+from pydantic import ConfigDict, Field, field_validator, model_serializer, model_validator
 
 from datagen.assets.background_folders import BackgroundFolderConfig
 from datagen.assets.mesh_index import MeshFolderConfig
@@ -230,6 +230,15 @@ class SceneConfig(_Strict):
     # deformed instance whose NOCS map, model file and labels come from the deformed mesh.
     shape_augment: list[dict[str, Any]] = Field(default_factory=list)
 
+    @model_serializer(mode="wrap")
+    def _dump(self, handler):
+        # The default NOCS set is left out: a scene of the six categories dumps as it did
+        # before sets were data (manifests, study identities); any other set is dumped whole.
+        data = handler(self)
+        if isinstance(data, dict) and self.category_set == NOCS:
+            data.pop("category_set", None)
+        return data
+
     @model_validator(mode="before")
     @classmethod
     def _resolve_set(cls, data):
@@ -307,7 +316,4 @@ def scene_to_dict(cfg: SceneConfig) -> dict:
     """JSON-ready form (tuples as lists), for the manifest; ``scene_from_dict`` reads it back.
     The default NOCS set is left out (a scene of the six categories reads as before), any
     other set is written whole."""
-    data = cfg.model_dump(mode="json", exclude={"category_set"})
-    if cfg.category_set != NOCS:
-        return {**data, "category_set": cfg.category_set.to_dict()}
-    return data
+    return cfg.model_dump(mode="json")

@@ -124,6 +124,16 @@ class CategorySet(StrictModel):
                 raise ValueError(f"category {what} must be unique, repeated: {dup}")
         return self
 
+    # A set is a value: equal when its fields are (the cached look-ups below live in __dict__,
+    # which pydantic's own __eq__ would compare, arrays included).
+    def __eq__(self, other) -> bool:
+        if not isinstance(other, CategorySet):
+            return NotImplemented
+        return (self.name, self.description, self.categories) == (other.name, other.description, other.categories)
+
+    def __hash__(self) -> int:
+        return hash((self.name, self.categories))
+
     # ---- look-ups (cached: a set is a frozen value) ----
     @cached_property
     def names(self) -> tuple[str, ...]:

@@ -268,6 +268,12 @@ class MixedDataset(ConcatDataset):
     def __init__(self, datasets: list[InstanceDataset], weights: list[float]):
         super().__init__(datasets)
         self.weights = [float(w) for w in weights]
+        sets = [d.index.categories for d in datasets]
+        bad = [d.name for d, s in zip(datasets, sets) if s != sets[0]]
+        if bad:
+            raise ValueError(f"the sources hold different category sets ({datasets[0].name}: {sets[0].name!r}, "
+                             f"{bad[0]}: another); train on sources of one set (their categories.yaml)")
+        self.categories = sets[0]  # what the class ids mean: the sources' set
 
     def source_of(self, i: int) -> int:
         return bisect.bisect_right(self.cumulative_sizes, i)

@@ -11,6 +11,7 @@ import numpy as np
 import torch
 from pydantic import ValidationError
 
+from nocsforge_core.category_set import category_set_from_dict
 from nocsforge_core.errors import ConfigError, format_validation_error
 from nocsforge_core.geometry import make_RT, umeyama
 from training.boxes import box_apparent_size
@@ -87,8 +88,10 @@ def load_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> Loa
     if params is not None and not isinstance(params, dict):
         raise ValueError(f"{path}: model_params is a {type(params).__name__}; expected a mapping of the "
                          f"{name!r} model's parameters")
+    cats = state.get("categories")  # absent: a checkpoint of the six NOCS categories
     try:
-        model = build_model(name, params)
+        categories = None if cats is None else category_set_from_dict(cats, f"{path} [categories]")
+        model = build_model(name, params, categories)
     except ValidationError as err:
         raise ValueError(f"{path}: model_params do not fit the {name!r} model: "
                          f"{format_validation_error(err, None, 'model_params.', style='inline')}") from None

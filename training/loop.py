@@ -51,6 +51,7 @@ import torch
 from torch.utils.data import DataLoader
 from tqdm import tqdm
 
+from nocsforge_core.categories import NOCS
 from nocsforge_core.files import atomic_write
 from nocsforge_core.seeds import torch_seed
 from training.config import ConfigError, TrainConfig, first_difference
@@ -70,11 +71,12 @@ TIMED = ("data", "augment", "step")  # the parts of a step whose time shares are
 
 
 # -- pieces ------------------------------------------------------------------------------
-def make_model(cfg: TrainConfig) -> PoseModel:
-    """The configured model, initialised under ``cfg.seed`` without touching global RNG."""
+def make_model(cfg: TrainConfig, categories=None) -> PoseModel:
+    """The configured model for the training data's category set (None: NOCS), initialised
+    under ``cfg.seed`` without touching global RNG."""
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(cfg.seed)
-        return build_model(cfg.model.name, cfg.model.params)
+        return build_model(cfg.model.name, cfg.model.params, categories)
 
 
 def make_scheduler(opt: torch.optim.Optimizer, cfg: TrainConfig, total_steps: int,
@@ -237,10 +239,14 @@ def _build_run(cfg: TrainConfig, ctx: Dist, data: _Data, state: dict | None) -> 
     """Model (with the size prior of the training labels, or the checkpoint's weights),
     optimiser, LR schedule and augmentation, restored from ``state`` when resuming."""
     device = ctx.device
-    core = make_model(cfg).to(device)
+    try:
+        core = make_model(cfg, getattr(data.train_set, "categories", None)).to(device)
+    except ValueError as e:
+        raise ConfigError(str(e)) from None
     if state is None:  # the size prior: category means of the training labels (then checkpointed)
         cls_ids, sizes, _ = label_arrays(data.train_set)
-        core.set_size_prior(category_means(cls_ids, sizes, fallback=core.mean_size.cpu().numpy())[0])
+        core.set_size_prior(category_means(cls_ids, sizes, fallback=core.mean_size.cpu().numpy(),
+                                           n_classes=core.n_classes)[0])
     else:
         core.load_state_dict(state["model"])
     model = core
@@ -290,10 +296,12 @@ def _train_epoch(cfg: TrainConfig, ctx: Dist, run: _Run, data: _Data, logs: Logs
     stopped = False
     t0 = time.perf_counter()
     window = new_window(t0)
+    # the model's own symmetric set (or its category set's rule) for the augmentation steps
+    own_symmetry = run.core.symmetric_ids is not None or run.core.categories != NOCS
     for batch in loader:
         t1 = time.perf_counter()
         batch = to_device(batch, device, non_blocking=True)
-        if run.core.symmetric_ids is not None:  # the model's own symmetric set, for augmentation
+        if own_symmetry:
             batch["symmetric"] = run.core.symmetric(batch)
         batch = run.pipeline.apply_torch(batch, run.aug_gen)
         sync()
@@ -366,6 +374,7 @@ def _checkpoint(cfg: TrainConfig, ctx: Dist, run: _Run, path: Path) -> None:
             "step": run.step, "config": cfg.model_dump(mode="json"), "identity": cfg.identity(),
             "model_name": cfg.model.name, "model_params": cfg.model.params, "world_size": ctx.world,
             "last_val": run.last_val, "prior": run.prior,
+            "categories": run.core.categories.to_dict(),  # what the heads' rows mean
         }, path)
     ctx.barrier()
 

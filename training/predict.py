@@ -40,7 +40,9 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from nocsforge_core.files import atomic_write_bytes
+from nocsforge_core.categories import NOCS
+from nocsforge_core.category_set import CATEGORIES_FILE
+from nocsforge_core.files import atomic_write_bytes, atomic_write_text
 from nocsforge_core.geometry import make_RT
 from nocsforge_core.seeds import make_rng
 from training.datasets import build_dataset, collate, to_device
@@ -199,12 +201,20 @@ def predict_split(predictor: torch.nn.Module, root: str | Path, out_dir: str | P
                   split: str = "val", n_points: int = 1024, seed: int = 0, device: str = "cpu",
                   min_pixels: int = PRED_MIN_PIXELS, pose_source: str = "direct", max_frames: int | None = None,
                   progress: bool = True, inputs: dict | None = None) -> list[Path]:
-    """Write one results pickle per frame of ``root``'s ``split``; returns their paths."""
+    """Write one results pickle per frame of ``root``'s ``split``; returns their paths. A
+    dataset of another category set than NOCS's also gets its set as ``OUT/categories.yaml``,
+    which ``nocsforge evaluate`` reads; a model trained on another set than the data's is refused."""
     dev = resolve_device(device)
     predictor = predictor.to(dev).eval()
     index = open_dataset(root, layout, split, max_frames=max_frames)
+    trained = getattr(predictor, "categories", None)
+    if trained is not None and trained != index.categories:
+        raise ValueError(f"the model was trained on category set {trained.name!r} {list(trained.names)[:8]}; {root} "
+                         f"holds set {index.categories.name!r} {list(index.categories.names)[:8]}")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    if index.categories != NOCS:
+        atomic_write_text(out / CATEGORIES_FILE, index.categories.to_yaml())
     written = []
     for i in tqdm(range(len(index)), desc=f"predict {split}", disable=not progress):
         frame = index.read(i, rgb=bool((inputs or {}).get("with_rgb")))
@@ -227,7 +237,8 @@ def fit_trivial(root: str | Path, layout: str = "auto", split: str = "train", ca
     """The trivial predictor fitted on the kept instances of a training split."""
     train_set = _label_set(root, layout, split, cache_dir)
     apparent = apparent_sizes(train_set) if translation == "box" else None
-    return TrivialPredictor(rotation, translation).fit(*label_arrays(train_set), apparent=apparent)
+    return TrivialPredictor(rotation, translation, train_set.categories).fit(*label_arrays(train_set),
+                                                                            apparent=apparent)
 
 
 def fit_scale_blind(root: str | Path, layout: str = "auto", split: str = "train", cache_dir=None,

@@ -1,7 +1,16 @@
 """The interface every pose/size estimator implements (:class:`PoseModel`; the contract is
-in :mod:`training.models.registry`) and the per-category tables it starts from."""
+in :mod:`training.models.registry`) and the per-category tables it starts from.
+
+A model is built for one category set (:func:`building_for`, used by
+:func:`training.models.registry.build_model`): ``model.categories`` / ``model.n_classes``
+size its per-category tables (``mean_size``) and, for models that declare
+``supports_category_sets``, its per-category heads; ``model.symmetric(batch)`` reads the set's
+symmetry rule. The module-level :data:`N_CLASSES` is the default NOCS set's six.
+"""
 from __future__ import annotations
 
+from contextlib import contextmanager
+from contextvars import ContextVar
 from typing import ClassVar
 
 import numpy as np
@@ -10,20 +19,34 @@ from pydantic import BaseModel
 from torch import nn
 
 from augment.step import symmetric_tensor
-from nocsforge_core.categories import CATEGORIES
+from nocsforge_core.categories import CATEGORIES, NOCS, CategorySet
 
-N_CLASSES = len(CATEGORIES)  # ids 1..6; index 0 of the per-class tables is unused
+N_CLASSES = len(CATEGORIES)  # ids 1..6 of the NOCS set; index 0 of the per-class tables is unused
+
+_BUILDING_FOR: ContextVar[CategorySet] = ContextVar("nocsforge_model_categories", default=NOCS)
 
 
-def default_mean_sizes() -> torch.Tensor:
-    """(N_CLASSES + 1, 3) metres: a cube of the middle of each category's diagonal range.
+@contextmanager
+def building_for(categories: CategorySet):
+    """Models constructed inside are sized for ``categories`` (``PoseModel.categories``)."""
+    token = _BUILDING_FOR.set(categories)
+    try:
+        yield
+    finally:
+        _BUILDING_FOR.reset(token)
+
+
+def default_mean_sizes(categories: CategorySet | None = None) -> torch.Tensor:
+    """(n_classes + 1, 3) metres: a cube of the middle of each category's diagonal range
+    (``categories``: None is the set being built for, NOCS outside :func:`building_for`).
 
     Only a fallback: training replaces it with the mean sizes of its training data
     (``PoseModel.set_size_prior``) and the checkpoint stores those.
     """
-    table = torch.zeros(N_CLASSES + 1, 3)
+    cats = _BUILDING_FOR.get() if categories is None else categories
+    table = torch.zeros(cats.n_classes + 1, 3)
     table[0] = 0.1
-    for c in CATEGORIES:
+    for c in cats.categories:
         diag = 0.5 * (c.diagonal_range_m[0] + c.diagonal_range_m[1])
         table[c.cls_id] = diag / np.sqrt(3.0)
     return table
@@ -49,30 +72,43 @@ class PoseModel(nn.Module):
     needs_intrinsics: ClassVar[bool] = False   # batch["K"] (B, 3, 3)
     needs_model_points: ClassVar[bool] = False  # batch["model_points"] (B, M, 3)
     # Category ids whose rotation about NOCS y the model treats as unobservable; None keeps
-    # the nocsforge_core.categories rule (bottle, bowl, can; a mug when its handle is hidden).
+    # the category set's rule (NOCS: bottle, bowl, can; a mug when its handle is hidden).
     symmetric_ids: ClassVar[frozenset[int] | None] = None
+    # Whether the model sizes its per-category heads from ``self.n_classes`` (any category set);
+    # the others know the six NOCS categories only and are refused for another set.
+    supports_category_sets: ClassVar[bool] = False
     reference: ClassVar[str] = ""              # the paper (and public code) it follows
     faithful: ClassVar[str] = "yes"            # "yes" | "partial" (then ``departures`` says where)
     departures: ClassVar[tuple[str, ...]] = ()  # one line per place it departs from the paper/code
 
     def __init__(self) -> None:
         super().__init__()
-        self.register_buffer("mean_size", default_mean_sizes())
+        self.categories: CategorySet = _BUILDING_FOR.get()
+        self.n_classes = self.categories.n_classes
+        self.register_buffer("mean_size", default_mean_sizes(self.categories))
+        # the set's symmetry rule as a (2, 256) table on the model's device; not in the state
+        # dict (the checkpoint stores the set itself)
+        self.register_buffer("symmetry_table", torch.from_numpy(np.array(self.categories.symmetry_table)),
+                             persistent=False)
 
     def set_size_prior(self, mean_size: torch.Tensor | np.ndarray) -> None:
-        """Replace the (N_CLASSES + 1, 3) metre table of category mean sizes."""
+        """Replace the (n_classes + 1, 3) metre table of category mean sizes."""
         table = torch.as_tensor(np.asarray(mean_size), dtype=torch.float32)
-        if table.shape != (N_CLASSES + 1, 3) or not bool((table[1:] > 0).all()):
-            raise ValueError(f"mean_size must be a positive ({N_CLASSES + 1}, 3) table, got {tuple(table.shape)}")
+        n = self.n_classes
+        if table.shape != (n + 1, 3) or not bool((table[1:] > 0).all()):
+            raise ValueError(f"mean_size must be a positive ({n + 1}, 3) table, got {tuple(table.shape)}")
         self.mean_size.copy_(table.to(self.mean_size.device))
 
     def symmetric(self, batch: dict) -> torch.Tensor:
         """(B,) bool: the instances whose rotation about NOCS y this model treats as
-        unobservable: ``cls_id`` in ``symmetric_ids``, or the nocsforge_core.categories rule
-        (:func:`symmetric_mask`, mugs by ``handle_visible``) when that is None."""
+        unobservable: ``cls_id`` in ``symmetric_ids``, or the category set's rule (NOCS:
+        :func:`symmetric_mask`, mugs by ``handle_visible``) when that is None."""
         cls_id = batch["cls_id"]
         if self.symmetric_ids is None:
-            return symmetric_mask(cls_id, batch.get("handle_visible"))
+            hv = batch.get("handle_visible")
+            visible = (torch.ones_like(cls_id, dtype=torch.bool) if hv is None
+                       else hv.to(device=cls_id.device, dtype=torch.bool))
+            return self.symmetry_table[visible.long(), cls_id.long()]
         ids = torch.tensor(sorted(self.symmetric_ids), dtype=cls_id.dtype, device=cls_id.device)
         return torch.isin(cls_id, ids)
 

@@ -17,7 +17,7 @@ from pydantic import Field
 from torch import nn
 
 from nocsforge_core.config import StrictModel
-from training.models.base import N_CLASSES, PoseModel, symmetric_mask
+from training.models.base import PoseModel
 from training.models.layers import SetAbstraction, mlp, rotation_from_6d, symmetric_nocs_distance
 
 
@@ -48,6 +48,7 @@ class BaselineModel(PoseModel):
     """
 
     Config = BaselineConfig
+    supports_category_sets = True  # the embedding and the heads have one row per category of the set
 
     def __init__(self, config: BaselineConfig | None = None, **params) -> None:
         super().__init__()
@@ -57,10 +58,10 @@ class BaselineModel(PoseModel):
         self.sa2 = SetAbstraction(cfg.centres[1], cfg.neighbours[1], 2 * w, [2 * w, 4 * w])
         self.glob = mlp([4 * w + 3, 4 * w, 8 * w])
         self.feature_dim = 8 * w
-        self.embed = nn.Embedding(N_CLASSES + 1, cfg.embed_dim)
+        self.embed = nn.Embedding(self.n_classes + 1, cfg.embed_dim)
         self.trunk = mlp([8 * w + cfg.embed_dim, 4 * w, 2 * w])
         # Per-category output layers: 6 (rotation) + 3 (t residual) + 3 (size residual).
-        self.head = nn.Linear(2 * w, (N_CLASSES + 1) * 12)
+        self.head = nn.Linear(2 * w, (self.n_classes + 1) * 12)
         if cfg.nocs_head:
             # PointNet-segmentation style: a per-point feature plus the global feature.
             self.nocs_point = mlp([3, w, w])
@@ -112,7 +113,7 @@ class BaselineModel(PoseModel):
     def forward(self, batch: dict) -> dict:
         _, p, gc = self._global(batch)
         cls = batch["cls_id"]
-        out = self.head(self.trunk(gc)).view(-1, N_CLASSES + 1, 12)
+        out = self.head(self.trunk(gc)).view(-1, self.n_classes + 1, 12)
         out = out[torch.arange(len(cls), device=cls.device), cls]
         R = rotation_from_6d(out[:, 0:3], out[:, 3:6])
         t_res, size_res = out[:, 6:9], out[:, 9:12]
@@ -128,7 +129,7 @@ class BaselineModel(PoseModel):
         for y-symmetric instances), L1 of the translation and size residuals (units of the
         category mean diagonal), and the symmetry-aware NOCS loss when the head is on."""
         cfg = self.config
-        sym = symmetric_mask(batch["cls_id"], batch.get("handle_visible"))
+        sym = self.symmetric(batch)  # the category set's rule
         R_gt = batch["R"]
         err_y = (pred["R"][..., 1] - R_gt[..., 1]).norm(dim=-1)
         err_x = (pred["R"][..., 0] - R_gt[..., 0]).norm(dim=-1)

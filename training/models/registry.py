@@ -50,7 +50,8 @@ this package, subclasses ``PoseModel`` and is added to :data:`MODELS`.
 """
 from __future__ import annotations
 
-from training.models.base import PoseModel
+from nocsforge_core.categories import NOCS, CategorySet
+from training.models.base import PoseModel, building_for
 from training.models.baseline import BaselineModel
 from training.models.fapnet import FAPNet
 from training.models.gsnet import GSNet
@@ -68,9 +69,17 @@ MODELS: dict[str, type[PoseModel]] = {
 }
 
 
-def build_model(name: str, params: dict | None = None) -> PoseModel:
-    """A registered model from its name and its ``Config`` parameters (validated)."""
+def build_model(name: str, params: dict | None = None, categories: CategorySet | None = None) -> PoseModel:
+    """A registered model from its name and its ``Config`` parameters (validated), for the
+    category set ``categories`` (None: NOCS's six); a model that knows only the NOCS
+    categories is refused for another set, naming those that take any set."""
     if name not in MODELS:
         raise KeyError(f"model.name: unknown model {name!r}; expected one of {sorted(MODELS)}")
     cls = MODELS[name]
-    return cls(cls.Config(**(params or {})))
+    cats = NOCS if categories is None else categories
+    if cats != NOCS and not cls.supports_category_sets:
+        able = sorted(n for n, c in MODELS.items() if c.supports_category_sets)
+        raise ValueError(f"model.name: {name!r} knows only the six NOCS categories (its per-category heads and "
+                         f"symmetric ids are NOCS's); category set {cats.name!r} trains with {able}")
+    with building_for(cats):
+        return cls(cls.Config(**(params or {})))

@@ -30,11 +30,12 @@ from training.models.base import N_CLASSES, default_mean_sizes
 
 
 def category_means(cls_ids: np.ndarray, sizes: np.ndarray, rotations: np.ndarray | None = None,
-                   fallback: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                   fallback: np.ndarray | None = None, n_classes: int = N_CLASSES) -> tuple[np.ndarray, np.ndarray]:
     """Per-category mean size and mean rotation of labelled instances.
 
     cls_ids: (K,) 1-based; sizes: (K, 3) metric extents (m); rotations: (K, 3, 3) or None.
-    Returns ``(mean_size (N_CLASSES + 1, 3) m, mean_R (N_CLASSES + 1, 3, 3))``; a category
+    Returns ``(mean_size (n_classes + 1, 3) m, mean_R (n_classes + 1, 3, 3))`` (``n_classes``:
+    of the category set, NOCS's six by default); a category
     without instances keeps ``fallback`` (default: training.models.base.default_mean_sizes) and
     the identity.
     """
@@ -42,10 +43,10 @@ def category_means(cls_ids: np.ndarray, sizes: np.ndarray, rotations: np.ndarray
     sizes = np.asarray(sizes, dtype=np.float64).reshape(-1, 3)
     if len(cls_ids) != len(sizes):
         raise ValueError(f"category_means: {len(cls_ids)} class ids but {len(sizes)} sizes")
-    if len(cls_ids) and (cls_ids.min() < 1 or cls_ids.max() > N_CLASSES):
-        raise ValueError(f"category_means: class ids must lie in 1..{N_CLASSES}, got {sorted(set(cls_ids))}")
+    if len(cls_ids) and (cls_ids.min() < 1 or cls_ids.max() > n_classes):
+        raise ValueError(f"category_means: class ids must lie in 1..{n_classes}, got {sorted(set(cls_ids))}")
     mean_size = (default_mean_sizes().numpy() if fallback is None else np.asarray(fallback)).astype(np.float64)
-    mean_R = np.tile(np.eye(3), (N_CLASSES + 1, 1, 1))
+    mean_R = np.tile(np.eye(3), (n_classes + 1, 1, 1))
     for c in np.unique(cls_ids):
         sel = cls_ids == c
         mean_size[c] = sizes[sel].mean(0)
@@ -62,8 +63,12 @@ class TrivialPredictor(nn.Module):
     """
 
     def __init__(self, rotation: Literal["mean", "identity"] = "mean",
-                 translation: Literal["centroid", "box"] = "centroid") -> None:
+                 translation: Literal["centroid", "box"] = "centroid", categories=None) -> None:
         super().__init__()
+        from nocsforge_core.categories import NOCS
+
+        self.categories = NOCS if categories is None else categories  # the tables' rows: its ids
+        n = self.categories.n_classes
         if rotation not in ("mean", "identity"):
             raise ValueError(f"rotation must be 'mean' or 'identity', got {rotation!r}")
         if translation not in TRANSLATIONS:
@@ -71,23 +76,25 @@ class TrivialPredictor(nn.Module):
         self.rotation, self.translation = rotation, translation
         # What `nocsforge predict` must put in the batch (as a model's declarations do).
         self.needs_rgb = self.needs_intrinsics = translation == "box"
-        self.register_buffer("mean_size", default_mean_sizes())
-        self.register_buffer("mean_R", torch.eye(3).repeat(N_CLASSES + 1, 1, 1))
-        self.register_buffer("apparent_size", torch.zeros(N_CLASSES + 1))
+        self.register_buffer("mean_size", default_mean_sizes(self.categories))
+        self.register_buffer("mean_R", torch.eye(3).repeat(n + 1, 1, 1))
+        self.register_buffer("apparent_size", torch.zeros(n + 1))
 
     def fit(self, cls_ids: np.ndarray, sizes: np.ndarray, rotations: np.ndarray,
             apparent: np.ndarray | None = None) -> "TrivialPredictor":
         """Set the tables from training instances: cls_ids (K,), sizes (K, 3) m, rotations
         (K, 3, 3); apparent (K,) ``z side / f`` in metres (:func:`training.boxes.box_apparent_size`), needed
         for ``translation="box"``."""
-        mean_size, mean_R = category_means(cls_ids, sizes, rotations if self.rotation == "mean" else None)
+        n = self.categories.n_classes
+        mean_size, mean_R = category_means(cls_ids, sizes, rotations if self.rotation == "mean" else None,
+                                           fallback=default_mean_sizes(self.categories).numpy(), n_classes=n)
         self.mean_size.copy_(torch.as_tensor(mean_size, dtype=torch.float32))
         self.mean_R.copy_(torch.as_tensor(mean_R, dtype=torch.float32))
         if self.translation == "box":
             if apparent is None:
                 raise ValueError("TrivialPredictor(translation='box').fit needs the instances' apparent sizes")
             cls_ids, apparent = np.asarray(cls_ids).reshape(-1), np.asarray(apparent, np.float64).reshape(-1)
-            table = np.full(N_CLASSES + 1, np.median(apparent) if len(apparent) else 0.0)
+            table = np.full(n + 1, np.median(apparent) if len(apparent) else 0.0)
             for c in np.unique(cls_ids):
                 table[c] = np.median(apparent[cls_ids == c])  # median: truncated boxes skew a mean
             self.apparent_size.copy_(torch.as_tensor(table, dtype=torch.float32))

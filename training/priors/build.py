@@ -32,7 +32,7 @@ import torch
 from pydantic import Field
 
 from nocsforge_core.config import StrictModel
-from nocsforge_core.categories import CATEGORIES
+from nocsforge_core.categories import NOCS, CategorySet
 from nocsforge_core.files import atomic_write_bytes, content_key
 from nocsforge_core.seeds import make_rng
 from training.priors.autoencoder import chamfer, train_autoencoder
@@ -62,10 +62,20 @@ class PriorConfig(StrictModel):
     autoencoder: AutoencoderConfig = Field(default_factory=AutoencoderConfig)
 
 
+def categories_of(datasets) -> CategorySet:
+    """The category set of a MixedDataset (or of the first of a list of InstanceDatasets)."""
+    cats = getattr(datasets, "categories", None)
+    if cats is None:
+        first = next(iter(getattr(datasets, "datasets", datasets)), None)
+        cats = getattr(getattr(first, "index", None), "categories", NOCS)
+    return cats
+
+
 def collect_models(datasets, n_points: int) -> dict[int, list[tuple[str, np.ndarray]]]:
     """cls_id -> sorted [(name, (n_points, 3) float32 NOCS points)] of the distinct object
-    models of the instances of ``datasets`` (InstanceDataset objects, or a MixedDataset)."""
-    out: dict[int, dict[str, np.ndarray]] = {c.cls_id: {} for c in CATEGORIES}
+    models of the instances of ``datasets`` (InstanceDataset objects, or a MixedDataset), one
+    entry per category of their set."""
+    out: dict[int, dict[str, np.ndarray]] = {c.cls_id: {} for c in categories_of(datasets).categories}
     for ds in getattr(datasets, "datasets", datasets):
         for cls_id, model_id in ds.model_table():
             name = f"{ds.index.root}:{model_id}"
@@ -93,8 +103,11 @@ def medoid_index(points: np.ndarray, chunk: int = 16) -> int:
     return int(torch.argmin(dist.sum(1)))
 
 
-def build_priors(models: dict[int, list[tuple[str, np.ndarray]]], cfg: PriorConfig) -> dict:
-    """The prior table and metadata (the ``.npz`` fields of the module docstring)."""
+def build_priors(models: dict[int, list[tuple[str, np.ndarray]]], cfg: PriorConfig,
+                 categories: CategorySet = NOCS) -> dict:
+    """The prior table and metadata (the ``.npz`` fields of the module docstring), one row per
+    category of ``categories`` (row ``cls_id - 1``)."""
+    CATEGORIES = categories.categories
     P = cfg.points
     priors = np.zeros((len(CATEGORIES), P, 3), np.float32)
     present = np.zeros(len(CATEGORIES), bool)
@@ -129,10 +142,13 @@ def build_priors(models: dict[int, list[tuple[str, np.ndarray]]], cfg: PriorConf
             "points": np.array(P), "seed": np.array(cfg.seed), "ae_loss": np.array(ae_loss, np.float64)}
 
 
-def prior_key(models: dict[int, list[tuple[str, np.ndarray]]], cfg: PriorConfig) -> str:
-    """Content key of a prior: its config and the bytes of every model's points."""
+def prior_key(models: dict[int, list[tuple[str, np.ndarray]]], cfg: PriorConfig,
+              categories: CategorySet = NOCS) -> str:
+    """Content key of a prior: its config, its category set (other than NOCS) and the bytes of
+    every model's points."""
     parts = [(c, name, np.ascontiguousarray(p).tobytes()) for c in sorted(models) for name, p in models[c]]
-    return content_key("prior", PRIOR_VERSION, cfg.model_dump(mode="json"),
+    extra = [] if categories == NOCS else [categories.digest]
+    return content_key("prior", PRIOR_VERSION, cfg.model_dump(mode="json"), *extra,
                        *[x for c, name, blob in parts for x in (c, name, blob)])
 
 
@@ -144,13 +160,15 @@ def save_priors(path: str | Path, table: dict) -> Path:
     return Path(path)
 
 
-def load_priors(path: str | Path) -> dict:
-    """Read a prior ``.npz`` (no pickled objects); a ValueError names a malformed file."""
+def load_priors(path: str | Path, categories: CategorySet = NOCS) -> dict:
+    """Read a prior ``.npz`` (no pickled objects) of ``categories``; a ValueError names a
+    malformed file."""
     with np.load(Path(path), allow_pickle=False) as z:
         table = {k: z[k] for k in z.files}
     pri = table.get("priors")
-    if pri is None or pri.ndim != 3 or pri.shape[0] != len(CATEGORIES) or pri.shape[2] != 3:
-        raise ValueError(f"{path}: expected 'priors' of shape ({len(CATEGORIES)}, P, 3), "
+    n = categories.n_classes
+    if pri is None or pri.ndim != 3 or pri.shape[0] != n or pri.shape[2] != 3:
+        raise ValueError(f"{path}: expected 'priors' of shape ({n}, P, 3) (category set {categories.name!r}), "
                          f"got {None if pri is None else pri.shape}")
     return table
 
@@ -159,12 +177,13 @@ def cached_priors(datasets, cfg: PriorConfig, cache_dir: str | Path | None) -> d
     """The prior table of ``datasets``' training models, read from ``cache_dir/priors`` when
     built before with the same config and models, else built (and saved there)."""
     models = collect_models(datasets, cfg.points)
+    cats = categories_of(datasets)
     if cache_dir is None:
-        return {**build_priors(models, cfg), "key": np.array(prior_key(models, cfg))}
-    key = prior_key(models, cfg)
+        return {**build_priors(models, cfg, cats), "key": np.array(prior_key(models, cfg, cats))}
+    key = prior_key(models, cfg, cats)
     path = Path(cache_dir) / "priors" / f"{key}.npz"
     if path.is_file():
-        return load_priors(path)
-    table = {**build_priors(models, cfg), "key": np.array(key)}
+        return load_priors(path, cats)
+    table = {**build_priors(models, cfg, cats), "key": np.array(key)}
     save_priors(path, table)
     return table
