@@ -125,7 +125,10 @@ def audit(target: str, out: Path, cache_dir=None, log=print, categories=None) ->
                                    else info.get("unit_guess")),
                        source_faces=info.get("source_faces"), faces=len(model.mesh.faces),
                        texture_size=info.get("texture_size"), handle_found=info.get("handle_found"),
-                       nocs_extents=np.round(model.extents, 4).tolist())
+                       nocs_extents=np.round(model.extents, 4).tolist(),
+                       # the canonical-frame measures of a symmetric category (mesh_orient.frame_check)
+                       **{k: info.get(k) for k in ("roundness", "xz_ratio", "axis_from_y_deg",
+                                                   "long_axis_from_y_deg", "frame_check") if k in info})
             views = render_views(renderer, model, VIEW_PX)
             strip = np.hstack([_draw(rgba, P, model.extents) for rgba, P in views.values()])
             pngs[entry.model_id] = cv2.imencode(".png", strip)[1].tobytes()  # written by the report
@@ -149,14 +152,18 @@ def _lines(rec: dict) -> list[str]:
     tex = rec.get("texture_size")
     tex_s = "vertex colours" if not tex else f"texture {tex[0][0]}x{tex[0][1]} -> {tex[1][0]}x{tex[1][1]}"
     up = "[" + ", ".join(f"{x:+.2f}" for x in rec["up"]) + "]"
-    return [f"{rec['category']} {rec['model_id']} ({rec['split']})",
-            f"up {up} by {rec['orientation']}, unit {rec['unit_guess']}",
-            f"faces {rec['source_faces']} -> {rec['faces']}, {tex_s}"
-            + ("" if rec.get("handle_found") is None else f", handle {'found' if rec['handle_found'] else 'NOT found'}")]
+    lines = [f"{rec['category']} {rec['model_id']} ({rec['split']})",
+             f"up {up} by {rec['orientation']}, unit {rec['unit_guess']}",
+             f"faces {rec['source_faces']} -> {rec['faces']}, {tex_s}"
+             + ("" if rec.get("handle_found") is None else f", handle {'found' if rec['handle_found'] else 'NOT found'}")]
+    if rec.get("frame_check"):
+        decided = rec["frame_check"].split(" (")[0]
+        lines.append(f"round {rec['roundness']:.3f}, axis {rec['axis_from_y_deg']:.1f} deg from y; frame: {decided}")
+    return lines
 
 
 def _sheet(cards) -> bytes:
-    w, text_h = 3 * VIEW_PX, 54
+    w, text_h = 3 * VIEW_PX, 70  # four lines of text
     tiles = []
     for rec, strip in cards:
         tile = np.full((VIEW_PX + text_h, w, 3), 255, np.uint8)

@@ -65,6 +65,11 @@ def _gap() -> ModuleType:
     return command
 
 
+def _categories() -> ModuleType:
+    from nocsforge_core import category_import
+    return category_import
+
+
 def _fit() -> ModuleType:
     from studies.fit import command
     return command
@@ -84,6 +89,7 @@ COMMANDS: dict[str, tuple[Callable[[], ModuleType], str]] = {
     "prior": (_prior, "category shape priors from a dataset's training models (.npz)"),
     "models": (_models, "list the registered estimators: inputs, parameters, symmetry, faithfulness"),
     "fit": (_fit, "fit a scene's depth sensor and harmonisation to a target's RGB-D frames"),
+    "categories": (_categories, "show a category set, or import one from Omni6DPose / HouseCat6D files"),
 }
 
 

@@ -77,7 +77,7 @@ from studies.config import (AuditConfig, AuditError, Log, load_audit_config, log
 from studies.data import ensure_data
 from studies.runs import RunRecord, RunSpec, check_executor, describe_plan, evaluate_runs, train_runs
 from studies.statistics import spread
-from studies.tables import (CLASSES, Table, curve_panels, curve_rows, delta_rows, gap_rows, mean_curves,
+from studies.tables import (Table, curve_panels, curve_rows, delta_rows, gap_rows, mean_curves,
                                      metric_rows, summary_rows)
 
 
@@ -196,9 +196,9 @@ def audit_report(cfg: AuditConfig, records, table: Table, deltas, gaps, wall_s: 
         if len(variants) > 1:
             others = [v for v in variants if v != base]
             mats = {label: np.array([[np.nan if dby.get((v, tg, m, metric, c), {}).get("mean") is None
-                                      else dby[(v, tg, m, metric, c)]["mean"] for c in CLASSES] for v in others])
+                                      else dby[(v, tg, m, metric, c)]["mean"] for c in table.classes] for v in others])
                     for label, m, metric in head}
-            rep.figure(f"{tg}_class_deltas", heatmap_figure(mats, [cfg.label(v) for v in others], CLASSES,
+            rep.figure(f"{tg}_class_deltas", heatmap_figure(mats, [cfg.label(v) for v in others], table.classes,
                                                             f"{tg}: per-class AP difference to {cfg.label(base)}"),
                        f"{tg}: per-class paired difference to {cfg.label(base)} (mean over seeds, points)")
         curves = mean_curves(records, lambda r: cfg.label(r.variant), tg, cfg.primary_iou)

@@ -13,7 +13,13 @@ from training.metrics import METRICS
 from studies.runs import RunRecord
 from studies.statistics import paired_stats, spread
 
-CLASSES = tuple(CATEGORY_NAMES) + ("mean",)
+CLASSES = tuple(CATEGORY_NAMES) + ("mean",)  # of the NOCS set; a study of another set: Table.classes
+
+
+def summary_classes(summ: dict) -> tuple[str, ...]:
+    """The class rows of one evaluation summary: its category set's names (NOCS's before sets
+    were written into summaries), then "mean"."""
+    return tuple(summ.get("categories", CATEGORY_NAMES)) + ("mean",)
 MIN_GAP = 0.01  # a baseline drop below 1 AP point has no "share closed"
 
 
@@ -24,7 +30,7 @@ def metric_rows(records: Sequence[RunRecord]) -> list[dict]:
         for target, summ in rec.evals.items():
             for method in summ["iou_methods"]:
                 for metric, per_class in summ["methods"][method]["metrics"].items():
-                    for cls in CLASSES:
+                    for cls in summary_classes(summ):
                         rows.append({"variant": rec.variant, "seed": rec.seed, "target": target, "iou_method": method,
                                      "metric": metric, "class": cls, "ap": per_class.get(cls)})
     return rows
@@ -37,7 +43,7 @@ def curve_rows(records: Sequence[RunRecord]) -> list[dict]:
         for target, summ in rec.evals.items():
             for method in summ["iou_methods"]:
                 for curve, c in summ["methods"][method]["curves"].items():
-                    for cls in CLASSES:
+                    for cls in summary_classes(summ):
                         for x, ap in zip(c["thresholds"], c["ap"][cls]):
                             rows.append({"variant": rec.variant, "seed": rec.seed, "target": target,
                                          "iou_method": method, "curve": curve, "threshold": x, "class": cls, "ap": ap})
@@ -48,6 +54,8 @@ class Table:
     """AP lookup: ``table.values(variant, target, method, metric, cls, seeds)`` -> list (NaN where missing)."""
 
     def __init__(self, rows: Sequence[dict]):
+        # the class rows in first-seen order (the runs' category set, then "mean")
+        self.classes = tuple(dict.fromkeys(r["class"] for r in rows)) or CLASSES
         self.ap = {(r["variant"], r["target"], r["iou_method"], r["metric"], r["class"], r["seed"]):
                    (np.nan if r["ap"] is None else float(r["ap"])) for r in rows}
 
@@ -61,7 +69,7 @@ def summary_rows(table: Table, variants, targets, methods, seeds) -> list[dict]:
         for tg in targets:
             for m in methods:
                 for metric in METRICS:
-                    for cls in CLASSES:
+                    for cls in table.classes:
                         rows.append({"variant": v, "target": tg, "iou_method": m, "metric": metric, "class": cls,
                                      **spread(table.values(v, tg, m, metric, cls, seeds))})
     return rows
@@ -75,7 +83,7 @@ def delta_rows(table: Table, baseline: str, variants, targets, methods, seeds, c
         for tg in targets:
             for m in methods:
                 for metric in METRICS:
-                    for cls in CLASSES:
+                    for cls in table.classes:
                         b = table.values(baseline, tg, m, metric, cls, seeds)
                         x = table.values(v, tg, m, metric, cls, seeds)
                         rows.append({"variant": v, "baseline": baseline, "target": tg, "iou_method": m, "metric": metric,
@@ -94,7 +102,7 @@ def gap_rows(table: Table, reference: str, baseline: str, variants, targets, met
             continue
         for m in methods:
             for metric in METRICS:
-                for cls in CLASSES:
+                for cls in table.classes:
                     ref_b = spread(table.values(baseline, reference, m, metric, cls, seeds))["mean"]
                     tgt_b = spread(table.values(baseline, tg, m, metric, cls, seeds))["mean"]
                     base_gap = None if ref_b is None or tgt_b is None else ref_b - tgt_b

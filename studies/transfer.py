@@ -42,7 +42,7 @@ from studies.config import (NAME_PATTERN, AuditError, DataSpec, Log, StudyConfig
 from studies.data import ensure_data
 from studies.runs import RunRecord, RunSpec, describe_plan, evaluate_runs, train_runs
 from studies.statistics import paired_stats, spread
-from studies.tables import CLASSES, Table, curve_panels, curve_rows, mean_curves, metric_rows, summary_rows
+from studies.tables import Table, curve_panels, curve_rows, mean_curves, metric_rows, summary_rows
 
 SOURCE_VAL = "source_val"
 MODEL = "model"  # the one "variant" of a transfer study
@@ -95,7 +95,7 @@ def transfer_gap_rows(table: Table, targets: Sequence[str], methods: Sequence[st
             continue
         for m in methods:
             for metric in METRICS:
-                for cls in CLASSES:
+                for cls in table.classes:
                     src = table.values(MODEL, SOURCE_VAL, m, metric, cls, seeds)
                     tgt = table.values(MODEL, tg, m, metric, cls, seeds)
                     drop = paired_stats(tgt, src, confidence)  # source - target: > 0 is a loss
@@ -142,15 +142,15 @@ def transfer_report(cfg: TransferConfig, records: Sequence[RunRecord], table: Ta
                   f"mAP, mean ± std over models; drop = {SOURCE_VAL} - {tg} paired over models "
                   f"[{100 * cfg.confidence:.0f} % t interval], * = excludes 0")
         rep.table(["class"] + [h[0] for h in head],
-                  [[c] + [signed_interval(_drop(gby[(tg, m, metric, c)])) for _, m, metric in head] for c in CLASSES],
+                  [[c] + [signed_interval(_drop(gby[(tg, m, metric, c)])) for _, m, metric in head] for c in table.classes],
                   f"drop per class, points ({SOURCE_VAL} - {tg})")
     domains = list(cfg.eval_targets())
     panels = {label: {d: table.values(MODEL, d, m, metric, "mean", seeds) for d in domains} for label, m, metric in head}
     rep.figure("per_domain", seed_points_figure(panels, "mAP per domain (points: models)"),
                "mAP on the source's validation split and on each target; points are models, bars mean ± 1 std")
     mats = {tg: np.array([[np.nan if gby[(tg, m, metric, c)]["drop_mean"] is None else gby[(tg, m, metric, c)]["drop_mean"]
-                           for c in CLASSES] for _, m, metric in head]) for tg in cfg.targets}
-    rep.figure("class_drops", heatmap_figure(mats, [h[0] for h in head], CLASSES, "drop per class and metric",
+                           for c in table.classes] for _, m, metric in head]) for tg in cfg.targets}
+    rep.figure("class_drops", heatmap_figure(mats, [h[0] for h in head], table.classes, "drop per class and metric",
                                              cbar_label="drop, points"), f"per-class drop {SOURCE_VAL} - target")
     curves: dict[str, tuple] = {}
     for d in domains:

@@ -181,7 +181,7 @@ def prepare_mesh(path: str | Path, up: str = "+y", front: str = "-z", max_faces:
                  detect_handle: bool = False, rng: np.random.Generator | None = None,
                  sandbox: str | Path | None = None, category: str = "distractor", face_budget: int = 10_000,
                  max_texture_px: int = 2048, min_thickness: float = 0.01, check_frame: bool = True,
-                 rule: mesh_orient.OrientRule | None = None) -> dict:
+                 rule: mesh_orient.OrientRule | None = None, up_source: str = "folder") -> dict:
     """Load, check, orient, clean, simplify and normalise one mesh file; the array form of the result.
 
     Raises a mesh :class:`~nocsforge_core.skips.Skipped` for unusable files. ``up`` /
@@ -190,8 +190,10 @@ def prepare_mesh(path: str | Path, up: str = "+y", front: str = "-z", max_faces:
     sampling of the handle fit; ``sandbox`` as in :func:`load_parts`. More than
     ``face_budget`` faces: decimated; a texture longer than ``max_texture_px``: downscaled;
     smallest / largest box extent below ``min_thickness``: skipped ("flat"); ``check_frame``:
-    the canonical-frame check (skipped "orientation"). A texture the file names but that is
-    missing is logged (the flat colour is used instead).
+    the canonical-frame check (skipped "orientation" only when nothing settles a symmetric
+    category's axis; its measures are recorded, :func:`datagen.assets.mesh_orient.frame_check`;
+    ``up_source`` "override" when a per-file override gave ``up``). A texture the file names but
+    that is missing is logged (the flat colour is used instead).
     """
     path = Path(path)
     rule = mesh_orient.OrientRule.of(category) if rule is None else rule
@@ -292,10 +294,12 @@ def prepare_mesh(path: str | Path, up: str = "+y", front: str = "-z", max_faces:
         arrays["handle_faces"] = handle
         info["handle_found"] = bool(handle.any())
     if check_frame:
-        why = mesh_orient.check_canonical(vertices, faces, rule, handle)
+        up_from = "override" if up_source == "override" else ("auto" if up == "auto" else "folder")
+        why, measures = mesh_orient.frame_check(vertices, faces, rule, handle, up_from)
         if why is not None:
             raise Skipped.mesh("orientation", path, f"{why}; up was {up!r}" + (
                 "" if up == "auto" else " (try up: auto, or a per-file override)"))
+        info.update(measures)
     arrays["info_json"] = np.frombuffer(json.dumps(info, sort_keys=True).encode(), np.uint8)
     return arrays
 

@@ -213,7 +213,7 @@ class MeshLibrary:
                     "seed": self.rng_seed if detect_handle else None, "face_budget": cfg.face_budget,
                     "max_texture_px": cfg.max_texture_px, "min_thickness": cfg.min_thickness,
                     "check_frame": cfg.check_frame,
-                    "rule": mesh_orient.OrientRule.of(entry.category, self.categories).key()}
+                    "rule": mesh_orient.OrientRule.of(entry.category, self.categories).key(), "how": entry.how}
         key = self._keys[entry.model_id] = content_key(_code_version(), sha256_bytes(data), deps, settings)
         return key
 
@@ -242,7 +242,8 @@ class MeshLibrary:
                                              sandbox=Path(cfg.path).expanduser(), category=entry.category,
                                              face_budget=cfg.face_budget, max_texture_px=cfg.max_texture_px,
                                              min_thickness=cfg.min_thickness, check_frame=cfg.check_frame,
-                                             rule=mesh_orient.OrientRule.of(entry.category, self.categories))
+                                             rule=mesh_orient.OrientRule.of(entry.category, self.categories),
+                                             up_source=entry.how)
         except Skipped as err:
             # Remember verdicts that depend on the bytes alone; "unreadable" may also mean a
             # missing optional package or a passing I/O error, so it is retried next run.

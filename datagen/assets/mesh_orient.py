@@ -15,6 +15,16 @@ the axis scores the median relative deviation of those outermost radii from thei
 median. A solid of revolution scores about 0 about its axis; about any other axis its sections
 are not round. The best axis within ``SNAP_DEG`` of a coordinate axis is snapped to it (scans
 are mostly axis-aligned, in some convention).
+
+Real objects of a symmetric category are often not round (squeeze and dressing bottles,
+shampoo bottles with elliptical sections; NOCS still treats the category as symmetric). When
+the best axis is not round (score above ``ROUND_TOL``), ``up: auto`` takes the long axis of
+an elongated mesh (largest principal extent at least ``ELONGATION`` times the next) with the
+category's end rule, or else the normal of a flat base, and the front from the widest face
+(NOCS x along the widest horizontal extent, so the broad side faces -z); the sign along x is
+the one that makes the third moment positive, so the frame is repeatable. The canonical-frame
+check (:func:`frame_check`) is then a measure, recorded with the mesh (roundness, the axis'
+angle from y, what decided), and a gate only when nothing settles the axis.
 """
 from __future__ import annotations
 
@@ -29,6 +39,9 @@ SYMMETRIC = ("bottle", "bowl", "can", "mug")  # of the NOCS set (mug: its body)
 SNAP_DEG = 4.0
 ROUND_TOL = 0.04  # the canonical-frame check: median radial deviation about y, relative
 EXTENT_TOL = 0.08  # ... and |x extent - z extent| / max of the two (the body's, for mugs)
+ELONGATION = 1.15  # a long axis: largest principal extent / the next, at least
+LONG_AXIS_DEG = 20.0  # a non-round mesh is upright when its long axis is this close to y
+FLAT_BASE_AREA = 0.06  # a flat base: this share of the area faces down (within 10 degrees) at the bottom
 _N_SAMPLES, _N_BINS, _N_SECTORS = 6000, 10, 24
 
 
@@ -206,12 +219,69 @@ def _snap(a: np.ndarray, deg: float) -> np.ndarray:
     return np.eye(3)[k] * np.sign(a[k]) if np.degrees(np.arccos(min(abs(a[k]), 1.0))) <= deg else a
 
 
+def _principal(pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Principal axes (rows, largest extent first) and their extents of samples ``pts``."""
+    c = pts - pts.mean(0)
+    _, vecs = np.linalg.eigh(c.T @ c)
+    axes = vecs.T[::-1]
+    ext = np.ptp(c @ axes.T, axis=0)
+    order = np.argsort(-ext)
+    return axes[order], ext[order]
+
+
+def long_axis(pts: np.ndarray) -> np.ndarray | None:
+    """The long axis (unit, sign arbitrary) of an elongated sample set, None when the largest
+    principal extent is under ``ELONGATION`` times the next."""
+    axes, ext = _principal(pts)
+    return axes[0] if ext[0] >= ELONGATION * ext[1] else None
+
+
+def flat_base(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray | None:
+    """The outward normal (unit) of the largest flat face region of the convex hull when it
+    holds at least ``FLAT_BASE_AREA`` of the hull's area (a base the object stands on)."""
+    hull = trimesh.Trimesh(vertices, faces, process=False).convex_hull
+    n, area = hull.face_normals, hull.area_faces
+    best, best_area = None, 0.0
+    for k in np.argsort(-area)[:32]:
+        same = (n @ n[k]) > np.cos(np.radians(10))
+        if area[same].sum() > best_area:
+            best, best_area = n[k], float(area[same].sum())
+    return None if best is None or best_area < FLAT_BASE_AREA * hull.area else best / np.linalg.norm(best)
+
+
+def widest_face_rotation(pts_y: np.ndarray) -> np.ndarray:
+    """A rotation about y (3, 3) turning the widest horizontal extent of ``pts_y`` (already
+    y-up) onto NOCS x, with the third moment along x positive (module docstring)."""
+    xz = pts_y[:, [0, 2]] - pts_y[:, [0, 2]].mean(0)
+    _, vecs = np.linalg.eigh(xz.T @ xz)
+    major = vecs[:, -1]
+    if np.sum((xz @ major) ** 3) < 0:
+        major = -major
+    phi = np.arctan2(major[1], major[0])  # angle of the major axis from +x toward +z
+    return _rot_y(phi)
+
+
+def _settle_up(pts: np.ndarray, vertices: np.ndarray, faces: np.ndarray, rule: OrientRule):
+    """(up direction, how) of a non-round mesh: its long axis or its flat base; None if neither."""
+    a = long_axis(pts)
+    if a is not None:
+        return a, "long axis"
+    n = flat_base(vertices, faces)
+    if n is not None:
+        return -n, "flat base"
+    return None, ""
+
+
 def auto_symmetric(vertices: np.ndarray, faces: np.ndarray, rule: OrientRule | str) -> Orientation:
     """``up: auto`` for bottle / bowl / can / mug, or any category of a rule with a symmetry
-    axis (module docstring); ``rule`` may be a NOCS category name."""
+    axis (module docstring); ``rule`` may be a NOCS category name. A mesh round about no axis
+    takes its long axis or flat base and its widest face (module docstring); ValueError when
+    neither is found."""
     rule = OrientRule.of(rule) if isinstance(rule, str) else rule
     pts = samples(vertices, faces)
     a, score = symmetry_axis(pts)
+    if score > ROUND_TOL:
+        return _auto_not_round(vertices, faces, pts, rule, score)
     p = profile(pts, a)
     detail = f"axis score {score:.3f}"
     if rule.orient == "opening_up":
@@ -241,6 +311,30 @@ def auto_symmetric(vertices: np.ndarray, faces: np.ndarray, rule: OrientRule | s
     up = a
     front = -R[2]  # NOCS -z in source coordinates
     return Orientation(R, up.tolist(), front.tolist(), "auto", handle, detail)
+
+
+def _auto_not_round(vertices, faces, pts, rule: OrientRule, score: float) -> Orientation:
+    a, how = _settle_up(pts, vertices, faces, rule)
+    if a is None:
+        raise ValueError(f"not round about any axis (best spread {score:.3f} > {ROUND_TOL}), not elongated and "
+                         f"without a flat base: no up found (give up / front, or a per-file override)")
+    a = _snap(a / np.linalg.norm(a), SNAP_DEG)
+    if how == "long axis":  # which end is up: the category's end rule, as for round meshes
+        p = profile(pts, a)
+        if rule.orient == "neck_up":
+            rb, rt = _end_radii(p)
+            flip = rt > rb
+        elif rule.orient == "opening_up":
+            bottom, top = _end_fractions(p)
+            flip = top > bottom + 0.05
+        else:
+            mid = (p.height.min() + p.height.max()) / 2
+            flip = float((p.height > mid).mean()) > 0.55
+        a = -a if flip else a
+    R = _rotation_to_y(a)
+    R = widest_face_rotation(pts @ R.T) @ R
+    detail = f"not round (axis score {score:.3f} > {ROUND_TOL}): up from the {how}, front from the widest face"
+    return Orientation(R, a.tolist(), (-R[2]).tolist(), f"auto ({how})", None, detail)
 
 
 def auto_resting(vertices: np.ndarray, faces: np.ndarray, front: np.ndarray) -> Orientation:
@@ -274,6 +368,47 @@ def auto_resting(vertices: np.ndarray, faces: np.ndarray, front: np.ndarray) -> 
     R = frame_from_axes(up, f)
     return Orientation(R, up.tolist(), (-R[2]).tolist(), how, None,
                        f"pose probability {float(probs[best]):.2f}, contact x probability {best_key[0]:.3f}")
+
+
+def frame_measures(vertices: np.ndarray, faces: np.ndarray, handle_faces: np.ndarray | None = None) -> dict:
+    """How round a normalised mesh (NOCS frame) is about y and how far its axes are from y:
+    ``roundness`` (the radial spread about y, 0 for a solid of revolution), ``xz_ratio``
+    (smaller / larger x-z extent of the body), ``axis_from_y_deg`` (its best symmetry axis),
+    ``long_axis_from_y_deg`` (its long axis, None when not elongated)."""
+    body = faces if handle_faces is None or not np.any(handle_faces) else faces[~np.asarray(handle_faces, bool)]
+    pts = samples(vertices, body)
+    y = np.array([0.0, 1.0, 0.0])
+    a, _ = symmetry_axis(pts)
+    la = long_axis(pts)
+    used = vertices[np.unique(body)]
+    ex, ez = np.ptp(used[:, 0]), np.ptp(used[:, 2])
+    deg = lambda v: round(float(np.degrees(np.arccos(min(abs(float(v @ y)), 1.0)))), 2)  # noqa: E731
+    return {"roundness": round(profile(pts, y).score, 4), "xz_ratio": round(float(min(ex, ez) / max(ex, ez, 1e-12)), 4),
+            "axis_from_y_deg": deg(a), "long_axis_from_y_deg": None if la is None else deg(la)}
+
+
+def frame_check(vertices: np.ndarray, faces: np.ndarray, rule: OrientRule | str,
+                handle_faces: np.ndarray | None = None, up_from: str = "folder") -> tuple[str | None, dict]:
+    """The canonical-frame check as a measure: (why the mesh must be skipped or None, the
+    measures of :func:`frame_measures` with ``frame_check``: what decided). A round mesh passes
+    (``round``); a non-round one passes when a per-file override gave its up (``override``),
+    when ``up: auto`` settled it from the long axis or base (``auto``), or when its long axis
+    lies within ``LONG_AXIS_DEG`` of y (``long axis on y``, a folder's up agreeing with the
+    geometry); otherwise it is lying down or has no axis and is skipped."""
+    rule = OrientRule.of(rule) if isinstance(rule, str) else rule
+    if not rule.symmetric:
+        return None, {}
+    why = check_canonical(vertices, faces, rule, handle_faces)
+    m = frame_measures(vertices, faces, handle_faces)
+    if why is None:
+        return None, {**m, "frame_check": "round"}
+    if up_from == "override":
+        return None, {**m, "frame_check": f"override (measured: {why})"}
+    if up_from.startswith("auto"):
+        return None, {**m, "frame_check": f"auto (measured: {why})"}
+    if m["long_axis_from_y_deg"] is not None and m["long_axis_from_y_deg"] <= LONG_AXIS_DEG:
+        return None, {**m, "frame_check": f"long axis on y (measured: {why})"}
+    return why, {**m, "frame_check": "failed"}
 
 
 def check_canonical(vertices: np.ndarray, faces: np.ndarray, rule: OrientRule | str,

@@ -7,10 +7,9 @@ from dataclasses import asdict
 import numpy as np
 from scipy import stats
 
-from nocsforge_core.categories import BY_ID
 from studies.gap.images import IMAGE_KEYS
 from studies.gap.depth import binned
-from studies.gap.measure import GapConfig, SetMeasures
+from studies.gap.measure import GapConfig, SetMeasures, class_name
 
 REL_SAME = 0.05  # two statistics within 5 % of the larger one are "about the same"
 
@@ -163,7 +162,7 @@ def compare_sets(A: SetMeasures, B: SetMeasures, cfg: GapConfig) -> dict:
     inst = {}
     for key, (title, stat, unit, fmt, more, less, same, tol, value) in INSTANCE_SENTENCES.items():
         per = {}
-        for cname, cid in [("all", None)] + [(BY_ID[c].name, c) for c in sorted(set(A.instances["cls_id"]) |
+        for cname, cid in [("all", None)] + [(class_name(c, A, B), c) for c in sorted(set(A.instances["cls_id"]) |
                                                                                    set(B.instances["cls_id"]))]:
             xa, xb = (S.instances[key][S.instances["cls_id"] == cid] if cid else S.instances[key] for S in (A, B))
             if value == "mean_abs":
@@ -176,7 +175,7 @@ def compare_sets(A: SetMeasures, B: SetMeasures, cfg: GapConfig) -> dict:
         inst[key] = per
     ext = {}
     for cid in sorted(set(A.instances["cls_id"]) | set(B.instances["cls_id"])):
-        ext[BY_ID[cid].name] = {role: (S.instances["extents_m"][S.instances["cls_id"] == cid].mean(0).tolist()
+        ext[class_name(cid, A, B)] = {role: (S.instances["extents_m"][S.instances["cls_id"] == cid].mean(0).tolist()
                                          if (S.instances["cls_id"] == cid).any() else None) for role, S in roles}
     inst["mean_extents_m"] = ext
     res["instances"] = inst

@@ -6,8 +6,7 @@ from __future__ import annotations
 import numpy as np
 from scipy import linalg
 
-from nocsforge_core.categories import BY_ID
-from studies.gap.measure import GapConfig, SetMeasures
+from studies.gap.measure import GapConfig, SetMeasures, class_name
 
 FD_SPLITS = 5  # random half-splits averaged for the equal-size comparison
 
@@ -91,7 +90,7 @@ def compare_features(A: SetMeasures, B: SetMeasures, cfg: GapConfig, rng: np.ran
     for cid in sorted(set(A.feature_cls.tolist()) & set(B.feature_cls.tolist())):
         ca, cb = fa[A.feature_cls == cid], fb[B.feature_cls == cid]
         if min(len(ca), len(cb)) >= cfg.fd_min_instances:
-            out["per_category"][BY_ID[int(cid)].name] = {"fd": fd(ca, cb), "n": [int(len(ca)), int(len(cb))]}
+            out["per_category"][class_name(int(cid), A, B)] = {"fd": fd(ca, cb), "n": [int(len(ca)), int(len(cb))]}
     head = (f"The trained encoder's features of {B.name}'s instances lie a Frechet distance {out['fd']:.3g} "
             f"from {A.name}'s")
     if floor is None:

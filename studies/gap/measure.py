@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from nocsforge_core.categories import NOCS, CategorySet
 from nocsforge_core.seeds import stable_seed
 from studies.gap.depth import measure_depth
 from studies.gap.images import IMAGE_KEYS, image_statistics
@@ -106,6 +107,13 @@ def sample_frames(n: int, max_frames: int, rng: np.random.Generator) -> np.ndarr
     return np.sort(rng.choice(n, max_frames, replace=False))
 
 
+def class_name(cls_id: int, *sets: "SetMeasures") -> str:
+    """The name of a class id in the sets' category sets ("teapot"); two sets that call the id
+    differently give both names ("bottle/teapot"), an unknown id "id 7"."""
+    names = [m.categories.by_id[cls_id].name if cls_id in m.categories.by_id else f"id {cls_id}" for m in sets]
+    return "/".join(dict.fromkeys(names))
+
+
 @dataclass
 class SetMeasures:
     """Everything measured on one set: per plane window, per hole window, per instance (with
@@ -125,6 +133,7 @@ class SetMeasures:
     samples: list = field(default_factory=list)  # encoder input dicts (nocsforge_readers.instances contract)
     features: np.ndarray | None = None  # (I, F)
     feature_cls: np.ndarray | None = None  # (I,)
+    categories: CategorySet = NOCS  # what the set's class ids mean (its reader's)
 
     def finish(self) -> None:
         """Lists of per-frame arrays -> arrays."""
@@ -179,6 +188,7 @@ def measure_set(index: DatasetIndex, cfg: GapConfig, rng: np.random.Generator, n
     with a generator seeded by (seed, frame id, instance id), so a frame gives the same
     samples in any report)."""
     out = SetMeasures(name, spec or str(index.root), index.layout, index.split, len(index))
+    out.categories = index.categories
     picks = sample_frames(len(index), cfg.max_frames, rng)
     if progress:
         from tqdm import tqdm

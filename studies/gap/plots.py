@@ -5,9 +5,8 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg  # object API: no pyplot global state
 from matplotlib.figure import Figure
 
-from nocsforge_core.categories import BY_ID
 from studies.gap.images import IMAGE_KEYS
-from studies.gap.measure import SetMeasures
+from studies.gap.measure import SetMeasures, class_name
 from nocsforge_core.report import png_bytes
 
 COLOURS = ("tab:blue", "tab:orange")  # set A, set B in every plot
@@ -75,7 +74,7 @@ def plot_holes(res: dict) -> bytes:
 
 def plot_instances(A: SetMeasures, B: SetMeasures, key: str, title: str) -> bytes:
     cats = sorted(set(A.instances["cls_id"]) | set(B.instances["cls_id"]))
-    panels = [("all", None)] + [(BY_ID[c].name, c) for c in cats]
+    panels = [("all", None)] + [(class_name(c, A, B), c) for c in cats]
     cols = min(len(panels), 4)
     rows = int(np.ceil(len(panels) / cols))
     fig = _figure(3.2 * cols, 2.6 * rows, suptitle=True)

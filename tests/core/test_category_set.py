@@ -43,7 +43,7 @@ def test_builtin_sets_load_and_round_trip(name, tmp_path):
 
 def test_housecat6d_has_its_ten_categories_in_order():
     s = load_category_set("housecat6d")
-    assert s.names == ("bottle", "box", "can", "cup", "remote", "teapot", "cutlery", "glass", "shoe", "tube")
+    assert s.names == ("box", "bottle", "can", "cup", "remote", "teapot", "cutlery", "glass", "shoe", "tube")
     assert [c.id for c in s.categories] == list(range(1, 11))
     assert s.is_symmetric(s.by_name["glass"].id) and not s.is_symmetric(s.by_name["shoe"].id)
     assert s.is_symmetric(s.by_name["cup"].id, False) and not s.is_symmetric(s.by_name["cup"].id, True)

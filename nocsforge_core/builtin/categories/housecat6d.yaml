@@ -1,4 +1,5 @@
-# The ten categories of HouseCat6D (Jung et al., CVPR 2024) in the dataset's order, ids 1..10.
+# The ten categories of HouseCat6D (Jung et al., CVPR 2024) with the dataset's class ids (its
+# meta.txt: 1 box, 2 bottle, 3 can, 4 cup, 5 remote, 6 teapot, 7 cutlery, 8 glass, 9 shoe, 10 tube).
 # The symmetries follow the NOCS rule (round categories continuous about y, a cup with a handle
 # the mug rule) and a box's three 2-fold axes; HouseCat6D ships no symmetry file, so these are
 # nocsforge's annotation: edit a copy where your objects differ. Sizes: metres of the box
@@ -7,8 +8,8 @@
 name: housecat6d
 description: the ten HouseCat6D categories
 categories:
-  - {name: bottle, id: 1, synset: "02876657", symmetry: {kind: continuous_y}, diagonal_range_m: [0.16, 0.32], orient: neck_up, builtin_meshes: true}
-  - {name: box, id: 2, symmetry: {kind: discrete, axes: [{axis: [1, 0, 0], order: 2}, {axis: [0, 1, 0], order: 2}]}, diagonal_range_m: [0.10, 0.35], orient: resting}
+  - {name: box, id: 1, symmetry: {kind: discrete, axes: [{axis: [1, 0, 0], order: 2}, {axis: [0, 1, 0], order: 2}]}, diagonal_range_m: [0.10, 0.35], orient: resting}
+  - {name: bottle, id: 2, synset: "02876657", symmetry: {kind: continuous_y}, diagonal_range_m: [0.16, 0.32], orient: neck_up, builtin_meshes: true}
   - {name: can, id: 3, synset: "02946921", symmetry: {kind: continuous_y}, diagonal_range_m: [0.12, 0.20], orient: heavier_down, builtin_meshes: true}
   - {name: cup, id: 4, symmetry: {kind: mug_rule, part: handle}, diagonal_range_m: [0.10, 0.18], orient: opening_up}
   - {name: remote, id: 5, symmetry: {kind: none}, diagonal_range_m: [0.15, 0.26], orient: resting}
