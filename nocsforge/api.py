@@ -58,13 +58,16 @@ def train(config: str | Path, recipe: str | None = None, **overrides) -> dict:
 
 
 def evaluate(results: str | Path | Sequence[str | Path], out: str | Path | None = None,
-             iou: str | Sequence[str] | None = None) -> dict:
+             iou: str | Sequence[str] | None = None, categories=None) -> dict:
     """The NOCS metric (mAP at the 3D IoU and rotation / translation thresholds) of a results
     folder or pickle files; writes ``metrics.json``, ``metrics.md`` and ``ap_curves.png`` to
-    ``out`` (default: ``<results>/evaluation``) and returns the metrics."""
-    from training.evaluate import DEFAULT_IOU_METHODS, evaluate as _evaluate, load_results
+    ``out`` (default: ``<results>/evaluation``) and returns the metrics. ``categories``: the
+    category set of the class ids (a name, a YAML file or a set; default: the results folder's
+    ``categories.yaml``, else NOCS's six)."""
+    from training.evaluate import DEFAULT_IOU_METHODS, evaluate as _evaluate, load_results, results_category_set
 
     paths = [results] if isinstance(results, (str, Path)) else list(results)
     first = Path(paths[0])
     out = Path(out) if out is not None else (first if first.is_dir() else first.parent) / "evaluation"
-    return _evaluate(load_results(paths), out, DEFAULT_IOU_METHODS if iou is None else iou)
+    cats = results_category_set(paths, categories)
+    return _evaluate(load_results(paths, cats), out, DEFAULT_IOU_METHODS if iou is None else iou)

@@ -6,10 +6,19 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader
 
+from nocsforge_core.categories import NOCS
 from training.datasets import to_device
 from training.inference import nocs_poses
 from training.metrics import FrameResult, compute_ap_tables, iou_3d_batch, rot_trans_error_batch
 from training.models import PoseModel, symmetric_mask
+
+
+def _set_rule(model: PoseModel, batch: dict) -> torch.Tensor:
+    """The symmetric mask of the model's category set's rule (NOCS: :func:`symmetric_mask`)."""
+    cats = getattr(model, "categories", NOCS)
+    if cats == NOCS:
+        return symmetric_mask(batch["cls_id"], batch["handle_visible"])
+    return model.symmetry_table[batch["handle_visible"].to(torch.bool).long(), batch["cls_id"].long()]
 
 
 @torch.no_grad()
@@ -42,7 +51,7 @@ def validate(model: PoseModel, loader: DataLoader, device: torch.device, max_bat
         pred_RTs, pred_scales = nocs_poses(pred["R"], pred["t"], pred["size"])
         gt_RTs, gt_scales = nocs_poses(batch["R"], batch["t"], batch["size"])
         rows.append({"class_ids": batch["cls_id"].cpu().numpy(), "handle_visible": batch["handle_visible"].cpu().numpy(),
-                     "symmetric": symmetric_mask(batch["cls_id"], batch["handle_visible"]).cpu().numpy(),
+                     "symmetric": _set_rule(model, batch).cpu().numpy(),
                      "pred_RTs": pred_RTs, "pred_scales": pred_scales, "gt_RTs": gt_RTs, "gt_scales": gt_scales})
         frame_ids += list(batch.get("frame_id", [f"batch{i}"] * b))
     model.train(was_training)
@@ -65,7 +74,7 @@ def validate(model: PoseModel, loader: DataLoader, device: torch.device, max_bat
             gt_class_ids=r["class_ids"][sel], gt_RTs=r["gt_RTs"][sel], gt_scales=r["gt_scales"][sel],
             gt_handle_visibility=r["handle_visible"][sel], pred_class_ids=r["class_ids"][sel],
             pred_RTs=r["pred_RTs"][sel], pred_scales=r["pred_scales"][sel], pred_scores=np.ones(int(sel.sum())),
-            source=str(fid)))
+            source=str(fid), categories=None if getattr(model, "categories", NOCS) == NOCS else model.categories))
     table = compute_ap_tables(frames, "aligned").table()
     for name in ("IoU50", "IoU75", "5deg2cm", "5deg5cm", "10deg5cm"):
         out[f"val_map_{name}"] = table[name]["mean"]

@@ -5,18 +5,19 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 import torch
 
 from nocsforge_core.category_set import load_category_set
-from nocsforge_testing.synthetic_data import demo_objects, render_frame, write_nocsforge_dataset
+from nocsforge_testing.synthetic_data import FixtureObject, demo_objects, render_frame, write_nocsforge_dataset
 from training.config import parse_config
 from training.evaluate import main as evaluate_main
 from training.loop import train
-from training.models import build_model
+from training.models import TrivialPredictor, build_model
 from training.predict import main as predict_main
 
-# Seven categories, more than NOCS's six (the fixture frames use ids 1, 3 and 6).
+# Seven categories, more than NOCS's six (the fixture frames use ids 1, 3, 6 and a tray, 7).
 SEVEN = """\
 name: seven
 categories:
@@ -34,7 +35,9 @@ TINY = {"n_sample": 32, "width": 8, "centres": [8, 4], "neighbours": [8, 4], "em
 @pytest.fixture(scope="module")
 def seven_dataset(tmp_path_factory):
     root = tmp_path_factory.mktemp("seven")
-    frames = [render_frame(demo_objects(v)) for v in range(4)]
+    tray = FixtureObject(8, 7, "tray_a", "box", [0.7, 0.2, 0.68], np.eye(3), [-0.12, 0.17, 0.75], 0.14,
+                         synset="90000007")
+    frames = [render_frame(demo_objects(v) + [tray]) for v in range(4)]
     write_nocsforge_dataset(root, {"train": frames[:3], "val": frames[3:]})
     (root / "categories.yaml").write_text(SEVEN)
     return root
@@ -49,17 +52,23 @@ def test_models_are_sized_from_the_set_and_follow_its_rule(tmp_path):
     assert model.symmetric(batch).tolist() == [True, False, False, True, False]
     with pytest.raises(ValueError, match=r"'sgpa' knows only the six NOCS categories.*\['baseline'\]"):
         build_model("sgpa", {}, seven)
+    # the trivial predictor's tables take the set's ids too
+    trivial = TrivialPredictor(categories=seven).fit(np.array([7, 7, 2]), np.array([[0.1, 0.2, 0.3]] * 3),
+                                                     np.stack([np.eye(3)] * 3))
+    assert trivial.mean_size.shape == (8, 3) and trivial.mean_size[7].tolist() == pytest.approx([0.1, 0.2, 0.3])
 
 
 def test_train_predict_evaluate_under_the_set(seven_dataset, tmp_path, capsys):
     cfg = {"seed": 0, "device": "cpu", "threads": 1, "out_dir": str(tmp_path / "run"),
            "data": {"train": [{"layout": "nocsforge", "root": str(seven_dataset), "split": "train"}],
+                    "val": [{"layout": "nocsforge", "root": str(seven_dataset), "split": "val"}],
                     "n_points": 64, "n_model_points": 0, "batch_size": 3, "cache_dir": str(tmp_path / "cache")},
            "augment": [{"name": "jitter", "p": 1.0, "sigma_m": 0.001, "clip_m": 0.005},
                        {"name": "canonicalize_symmetric"}],
            "model": {"name": "baseline", "params": TINY}, "schedule": {"epochs": 1},
            "log": {"every_steps": 1, "progress": False, "tensorboard": False}}
-    train(parse_config(cfg))
+    summary = train(parse_config(cfg))
+    assert summary["val_instances"] == 4  # validation under the set: id 7 included
     state = torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=False)
     assert [c["name"] for c in state["categories"]["categories"]] == ["jar", "dish", "gadget", "tin", "book", "cup",
                                                                        "tray"]
@@ -71,9 +80,4 @@ def test_train_predict_evaluate_under_the_set(seven_dataset, tmp_path, capsys):
     assert evaluate_main([str(pred), "--iou", "aligned"]) == 0
     summary = json.loads((pred / "evaluation" / "metrics.json").read_text())
     assert summary["category_set"] == "seven" and len(summary["categories"]) == 7
-    assert summary["num_gt"]["cup"] == 1 and summary["num_gt"]["tray"] == 0
-    # the trivial predictor's tables take the set's ids too
-    trivial = tmp_path / "trivial"
-    assert predict_main(["--data", str(seven_dataset), "--split", "val", "--model", "trivial", "--out",
-                         str(trivial), "--cache-dir", str(tmp_path / "cache"), "--no-progress"]) == 0
-    assert load_category_set(trivial / "categories.yaml").name == "seven"
+    assert summary["num_gt"]["cup"] == 1 and summary["num_gt"]["tray"] == 1 and summary["num_gt"]["tin"] == 0
