@@ -4,6 +4,7 @@
 # fails at load time with the key's name and what is allowed. Units: metres, degrees, pixels.
 name: default
 description: built-in procedural assets, no download needed
+# category_set: nocs           # the categories: nocs (the six), housecat6d, boxes or a set YAML file
 camera:
   width: 640
   height: 480
