@@ -35,6 +35,7 @@ import torch
 from torch.utils.data import ConcatDataset, Dataset, WeightedRandomSampler
 
 from augment.pipeline import AugmentBlock
+from nocsforge_core.categories import NOCS
 from nocsforge_core.files import atomic_write_bytes, content_key, file_stamp
 from nocsforge_core.seeds import make_rng, torch_seed32
 from training.data_config import SourceConfig
@@ -77,7 +78,8 @@ class InstanceDataset(Dataset):
         self.frames_per_shard = int(frames_per_shard)
         self.name = name or f"{index.layout}:{index.root}:{index.split}"
         self.with_intrinsics = bool(with_intrinsics)
-        self.prior_table: np.ndarray | None = None  # (6, P, 3) float32, row cls_id - 1
+        self.prior_table: np.ndarray | None = None  # (n_classes, P, 3) float32, row cls_id - 1
+        self._own_rule = getattr(index, "categories", NOCS) != NOCS
         # Stored pixels per instance: at least n_points, so that no draw repeats needlessly.
         cap = None if max_cached_points is None else max(int(max_cached_points), self.n_points)
         self.params = {"min_pixels": int(min_pixels), "max_box_width": MAX_BOX_WIDTH, "max_box_height": MAX_BOX_HEIGHT,
@@ -220,6 +222,9 @@ class InstanceDataset(Dataset):
             sample["K"] = np.asarray(self.index.K, np.float32)
         if self.prior_table is not None:
             sample["prior"] = self.prior_table[int(inst.label.cls_id) - 1]
+        if self._own_rule:  # another set's symmetry rule, for the augment steps (their `symmetric` key)
+            sample["symmetric"] = bool(self.index.categories.is_symmetric(int(inst.label.cls_id),
+                                                                          sample.get("handle_visible", True)))
         return sample
 
     def stats(self) -> dict:

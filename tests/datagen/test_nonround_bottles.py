@@ -80,3 +80,18 @@ def test_a_stated_up_settles_a_non_round_bottle_and_a_lying_one_is_still_caught(
     obj = lib.load("bottle-lying")
     assert obj.mesh.metadata["frame_check"].startswith("override (measured: not round")
     assert np.ptp(np.asarray(obj.mesh.vertices), axis=0).argmax() == 1
+
+
+def test_the_card_and_assets_json_report_the_measures_and_what_decided(tmp_path):
+    from datagen.assets_audit import _lines, audit
+
+    m = squeeze_bottle()
+    m.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [1, 0, 0]))  # lying in the file
+    _write(tmp_path / "scans", "squeeze.ply", m)
+    records = audit(str(tmp_path / "scans"), tmp_path / "audit", cache_dir=tmp_path / "cache", log=lambda *a: None)
+    (rec,) = records
+    assert rec["skipped"] is None and rec["orientation"] == "auto (long axis)"
+    assert rec["roundness"] > 0.04 and rec["xz_ratio"] < 0.7 and rec["axis_from_y_deg"] < 1.0
+    assert rec["frame_check"].startswith("auto (measured: not round")
+    assert "frame: auto" in _lines(rec)[-1]
+    assert '"frame_check"' in (tmp_path / "audit" / "assets.json").read_text()
