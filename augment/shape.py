@@ -180,7 +180,11 @@ class _ShapeStep(Step):
     _table: np.ndarray = PrivateAttr(default=None)
 
     def model_post_init(self, __context) -> None:
-        self._table = class_table(class_names_to_ids(self.classes, f"{self.name}.classes"))
+        if tuple(self.classes) == tuple(CATEGORY_NAMES):
+            # the default, "every category": of whatever category set the data holds (ids 1..255)
+            self._table = class_table(range(1, 256))
+        else:
+            self._table = class_table(class_names_to_ids(self.classes, f"{self.name}.classes"))
 
     def applies_numpy(self, sample) -> bool:
         return bool(self._table[int(sample["cls_id"])])

@@ -288,3 +288,13 @@ def test_trap_flare_is_in_the_size():
     # FS-Net would report size * e; the flared top rim is 20 % wider, and so is the box in x / z.
     assert out["size"][0] > bowl["size"][0] * 1.1 and out["size"][1] == pytest.approx(bowl["size"][1], rel=1e-12)
     assert label_consistency_error({**out, "size": bowl["size"] * e})["size_m"] > 0.005
+
+
+def test_shape_steps_by_default_take_every_category_of_any_set():
+    """The default ``classes`` is every category: ids past NOCS's six (a HouseCat6D tube, 10)
+    are deformed too; a named list still limits the step to those NOCS categories."""
+    from augment.shape import BoxScale
+
+    step = BoxScale()
+    assert step.applies_numpy({"cls_id": 10}) and step.applies_numpy({"cls_id": 1})
+    assert not BoxScale(classes=("mug",)).applies_numpy({"cls_id": 10})
