@@ -10,6 +10,7 @@ from nocsforge_core.categories import NOCS
 from training.datasets import to_device
 from training.inference import nocs_poses
 from training.metrics import FrameResult, compute_ap_tables, iou_3d_batch, rot_trans_error_batch
+from training.metrics.pose_errors import rot_trans_error_groups
 from training.models import PoseModel, symmetric_mask
 
 
@@ -59,7 +60,11 @@ def validate(model: PoseModel, loader: DataLoader, device: torch.device, max_bat
     if not rows:
         return out
     r = {k: np.concatenate([x[k] for x in rows]) for k in rows[0]}
-    deg, cm = rot_trans_error_batch(r["pred_RTs"], r["gt_RTs"], r["symmetric"])
+    cats = getattr(model, "categories", NOCS)
+    if cats == NOCS:
+        deg, cm = rot_trans_error_batch(r["pred_RTs"], r["gt_RTs"], r["symmetric"])
+    else:  # another set: the minimum over each category's symmetry group, as the evaluation
+        deg, cm = rot_trans_error_groups(r["pred_RTs"], r["gt_RTs"], r["class_ids"], r["handle_visible"], cats)
     iou = iou_3d_batch(r["pred_RTs"], r["gt_RTs"], r["pred_scales"], r["gt_scales"], r["symmetric"], "aligned")
     out.update({"val_rot_deg_median": float(np.median(deg)), "val_t_cm_median": float(np.median(cm)),
                 "val_iou_mean": float(np.nanmean(iou))})

@@ -81,3 +81,17 @@ def test_train_predict_evaluate_under_the_set(seven_dataset, tmp_path, capsys):
     summary = json.loads((pred / "evaluation" / "metrics.json").read_text())
     assert summary["category_set"] == "seven" and len(summary["categories"]) == 7
     assert summary["num_gt"]["cup"] == 1 and summary["num_gt"]["tray"] == 1 and summary["num_gt"]["tin"] == 0
+
+
+def test_the_loss_compares_with_the_nearest_symmetric_ground_truth(tmp_path):
+    (tmp_path / "seven.yaml").write_text(SEVEN)
+    seven = load_category_set(tmp_path / "seven.yaml")
+    model = build_model("baseline", TINY, seven)
+    half_z = torch.tensor([[-1.0, 0, 0], [0, -1.0, 0], [0, 0, 1.0]])  # in the tray's group (D2)
+    R_gt = torch.eye(3)[None].repeat(2, 1, 1)
+    R_pred = half_z[None].repeat(2, 1, 1)
+    got = model.nearest_symmetric_rotation(R_pred, R_gt, torch.tensor([7, 5]), torch.tensor([False, False]))
+    assert torch.allclose(got[0], half_z) and torch.allclose(got[1], torch.eye(3))  # the book (5) has no group
+    nocs = build_model("baseline", TINY)
+    assert nocs.symmetry_groups is None and nocs.nearest_symmetric_rotation(R_pred, R_gt, torch.tensor([1, 2]),
+                                                                            torch.tensor([True, False])) is R_gt

@@ -90,6 +90,17 @@ class PoseModel(nn.Module):
         # dict (the checkpoint stores the set itself)
         self.register_buffer("symmetry_table", torch.from_numpy(np.array(self.categories.symmetry_table)),
                              persistent=False)
+        # The discrete symmetry groups (n_classes + 1, M, 3, 3), padded with the identity; None
+        # when every category has only the identity (NOCS): the loss then reads R as it is.
+        groups = [self.categories.group(c, True)[1] for c in range(self.n_classes + 1)]
+        m = max(len(g) for g in groups)
+        padded = None
+        if m > 1:
+            padded = np.tile(np.eye(3), (self.n_classes + 1, m, 1, 1))
+            for c, g in enumerate(groups):
+                padded[c, :len(g)] = g
+            padded = torch.as_tensor(padded, dtype=torch.float32)
+        self.register_buffer("symmetry_groups", padded, persistent=False)  # None: a buffer slot left empty
 
     def set_size_prior(self, mean_size: torch.Tensor | np.ndarray) -> None:
         """Replace the (n_classes + 1, 3) metre table of category mean sizes."""
@@ -111,6 +122,21 @@ class PoseModel(nn.Module):
             return self.symmetry_table[visible.long(), cls_id.long()]
         ids = torch.tensor(sorted(self.symmetric_ids), dtype=cls_id.dtype, device=cls_id.device)
         return torch.isin(cls_id, ids)
+
+    def nearest_symmetric_rotation(self, R_pred: torch.Tensor, R_gt: torch.Tensor, cls_id: torch.Tensor,
+                                   symmetric: torch.Tensor) -> torch.Tensor:
+        """``R_gt S`` (B, 3, 3) with ``S`` the element of each instance's discrete symmetry group
+        closest to the prediction (by the y axes for instances ``symmetric`` about y, else by
+        ``trace(R_pred^T R_gt S)``): the ground truth a loss should compare with, so that a
+        box predicted half a turn off is not penalised (the evaluation's minimum over the
+        group). ``R_gt`` unchanged when the set has no discrete group (NOCS)."""
+        if self.symmetry_groups is None:
+            return R_gt
+        G = self.symmetry_groups.to(R_gt.dtype)[cls_id.long()]  # (B, M, 3, 3)
+        cand = R_gt[:, None] @ G
+        P = R_pred.detach()[:, None]
+        score = torch.where(symmetric[:, None], (cand[..., 1] * P[..., 1]).sum(-1), (cand * P).sum((-1, -2)))
+        return cand[torch.arange(len(cand), device=cand.device), score.argmax(1)]
 
     def set_epoch(self, epoch: int) -> None:
         """Told by the training loop at the start of each epoch (0-based); models whose loss

@@ -130,7 +130,9 @@ class BaselineModel(PoseModel):
         category mean diagonal), and the symmetry-aware NOCS loss when the head is on."""
         cfg = self.config
         sym = self.symmetric(batch)  # the category set's rule
-        R_gt = batch["R"]
+        # the ground truth turned by the element of its discrete symmetry group nearest the
+        # prediction (a set with boxes, n-fold categories); NOCS: batch["R"] itself
+        R_gt = self.nearest_symmetric_rotation(pred["R"], batch["R"], batch["cls_id"], sym)
         err_y = (pred["R"][..., 1] - R_gt[..., 1]).norm(dim=-1)
         err_x = (pred["R"][..., 0] - R_gt[..., 0]).norm(dim=-1)
         rot = (err_y + torch.where(sym, torch.zeros_like(err_x), err_x)).mean()
