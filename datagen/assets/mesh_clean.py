@@ -146,19 +146,23 @@ def _unit_guess(diagonal: float) -> str:
 def prepare_mesh(path: str | Path, up: str = "+y", front: str = "-z", max_faces: int = 5_000_000,
                  detect_handle: bool = False, rng: np.random.Generator | None = None,
                  sandbox: str | Path | None = None, category: str = "distractor", face_budget: int = 10_000,
-                 max_texture_px: int = 2048, min_thickness: float = 0.01, check_frame: bool = True) -> dict:
+                 max_texture_px: int = 2048, min_thickness: float = 0.01, check_frame: bool = True,
+                 rule: mesh_orient.OrientRule | None = None, up_source: str = "folder") -> dict:
     """Load, check, orient, clean, simplify and normalise one mesh file; the array form of the result.
 
     Raises a mesh :class:`~nocsforge_core.skips.Skipped` for unusable files. ``up`` /
-    ``front``: the source's axes, or "auto" (:mod:`nocsforge_core.mesh_orient`, by
-    ``category``). ``detect_handle`` (mugs) adds ``handle_faces``; ``rng`` seeds the surface
+    ``front``: the source's axes, or "auto" (:mod:`nocsforge_core.mesh_orient`, by ``rule``,
+    default the NOCS ``category``'s). ``detect_handle`` (mugs) adds ``handle_faces``; ``rng`` seeds the surface
     sampling of the handle fit; ``sandbox`` as in :func:`load_parts`. More than
     ``face_budget`` faces: decimated; a texture longer than ``max_texture_px``: downscaled;
     smallest / largest box extent below ``min_thickness``: skipped ("flat"); ``check_frame``:
-    the canonical-frame check (skipped "orientation"). A texture the file names but that is
-    missing is logged (the flat colour is used instead).
+    the canonical-frame check (skipped "orientation" only when nothing settles a symmetric
+    category's axis; its measures are recorded, :func:`nocsforge_core.mesh_orient.frame_check`;
+    ``up_source`` "override" when a per-file override gave ``up``). A texture the file names but
+    that is missing is logged (the flat colour is used instead).
     """
     path = Path(path)
+    rule = mesh_orient.OrientRule.of(category) if rule is None else rule
     if path.suffix.lower() in (".obj", ".gltf") and path.is_file():
         missing = referenced_files(path)[1]
         if missing:
@@ -206,7 +210,7 @@ def prepare_mesh(path: str | Path, up: str = "+y", front: str = "-z", max_faces:
         raise Skipped.mesh("flat", path, f"extents {np.round(extents[::-1], 6).tolist()} along its principal axes: "
                           f"thinner than min_thickness={min_thickness} of the largest (a single sheet)")
     try:
-        orient = _orientation((vertices - (lo + hi) / 2) / source_diag, faces, up, front, category)
+        orient = _orientation((vertices - (lo + hi) / 2) / source_diag, faces, up, front, rule)
     except Exception as e:  # e.g. a degenerate convex hull; the mesh cannot be oriented
         raise Skipped.mesh("orientation", path, f"up: auto failed: {type(e).__name__}: {e}") from None
     vertices = vertices @ orient.R.T
@@ -256,10 +260,12 @@ def prepare_mesh(path: str | Path, up: str = "+y", front: str = "-z", max_faces:
         arrays["handle_faces"] = handle
         info["handle_found"] = bool(handle.any())
     if check_frame:
-        why = mesh_orient.check_canonical(vertices, faces, category, handle)
+        up_from = "override" if up_source == "override" else ("auto" if up == "auto" else "folder")
+        why, measures = mesh_orient.frame_check(vertices, faces, rule, handle, up_from)
         if why is not None:
             raise Skipped.mesh("orientation", path, f"{why}; up was {up!r}" + (
                 "" if up == "auto" else " (try up: auto, or a per-file override)"))
+        info.update(measures)
     arrays["info_json"] = np.frombuffer(json.dumps(info, sort_keys=True).encode(), np.uint8)
     return arrays
 
