@@ -20,6 +20,7 @@ import pytest
 from nocsforge.cli import main as cli_main
 from nocsforge_core.categories import BY_ID, CAMERA_K
 from nocsforge_testing import REPO
+from nocsforge_testing.bop_data import write_bop_dataset
 from nocsforge_testing.html_pages import check_page
 from nocsforge_testing.synthetic_data import (demo_objects, render_frame, write_camera25_dataset,
                                               write_nocsforge_dataset, write_real275_dataset)
@@ -100,6 +101,20 @@ def test_page_of_each_layout_counts_the_datasets_instances(data, layout):
     html = (out / "index.html").read_text()
     assert html.count('href="../gen/assets/index.html#bottle_a"') == sum(
         any(o.model_id == "bottle_a" for o in objs) for objs in kept)  # each frame with the bottle links its card
+
+
+def test_page_of_a_bop_dataset_counts_its_instances(data, tmp_path):
+    """A BOP dataset (the layout real YCB-V / HOPE frames come in) gets the same page."""
+    frames = data["sets"]["real275"][1]
+    write_bop_dataset(tmp_path / "ycbv_like", frames)
+    doc = view([str(tmp_path / "ycbv_like")], tmp_path / "page", thumbnails=10, log=lambda *_: None)
+    facts = check_page(tmp_path / "page" / "index.html")
+    want = Counter(BY_ID[o.cls_id].name for objs in _kept(frames) for o in objs)
+    d = doc["datasets"]["ycbv_like"]
+    assert d["layout"] == "bop" and d["frames_read"] == len(frames)
+    assert d["instances_per_category"] == dict(sorted(want.items()))
+    assert doc["plots"]["distance_m"]["all"] == {"ycbv_like": sum(want.values())}
+    assert facts.thumbnails == len(frames) == doc["thumbnails"]
 
 
 def test_measures_are_the_labels(data):
