@@ -55,7 +55,7 @@ def run_generate(args: argparse.Namespace) -> int:
         return 2
     except KeyboardInterrupt as err:  # generate logged the summary so far and wrote the manifest
         print(f"interrupted: {args.out} is partial; rerun the same command to finish it", file=sys.stderr)
-        return getattr(err, "exit_code", 130)  # SIGTERM: 143
+        return getattr(err, "exit_code", 130)  # SIGTERM: 143, SIGHUP: 129
     if summary.written == 0 and summary.skipped:
         reasons = ", ".join(f"{n} x {r}: e.g. {summary.skip_examples.get(r, '')}" for r, n in sorted(summary.skipped.items()))
         state = "is marked failed" if summary.already_done == 0 else "lists only the frames made before"

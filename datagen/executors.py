@@ -64,6 +64,9 @@ def _init_worker(job: GenerateJob, lp_threads: int, parent_pid: int | None = Non
     # Ctrl-C reaches the whole process group: the parent handles it (summary, manifest) and
     # ends the pool; workers printing their own KeyboardInterrupt tracebacks would bury that.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # A closed terminal sends SIGHUP to the whole foreground group too: the parent ends the run
+    # (manifest, summary, exit 129) and stops the pool, as for Ctrl-C.
+    signal.signal(signal.SIGHUP, signal.SIG_IGN)
     if parent_pid is not None:
         exit_with_parent(parent_pid)
     global _WORKER

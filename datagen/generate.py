@@ -159,31 +159,43 @@ def parse_shard(text: str | None) -> tuple[int, int]:
     return i, n
 
 
+# The signals a run ends on as on Ctrl-C: a scheduler's or ``kill``'s stop, and a closed terminal
+# or ssh session (SIGHUP). The command exits 128 + the signal's number (143, 129).
+STOP_SIGNALS = (signal.SIGTERM, signal.SIGHUP)
+
+
 class RunTerminated(KeyboardInterrupt):
-    """SIGTERM during a run: handled as Ctrl-C is (partial manifest, the summary so far), and
-    the command exits :attr:`exit_code` (128 + SIGTERM) instead of 130."""
+    """SIGTERM or SIGHUP during a run: handled as Ctrl-C is (partial manifest, the summary so
+    far), and the command exits :attr:`exit_code` (128 + the signal: 143, 129) instead of 130."""
 
     exit_code = 128 + int(signal.SIGTERM)
+
+    def __init__(self, signum: int = int(signal.SIGTERM)):
+        super().__init__(signal.Signals(signum).name)
+        self.signum = int(signum)
+        self.exit_code = 128 + int(signum)
 
 
 @contextmanager
 def _sigterm_as_interrupt():
-    """SIGTERM (a scheduler's or ``kill``'s stop) raises :class:`RunTerminated` in the run's
-    thread while the body runs; later ones are ignored so the manifest is written whole. Only
-    the main thread may take signals: elsewhere (a notebook's worker thread) nothing changes."""
+    """SIGTERM or SIGHUP raises :class:`RunTerminated` in the run's thread while the body runs;
+    later ones are ignored so the manifest is written whole. Only the main thread may take
+    signals: elsewhere (a notebook's worker thread) nothing changes."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
 
     def stop(signum, frame):
-        signal.signal(signal.SIGTERM, signal.SIG_IGN)
-        raise RunTerminated
+        for s in STOP_SIGNALS:
+            signal.signal(s, signal.SIG_IGN)
+        raise RunTerminated(signum)
 
-    before = signal.signal(signal.SIGTERM, stop)
+    before = {s: signal.signal(s, stop) for s in STOP_SIGNALS}
     try:
         yield
     finally:
-        signal.signal(signal.SIGTERM, before)
+        for s, handler in before.items():
+            signal.signal(s, handler)
 
 
 def generate(cfg: SceneConfig, out: Path, frames: int = 100, seed: int = 0, workers: int = 1,
@@ -204,7 +216,7 @@ def generate(cfg: SceneConfig, out: Path, frames: int = 100, seed: int = 0, work
 
     Bad arguments, a bad ``out`` and unusable assets raise ValueError before a frame is made;
     an ``out`` folder this call created is then removed again. Ctrl-C writes the manifest
-    (``partial``), logs the summary so far and raises KeyboardInterrupt; so does SIGTERM, raising
+    (``partial``), logs the summary so far and raises KeyboardInterrupt; so do SIGTERM and SIGHUP, raising
     :class:`RunTerminated` (a KeyboardInterrupt). ``out`` is locked for
     the run (:func:`nocsforge_core.files.lock_output`): a second run into it is refused.
     """
@@ -277,7 +289,7 @@ def _generate_locked(cfg: SceneConfig, out: Path, plan: RunPlan, shard_i: int, s
         from tqdm import tqdm
 
         bar = tqdm(total=len(tasks), unit="frame", desc="generate", file=sys.stderr, dynamic_ncols=True)
-    interrupted: KeyboardInterrupt | None = None  # Ctrl-C or SIGTERM (RunTerminated)
+    interrupted: KeyboardInterrupt | None = None  # Ctrl-C, SIGTERM or SIGHUP (RunTerminated)
     results = None
     try:
         results = executors.run_frames(job, tasks, workers, executor, address, assets)

@@ -28,7 +28,7 @@ from nocsforge_core.camera25 import (CAMERA_Z_FLIP, MUG_CLASS_ID, MUG_SYNSET, ca
                                 read_bbox_extents, read_color, read_depth_mm, read_label_dict, read_mask, read_meta,
                                 read_obj_positions, undo_spd_mug)
 from nocsforge_core.categories import BY_ID
-from nocsforge_core.files import to_jsonable
+from nocsforge_core.files import check_data_name, inside_dataset, to_jsonable
 
 # A NOCS value is stored with 8 bits: rounding error <= 0.5/255; allow float slack on top.
 NOCS_TOLERANCE = 0.5 / 255 + 1e-4
@@ -178,6 +178,12 @@ def check_models(root: Path, used: dict[tuple[str, str, str], np.ndarray], repor
     for (split, synset, model_id), sizes in sorted(used.items()):
         d = model_dir(root, split, synset, model_id)
         obj, bbox = d / "model.obj", d / "bbox.txt"
+        try:  # never read (or "check") a model file that a symlink puts outside the dataset
+            for p in (obj, bbox):
+                inside_dataset(root, str(p.relative_to(root)), source=d, name=model_id)
+        except ValueError as err:
+            report.failures.append(str(err))
+            continue
         if not obj.is_file() or not bbox.is_file():
             report.failures.append(f"{d}: model.obj or bbox.txt missing")
             continue
@@ -206,6 +212,20 @@ def check_models(root: Path, used: dict[tuple[str, str, str], np.ndarray], repor
                                        f"{'bbox.txt extents' if expected is ext_file else 're-centred mug box'} "
                                        f"{np.round(expected, 5).tolist()}")
                 break
+
+
+def _plain_model_names(meta_path: Path, root: Path, lines, report: InspectReport) -> bool:
+    """Whether every synset and model id of a ``_meta.txt`` is a plain name inside the dataset
+    (they become ``obj_models/<split>/<synset>/<id>/`` paths); a failure naming the file and
+    the id otherwise."""
+    try:
+        for m in lines:
+            check_data_name(m.synset, source=meta_path, what="synset", root=root)
+            check_data_name(m.model_id, source=meta_path, root=root)
+    except ValueError as err:
+        report.failures.append(str(err))
+        return False
+    return True
 
 
 def inspect_dataset(root: Path) -> InspectReport:
@@ -246,6 +266,8 @@ def inspect_dataset(root: Path) -> InspectReport:
                 check_frame(prefix, K, report, sensor_depth, mug_meta)
                 if len(report.failures) == n_fail:
                     labels, lines = _read_labels(prefix)
+                    if not _plain_model_names(Path(f"{prefix}_meta.txt"), root, lines, report):
+                        continue
                     meta = {m.inst_id: m for m in lines}
                     for k_, inst_id in enumerate(np.asarray(labels["instance_ids"]).tolist()):
                         used[(split, meta[inst_id].synset, meta[inst_id].model_id)].append(labels["size"][k_])

@@ -197,6 +197,42 @@ def refuse_foreign_outputs(out: str | os.PathLike, names: list[str], marker: str
                              f"it (choose another --out, or move the file)")
 
 
+def check_data_name(name: Any, *, source: str | os.PathLike, what: str = "model id",
+                    root: str | os.PathLike | None = None) -> str:
+    """``name`` (a model id or synset read from the data file ``source``) as a plain name: a
+    ValueError naming ``source`` and the name when it is absolute, holds a ``..`` component or a
+    NUL, or is empty, so that no reader ever joins it into a path leading out of its dataset."""
+    if not isinstance(name, str) or not name or "\0" in name or os.path.isabs(name) or ".." in Path(name).parts:
+        where = f" {root}" if root is not None else ""
+        raise ValueError(f"{source}: {what} {name!r} is not a name inside the dataset{where} "
+                         f"(absolute, '..' or empty); refusing to read it")
+    return name
+
+
+def inside_dataset(root: str | os.PathLike, *parts: str, source: str | os.PathLike, what: str = "model id",
+                   name: str | None = None) -> Path:
+    """``root / parts...``, where ``parts`` were read from the data file ``source`` (a model id in a
+    ``_meta.txt``, a label's ``model_list``, or a listed folder entry), checked to stay inside
+    the dataset ``root``.
+
+    ValueError (one line naming ``source`` and the id ``name``, by default the parts joined)
+    for a part :func:`check_data_name` refuses, and for a path that resolves (symlinks
+    followed) outside ``root``: a dataset file must never make a reader open a file elsewhere
+    (a mesh built into a prior, or "checked" by ``inspect``). ``root`` itself may be a symlink
+    (a dataset's ``obj_models`` linked to shared storage is the user's setup): containment is
+    checked against its resolved path. The path need not exist."""
+    root = Path(root)
+    shown = name if name is not None else "/".join(parts)
+    for part in parts:
+        check_data_name(part, source=source, what=what, root=root)
+    path = root.joinpath(*parts)
+    real, real_root = path.resolve(), root.resolve()
+    if real != real_root and real_root not in real.parents:
+        raise ValueError(f"{source}: {what} {shown!r}: {path} is a symlink to {real}, outside {root}; "
+                         f"refusing to read it")
+    return path
+
+
 def file_stamp(*paths: str | os.PathLike) -> list[list]:
     """Cheap identity of files for cache keys: ``[absolute path, mtime_ns, size]`` each."""
     out = []

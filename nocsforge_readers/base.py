@@ -38,7 +38,7 @@ import trimesh
 
 from nocsforge_core.camera25 import load_gts, load_label, mask_bbox, read_color, read_depth_m, read_mask, read_meta, read_nocs
 from nocsforge_core.categories import MUG_ID
-from nocsforge_core.files import atomic_write, atomic_write_bytes, content_key, file_stamp
+from nocsforge_core.files import atomic_write, atomic_write_bytes, check_data_name, content_key, file_stamp
 from nocsforge_core.seeds import stable_seed
 from nocsforge_core.geometry import split_RT
 from nocsforge_readers.pose_recovery import RANSAC, recover_pose
@@ -192,7 +192,12 @@ class DatasetIndex:
         color = read_color(Path(f"{f.prefix}_color.png")) if rgb else None
         if color is not None and color.shape[:2] != mask.shape:
             raise ValueError(f"{f.prefix}_color.png: image is {color.shape[:2]}, mask {mask.shape}")
-        meta = read_meta(Path(f"{f.prefix}_meta.txt"))
+        meta_path = Path(f"{f.prefix}_meta.txt")
+        meta = read_meta(meta_path)
+        for m in meta:  # ids become paths (model files): never one leading out of the dataset
+            check_data_name(m.model_id, source=meta_path, root=self.root)
+            if m.synset is not None:
+                check_data_name(m.synset, source=meta_path, what="synset", root=self.root)
         instances, skipped = self._labels(f, mask, depth, nocs, meta)
         return FrameRecord(f.frame_id, color, depth, mask, nocs, self.K.copy(), instances, skipped)
 
@@ -250,6 +255,7 @@ class DatasetIndex:
         labels, skipped, todo = [], [], []
         for j, inst_id in enumerate(lab["instance_ids"].tolist()):
             cls, model = int(lab["class_ids"][j]), lab["model_list"][j]
+            check_data_name(model, source=self._label_path(f), root=self.root)
             hv = bool(lab["handle_visibility"][j]) if lab["handle_visibility"] is not None else True
             if self._excluded(model):
                 skipped.append((inst_id, "excluded_model"))

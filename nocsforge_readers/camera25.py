@@ -14,6 +14,7 @@ import trimesh
 
 from nocsforge_core.camera25 import CAMERA_Z_FLIP, FRAMES_PER_FOLDER, read_bbox_extents
 from nocsforge_core.categories import CAMERA_K
+from nocsforge_core.files import check_data_name, inside_dataset
 from nocsforge_readers.base import DatasetIndex, FrameFiles, register_layout, unit_extents
 from nocsforge_readers.folders import index_gts, listdir, split_dir, sub_root
 
@@ -28,6 +29,7 @@ class ObjModelsMixin:
     _model_dirs: dict[str, Path] | None = None
 
     def _model_dir(self, model_id: str) -> Path:
+        check_data_name(model_id, source=self.models_dir)
         if self._model_dirs is None:
             dirs = {}
             if self.models_dir.is_dir():
@@ -39,16 +41,24 @@ class ObjModelsMixin:
         if model_id not in self._model_dirs:
             raise FileNotFoundError(f"model {model_id!r}: no folder {self.models_dir}/<synset>/{model_id}/ "
                                     f"(expected model.obj and bbox.txt there)")
-        return self._model_dirs[model_id]
+        return self._inside(self._model_dirs[model_id], model_id)
+
+    def _inside(self, p: Path, model_id: str) -> Path:
+        # A model's files stay inside the (resolved) models folder: a symlinked obj_models/ is
+        # the user's setup and is followed, an entry in it that leads elsewhere is refused.
+        return inside_dataset(self.models_dir, str(p.relative_to(self.models_dir)), source=self.models_dir,
+                              name=model_id)
 
     def _mesh_path(self, model_id: str) -> Path:
         p = self._model_dir(model_id) / "model.obj"
+        self._inside(p, model_id)
         if not p.is_file():
             raise FileNotFoundError(f"{p}: model mesh missing")
         return p
 
     def model_nocs_extents(self, model_id: str) -> np.ndarray:
         bbox = self._model_dir(model_id) / "bbox.txt"
+        self._inside(bbox, model_id)
         if bbox.is_file():
             return unit_extents(np.abs(read_bbox_extents(bbox)))
         return unit_extents(trimesh.load(self._mesh_path(model_id), force="mesh", process=False).extents)

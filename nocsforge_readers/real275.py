@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from nocsforge_core.categories import REAL_K
+from nocsforge_core.files import check_data_name, inside_dataset
 from nocsforge_readers.base import FRAME_FILES, DatasetIndex, FrameFiles, register_layout, unit_extents
 from nocsforge_readers.folders import index_gts, listdir, split_dir, sub_root
 
@@ -46,9 +47,12 @@ class Real275Index(DatasetIndex):
         return self._gts.get((f.prefix.parent.name, f.prefix.name))
 
     def _model_file(self, model_id: str, ext: str) -> Path:
+        check_data_name(model_id, source=self.models_dir)
         for name in (f"{model_id}{ext}", f"{model_id}_norm{ext}"):
-            if (self.models_dir / name).is_file():
-                return self.models_dir / name
+            # the id comes from a _meta.txt: checked to stay inside the dataset (no ../, no symlink out)
+            p = inside_dataset(self.models_dir, name, source=self.models_dir, name=model_id)
+            if p.is_file():
+                return p
         raise FileNotFoundError(f"model {model_id!r}: no {self.models_dir}/{model_id}{ext} "
                                 f"(nor {model_id}_norm{ext})")
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
+import signal
 import sys
 from dataclasses import dataclass
 
@@ -94,6 +95,7 @@ def _init(cfg_json: str, cache_dir: str, parent_pid: int | None = None) -> None:
 
     if parent_pid is not None:  # a killed run leaves no process filling the cache
         exit_with_parent(parent_pid)
+    signal.signal(signal.SIGHUP, signal.SIG_IGN)  # a closed terminal's SIGHUP: the parent ends the run
 
     _LIB = AssetLibrary(SceneConfig.model_validate_json(cfg_json), cache_dir=cache_dir)
 

@@ -1,7 +1,8 @@
-"""Issue 27, round two: a run stopped by SIGTERM, or whose parent dies, ends as Ctrl-C does.
+"""Issue 27, round two: a run stopped by SIGTERM or SIGHUP, or whose parent dies, ends as Ctrl-C does.
 
-SIGTERM: the partial manifest, the summary, exit 143, no traceback. A local worker process
-whose run was killed exits instead of writing frames on its own.
+SIGTERM / SIGHUP: the partial manifest, the summary, exit 143 / 129, no traceback, and the
+rerun finishes the dataset byte-identical to an uninterrupted run (1 and 2 workers). A local
+worker process whose run was killed exits instead of writing frames on its own.
 """
 from __future__ import annotations
 
@@ -38,42 +39,45 @@ class Unhandled(Exception):
 
 @pytest.fixture(autouse=True)
 def sigterm_guard():
-    """A SIGTERM the run leaves unhandled fails the test instead of killing pytest."""
+    """A SIGTERM or SIGHUP the run leaves unhandled fails the test instead of killing pytest."""
     def unhandled(signum, frame):
-        raise Unhandled("SIGTERM was not handled by the run")
+        raise Unhandled(f"{signal.Signals(signum).name} was not handled by the run")
 
-    before = signal.signal(signal.SIGTERM, unhandled)
+    before = {s: signal.signal(s, unhandled) for s in (signal.SIGTERM, signal.SIGHUP)}
     yield unhandled
-    signal.signal(signal.SIGTERM, before)
+    for s, h in before.items():
+        signal.signal(s, h)
 
 
-def _during_frames(monkeypatch):
+def _during_frames(monkeypatch, signum):
     import datagen.executors as ex
 
-    monkeypatch.setattr(ex, "run_frames", _stopped_by(signal.SIGTERM))
+    monkeypatch.setattr(ex, "run_frames", _stopped_by(signum))
 
 
-def _during_asset_checks(monkeypatch):
+def _during_asset_checks(monkeypatch, signum):
     import datagen.generate as g
 
     def checked(*a, **k):
-        os.kill(os.getpid(), signal.SIGTERM)
+        os.kill(os.getpid(), signum)
         time.sleep(5)  # the handler raises long before this ends
     monkeypatch.setattr(g, "_checked_assets", checked)
 
 
+@pytest.mark.parametrize("signum, code", [(signal.SIGTERM, 143), (signal.SIGHUP, 129)], ids=["TERM", "HUP"])
 @pytest.mark.parametrize("when, manifest", [(_during_frames, "partial"), (_during_asset_checks, None)])
 def test_sigterm_ends_the_run_as_ctrl_c_does_and_exits_143(tmp_path, capsys, monkeypatch, sigterm_guard, when,
-                                                           manifest):
+                                                           manifest, signum, code):
     from nocsforge.cli import main
 
-    when(monkeypatch)
-    code = main(["generate", "--out", str(tmp_path / "o"), "--frames", "3", "--no-progress", "--no-preview",
-                 "--cache", str(tmp_path / "c")])
+    when(monkeypatch, signum)
+    rc = main(["generate", "--out", str(tmp_path / "o"), "--frames", "3", "--no-progress", "--no-preview",
+               "--cache", str(tmp_path / "c")])
     out, err = capsys.readouterr()
-    assert code == 143, err
+    assert rc == code, err
     assert "interrupted:" in err and "Traceback" not in err
-    assert signal.getsignal(signal.SIGTERM) is sigterm_guard  # the run's handler is gone with the run
+    for s in (signal.SIGTERM, signal.SIGHUP):  # the run's handlers are gone with the run
+        assert signal.getsignal(s) is sigterm_guard
     if manifest is None:  # before the first frame: the folder this run made is gone again
         assert not (tmp_path / "o").exists()
         return
@@ -84,7 +88,7 @@ def test_sigterm_ends_the_run_as_ctrl_c_does_and_exits_143(tmp_path, capsys, mon
 def test_generate_raises_run_terminated_a_keyboard_interrupt(tmp_path, monkeypatch):
     import datagen.generate as g
 
-    _during_frames(monkeypatch)
+    _during_frames(monkeypatch, signal.SIGTERM)
     with pytest.raises(g.RunTerminated):
         g.generate(load_scene(), tmp_path / "o", frames=3, progress=False, preview=False,
                    cache_dir=tmp_path / "c", log=lambda s: None)
@@ -154,10 +158,10 @@ def _alive(pid: int) -> bool:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGKILL])
+@pytest.mark.parametrize("signum", [signal.SIGKILL])
 def test_a_real_run_with_two_workers_stopped_by(tmp_path, signum):
-    """SIGTERM: exit 143, the summary, a partial manifest, no traceback. SIGKILL of the parent:
-    its workers exit too and write no frame after it."""
+    """SIGKILL of the parent: its workers exit too and write no frame after it (SIGTERM and
+    SIGHUP: test_a_stopped_run_resumes_to_the_same_bytes)."""
     scene = tmp_path / "small.yaml"
     scene.write_text("camera: {width: 96, height: 72}\n")
     env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
@@ -184,3 +188,60 @@ def test_a_real_run_with_two_workers_stopped_by(tmp_path, signum):
         time.sleep(0.1)
     assert not any(_alive(w) for w in workers), "workers outlived the run"
     assert len(list((tmp_path / "o").glob("*/*/*_meta.txt"))) == written  # no frame finished afterwards
+
+
+RESUME_FRAMES = 20
+
+
+def _run(scene, out, cache, workers: int) -> subprocess.Popen:
+    env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
+    return subprocess.Popen([sys.executable, "-m", "nocsforge.cli", "generate", "--scene", str(scene), "--out", str(out),
+                             "--frames", str(RESUME_FRAMES), "--workers", str(workers), "--no-progress",
+                             "--cache", str(cache)], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory):
+    """A small scene, its warm asset cache and the dataset of one uninterrupted run."""
+    d = tmp_path_factory.mktemp("resume")
+    scene = d / "small.yaml"
+    scene.write_text("camera: {width: 64, height: 48}\n")
+    p = _run(scene, d / "ref", d / "cache", 1)
+    out, err = p.communicate(timeout=300)
+    assert p.returncode == 0, err
+    return scene, d / "cache", d / "ref"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("signum, workers", [(signal.SIGHUP, 1), (signal.SIGHUP, 2), (signal.SIGTERM, 2)],
+                         ids=["HUP-1", "HUP-2", "TERM-2"])
+def test_a_stopped_run_resumes_to_the_same_bytes(tmp_path, uninterrupted, signum, workers):
+    """Stopped after its first frame: exit 128 + signal, the summary, a partial manifest, no
+    traceback, no worker left; the same command then finishes the dataset byte-identical to
+    the uninterrupted run."""
+    from nocsforge_testing.compare import assert_same_bytes
+
+    scene, cache, ref = uninterrupted
+    out = tmp_path / "o"
+    p = _run(scene, out, cache, workers)
+    deadline = time.time() + 120
+    while not any(out.glob("*/*/*_meta.txt")) and time.time() < deadline and p.poll() is None:
+        time.sleep(0.01)
+    assert p.poll() is None, "the run ended before it could be stopped"
+    pool = _children(p.pid)
+    assert workers == 1 or len(pool) >= 2, pool
+    p.send_signal(signum)
+    sout, err = p.communicate(timeout=120)
+    assert p.returncode == 128 + signum, err
+    assert "Traceback" not in err and "interrupted" in err and "frames written:" in sout + err, err
+    deadline = time.time() + 20
+    while any(_alive(w) for w in pool) and time.time() < deadline:
+        time.sleep(0.1)
+    assert not any(_alive(w) for w in pool), "workers outlived the run"
+    assert json.loads((out / "manifest.json").read_text())["status"] == "partial"
+    done = len(list(out.glob("*/*/*_meta.txt")))
+    assert 0 < done < RESUME_FRAMES
+    p = _run(scene, out, cache, workers)
+    _, err = p.communicate(timeout=300)
+    assert p.returncode == 0, err
+    assert_same_bytes(ref, out)
