@@ -104,6 +104,22 @@ def _check_depth_models(steps: Sequence[Step], where: str) -> None:
         unknown = sorted(set(s.params) - set(allowed))
         if unknown:
             raise AugmentConfigError(f"{where}[{i}] (depth {s.model}): unknown params {unknown}; allowed: {', '.join(allowed)}")
+        _dry_run_depth_model(s, f"{where}[{i}] (depth {s.model})")
+
+
+def _dry_run_depth_model(step: DepthNoise, where: str) -> None:
+    """Run the model once on a small probe depth map, so a value it would reject (a negative
+    noise, an even window) is a config error at load time, not a skip of every frame; the
+    models' own argument checks are the one definition of what is valid."""
+    h, w = 24, 32
+    yy, xx = np.mgrid[0:h, 0:w]
+    depth = (0.6 + 0.02 * xx + 0.01 * yy).astype(np.float32)
+    depth[8:16, 10:20] -= 0.2  # an object in front: edges, shadows and flying pixels are exercised
+    K = np.array([[30.0, 0.0, w / 2], [0.0, 30.0, h / 2], [0.0, 0.0, 1.0]])
+    try:
+        apply_depth_model(step.model, depth, K, np.random.default_rng(0), **step.params)
+    except (ValueError, TypeError) as err:
+        raise AugmentConfigError(f"{where}: {err}") from None
 
 
 def build_pipeline(block: Sequence[Any] | Mapping[str, Any] | None, where: str = "augment") -> "Pipeline":

@@ -20,14 +20,21 @@ from nocsforge_core.errors import ConfigError  # noqa: F401  (re-exported)
 from nocsforge_core.resources import DEFAULT_SCENE, resolve_path
 
 class _Strict(StrictModel):
-    model_config = ConfigDict(frozen=True)  # a scene is a value: its blocks never change after load
+    # A scene is a value: its blocks never change after load. No NaN or infinity anywhere: a
+    # light of NaN intensity or a blur of NaN pixels fails every frame at render time.
+    model_config = ConfigDict(frozen=True, allow_inf_nan=False)
 
 
 def _range(v: Any, name: str = "range") -> tuple[float, float]:
     lo, hi = v
+    if not (math.isfinite(lo) and math.isfinite(hi)):
+        raise ValueError(f"{name} must be finite numbers, got {list(v)}")
     if lo > hi:
         raise ValueError(f"{name} must be [low, high] with low <= high, got {list(v)}")
     return (lo, hi)
+
+
+MAX_OFF_AXIS_DEG = 70
 
 
 class CameraConfig(_Strict):
@@ -52,6 +59,23 @@ class CameraConfig(_Strict):
                 raise ValueError(f"intrinsics: fx and fy must be finite and > 0 (pixels), cx and cy finite; "
                                  f"bad: {', '.join(f'{k}={v[k]}' for k in bad)}")
         return v
+
+    @model_validator(mode="after")
+    def _check_principal_point(self):
+        # A principal point far outside the image puts the whole image at a grazing angle to
+        # the optical axis: no support plane is found and no object placed, so every frame is
+        # skipped. 70 degrees off-axis for the image centre is past where any frame was made in
+        # a probe (65 degrees: 1 frame in 6). Only explicit intrinsics: the named CAMERA25 / REAL275
+        # K at a smaller size is the release's K cropped to the top-left corner, as documented.
+        k = self.intrinsics
+        if isinstance(k, dict):
+            for c, f, size, axis in ((k["cx"], k["fx"], self.width, "cx"), (k["cy"], k["fy"], self.height, "cy")):
+                angle = math.degrees(math.atan(abs(size / 2 - c) / f))
+                if angle > MAX_OFF_AXIS_DEG:
+                    raise ValueError(f"intrinsics: {axis}={c} is far outside the {self.width}x{self.height} image "
+                                     f"(its centre {angle:.0f} deg off the optical axis, at most {MAX_OFF_AXIS_DEG}); "
+                                     f"expected a principal point near the image centre ({size / 2})")
+        return self
 
 
 class ObjectsConfig(_Strict):
@@ -98,6 +122,14 @@ class ObjectsConfig(_Strict):
             lo, hi = _range(r, f"diagonal_m.{name}")
             if lo <= 0:
                 raise ValueError(f"diagonal_m.{name} must be positive metres")
+        return v
+
+    @field_validator("distractor_diagonal_m")
+    @classmethod
+    def _check_distractor_diag(cls, v):
+        lo, hi = _range(v, "distractor_diagonal_m")
+        if lo <= 0:
+            raise ValueError("distractor_diagonal_m must be positive metres")
         return v
 
     @model_validator(mode="after")
@@ -220,6 +252,13 @@ class SceneConfig(_Strict):
 
     @model_validator(mode="after")
     def _check_blocks(self):
+        w, h = self.camera.width, self.camera.height
+        if 2 * self.placement.image_margin_px >= min(w, h):  # no object centre could be placed
+            raise ValueError(f"placement.image_margin_px={self.placement.image_margin_px} leaves no room in the "
+                             f"{w}x{h} image: expected less than {min(w, h) // 2}")
+        if self.render.min_visible_pixels > w * h:  # no object could ever count as visible
+            raise ValueError(f"render.min_visible_pixels={self.render.min_visible_pixels} is more than the "
+                             f"{w}x{h} image holds ({w * h})")
         if self.output.depth_sensor_on_background and self.backgrounds.source != "builtin":
             raise ValueError("output.depth_sensor_on_background needs backgrounds.source 'builtin' (folder "
                              "backgrounds hold a real sensor's depth already)")

@@ -24,7 +24,7 @@ from pathlib import Path
 from datagen import executors
 from datagen.config import SceneConfig, scene_to_dict
 from datagen.job import GenerateJob
-from datagen.preflight import (assets_digest, check_arguments, check_compatible, check_out_folder,
+from datagen.preflight import (assets_digest, check_arguments, check_compatible, check_frame_memory, check_out_folder,
                                 ignored_mesh_folders, remove_stale_temporaries,
                                 unused_mesh_folders_warning)
 from nocsforge_core.camera25 import frame_done
@@ -222,6 +222,7 @@ def generate(cfg: SceneConfig, out: Path, frames: int = 100, seed: int = 0, work
     """
     out = Path(out)
     check_arguments(frames, workers, layout, executor)
+    check_frame_memory(cfg, workers, executor)
     plan = plan_frames(cfg, frames, val_frames)
     shard_i, shard_n = parse_shard(shard)
     check_out_folder(out)

@@ -36,6 +36,43 @@ def check_arguments(frames: int, workers: int, layout: str, executor: str) -> No
         raise ValueError(f"--executor must be local or ray, got {executor!r}")
 
 
+# A frame's peak memory in one process (its renderer, the background at the frame's size, the
+# support-plane fit, compositing and encoding), fitted to peak RSS of one-frame `generate` runs
+# (benchmarks/frame_memory.py, 2-core VM): 640x480 491 MiB, 1280x960 1218 MiB, 2048x2048
+# 3278 MiB; least squares 303 MiB + 746 bytes per pixel. It gives 11.95 GiB at 4096x4096, where
+# the filed issue measured 12.4 GB (not rerun: this VM's memory is shared with other work).
+FRAME_BASE_BYTES = 303 * (1 << 20)
+FRAME_BYTES_PER_PIXEL = 746
+
+
+def frame_memory_estimate(width: int, height: int) -> int:
+    """Bytes one process making ``width`` x ``height`` frames peaks at (an estimate)."""
+    return int(FRAME_BASE_BYTES + FRAME_BYTES_PER_PIXEL * int(width) * int(height))
+
+
+def check_frame_memory(cfg: SceneConfig, workers: int, executor: str = "local") -> None:
+    """ValueError with the numbers when the frames of a local run would need more memory than
+    is available (or than ``NOCSFORGE_MAX_FRAME_MEMORY_MB``): a 4096x4096 scene otherwise
+    runs the machine out of memory at its first frame. Each worker process makes its own
+    frames. A Ray run's frames are made on the cluster's nodes: not checked here."""
+    from nocsforge_core.budgets import frame_memory_budget
+
+    if executor != "local":
+        return
+    budget, source = frame_memory_budget()
+    if budget is None:
+        return
+    w, h = cfg.camera.width, cfg.camera.height
+    per = frame_memory_estimate(w, h)
+    need = per * max(1, int(workers))
+    if need > budget:
+        gb = 1 << 30
+        raise ValueError(f"camera {w}x{h}: a frame needs about {per / gb:.1f} GB per worker process "
+                         f"({workers} x {per / gb:.1f} = {need / gb:.1f} GB), more than the {budget / gb:.1f} GB of "
+                         f"{source}; use a smaller camera.width / height or fewer --workers "
+                         f"(NOCSFORGE_MAX_FRAME_MEMORY_MB sets the budget)")
+
+
 def check_out_folder(out: Path) -> None:
     """``--out`` is a folder (or can be made) and is writable; else ValueError naming it."""
     out = Path(out)

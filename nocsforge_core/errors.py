@@ -9,10 +9,9 @@ from typing import Any, Literal, get_args
 from pydantic import BaseModel, ValidationError
 
 
-# Most nodes a YAML document may expand to, aliases counted at every use: the largest config we ship
-# has a few hundred, while an alias bomb (a list of aliases of lists of aliases ...) reaches billions
-# in a few hundred bytes and would hang whatever walks it (validation, merging, an error's repr).
-MAX_YAML_NODES = 100_000
+from nocsforge_core import budgets
+from nocsforge_core.budgets import MAX_YAML_NODES  # noqa: F401  (the default; budgets.yaml_nodes() applies)
+
 # Longest shown value in an error line, characters; whatever is longer is cut with "...".
 _MAX_SHOWN = 200
 _SHORT_REPR = reprlib.Repr()
@@ -196,12 +195,13 @@ def parse_yaml(text: str, source: str = "<text>"):
 
 def _check_expanded_size(root, source: str) -> None:
     """Refuse a composed YAML document whose nodes, with every alias expanded, number more than
-    :data:`MAX_YAML_NODES`, or that refers to itself. Sizes are memoised per node, so the check
+    :func:`nocsforge_core.budgets.yaml_nodes` (:data:`MAX_YAML_NODES` by default), or that refers to itself. Sizes are memoised per node, so the check
     costs one visit of each distinct node however often it is aliased."""
     import yaml
 
     sizes: dict[int, int] = {}
     open_nodes: set[int] = set()
+    limit = _budget(budgets.yaml_nodes)
 
     def size(node) -> int:
         key = id(node)
@@ -219,14 +219,22 @@ def _check_expanded_size(root, source: str) -> None:
             children = []
         for child in children:
             n += size(child)
-            if n > MAX_YAML_NODES:
-                raise ConfigError(f"{source}: refused: the YAML expands to more than {MAX_YAML_NODES} values "
-                                  f"with its aliases (*name) expanded; an alias bomb?")
+            if n > limit:
+                raise ConfigError(f"{source}: refused: the YAML expands to more than {limit} values "
+                                  f"with its aliases (*name) expanded; an alias bomb? (NOCSFORGE_MAX_YAML_NODES "
+                                  f"raises the limit)")
         open_nodes.discard(key)
         sizes[key] = n
         return n
 
     size(root)
+
+
+def _budget(read: Callable[[], int]) -> int:
+    try:
+        return read()
+    except ValueError as err:  # a bad override in the environment: one line as a config error
+        raise ConfigError(str(err)) from None
 
 
 def read_yaml(path, what: str = "config file", *, missing: str = "{what} not found: {path}"):
@@ -240,6 +248,10 @@ def read_yaml(path, what: str = "config file", *, missing: str = "{what} not fou
     if not p.is_file():
         raise ConfigError(missing.format(what=what, path=p))
     try:
+        limit, size = _budget(budgets.yaml_bytes), p.stat().st_size
+        if size > limit:  # checked before reading: the parser's objects take ~500x the text
+            raise ConfigError(f"{p}: refused: {size} bytes of YAML, more than the {limit} a {what} may have "
+                              f"(NOCSFORGE_MAX_YAML_BYTES raises the limit)")
         text = p.read_text(encoding="utf-8")
     except UnicodeDecodeError:
         raise ConfigError(f"{p}: not a text file (expected YAML)") from None

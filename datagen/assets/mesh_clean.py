@@ -249,11 +249,10 @@ def prepare_mesh(path: str | Path, up: str = "+y", front: str = "-z", max_faces:
     vertices, faces, attrs, topo, keep = clean_geometry(vertices, faces, attrs, path)
     handle_label = handle_label[keep]
     faces_cleaned = len(faces)
+    simplified = None
     if len(faces) > face_budget:
-        vertices, faces, attrs, handle_label = mesh_simplify.simplify(vertices, faces, attrs, handle_label, face_budget)
-        vertices, _ = _normalise(vertices)
-        vertices, faces, attrs, topo, keep = clean_geometry(vertices, faces, attrs, path)
-        handle_label = handle_label[keep]
+        vertices, faces, attrs, handle_label, topo, simplified = _to_budget(vertices, faces, attrs, handle_label,
+                                                                            face_budget, path)
     vertices, diag = _normalise(vertices)
     if diag <= 1e-12:
         raise Skipped.mesh("degenerate", path, "no extent left after cleaning")
@@ -276,6 +275,8 @@ def prepare_mesh(path: str | Path, up: str = "+y", front: str = "-z", max_faces:
             "front": [round(float(x), 6) for x in orient.front], "orientation": orient.how,
             "orientation_detail": orient.detail, "source_diagonal": source_diag,
             "unit_guess": _unit_guess(source_diag), "texture_size": texture_size}
+    if simplified is not None:
+        info["simplified"] = simplified
     handle = None
     if detect_handle:
         if handle_label.any():
@@ -296,6 +297,27 @@ def prepare_mesh(path: str | Path, up: str = "+y", front: str = "-z", max_faces:
                 "" if up == "auto" else " (try up: auto, or a per-file override)"))
     arrays["info_json"] = np.frombuffer(json.dumps(info, sort_keys=True).encode(), np.uint8)
     return arrays
+
+
+def _to_budget(vertices, faces, attrs, handle_label, face_budget: int, path: Path):
+    """Decimate to ``face_budget`` faces (quadric; vertex clustering where that stalls, on thin
+    triangles: :mod:`datagen.assets.mesh_simplify`), cleaned again. A mesh Skipped
+    ("too_many_faces") when even that does not fit the budget. Returns the cleaned arrays,
+    the topology and how it was simplified."""
+    n = len(faces)
+    out = mesh_simplify.simplify(vertices, faces, attrs, handle_label, face_budget)
+    how = "quadric"
+    if len(out[1]) > face_budget:
+        log.warning("mesh %s: quadric decimation left %d of %d faces (face_budget=%d; thin triangles?); "
+                    "merging its vertices on a grid instead", path, len(out[1]), n, face_budget)
+        out = mesh_simplify.cluster(*out, face_budget)
+        how = "clustered"
+    vertices, faces, attrs, handle_label = out
+    if len(faces) == 0 or len(faces) > face_budget:
+        raise Skipped.mesh("too_many_faces", path, f"{n} faces cannot be simplified to face_budget={face_budget}")
+    vertices, _ = _normalise(vertices)
+    vertices, faces, attrs, topo, keep = clean_geometry(vertices, faces, attrs, path)
+    return vertices, faces, attrs, handle_label[keep], topo, how
 
 
 def mesh_from_arrays(arrays: dict) -> tuple[trimesh.Trimesh, np.ndarray | None, dict]:

@@ -142,3 +142,47 @@ def test_yaml_with_a_control_character_is_still_a_config_error():
 
     with pytest.raises(ConfigError, match=r"^x.yaml: not valid YAML: unacceptable character #x0000"):
         parse_yaml("\x00name: a\n", "x.yaml")
+
+
+# Issue 27: the YAML budgets have a default and an override; a huge file is refused before it is read.
+@pytest.mark.parametrize("kind,load,field", _LOADERS, ids=[c[0] for c in _LOADERS])
+def test_a_yaml_file_over_the_size_budget_is_refused_before_parsing(tmp_path, monkeypatch, kind, load, field):
+    from nocsforge_core.errors import ConfigError
+
+    path = tmp_path / f"{kind}.yaml"
+    path.write_text(f"{field}: x\n" + "# padding\n" * 120_000)  # 1.2 MB of comments
+    with pytest.raises(ConfigError) as err:
+        load(path)
+    msg = str(err.value)
+    assert msg == (f"{path}: refused: {path.stat().st_size} bytes of YAML, more than the 1048576 a "
+                   f"{'config file' if kind == 'read_yaml' else msg.split(' a ', 1)[1].split(' may')[0]} may have "
+                   f"(NOCSFORGE_MAX_YAML_BYTES raises the limit)")
+    monkeypatch.setenv("NOCSFORGE_MAX_YAML_BYTES", str(2 << 20))
+    if kind == "read_yaml":
+        assert load(path) == {field: "x"}
+
+
+@pytest.mark.parametrize("setting, ok", [("150", False), ("100000", True), ("", True)])
+def test_the_node_budget_can_be_overridden(tmp_path, monkeypatch, setting, ok):
+    from nocsforge_core.errors import ConfigError, read_yaml
+
+    path = tmp_path / "big.yaml"
+    path.write_text("values: [" + ", ".join(["1"] * 200) + "]\n")  # 202 nodes
+    monkeypatch.setenv("NOCSFORGE_MAX_YAML_NODES", setting)
+    if ok:
+        assert len(read_yaml(path)["values"]) == 200
+    else:
+        with pytest.raises(ConfigError, match="more than 150 values"):
+            read_yaml(path)
+
+
+@pytest.mark.parametrize("setting", ["lots", "-5", "0", "1.5"])
+def test_a_bad_budget_override_is_one_config_error(tmp_path, monkeypatch, setting):
+    from nocsforge_core.errors import ConfigError, read_yaml
+
+    path = tmp_path / "a.yaml"
+    path.write_text("a: 1\n")
+    monkeypatch.setenv("NOCSFORGE_MAX_YAML_BYTES", setting)
+    with pytest.raises(ConfigError, match=r"environment variable NOCSFORGE_MAX_YAML_BYTES=.*expected a positive "
+                                          r"integer \(default 1048576\)"):
+        read_yaml(path)

@@ -1,0 +1,130 @@
+"""Issue 27: input budgets hold whatever the input's shape.
+
+- ``face_budget`` also on a mesh of long thin triangles, where quadric decimation stalls
+  (it refuses every collapse leaving a sliver): vertex clustering takes it under budget, or
+  the mesh is skipped with its reason;
+- a frame's memory, estimated from its size, is checked against what the machine has before
+  the first frame;
+- a YAML file's size and node count.
+"""
+from __future__ import annotations
+
+import json
+import logging
+
+import numpy as np
+import pytest
+import trimesh
+
+from datagen.assets.mesh_clean import prepare_mesh
+from datagen.assets.mesh_simplify import cluster, simplify
+from nocsforge_core.skips import Skipped
+
+
+def thin_cylinder(n: int) -> trimesh.Trimesh:
+    """An open cylinder (radius 3 cm, height 20 cm) of one ring of ``2 n`` long thin triangles."""
+    a = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    top = np.stack([np.cos(a) * 0.03, np.full(n, 0.1), np.sin(a) * 0.03], 1)
+    bot = np.stack([np.cos(a) * 0.03, np.full(n, -0.1), np.sin(a) * 0.03], 1)
+    i = np.arange(n)
+    j = (i + 1) % n
+    faces = np.concatenate([np.stack([i, n + i, j], 1), np.stack([j, n + i, n + j], 1)])
+    return trimesh.Trimesh(np.concatenate([top, bot]), faces, process=False)
+
+
+def test_quadric_decimation_stalls_on_thin_triangles():
+    """The cause: on this mesh the decimator alone stays far over budget."""
+    m = thin_cylinder(6000)
+    f = np.asarray(m.faces)
+    _, faces, _, _ = simplify(np.asarray(m.vertices), f, np.zeros((len(m.vertices), 2)), np.zeros(len(f), bool), 300)
+    assert len(faces) > 2 * 300
+
+
+@pytest.mark.parametrize("budget", [100, 300])
+def test_face_budget_holds_for_thin_triangles(tmp_path, caplog, budget):
+    path = tmp_path / "thin.obj"
+    thin_cylinder(6000).export(path)  # 12,000 faces; quadric decimation alone stops near 950
+    with caplog.at_level(logging.WARNING):
+        arrays = prepare_mesh(path, face_budget=budget)
+    info = json.loads(bytes(arrays["info_json"]))
+    assert info["source_faces"] == 12000 and 0 < len(arrays["faces"]) <= budget
+    assert info["simplified"] == "clustered"
+    assert any("quadric decimation left" in r.getMessage() and str(path) in r.getMessage() for r in caplog.records)
+    ext = trimesh.Trimesh(arrays["vertices"], arrays["faces"], process=False).extents
+    # still the cylinder: width / height 0.06 / 0.2 (NOCS: unit diagonal), within a grid cell or two
+    assert abs(ext[0] / ext[1] - 0.3) < 0.05 and abs(ext[2] / ext[1] - 0.3) < 0.05
+    assert abs(np.linalg.norm(ext) - 1) < 1e-6
+
+
+def test_a_mesh_that_cannot_fit_its_budget_is_skipped(tmp_path):
+    path = tmp_path / "thin.obj"
+    thin_cylinder(3000).export(path)
+    with pytest.raises(Skipped) as err:
+        prepare_mesh(path, face_budget=1)
+    assert err.value.reason == "too_many_faces" and "cannot be simplified to face_budget=1" in str(err.value)
+
+
+def test_cluster_merges_by_cell_and_keeps_attributes():
+    """Hand-checked: a unit square of two triangles plus a sliver whose corner 4 lies 1e-4 above
+    corner 3. The finest grid (4096 cells per diagonal, 3.5e-4 m) merges 3 and 4, the sliver
+    collapses and is dropped; the merged vertex is their mean with vertex 3's attribute; a face
+    is labelled when two of its vertices' first source faces were."""
+    v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0], [1, 1.0001, 0]], float)
+    f = np.array([[0, 1, 2], [1, 3, 2], [1, 4, 3]])
+    attrs = np.arange(5)[:, None].astype(float) * 10
+    nv, nf, na, nl = cluster(v, f, attrs, np.array([False, False, True]), face_budget=2)
+    assert len(nv) == 4 and len(nf) == 2
+    k = int(np.argmax(nv[:, 1] + nv[:, 0]))
+    assert np.allclose(nv[k], [1, 1.00005, 0]) and na[k, 0] == 30.0
+    assert nl.tolist() == [False, True]
+    assert cluster(v, f, attrs, np.zeros(3, bool), face_budget=1)[1].shape == (0, 3)  # even 2 cells: 2 faces
+
+
+# -- a frame's memory against the budget, before the first frame ------------------------------
+@pytest.mark.parametrize("size, workers, budget_mb, refused", [
+    ((4096, 4096), 1, 8000, True),     # ~13 GB a frame: the issue's 12.4 GB case
+    ((4096, 4096), 1, 16000, False),
+    ((2048, 2048), 2, 5000, True),     # ~3.5 GB a worker process, two of them
+    ((2048, 2048), 1, 5000, False),
+    ((640, 480), 8, 3000, True),
+    ((640, 480), 4, 3000, False),
+])
+def test_frame_memory_is_checked_before_the_first_frame(tmp_path, capsys, monkeypatch, size, workers, budget_mb,
+                                                        refused):
+    from datagen.preflight import check_frame_memory, frame_memory_estimate
+    from nocsforge.cli import main
+
+    import datagen.executors as ex
+
+    monkeypatch.setattr(ex, "run_frames", lambda *a, **k: pytest.fail("a frame was started"))
+    monkeypatch.setenv("NOCSFORGE_MAX_FRAME_MEMORY_MB", str(budget_mb))
+    w, h = size
+    scene = tmp_path / "big.yaml"
+    scene.write_text(f"camera: {{width: {w}, height: {h}}}\n")
+    need = frame_memory_estimate(w, h) * workers
+    assert refused == (need > budget_mb * (1 << 20))
+    if not refused:
+        from datagen.config import load_scene
+        check_frame_memory(load_scene(scene), workers)
+        return
+    rc = main(["generate", "--scene", str(scene), "--out", str(tmp_path / "o"), "--frames", "2",
+               "--workers", str(workers), "--no-progress"])
+    err = capsys.readouterr().err
+    lines = err.strip().splitlines()
+    assert rc == 2 and len(lines) == 1 and "Traceback" not in err, err
+    per = frame_memory_estimate(w, h) / (1 << 30)
+    assert lines[0].startswith(f"error: camera {w}x{h}: a frame needs about {per:.1f} GB per worker process "
+                               f"({workers} x {per:.1f} = {need / (1 << 30):.1f} GB), more than the "
+                               f"{budget_mb / 1024:.1f} GB of NOCSFORGE_MAX_FRAME_MEMORY_MB"), err
+    assert not (tmp_path / "o").exists()
+
+
+def test_the_frame_memory_budget_defaults_to_the_memory_available():
+    from nocsforge_core.budgets import available_memory_bytes, frame_memory_budget
+
+    avail = available_memory_bytes()
+    budget, source = frame_memory_budget()
+    assert source == "available memory" and avail is not None and abs(budget - avail) < 0.1 * avail  # it moves
+    with open("/proc/meminfo") as f:
+        total = int(next(ln for ln in f if ln.startswith("MemTotal:")).split()[1]) * 1024
+    assert 0 < avail <= total
