@@ -175,23 +175,38 @@ class DatasetIndex:
                 files.append(extra)
         return files
 
-    def read(self, i: int, *, rgb: bool = True) -> FrameRecord:
+    def _frame(self, i: int) -> FrameFiles:
         if not 0 <= i < len(self.frames):
             raise IndexError(f"frame {i} out of range for {len(self.frames)} frames of {self.root} ({self.split})")
-        f = self.frames[i]
+        return self.frames[i]
+
+    def _images(self, f: FrameFiles, rgb: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """(mask, depth_m, colour or None) of a frame, checked to share one size."""
         mask = read_mask(Path(f"{f.prefix}_mask.png"))
         depth = read_depth_m(f.depth)
         if depth.shape != mask.shape:
             raise ValueError(f"{f.depth}: depth is {depth.shape}, mask {mask.shape}; expected one size")
         if self._emulate_object_only:  # CAMERA's object-only depth = composed depth on object pixels
             depth = np.where(mask != 255, depth, np.float32(0))
+        color = read_color(Path(f"{f.prefix}_color.png")) if rgb else None
+        if color is not None and color.shape[:2] != mask.shape:
+            raise ValueError(f"{f.prefix}_color.png: image is {color.shape[:2]}, mask {mask.shape}")
+        return mask, depth, color
+
+    def read_images(self, i: int, *, rgb: bool = True) -> tuple[np.ndarray | None, np.ndarray, np.ndarray]:
+        """(rgb (H, W, 3) uint8 or None, depth_m (H, W) float32 metres, K (3, 3)) of frame ``i``:
+        its images only. No label, ``_meta.txt``, ground-truth or pose file is opened (for
+        readers of unlabelled frames, such as ``nocsforge fit``)."""
+        _, depth, color = self._images(self._frame(i), rgb)
+        return color, depth, self.K.copy()
+
+    def read(self, i: int, *, rgb: bool = True) -> FrameRecord:
+        f = self._frame(i)
+        mask, depth, color = self._images(f, rgb)
         coord = Path(f"{f.prefix}_coord.png")
         nocs = read_nocs(coord) if coord.is_file() else None
         if nocs is not None and nocs.shape[:2] != mask.shape:
             raise ValueError(f"{coord}: NOCS map is {nocs.shape[:2]}, mask {mask.shape}; expected one size")
-        color = read_color(Path(f"{f.prefix}_color.png")) if rgb else None
-        if color is not None and color.shape[:2] != mask.shape:
-            raise ValueError(f"{f.prefix}_color.png: image is {color.shape[:2]}, mask {mask.shape}")
         meta_path = Path(f"{f.prefix}_meta.txt")
         meta = read_meta(meta_path)
         for m in meta:  # ids become paths (model files): never one leading out of the dataset

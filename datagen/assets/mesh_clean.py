@@ -47,7 +47,7 @@ from trimesh.visual.texture import TextureVisuals
 
 from datagen.assets import mesh_orient, mesh_simplify
 from datagen.assets.mesh_handles import find_handle_faces
-from datagen.assets.mesh_load import load_parts, merge_parts, referenced_files
+from datagen.assets.mesh_load import load_parts, merge_parts, referenced_files, refused_texture
 from nocsforge_core.skips import Skipped
 
 __all__ = ["AXES", "canonical_rotation", "load_parts", "merge_parts", "referenced_files",
@@ -197,6 +197,9 @@ def prepare_mesh(path: str | Path, up: str = "+y", front: str = "-z", max_faces:
         missing = referenced_files(path)[1]
         if missing:
             log.warning("mesh %s references missing files %s; using flat material colours", path, missing)
+        refused = refused_texture(path, sandbox)
+        if refused is not None:
+            raise Skipped.mesh("texture_refused", path, refused)
     parts = [p for p in load_parts(path, sandbox) if len(p.faces)]
     n_faces = sum(len(p.faces) for p in parts)
     if n_faces == 0 or sum(len(p.vertices) for p in parts) == 0:

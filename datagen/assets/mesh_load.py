@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import logging
 import re
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -170,6 +171,34 @@ def referenced_files(path: str | Path, data: bytes | None = None) -> tuple[list[
             if uri and not uri.startswith("data:"):
                 add(path.parent / uri, uri)
     return sorted(set(found)), sorted(set(missing))
+
+
+def refused_texture(path: str | Path, sandbox: str | Path | None = None) -> str | None:
+    """Why a texture ``path`` names is refused (None: none is): a file outside ``sandbox`` (the
+    loader's resolver refuses it) or an image over PIL's decompression-bomb limit (``2 x
+    Image.MAX_IMAGE_PIXELS``; PIL refuses to decode it). trimesh drops such a texture without a
+    word and renders flat colours; this names it so the mesh is skipped, counted, instead."""
+    path = Path(path)
+    sandbox = (Path(sandbox) if sandbox is not None else path.resolve().parent.parent).resolve()
+    limit = 2 * (Image.MAX_IMAGE_PIXELS or 0)
+    for dep in referenced_files(path)[0]:
+        if dep.suffix.lower() in (".mtl", ".bin"):
+            continue
+        if not dep.resolve().is_relative_to(sandbox):
+            return f"texture {dep} lies outside the mesh folder {sandbox}"
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", Image.DecompressionBombWarning)
+                with Image.open(dep) as image:  # reads the header only
+                    w, h = image.size
+        except Image.DecompressionBombError as err:
+            return f"texture {dep}: {err}"
+        except Exception:  # noqa: BLE001 - an undecodable texture is load_parts' "unreadable"
+            continue
+        if limit and w * h > limit:
+            return (f"texture {dep} is {w}x{h} = {w * h / 1e6:.0f}M pixels, over PIL's decompression-bomb "
+                    f"limit of {limit / 1e6:.0f}M")
+    return None
 
 
 def load_parts(path: str | Path, sandbox: str | Path | None = None) -> list[_Part]:

@@ -100,9 +100,9 @@ def _target_frames(text: str) -> _Frames:
 
         return _Frames(len(ids), read_bg)
 
-    def read_rec(i):
-        rec = index.read(i)
-        return rec.depth_m.astype(np.float32), rec.rgb, np.asarray(rec.K, np.float64)
+    def read_rec(i):  # images only: the fit reads no label (nor _meta.txt, gts or poses)
+        rgb, depth, K = index.read_images(i)
+        return depth.astype(np.float32), rgb, np.asarray(K, np.float64)
 
     return _Frames(len(index), read_rec)
 

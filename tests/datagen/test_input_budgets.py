@@ -128,3 +128,53 @@ def test_the_frame_memory_budget_defaults_to_the_memory_available():
     with open("/proc/meminfo") as f:
         total = int(next(ln for ln in f if ln.startswith("MemTotal:")).split()[1]) * 1024
     assert 0 < avail <= total
+
+
+# -- textures trimesh would drop without a word ----------------------------------------------
+def _png_bomb(path, w: int, h: int) -> None:
+    """A 1-bit PNG of ``w`` x ``h`` zeros: a few tens of KB that decode to w*h pixels."""
+    import struct
+    import zlib
+
+    def chunk(t, data):
+        return struct.pack(">I", len(data)) + t + data + struct.pack(">I", zlib.crc32(t + data) & 0xFFFFFFFF)
+
+    comp = zlib.compressobj(9)
+    row = b"\x00" * (1 + (w + 7) // 8)
+    raw = b"".join(comp.compress(row) for _ in range(h)) + comp.flush()
+    path.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 1, 0, 0, 0, 0))
+                     + chunk(b"IDAT", raw) + chunk(b"IEND", b""))
+
+
+def _textured_box(folder, texture_name: str):
+    from PIL import Image
+
+    box = trimesh.creation.box((0.1, 0.2, 0.15))
+    uv = np.random.default_rng(0).random((len(box.vertices), 2))
+    folder.mkdir(parents=True, exist_ok=True)
+    lines = ["mtllib m.mtl", "usemtl m"] + [f"v {x} {y} {z}" for x, y, z in box.vertices]
+    lines += [f"vt {u} {v}" for u, v in uv] + [f"f {a + 1}/{a + 1} {b + 1}/{b + 1} {c + 1}/{c + 1}" for a, b, c in box.faces]
+    (folder / "m.obj").write_text("\n".join(lines) + "\n")
+    (folder / "m.mtl").write_text(f"newmtl m\nKd 1 1 1\nmap_Kd {texture_name}\n")
+    Image.new("RGB", (8, 8), (200, 10, 10)).save(folder / "fine.png")
+    return folder / "m.obj"
+
+
+@pytest.mark.parametrize("texture, says", [
+    ("bomb.png", "exceeds limit of 178956970 pixels"),      # 400M pixels in ~50 KB
+    ("../../../outside.png", "lies outside the mesh folder"),  # exists, out of the sandbox
+    ("fine.png", None),
+])
+def test_refused_textures_skip_their_mesh_with_a_reason(tmp_path, texture, says):
+    from PIL import Image
+
+    obj = _textured_box(tmp_path / "lib" / "thing" / "models", texture)
+    _png_bomb(obj.parent / "bomb.png", 20000, 20000)
+    Image.new("RGB", (8, 8), (0, 200, 0)).save(tmp_path / "outside.png")
+    if says is None:
+        arrays = prepare_mesh(obj, sandbox=tmp_path / "lib" / "thing")
+        assert "uv" in arrays and json.loads(bytes(arrays["info_json"]))["texture_size"] == [[8, 8], [8, 8]]
+        return
+    with pytest.raises(Skipped) as err:
+        prepare_mesh(obj, sandbox=tmp_path / "lib" / "thing")
+    assert err.value.reason == "texture_refused" and says in str(err.value) and str(obj) in str(err.value)
