@@ -41,6 +41,9 @@ class CameraConfig(_Strict):
     """Output image size and intrinsics (OpenCV convention). ``intrinsics: camera`` is
     CAMERA25's K; a background folder's own K is used for real backgrounds."""
 
+    # NaN / inf intrinsics reach _check_k, whose line names every bad one
+    model_config = ConfigDict(frozen=True, allow_inf_nan=True)
+
     width: int = Field(640, ge=32, le=4096)
     height: int = Field(480, ge=32, le=4096)
     intrinsics: Literal["camera", "real"] | dict[str, float] = "camera"

@@ -28,7 +28,7 @@ from datagen.preflight import (assets_digest, check_arguments, check_compatible,
                                 ignored_mesh_folders, remove_stale_temporaries,
                                 unused_mesh_folders_warning)
 from nocsforge_core.camera25 import frame_done
-from nocsforge_core.files import atomic_write_text, lock_output
+from nocsforge_core.files import atomic_write_text, folder_mutex, lock_output
 
 MANIFEST_VERSION = 1
 
@@ -260,7 +260,12 @@ def _generate_locked(cfg: SceneConfig, out: Path, plan: RunPlan, shard_i: int, s
     splits = tuple(s for s, n in (("train", plan.n_train), ("val", plan.n_val)) if n > 0)
     try:
         K = scene_intrinsics(cfg)
-        if not created:  # before the asset library creates OUT/.cache
+        if shard_n > 1:  # shards share the lock: the first names the run's settings, the others match them
+            with folder_mutex(out):
+                check_compatible(out, cfg, seed, layout, float_maps, None, force)
+                if not (out / "manifest.json").is_file():
+                    write_manifest(job, plan, None, K, {})
+        elif not created:  # before the asset library creates OUT/.cache
             check_compatible(out, cfg, seed, layout, float_maps, None, force)
         assets = _checked_assets(cfg, cache_dir, log, splits)
         digest = assets_digest(cfg, cache_dir)

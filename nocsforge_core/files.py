@@ -17,6 +17,7 @@ import json
 import os
 import tempfile
 from collections.abc import Callable
+from contextlib import contextmanager
 from pathlib import Path
 from typing import IO, Any
 
@@ -175,6 +176,21 @@ def lock_output(folder: str | os.PathLike, *, shared: bool = False, log: Callabl
     if not shared:
         os.pwrite(fd, f"pid {os.getpid()} on {socket.gethostname()}\n".encode(), 0)
     return OutputLock(fd, path, shared)
+
+
+@contextmanager
+def folder_mutex(folder: str | os.PathLike):
+    """Hold an exclusive ``flock`` on the folder itself for a short critical section (blocking):
+    the shards of one run share the output lock, so what one checks and writes first (the
+    manifest naming the run's settings) must not interleave with another's. No file is made."""
+    import fcntl
+
+    fd = os.open(folder, os.O_RDONLY | os.O_DIRECTORY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)  # closing drops the lock
 
 
 def refuse_foreign_outputs(out: str | os.PathLike, names: list[str], marker: str, marker_keys: dict[str, Any],

@@ -308,13 +308,13 @@ def _to_budget(vertices, faces, attrs, handle_label, face_budget: int, path: Pat
     ("too_many_faces") when even that does not fit the budget. Returns the cleaned arrays,
     the topology and how it was simplified."""
     n = len(faces)
-    out = mesh_simplify.simplify(vertices, faces, attrs, handle_label, face_budget)
-    how = "quadric"
-    if len(out[1]) > face_budget:
-        log.warning("mesh %s: quadric decimation left %d of %d faces (face_budget=%d; thin triangles?); "
-                    "merging its vertices on a grid instead", path, len(out[1]), n, face_budget)
-        out = mesh_simplify.cluster(*out, face_budget)
-        how = "clustered"
+    reached = mesh_simplify.quadric_reaches(vertices, faces, face_budget)
+    if reached <= face_budget:
+        out, how = mesh_simplify.simplify(vertices, faces, attrs, handle_label, face_budget), "quadric"
+    else:
+        log.warning("mesh %s: quadric decimation stops at %d of %d faces (face_budget=%d; thin triangles?); "
+                    "merging its vertices on a grid instead", path, reached, n, face_budget)
+        out, how = mesh_simplify.cluster(vertices, faces, attrs, handle_label, face_budget), "clustered"
     vertices, faces, attrs, handle_label = out
     if len(faces) == 0 or len(faces) > face_budget:
         raise Skipped.mesh("too_many_faces", path, f"{n} faces cannot be simplified to face_budget={face_budget}")

@@ -49,6 +49,17 @@ def simplify(vertices: np.ndarray, faces: np.ndarray, attrs: np.ndarray, labels:
     return np.asarray(new_v, np.float64), new_f, attrs[first], flabel
 
 
+def quadric_reaches(vertices: np.ndarray, faces: np.ndarray, face_budget: int) -> int:
+    """How many faces quadric decimation toward ``face_budget`` ends at (the C++ pass alone:
+    :func:`simplify`'s replay of the collapses, in Python, is what takes minutes on a stalled
+    million-face mesh, so a stall is found before it)."""
+    import fast_simplification
+
+    pts = np.ascontiguousarray(vertices, np.float32)
+    tri = np.ascontiguousarray(faces, np.int64)
+    return len(fast_simplification.simplify(pts, tri, target_count=int(face_budget))[1])
+
+
 def cluster(vertices: np.ndarray, faces: np.ndarray, attrs: np.ndarray, labels: np.ndarray,
             face_budget: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Vertex clustering to at most ``face_budget`` faces, whatever the triangles' shape.

@@ -49,7 +49,7 @@ def test_face_budget_holds_for_thin_triangles(tmp_path, caplog, budget):
     info = json.loads(bytes(arrays["info_json"]))
     assert info["source_faces"] == 12000 and 0 < len(arrays["faces"]) <= budget
     assert info["simplified"] == "clustered"
-    assert any("quadric decimation left" in r.getMessage() and str(path) in r.getMessage() for r in caplog.records)
+    assert any("quadric decimation stops at" in r.getMessage() and str(path) in r.getMessage() for r in caplog.records)
     ext = trimesh.Trimesh(arrays["vertices"], arrays["faces"], process=False).extents
     # still the cylinder: width / height 0.06 / 0.2 (NOCS: unit diagonal), within a grid cell or two
     assert abs(ext[0] / ext[1] - 0.3) < 0.05 and abs(ext[2] / ext[1] - 0.3) < 0.05

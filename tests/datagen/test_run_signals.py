@@ -2,7 +2,8 @@
 
 SIGTERM / SIGHUP: the partial manifest, the summary, exit 143 / 129, no traceback, and the
 rerun finishes the dataset byte-identical to an uninterrupted run (1 and 2 workers). A local
-worker process whose run was killed exits instead of writing frames on its own.
+worker process whose run was killed exits instead of writing frames on its own. Shards of one
+--out started with other settings are refused, never mixed.
 """
 from __future__ import annotations
 
@@ -245,3 +246,36 @@ def test_a_stopped_run_resumes_to_the_same_bytes(tmp_path, uninterrupted, signum
     _, err = p.communicate(timeout=300)
     assert p.returncode == 0, err
     assert_same_bytes(ref, out)
+
+
+def test_shards_with_other_settings_never_mix_in_one_out(tmp_path, monkeypatch):
+    """Two shards of one --out started together with seeds 0 and 7: the second, checking while
+    the first validates its assets, is refused naming the seed (it used to pass, and the
+    manifest ended up naming one seed while the frames came from both)."""
+    import datagen.executors as ex
+    import datagen.generate as g
+    from datagen.worker import FrameOutcome
+
+    out = tmp_path / "o"
+    real_checked = g._checked_assets
+    second: list = []
+
+    def checked(*a, **k):
+        if not second:  # shard 0 is validating its assets: shard 1 starts now
+            second.append(None)
+            try:
+                g.generate(load_scene(), out, frames=4, seed=7, shard="1/2", progress=False, preview=False,
+                           cache_dir=tmp_path / "c", log=lambda s: None)
+                second[0] = "accepted"
+            except ValueError as err:
+                second[0] = str(err)
+        return real_checked(*a, **k)
+
+    monkeypatch.setattr(g, "_checked_assets", checked)
+    monkeypatch.setattr(ex, "run_frames", lambda job, tasks, *a, **k: iter(
+        [FrameOutcome(s, i, "skipped", "nothing_visible", f"{s}/{i}") for s, i in tasks]))
+    g.generate(load_scene(), out, frames=4, seed=0, shard="0/2", progress=False, preview=False,
+               cache_dir=tmp_path / "c", log=lambda s: None)
+    assert second[0] != "accepted" and "made with another seed" in second[0], second
+    assert "\n" not in second[0]
+    assert json.loads((out / "manifest.json").read_text())["seed"] == 0
