@@ -23,7 +23,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from nocsforge_core.files import atomic_write_bytes, refuse_foreign_outputs
+from nocsforge_core.files import atomic_write_bytes, locked_output, refuse_foreign_outputs
 from nocsforge_core.report import Card, Report, write_text
 from nocsforge_core.skips import Skipped
 
@@ -74,7 +74,13 @@ def _library(target: str):
 
 
 def audit(target: str, out: Path, cache_dir=None, log=print) -> list[dict]:
-    """Write the audit of ``target`` (a scene file or a mesh folder) into ``out``; the records."""
+    """Write the audit of ``target`` (a scene file or a mesh folder) into ``out``; the records.
+    ``out`` is locked for the audit: a second writer into it is refused, naming the holder."""
+    with locked_output(out, log=log):
+        return _audit_locked(target, Path(out), cache_dir, log)
+
+
+def _audit_locked(target: str, out: Path, cache_dir, log) -> list[dict]:
     from datagen.assets.cache import default_cache_dir
     from datagen.assets.mesh_folders import MeshLibrary
     from datagen.preflight import unused_mesh_folders, unused_mesh_folders_warning

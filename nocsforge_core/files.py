@@ -179,6 +179,30 @@ def lock_output(folder: str | os.PathLike, *, shared: bool = False, log: Callabl
 
 
 @contextmanager
+def locked_output(folder: str | os.PathLike, *, log: Callable[[str], None] = print):
+    """``folder`` (made when missing) locked exclusively for the body (:func:`lock_output`):
+    the one writer of a command's output folder (``assets --out``, ``fit --out``). A folder
+    this made is removed again when the body left it empty (a refused or failed command)."""
+    folder = Path(folder)
+    if folder.exists() and not folder.is_dir():
+        raise ValueError(f"--out {folder}: exists and is not a folder")
+    created = not folder.exists()
+    folder.mkdir(parents=True, exist_ok=True)
+    try:
+        lock = lock_output(folder, log=log)
+    except ValueError:
+        if created:
+            folder.rmdir()
+        raise
+    try:
+        yield folder
+    finally:
+        lock.release()
+        if created and folder.is_dir() and not any(folder.iterdir()):
+            folder.rmdir()
+
+
+@contextmanager
 def folder_mutex(folder: str | os.PathLike):
     """Hold an exclusive ``flock`` on the folder itself for a short critical section (blocking):
     the shards of one run share the output lock, so what one checks and writes first (the

@@ -24,7 +24,7 @@ import numpy as np
 import yaml
 
 from nocsforge_core.errors import ConfigError
-from nocsforge_core.files import atomic_write_text, refuse_foreign_outputs
+from nocsforge_core.files import atomic_write_text, locked_output, refuse_foreign_outputs
 from nocsforge_core.skips import Skipped
 from studies.fit.measures import FitStats, measure_frame
 from studies.fit.space import MODELS, space
@@ -170,10 +170,12 @@ def run(args: argparse.Namespace) -> int:
             print(f"error: --{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}", file=sys.stderr)
             return 2
     try:
-        fit_command(args.target, args.scene, args.out, model=args.model, frames=args.frames,
-                    max_frames=args.max_frames, seed=args.seed, budget=args.budget, harmonize=not args.no_harmonize,
-                    only=args.params, background=False if args.objects_only else None, cache_dir=args.cache_dir,
-                    progress=args.progress)
+        with locked_output(args.out):  # one writer per FIT_DIR
+            fit_command(args.target, args.scene, args.out, model=args.model, frames=args.frames,
+                        max_frames=args.max_frames, seed=args.seed, budget=args.budget,
+                        harmonize=not args.no_harmonize, only=args.params,
+                        background=False if args.objects_only else None, cache_dir=args.cache_dir,
+                        progress=args.progress)
     except (ConfigError, ValueError, FileNotFoundError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
