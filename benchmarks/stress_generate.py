@@ -19,6 +19,14 @@ non-zero exit, or with ``Fatal Python error`` / ``malloc`` / ``corrupted`` in it
 as a crash, and its output is saved under ``--keep``.
 
     PYTHONPATH=. python benchmarks/stress_generate.py --runs 100 --work /tmp/stress
+
+``--hostile``: instead, the fuzz and stress pass of issue 27 (:mod:`hostile_inputs`): every
+hostile input once (``--rounds`` times), each command in a fresh process under a memory cap
+(``--cap-gb``), checked for a documented exit status, a one-line message, no traceback, no
+file touched outside its --out and a peak under the cap; prints per-case lines, the counts
+per exit status and the failures.
+
+    PYTHONPATH=. python benchmarks/stress_generate.py --hostile --work /tmp/hostile --cap-gb 6
 """
 from __future__ import annotations
 
@@ -75,7 +83,13 @@ def main() -> int:
     ap.add_argument("--work", type=Path, default=Path("/tmp/nocsforge-stress"))
     ap.add_argument("--keep", type=Path, default=None, help="folder for the output of crashed runs (default WORK/crashes)")
     ap.add_argument("--frames", type=int, nargs=2, default=(2, 4), help="frames per run: min max")
+    ap.add_argument("--hostile", action="store_true", help="run the hostile inputs of hostile_inputs.py instead")
+    ap.add_argument("--cap-gb", type=float, default=6.0, help="--hostile: address-space cap per command (GB)")
+    ap.add_argument("--rounds", type=int, default=1, help="--hostile: times each input is run")
+    ap.add_argument("--only", nargs="*", default=None, help="--hostile: case names to run")
     args = ap.parse_args()
+    if args.hostile:
+        return hostile(args)
     work = args.work
     keep = args.keep or work / "crashes"
     work.mkdir(parents=True, exist_ok=True)
@@ -116,6 +130,35 @@ def main() -> int:
         print(f"  {key:<40} ok {outcomes[(key, 'ok')]:4d}  crash {outcomes[(key, 'crash')]:3d}")
     print(json.dumps({"processes": runs, "crashes": crashes}, indent=1))
     return 1 if crashes else 0
+
+
+def hostile(args) -> int:
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from hostile_inputs import CASES, run_case
+
+    work = args.work
+    shutil.rmtree(work, ignore_errors=True)
+    work.mkdir(parents=True)
+    cap = int(args.cap_gb * (1 << 30))
+    print(f"machine: {platform.node()} {platform.machine()}, {os.cpu_count()} cores, python {platform.python_version()}; "
+          f"cap {args.cap_gb} GB per command")
+    results = []
+    for r in range(args.rounds):
+        for case in CASES:
+            if args.only and case.name not in args.only:
+                continue
+            res = run_case(case, work / f"round{r}", cap, timeout_s=900)
+            results.append(res)
+            flag = "  FAIL: " + "; ".join(res["problems"]) if res["problems"] else ""
+            print(f"{res['case']:<24} rc {res['rc']}  {res['s']:6.1f} s  peak {res['peak'] >> 20:5d} MB  "
+                  f"{res['message'][:90]}{flag}", flush=True)
+    by_rc = Counter(res["rc"] for res in results)
+    failures = [res for res in results if res["problems"]]
+    print(f"\ninputs tried: {len(results)}; per exit code: {dict(sorted(by_rc.items()))}; failures: {len(failures)}; "
+          f"largest peak {max(res['peak'] for res in results) >> 20} MB (cap {cap >> 20} MB)")
+    for res in failures:
+        print(f"  {res['case']}: {'; '.join(res['problems'])}")
+    return 1 if failures else 0
 
 
 if __name__ == "__main__":
