@@ -25,7 +25,7 @@ from datagen import executors
 from datagen.config import SceneConfig, scene_to_dict
 from datagen.job import GenerateJob
 from datagen.preflight import (assets_digest, check_arguments, check_compatible, check_frame_memory, check_out_folder,
-                                ignored_mesh_folders, remove_stale_temporaries,
+                                ignored_mesh_folders, refuse_files_in_the_way, remove_stale_temporaries,
                                 unused_mesh_folders_warning)
 from nocsforge_core.camera25 import frame_done
 from nocsforge_core.files import atomic_write_text, folder_mutex, lock_output
@@ -257,13 +257,14 @@ def _generate_locked(cfg: SceneConfig, out: Path, plan: RunPlan, shard_i: int, s
 
         cache_dir = str(default_cache_dir())
     job = GenerateJob(cfg, int(seed), out, cache_dir, layout, float_maps)  # what every worker gets
+    foreign_folder = not created and not (out / "manifest.json").is_file()  # nothing in it is known to be ours
     splits = tuple(s for s, n in (("train", plan.n_train), ("val", plan.n_val)) if n > 0)
     try:
         K = scene_intrinsics(cfg)
         if shard_n > 1:  # shards share the lock: the first names the run's settings, the others match them
             with folder_mutex(out):
                 check_compatible(out, cfg, seed, layout, float_maps, None, force)
-                if not (out / "manifest.json").is_file():
+                if not (out / "manifest.json").is_file() and not foreign_folder:  # (--force: nothing written yet)
                     write_manifest(job, plan, None, K, {})
         elif not created:  # before the asset library creates OUT/.cache
             check_compatible(out, cfg, seed, layout, float_maps, None, force)
@@ -279,6 +280,8 @@ def _generate_locked(cfg: SceneConfig, out: Path, plan: RunPlan, shard_i: int, s
     remove_stale_temporaries(out, cache_dir, out_too=shard_n == 1)
     all_frames = plan.frames()[shard_i::shard_n]
     tasks = [f for f in all_frames if not frame_done(out, *f, layout)]
+    if foreign_folder:  # only with --force (check_compatible refused it otherwise)
+        refuse_files_in_the_way(out, tasks, layout, float_maps, preview)
     summary = RunSummary(already_done=len(all_frames) - len(tasks))
     from datagen.assets.prepare import PREPARE_MIN_FRAMES, prepare_assets  # ahead of frames, once per cache
 

@@ -155,6 +155,29 @@ def check_compatible(out: Path, cfg: SceneConfig, seed: int, layout: str, float_
                          f"use a new --out, or --force to add frames from the new files")
 
 
+FRAME_FILE_SUFFIXES = ("_color.png", "_coord.png", "_depth.png", "_mask.png", "_label.pkl", "_label.json", "_meta.txt")
+
+
+def refuse_files_in_the_way(out: Path, tasks: list[tuple[str, int]], layout: str, float_maps: bool,
+                            preview: bool) -> None:
+    """``--force`` into a folder without a manifest writes beside the user's files, never over
+    them: ValueError naming the first file already at a path this run would write (a frame's
+    files, ``preview.png``), before anything is written."""
+    from nocsforge_core.camera25 import composed_depth_path, frame_prefix
+
+    suffixes = FRAME_FILE_SUFFIXES + (("_depth.exr", "_coord.exr") if float_maps else ())
+    paths = [out / "preview.png"] if preview else []
+    for split, i in tasks:
+        prefix = frame_prefix(out, split, i, layout)
+        paths += [Path(f"{prefix}{x}") for x in suffixes]
+        if layout == "camera25":
+            paths.append(composed_depth_path(out, split, i))
+    for p in paths:
+        if p.exists() or p.is_symlink():
+            raise ValueError(f"{p}: already there, not written by nocsforge, and this run would write it; --force "
+                             f"writes beside your files, never over them (move it, or choose another --out)")
+
+
 def ignored_mesh_folders(cfg: SceneConfig) -> list[str]:
     """Sub-folders of the scene's ``plain`` mesh folders (without a ``categories`` mapping)
     whose name is no category, so their meshes are not used: a misspelt ``botle/`` would

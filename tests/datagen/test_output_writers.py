@@ -53,3 +53,39 @@ def test_the_lock_goes_with_the_command(tmp_path, capsys, command):
     assert not (out / LOCK_NAME).exists()
     if rc:  # refused: the folder it made is gone again
         assert not out.exists()
+
+
+# -- --force writes beside the user's files, never over them -----------------------------------
+@pytest.mark.parametrize("users_file", ["preview.png", "train/00000/0001_color.png", "val/00000/0000_depth.png"])
+def test_force_never_replaces_a_users_file(tmp_path, capsys, monkeypatch, users_file):
+    import datagen.executors as ex
+    from nocsforge.cli import main
+
+    monkeypatch.setattr(ex, "run_frames", lambda *a, **k: pytest.fail("a frame was started"))
+    out = tmp_path / "o"
+    mine = out / users_file
+    mine.parent.mkdir(parents=True)
+    mine.write_bytes(b"the user's own")
+    rc = main(["generate", "--out", str(out), "--frames", "3", "--val-frames", "1", "--force", "--no-progress",
+               "--cache", str(tmp_path / "c")])
+    err = capsys.readouterr().err
+    lines = err.strip().splitlines()
+    assert rc == 2 and len(lines) == 1 and "Traceback" not in err, err
+    assert lines[0].startswith(f"error: {mine}: already there, not written by nocsforge, and this run would write it")
+    assert mine.read_bytes() == b"the user's own"
+    assert sorted(str(p.relative_to(out)) for p in out.rglob("*") if p.is_file()) == [users_file]
+
+
+def test_force_still_writes_beside_a_users_file(tmp_path, capsys, monkeypatch):
+    import datagen.executors as ex
+    from datagen.worker import FrameOutcome
+    from nocsforge.cli import main
+
+    monkeypatch.setattr(ex, "run_frames", lambda job, tasks, *a, **k: iter(
+        [FrameOutcome(s, i, "skipped", "nothing_visible", f"{s}/{i}") for s, i in tasks]))
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")
+    main(["generate", "--out", str(out), "--frames", "2", "--val-frames", "0", "--force", "--no-progress",
+          "--no-preview", "--cache", str(tmp_path / "c")])
+    assert (out / "notes.txt").read_text() == "mine" and (out / "manifest.json").is_file()
