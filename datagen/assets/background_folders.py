@@ -53,7 +53,7 @@ import cv2
 import numpy as np
 from pydantic import Field
 
-from datagen.assets.background_readers import (EXR_DEPTH_CHANNELS, IntrinsicsError, decode_image, read_depth,
+from datagen.assets.background_readers import (EXR_DEPTH_CHANNELS, IntrinsicsError, decode_image, header_size, read_depth,
                                                read_intrinsics)
 from datagen.assets.base import Background
 from nocsforge_core.config import StrictModel
@@ -341,6 +341,10 @@ class BackgroundLibrary:
             cdata, ddata = e.color.read_bytes(), e.depth.read_bytes()
         except OSError as err:
             raise Skipped.background("unreadable", e.color, str(err)) from None
+        sizes = header_size(cdata, e.color), (header_size(ddata, e.depth) if e.depth.suffix.lower() != ".exr" else None)
+        if None not in sizes and sizes[0] != sizes[1]:  # before decoding either
+            raise Skipped.background("size_mismatch", e.depth, f"depth is {sizes[1][0]}x{sizes[1][1]}, "
+                                    f"colour {e.color.name} is {sizes[0][0]}x{sizes[0][1]}")
         bgr = decode_image(cdata, cv2.IMREAD_COLOR, e.color)
         rgb = np.ascontiguousarray(bgr[:, :, ::-1])
         depth = read_depth(e.depth, unit, None if e.depth.suffix.lower() == ".exr" else ddata)

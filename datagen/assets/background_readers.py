@@ -64,7 +64,28 @@ def read_intrinsics(path: str | Path) -> tuple[np.ndarray, tuple[int, int] | Non
     return K, size
 
 
+def header_size(data: bytes, path: Path) -> tuple[int, int] | None:
+    """(width, height) from an image's header, without decoding it (None: a format PIL does not
+    know, left to OpenCV); a background Skipped for a decompression bomb (more pixels than
+    PIL's limit, ``2 x Image.MAX_IMAGE_PIXELS``): a 30 KB PNG can decode to gigabytes."""
+    import io
+    import warnings
+
+    from PIL import Image
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", Image.DecompressionBombWarning)
+            with Image.open(io.BytesIO(data)) as image:
+                return image.size
+    except Image.DecompressionBombError as err:
+        raise Skipped.background("unreadable", path, f"not decoded: {err}") from None
+    except Exception:  # noqa: BLE001 - not an image PIL reads; OpenCV decides
+        return None
+
+
 def decode_image(data: bytes, flags: int, path: Path) -> np.ndarray:
+    header_size(data, path)  # a bomb is refused before OpenCV allocates it
     img = cv2.imdecode(np.frombuffer(data, np.uint8), flags) if data else None
     if img is None:
         raise Skipped.background("unreadable", path, "OpenCV could not decode it")

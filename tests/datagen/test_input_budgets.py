@@ -178,3 +178,35 @@ def test_refused_textures_skip_their_mesh_with_a_reason(tmp_path, texture, says)
     with pytest.raises(Skipped) as err:
         prepare_mesh(obj, sandbox=tmp_path / "lib" / "thing")
     assert err.value.reason == "texture_refused" and says in str(err.value) and str(obj) in str(err.value)
+
+
+def test_a_png_bomb_background_is_skipped_before_it_is_decoded(tmp_path):
+    """A 30000 x 30000 PNG of ~100 KB (2.7 GB once decoded to BGR) as a background's colour: skipped as
+    unreadable from its header, with the memory of a normal frame (it used to be decoded, then
+    found not to match its depth; under a memory cap the decoder crashed the run)."""
+    import resource
+
+    import cv2
+    from datagen.assets.background_folders import BackgroundFolderConfig, BackgroundLibrary
+
+    bg = tmp_path / "bg"
+    bg.mkdir()
+    (bg / "intrinsics.yaml").write_text("fx: 60\nfy: 60\ncx: 48\ncy: 36\n")
+    for k in range(2):
+        cv2.imwrite(str(bg / f"{k:04d}_color.png"), np.full((72, 96, 3), 120, np.uint8))
+        cv2.imwrite(str(bg / f"{k:04d}_depth.png"), np.full((72, 96), 1000, np.uint16))
+    _png_bomb(bg / "0001_color.png", 30_000, 30_000)
+    lib = BackgroundLibrary([BackgroundFolderConfig(path=str(bg))])
+    ids = sorted(set(lib.ids("train")) | set(lib.ids("val")))
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    outcomes = {}
+    for i in ids:
+        try:
+            outcomes[i] = lib.load(i).rgb.shape
+        except Skipped as err:
+            outcomes[i] = (err.reason, str(err))
+    grown_mb = (resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before) / 1024
+    bombed = [v for v in outcomes.values() if isinstance(v[0], str)]
+    assert len(bombed) == 1 and bombed[0][0] == "unreadable" and "0001_color.png" in bombed[0][1], outcomes
+    assert "exceeds limit" in bombed[0][1] and (72, 96, 3) in outcomes.values()
+    assert grown_mb < 200, grown_mb
