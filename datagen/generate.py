@@ -25,7 +25,8 @@ from datagen import executors
 from datagen.config import SceneConfig, scene_to_dict
 from datagen.job import GenerateJob
 from datagen.preflight import (assets_digest, check_arguments, check_compatible, check_frame_memory, check_out_folder,
-                                ignored_mesh_folders, refuse_files_in_the_way, remove_stale_temporaries,
+                                ignored_mesh_folders, keep_users_preview, refuse_files_in_the_way,
+                                remove_stale_temporaries,
                                 unused_mesh_folders_warning)
 from nocsforge_core.camera25 import frame_done
 from nocsforge_core.files import atomic_write_text, folder_mutex, lock_output
@@ -142,8 +143,31 @@ def write_manifest(job: GenerateJob, plan: RunPlan, summary: RunSummary | None, 
         "versions": versions(),
         **(extra or {}),
     }
+    written = _previous_written(out)
+    if written:  # what nocsforge wrote besides the frames stays named (datagen.preflight.own_file)
+        manifest["written"] = written
     atomic_write_text(out / "manifest.json", json.dumps(manifest, indent=2, sort_keys=True) + "\n")
     return status
+
+
+def _previous_written(out: Path) -> dict:
+    try:
+        old = json.loads((out / "manifest.json").read_text())
+    except (OSError, ValueError):
+        return {}
+    written = old.get("written") if isinstance(old, dict) else None
+    return {str(k): str(v) for k, v in written.items()} if isinstance(written, dict) else {}
+
+
+def record_written(out: Path, name: str) -> None:
+    """Name ``out/name`` in the manifest's ``written`` record (its sha256): the files besides
+    the frames that nocsforge wrote and may replace on a later run (:func:`datagen.preflight.own_file`)."""
+    from nocsforge_core.files import sha256_file
+
+    path = out / "manifest.json"
+    manifest = json.loads(path.read_text())
+    manifest.setdefault("written", {})[name] = sha256_file(out / name)
+    atomic_write_text(path, json.dumps(manifest, indent=2, sort_keys=True) + "\n")
 
 
 def parse_shard(text: str | None) -> tuple[int, int]:
@@ -271,6 +295,8 @@ def _generate_locked(cfg: SceneConfig, out: Path, plan: RunPlan, shard_i: int, s
         assets = _checked_assets(cfg, cache_dir, log, splits)
         digest = assets_digest(cfg, cache_dir)
         check_compatible(out, cfg, seed, layout, float_maps, digest, force)
+        if preview and keep_users_preview(out, force, log):
+            preview = False
         out.mkdir(parents=True, exist_ok=True)
     except BaseException:  # a bad input, or Ctrl-C before the first frame
         if created and shard_n == 1 and out.is_dir():  # shards may share a new out: keep it
@@ -331,7 +357,8 @@ def _generate_locked(cfg: SceneConfig, out: Path, plan: RunPlan, shard_i: int, s
     if preview:
         from datagen.preview import write_preview
 
-        write_preview(out, out / "preview.png")
+        if write_preview(out, out / "preview.png"):
+            record_written(out, "preview.png")
     log(summary.text())
     return summary
 

@@ -155,6 +155,33 @@ def check_compatible(out: Path, cfg: SceneConfig, seed: int, layout: str, float_
                          f"use a new --out, or --force to add frames from the new files")
 
 
+def own_file(out: Path, name: str) -> bool | None:
+    """Whether ``out/name`` is the file nocsforge wrote there, as its manifest's ``written``
+    record (sha256 by name) says; None when there is no such file."""
+    p = out / name
+    if not (p.exists() or p.is_symlink()):
+        return None
+    try:
+        written = read_manifest(out / "manifest.json").get("written")
+    except ValueError:
+        return False
+    return isinstance(written, dict) and p.is_file() and written.get(name) == sha256_file(p)
+
+
+def keep_users_preview(out: Path, force: bool, log) -> bool:
+    """In a folder with a manifest, a ``preview.png`` the manifest does not name as its own is
+    the user's: refused (ValueError naming it) before anything is written; with ``force`` the
+    run writes beside it and leaves it as it is (True: do not write the preview)."""
+    if not (out / "manifest.json").is_file() or own_file(out, "preview.png") is not False:
+        return False
+    p = out / "preview.png"
+    if not force:
+        raise ValueError(f"{p}: already there and not the preview nocsforge wrote (its manifest does not name it); "
+                         f"move it, or --force to keep it and write no preview")
+    log(f"warning: {p} is not nocsforge's: kept as it is, no preview written")
+    return True
+
+
 FRAME_FILE_SUFFIXES = ("_color.png", "_coord.png", "_depth.png", "_mask.png", "_label.pkl", "_label.json", "_meta.txt")
 
 

@@ -89,3 +89,36 @@ def test_force_still_writes_beside_a_users_file(tmp_path, capsys, monkeypatch):
     main(["generate", "--out", str(out), "--frames", "2", "--val-frames", "0", "--force", "--no-progress",
           "--no-preview", "--cache", str(tmp_path / "c")])
     assert (out / "notes.txt").read_text() == "mine" and (out / "manifest.json").is_file()
+
+
+# -- a folder with a manifest: only files the manifest names are nocsforge's to replace ----------
+def _tiny_run(out, tmp_path, *extra):
+    from nocsforge.cli import main
+
+    scene = tmp_path / "tiny.yaml"
+    scene.write_text("camera: {width: 64, height: 48}\n")
+    return main(["generate", "--scene", str(scene), "--out", str(out), "--frames", "2", "--val-frames", "0",
+                 "--no-progress", "--cache", str(tmp_path / "c"), *extra])
+
+
+@pytest.mark.slow
+def test_a_users_preview_in_a_dataset_is_never_replaced(tmp_path, capsys):
+    """The manifest names the preview nocsforge wrote (sha256): a rerun may replace that one;
+    a preview.png of the user's (the same name, other bytes) is refused, and with --force kept."""
+    import json
+
+    out = tmp_path / "o"
+    assert _tiny_run(out, tmp_path) == 0
+    ours = (out / "preview.png").read_bytes()
+    written = json.loads((out / "manifest.json").read_text())["written"]
+    assert set(written) == {"preview.png"}
+    assert _tiny_run(out, tmp_path) == 0  # its own preview: replaced by the same bytes, record kept
+    assert (out / "preview.png").read_bytes() == ours
+    assert json.loads((out / "manifest.json").read_text())["written"] == written
+    (out / "preview.png").write_bytes(b"my own picture")
+    capsys.readouterr()
+    assert _tiny_run(out, tmp_path) == 2
+    err = capsys.readouterr().err
+    assert f"{out / 'preview.png'}: already there and not the preview nocsforge wrote" in err and "Traceback" not in err
+    assert _tiny_run(out, tmp_path, "--force") == 0
+    assert (out / "preview.png").read_bytes() == b"my own picture"
