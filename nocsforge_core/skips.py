@@ -11,8 +11,8 @@ from __future__ import annotations
 KINDS = ("frame", "mesh", "background")
 # The reasons an asset file is left out for (a frame's reasons are open: e.g. ``no_plane``,
 # ``nothing_visible``, the asset reasons prefixed by their kind).
-MESH_SKIP_REASONS = ("unreadable", "texture_refused", "empty", "too_many_faces", "non_finite", "degenerate", "flat", "orientation",
-                     "override")
+MESH_SKIP_REASONS = ("unreadable", "empty", "too_many_faces", "non_finite", "degenerate", "flat", "orientation",
+                     "texture_refused", "override")
 BG_SKIP_REASONS = ("unreadable", "size_mismatch", "bad_depth_format", "no_valid_depth")
 _ASSET_REASONS = {"mesh": MESH_SKIP_REASONS, "background": BG_SKIP_REASONS}
 
