@@ -25,7 +25,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from nocsforge_core.files import atomic_write_bytes, refuse_foreign_outputs
+from nocsforge_core.files import atomic_write_bytes, locked_output, refuse_foreign_outputs
 from nocsforge_core.report import Card, Report, write_text
 from nocsforge_core.skips import Skipped
 
@@ -81,7 +81,13 @@ def _library(target: str, categories=None):
 
 def audit(target: str, out: Path, cache_dir=None, log=print, categories=None) -> list[dict]:
     """Write the audit of ``target`` (a scene file or a mesh folder) into ``out``; the records.
-    ``categories``: a category set's name or file (None: the scene's, or NOCS for a folder)."""
+    ``categories``: a category set's name or file (None: the scene's, or NOCS for a folder).
+    ``out`` is locked for the audit: a second writer into it is refused, naming the holder."""
+    with locked_output(out, log=log):
+        return _audit_locked(target, Path(out), cache_dir, log, categories)
+
+
+def _audit_locked(target: str, out: Path, cache_dir, log, categories) -> list[dict]:
     from datagen.assets.cache import default_cache_dir
     from datagen.assets.mesh_folders import MeshLibrary
     from datagen.preflight import unused_mesh_folders, unused_mesh_folders_warning

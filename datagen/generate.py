@@ -24,12 +24,13 @@ from pathlib import Path
 from datagen import executors
 from datagen.config import SceneConfig, scene_to_dict
 from datagen.job import GenerateJob
-from datagen.preflight import (assets_digest, check_arguments, check_compatible, check_out_folder,
-                                ignored_mesh_folders, remove_stale_temporaries,
+from datagen.preflight import (assets_digest, check_arguments, check_compatible, check_frame_memory, check_out_folder,
+                                ignored_mesh_folders, keep_users_preview, refuse_files_in_the_way,
+                                remove_stale_temporaries,
                                 unused_mesh_folders_warning)
 from nocsforge_core.camera25 import FRAMES_PER_FOLDER, frame_done
 from nocsforge_core.category_set import CATEGORIES_FILE
-from nocsforge_core.files import atomic_write_text, lock_output
+from nocsforge_core.files import atomic_write_text, folder_mutex, lock_output
 
 MANIFEST_VERSION = 1
 MAX_LISTED_SKIPS = 200  # skipped frames (per reason) and asset files (per kind) named in the manifest
@@ -158,8 +159,31 @@ def write_manifest(job: GenerateJob, plan: RunPlan, summary: RunSummary | None, 
     }
     # The set first: a reader that finds the manifest finds what its class ids mean.
     atomic_write_text(out / CATEGORIES_FILE, cfg.category_set.to_yaml())
+    written = _previous_written(out)
+    if written:  # what nocsforge wrote besides the frames stays named (datagen.preflight.own_file)
+        manifest["written"] = written
     atomic_write_text(out / "manifest.json", json.dumps(manifest, indent=2, sort_keys=True) + "\n")
     return status
+
+
+def _previous_written(out: Path) -> dict:
+    try:
+        old = json.loads((out / "manifest.json").read_text())
+    except (OSError, ValueError):
+        return {}
+    written = old.get("written") if isinstance(old, dict) else None
+    return {str(k): str(v) for k, v in written.items()} if isinstance(written, dict) else {}
+
+
+def record_written(out: Path, name: str) -> None:
+    """Name ``out/name`` in the manifest's ``written`` record (its sha256): the files besides
+    the frames that nocsforge wrote and may replace on a later run (:func:`datagen.preflight.own_file`)."""
+    from nocsforge_core.files import sha256_file
+
+    path = out / "manifest.json"
+    manifest = json.loads(path.read_text())
+    manifest.setdefault("written", {})[name] = sha256_file(out / name)
+    atomic_write_text(path, json.dumps(manifest, indent=2, sort_keys=True) + "\n")
 
 
 def parse_shard(text: str | None) -> tuple[int, int]:
@@ -175,31 +199,43 @@ def parse_shard(text: str | None) -> tuple[int, int]:
     return i, n
 
 
+# The signals a run ends on as on Ctrl-C: a scheduler's or ``kill``'s stop, and a closed terminal
+# or ssh session (SIGHUP). The command exits 128 + the signal's number (143, 129).
+STOP_SIGNALS = (signal.SIGTERM, signal.SIGHUP)
+
+
 class RunTerminated(KeyboardInterrupt):
-    """SIGTERM during a run: handled as Ctrl-C is (partial manifest, the summary so far), and
-    the command exits :attr:`exit_code` (128 + SIGTERM) instead of 130."""
+    """SIGTERM or SIGHUP during a run: handled as Ctrl-C is (partial manifest, the summary so
+    far), and the command exits :attr:`exit_code` (128 + the signal: 143, 129) instead of 130."""
 
     exit_code = 128 + int(signal.SIGTERM)
+
+    def __init__(self, signum: int = int(signal.SIGTERM)):
+        super().__init__(signal.Signals(signum).name)
+        self.signum = int(signum)
+        self.exit_code = 128 + int(signum)
 
 
 @contextmanager
 def _sigterm_as_interrupt():
-    """SIGTERM (a scheduler's or ``kill``'s stop) raises :class:`RunTerminated` in the run's
-    thread while the body runs; later ones are ignored so the manifest is written whole. Only
-    the main thread may take signals: elsewhere (a notebook's worker thread) nothing changes."""
+    """SIGTERM or SIGHUP raises :class:`RunTerminated` in the run's thread while the body runs;
+    later ones are ignored so the manifest is written whole. Only the main thread may take
+    signals: elsewhere (a notebook's worker thread) nothing changes."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
 
     def stop(signum, frame):
-        signal.signal(signal.SIGTERM, signal.SIG_IGN)
-        raise RunTerminated
+        for s in STOP_SIGNALS:
+            signal.signal(s, signal.SIG_IGN)
+        raise RunTerminated(signum)
 
-    before = signal.signal(signal.SIGTERM, stop)
+    before = {s: signal.signal(s, stop) for s in STOP_SIGNALS}
     try:
         yield
     finally:
-        signal.signal(signal.SIGTERM, before)
+        for s, handler in before.items():
+            signal.signal(s, handler)
 
 
 def generate(cfg: SceneConfig, out: Path, frames: int = 100, seed: int = 0, workers: int = 1,
@@ -220,12 +256,13 @@ def generate(cfg: SceneConfig, out: Path, frames: int = 100, seed: int = 0, work
 
     Bad arguments, a bad ``out`` and unusable assets raise ValueError before a frame is made;
     an ``out`` folder this call created is then removed again. Ctrl-C writes the manifest
-    (``partial``), logs the summary so far and raises KeyboardInterrupt; so does SIGTERM, raising
+    (``partial``), logs the summary so far and raises KeyboardInterrupt; so do SIGTERM and SIGHUP, raising
     :class:`RunTerminated` (a KeyboardInterrupt). ``out`` is locked for
     the run (:func:`nocsforge_core.files.lock_output`): a second run into it is refused.
     """
     out = Path(out)
     check_arguments(frames, workers, layout, executor, cfg.category_set)
+    check_frame_memory(cfg, workers, executor)
     plan = plan_frames(cfg, frames, val_frames)
     shard_i, shard_n = parse_shard(shard)
     check_out_folder(out)
@@ -260,14 +297,22 @@ def _generate_locked(cfg: SceneConfig, out: Path, plan: RunPlan, shard_i: int, s
 
         cache_dir = str(default_cache_dir())
     job = GenerateJob(cfg, int(seed), out, cache_dir, layout, float_maps)  # what every worker gets
+    foreign_folder = not created and not (out / "manifest.json").is_file()  # nothing in it is known to be ours
     splits = tuple(s for s, n in (("train", plan.n_train), ("val", plan.n_val)) if n > 0)
     try:
         K = scene_intrinsics(cfg)
-        if not created:  # before the asset library creates OUT/.cache
+        if shard_n > 1:  # shards share the lock: the first names the run's settings, the others match them
+            with folder_mutex(out):
+                check_compatible(out, cfg, seed, layout, float_maps, None, force)
+                if not (out / "manifest.json").is_file() and not foreign_folder:  # (--force: nothing written yet)
+                    write_manifest(job, plan, None, K, {})
+        elif not created:  # before the asset library creates OUT/.cache
             check_compatible(out, cfg, seed, layout, float_maps, None, force)
         assets = _checked_assets(cfg, cache_dir, log, splits)
         digest = assets_digest(cfg, cache_dir)
         check_compatible(out, cfg, seed, layout, float_maps, digest, force)
+        if preview and keep_users_preview(out, force, log):
+            preview = False
         out.mkdir(parents=True, exist_ok=True)
     except BaseException:  # a bad input, or Ctrl-C before the first frame
         if created and shard_n == 1 and out.is_dir():  # shards may share a new out: keep it
@@ -277,6 +322,8 @@ def _generate_locked(cfg: SceneConfig, out: Path, plan: RunPlan, shard_i: int, s
     remove_stale_temporaries(out, cache_dir, out_too=shard_n == 1)
     all_frames = plan.frames()[shard_i::shard_n]
     tasks = [f for f in all_frames if not frame_done(out, *f, layout)]
+    if foreign_folder:  # only with --force (check_compatible refused it otherwise)
+        refuse_files_in_the_way(out, tasks, layout, float_maps, preview)
     summary = RunSummary(already_done=len(all_frames) - len(tasks))
     from datagen.assets.prepare import PREPARE_MIN_FRAMES, prepare_assets  # ahead of frames, once per cache
 
@@ -296,7 +343,7 @@ def _generate_locked(cfg: SceneConfig, out: Path, plan: RunPlan, shard_i: int, s
         from tqdm import tqdm
 
         bar = tqdm(total=len(tasks), unit="frame", desc="generate", file=sys.stderr, dynamic_ncols=True)
-    interrupted: KeyboardInterrupt | None = None  # Ctrl-C or SIGTERM (RunTerminated)
+    interrupted: KeyboardInterrupt | None = None  # Ctrl-C, SIGTERM or SIGHUP (RunTerminated)
     results = None
     try:
         results = executors.run_frames(job, tasks, workers, executor, address, assets)
@@ -329,7 +376,8 @@ def _generate_locked(cfg: SceneConfig, out: Path, plan: RunPlan, shard_i: int, s
     if preview:
         from datagen.preview import write_preview
 
-        write_preview(out, out / "preview.png")
+        if write_preview(out, out / "preview.png"):
+            record_written(out, "preview.png")
     log(summary.text())
     return summary
 

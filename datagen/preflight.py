@@ -43,6 +43,43 @@ def check_arguments(frames: int, workers: int, layout: str, executor: str, categ
                              f"loaders know only those); category set {categories.name!r} needs --layout nocsforge")
 
 
+# A frame's peak memory in one process (its renderer, the background at the frame's size, the
+# support-plane fit, compositing and encoding), fitted to peak RSS of one-frame `generate` runs
+# (benchmarks/frame_memory.py, 2-core VM): 640x480 491 MiB, 1280x960 1218 MiB, 2048x2048
+# 3278 MiB; least squares 303 MiB + 746 bytes per pixel. It gives 11.95 GiB at 4096x4096, where
+# the filed issue measured 12.4 GB (not rerun: this VM's memory is shared with other work).
+FRAME_BASE_BYTES = 303 * (1 << 20)
+FRAME_BYTES_PER_PIXEL = 746
+
+
+def frame_memory_estimate(width: int, height: int) -> int:
+    """Bytes one process making ``width`` x ``height`` frames peaks at (an estimate)."""
+    return int(FRAME_BASE_BYTES + FRAME_BYTES_PER_PIXEL * int(width) * int(height))
+
+
+def check_frame_memory(cfg: SceneConfig, workers: int, executor: str = "local") -> None:
+    """ValueError with the numbers when the frames of a local run would need more memory than
+    is available (or than ``NOCSFORGE_MAX_FRAME_MEMORY_MB``): a 4096x4096 scene otherwise
+    runs the machine out of memory at its first frame. Each worker process makes its own
+    frames. A Ray run's frames are made on the cluster's nodes: not checked here."""
+    from nocsforge_core.budgets import frame_memory_budget
+
+    if executor != "local":
+        return
+    budget, source = frame_memory_budget()
+    if budget is None:
+        return
+    w, h = cfg.camera.width, cfg.camera.height
+    per = frame_memory_estimate(w, h)
+    need = per * max(1, int(workers))
+    if need > budget:
+        gb = 1 << 30
+        raise ValueError(f"camera {w}x{h}: a frame needs about {per / gb:.1f} GB per worker process "
+                         f"({workers} x {per / gb:.1f} = {need / gb:.1f} GB), more than the {budget / gb:.1f} GB of "
+                         f"{source}; use a smaller camera.width / height or fewer --workers "
+                         f"(NOCSFORGE_MAX_FRAME_MEMORY_MB sets the budget)")
+
+
 def check_out_folder(out: Path) -> None:
     """``--out`` is a folder (or can be made) and is writable; else ValueError naming it."""
     out = Path(out)
@@ -123,6 +160,56 @@ def check_compatible(out: Path, cfg: SceneConfig, seed: int, layout: str, float_
         raise ValueError(f"{out} was made from other asset files (the mesh or background files changed since: "
                          f"assets_digest {str(old['assets_digest'])[:12]}... != {assets[:12]}...); "
                          f"use a new --out, or --force to add frames from the new files")
+
+
+def own_file(out: Path, name: str) -> bool | None:
+    """Whether ``out/name`` is the file nocsforge wrote there, as its manifest's ``written``
+    record (sha256 by name) says; None when there is no such file."""
+    p = out / name
+    if not (p.exists() or p.is_symlink()):
+        return None
+    try:
+        written = read_manifest(out / "manifest.json").get("written")
+    except ValueError:
+        return False
+    return isinstance(written, dict) and p.is_file() and written.get(name) == sha256_file(p)
+
+
+def keep_users_preview(out: Path, force: bool, log) -> bool:
+    """In a folder with a manifest, a ``preview.png`` the manifest does not name as its own is
+    the user's: refused (ValueError naming it) before anything is written; with ``force`` the
+    run writes beside it and leaves it as it is (True: do not write the preview)."""
+    if not (out / "manifest.json").is_file() or own_file(out, "preview.png") is not False:
+        return False
+    p = out / "preview.png"
+    if not force:
+        raise ValueError(f"{p}: already there and not the preview nocsforge wrote (its manifest does not name it); "
+                         f"move it, or --force to keep it and write no preview")
+    log(f"warning: {p} is not nocsforge's: kept as it is, no preview written")
+    return True
+
+
+FRAME_FILE_SUFFIXES = ("_color.png", "_coord.png", "_depth.png", "_mask.png", "_label.pkl", "_label.json", "_meta.txt")
+
+
+def refuse_files_in_the_way(out: Path, tasks: list[tuple[str, int]], layout: str, float_maps: bool,
+                            preview: bool) -> None:
+    """``--force`` into a folder without a manifest writes beside the user's files, never over
+    them: ValueError naming the first file already at a path this run would write (a frame's
+    files, ``preview.png``), before anything is written."""
+    from nocsforge_core.camera25 import composed_depth_path, frame_prefix
+
+    suffixes = FRAME_FILE_SUFFIXES + (("_depth.exr", "_coord.exr") if float_maps else ())
+    paths = [out / "preview.png"] if preview else []
+    for split, i in tasks:
+        prefix = frame_prefix(out, split, i, layout)
+        paths += [Path(f"{prefix}{x}") for x in suffixes]
+        if layout == "camera25":
+            paths.append(composed_depth_path(out, split, i))
+    for p in paths:
+        if p.exists() or p.is_symlink():
+            raise ValueError(f"{p}: already there, not written by nocsforge, and this run would write it; --force "
+                             f"writes beside your files, never over them (move it, or choose another --out)")
 
 
 def ignored_mesh_folders(cfg: SceneConfig) -> list[str]:

@@ -12,7 +12,7 @@ KINDS = ("frame", "mesh", "background")
 # The reasons an asset file is left out for (a frame's reasons are open: e.g. ``no_plane``,
 # ``nothing_visible``, the asset reasons prefixed by their kind).
 MESH_SKIP_REASONS = ("unreadable", "empty", "too_many_faces", "non_finite", "degenerate", "flat", "orientation",
-                     "override")
+                     "texture_refused", "override")
 BG_SKIP_REASONS = ("unreadable", "size_mismatch", "bad_depth_format", "no_valid_depth")
 _ASSET_REASONS = {"mesh": MESH_SKIP_REASONS, "background": BG_SKIP_REASONS}
 

@@ -47,7 +47,7 @@ from trimesh.visual.texture import TextureVisuals
 
 from datagen.assets import mesh_simplify
 from datagen.assets.mesh_handles import find_handle_faces
-from datagen.assets.mesh_load import load_parts, merge_parts, referenced_files
+from datagen.assets.mesh_load import load_parts, merge_parts, referenced_files, refused_texture
 from nocsforge_core import mesh_orient
 from nocsforge_core.mesh_orient import AXES, canonical_rotation, orientation as _orientation
 from nocsforge_core.skips import Skipped
@@ -167,6 +167,9 @@ def prepare_mesh(path: str | Path, up: str = "+y", front: str = "-z", max_faces:
         missing = referenced_files(path)[1]
         if missing:
             log.warning("mesh %s references missing files %s; using flat material colours", path, missing)
+        refused = refused_texture(path, sandbox)
+        if refused is not None:
+            raise Skipped.mesh("texture_refused", path, refused)
     parts = [p for p in load_parts(path, sandbox) if len(p.faces)]
     n_faces = sum(len(p.faces) for p in parts)
     if n_faces == 0 or sum(len(p.vertices) for p in parts) == 0:
@@ -219,11 +222,10 @@ def prepare_mesh(path: str | Path, up: str = "+y", front: str = "-z", max_faces:
     vertices, faces, attrs, topo, keep = clean_geometry(vertices, faces, attrs, path)
     handle_label = handle_label[keep]
     faces_cleaned = len(faces)
+    simplified = None
     if len(faces) > face_budget:
-        vertices, faces, attrs, handle_label = mesh_simplify.simplify(vertices, faces, attrs, handle_label, face_budget)
-        vertices, _ = _normalise(vertices)
-        vertices, faces, attrs, topo, keep = clean_geometry(vertices, faces, attrs, path)
-        handle_label = handle_label[keep]
+        vertices, faces, attrs, handle_label, topo, simplified = _to_budget(vertices, faces, attrs, handle_label,
+                                                                            face_budget, path)
     vertices, diag = _normalise(vertices)
     if diag <= 1e-12:
         raise Skipped.mesh("degenerate", path, "no extent left after cleaning")
@@ -246,6 +248,8 @@ def prepare_mesh(path: str | Path, up: str = "+y", front: str = "-z", max_faces:
             "front": [round(float(x), 6) for x in orient.front], "orientation": orient.how,
             "orientation_detail": orient.detail, "source_diagonal": source_diag,
             "unit_guess": _unit_guess(source_diag), "texture_size": texture_size}
+    if simplified is not None:
+        info["simplified"] = simplified
     handle = None
     if detect_handle:
         if handle_label.any():
@@ -268,6 +272,27 @@ def prepare_mesh(path: str | Path, up: str = "+y", front: str = "-z", max_faces:
         info.update(measures)
     arrays["info_json"] = np.frombuffer(json.dumps(info, sort_keys=True).encode(), np.uint8)
     return arrays
+
+
+def _to_budget(vertices, faces, attrs, handle_label, face_budget: int, path: Path):
+    """Decimate to ``face_budget`` faces (quadric; vertex clustering where that stalls, on thin
+    triangles: :mod:`datagen.assets.mesh_simplify`), cleaned again. A mesh Skipped
+    ("too_many_faces") when even that does not fit the budget. Returns the cleaned arrays,
+    the topology and how it was simplified."""
+    n = len(faces)
+    reached = mesh_simplify.quadric_reaches(vertices, faces, face_budget)
+    if reached <= face_budget:
+        out, how = mesh_simplify.simplify(vertices, faces, attrs, handle_label, face_budget), "quadric"
+    else:
+        log.warning("mesh %s: quadric decimation stops at %d of %d faces (face_budget=%d; thin triangles?); "
+                    "merging its vertices on a grid instead", path, reached, n, face_budget)
+        out, how = mesh_simplify.cluster(vertices, faces, attrs, handle_label, face_budget), "clustered"
+    vertices, faces, attrs, handle_label = out
+    if len(faces) == 0 or len(faces) > face_budget:
+        raise Skipped.mesh("too_many_faces", path, f"{n} faces cannot be simplified to face_budget={face_budget}")
+    vertices, _ = _normalise(vertices)
+    vertices, faces, attrs, topo, keep = clean_geometry(vertices, faces, attrs, path)
+    return vertices, faces, attrs, handle_label[keep], topo, how
 
 
 def mesh_from_arrays(arrays: dict) -> tuple[trimesh.Trimesh, np.ndarray | None, dict]:
