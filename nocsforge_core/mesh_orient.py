@@ -284,7 +284,10 @@ def auto_symmetric(vertices: np.ndarray, faces: np.ndarray, rule: OrientRule | s
     rule = OrientRule.of(rule) if isinstance(rule, str) else rule
     pts = samples(vertices, faces)
     a, score = symmetry_axis(pts)
-    if score > ROUND_TOL:
+    # A handle the trimmed circle fit does not fully drop adds spread (a round mug measured
+    # 0.042 in one of 12 axis conventions): such a rule gets half as much again before its
+    # mesh counts as not round, since taking the long axis would lay a mug on its side.
+    if score > ROUND_TOL * (1.5 if rule.handle else 1.0):
         return _auto_not_round(vertices, faces, pts, rule, score)
     p = profile(pts, a)
     detail = f"axis score {score:.3f}"
