@@ -54,7 +54,7 @@ class FitBlock(_Strict):
     labels) and the dataset is generated from the fitted scene, kept in ``OUT_fit/``."""
 
     target: str = Field(description="the target's frames, PATH[:LAYOUT[:SPLIT]] as nocsforge fit takes them")
-    model: Literal["structured_light", "tof"] = "structured_light"
+    model: Literal["auto", "structured_light", "tof"] = "structured_light"
     frames: int = Field(24, ge=1, description="scene frames rendered once and re-composed per candidate")
     max_frames: int = Field(200, ge=1)
     budget: int = Field(60, ge=1)

@@ -18,7 +18,7 @@ Models, one module per sensor effect:
   ``add_kinect_azure_noise`` (Denninger et al., 2019/2023) and the noise figures of Tölgyessy
   et al. (Sensors 2021).
 
-:data:`DEPTH_MODELS` names them; :func:`apply_depth_model` calls one by name with validated
+:data:`DEPTH_MODELS` names them (:data:`CAMERA_MODELS` those that are a whole camera); :func:`apply_depth_model` calls one by name with validated
 parameters (:mod:`~augment.depth.registry`). :func:`normals_from_depth` estimates camera-frame
 normals (:mod:`~augment.depth.normals`).
 """
@@ -27,12 +27,12 @@ from __future__ import annotations
 from augment.depth.dropout import edge_dropout, random_dropout
 from augment.depth.noise import gaussian_noise, multiplicative_noise, quantize
 from augment.depth.normals import normals_from_depth
-from augment.depth.registry import DEPTH_MODELS, apply_depth_model, model_params
+from augment.depth.registry import CAMERA_MODELS, DEPTH_MODELS, apply_depth_model, model_params
 from augment.depth.structured import nguyen_axial_sigma_m, projector_shadow, structured_light
 from augment.depth.time_of_flight import tof
 
 __all__ = [
-    "DEPTH_MODELS", "apply_depth_model", "model_params",
+    "CAMERA_MODELS", "DEPTH_MODELS", "apply_depth_model", "model_params",
     "gaussian_noise", "multiplicative_noise", "quantize", "random_dropout", "edge_dropout",
     "structured_light", "projector_shadow", "nguyen_axial_sigma_m", "normals_from_depth", "tof",
 ]

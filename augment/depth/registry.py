@@ -23,6 +23,10 @@ DEPTH_MODELS: dict[str, Callable[..., np.ndarray]] = {
     "projector_shadow": projector_shadow,
 }
 
+# The models that are a whole camera (the others are effects to compose): what ``nocsforge fit
+# --model auto`` tries on a target whose sensor is unknown.
+CAMERA_MODELS: tuple[str, ...] = ("structured_light", "tof")
+
 _POSITIONAL = ("depth_m", "K", "rng")
 
 

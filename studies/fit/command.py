@@ -27,7 +27,7 @@ from nocsforge_core.errors import ConfigError
 from nocsforge_core.files import atomic_write_text, refuse_foreign_outputs
 from nocsforge_core.skips import Skipped
 from studies.fit.measures import FitStats, measure_frame
-from studies.fit.space import MODELS, space
+from studies.fit.space import AUTO, MODELS, SCOPES
 from studies.gap.measure import GapConfig, open_spec, parse_dataset_spec, sample_frames
 from nocsforge_core.report import write_json
 
@@ -63,6 +63,7 @@ def measure_target(text: str, max_frames: int, seed: int, gap_cfg: GapConfig, pr
         raise ValueError(f"{text}: no depth to fit: every pixel of the {s.frames + len(refused)} target frame(s) "
                          f"read is 0 / invalid{why} (fit measures the target's depth sensor; check the depth "
                          f"files and their unit)")
+    s.listed = n
     return s.finish()
 
 
@@ -107,18 +108,29 @@ def _target_frames(text: str) -> _Frames:
     return _Frames(len(index), read_rec)
 
 
-def fit_command(target: str, scene_path: str, out: Path, *, model: str = "structured_light", frames: int = 24,
+def fit_command(target: str, scene_path: str, out: Path, *, model: str = "auto", frames: int = 24,
                 max_frames: int = 200, seed: int = 0, budget: int = 60, harmonize: bool = True,
                 only: list[str] | None = None, background: bool | None = None, cache_dir=None,
-                progress: bool = False, base=None, log=print) -> dict:
+                progress: bool = False, base=None, log=print, scope: str | None = None, bootstrap: int = 100,
+                weights: dict | None = None) -> dict:
     """Run the fit and write FIT_DIR; returns the ``fit.json`` dict. ``base``: the scene
-    config to tune when it is not ``scene_path`` as is (e.g. with a study's overrides)."""
+    config to tune when it is not ``scene_path`` as is (e.g. with a study's overrides).
+    ``model``: a model of :data:`studies.fit.space.MODELS` or ``"auto"`` (all, the best kept);
+    ``scope``: ``"frame"``, ``"objects"`` or ``"auto"`` (both, when the backgrounds are built-in);
+    ``background`` (older spelling): True = ``"frame"``, False = ``"objects"``; ``budget``:
+    evaluations per candidate (model x scope); ``bootstrap``: resamples over frames for the
+    weights and intervals; ``weights``: of the depth and image groups in the objective."""
     from datagen.config import load_scene, scene_to_dict
     from studies.fit.report import fit_json, write_fit_report
-    from studies.fit.search import fit, render_frames
+    from studies.fit.search import render_frames
+    from studies.fit.select import plan, select
 
     cfg = load_scene(scene_path) if base is None else base
-    space(model, harmonize, only)  # a bad parameter name fails before any work
+    if scope is None:
+        scope = "auto" if background is None else "frame" if background else "objects"
+    if bootstrap < 2:
+        raise ValueError(f"--bootstrap must be >= 2, got {bootstrap}")
+    todo = plan(model, scope, cfg, harmonize, only)  # a bad model, scope or parameter fails before any work
     refuse_foreign_outputs(out, list(FIT_OUTPUTS), "fit.json", {"format": "nocsforge-fit"}, "nocsforge fit")
     gap_cfg = GapConfig(max_frames=max_frames, seed=seed)
     t0 = time.perf_counter()
@@ -127,23 +139,30 @@ def fit_command(target: str, scene_path: str, out: Path, *, model: str = "struct
     log(f"fit: measured {tgt.frames} target frames in {t1 - t0:.1f} s")
     cache = render_frames(cfg, frames, seed, cache_dir=cache_dir, progress=progress)
     t2 = time.perf_counter()
-    log(f"fit: rendered {len(cache)} source frames in {t2 - t1:.1f} s")
-    res = fit(tgt, cfg, cache, model=model, seed=seed, budget=budget, harmonize=harmonize, only=only,
-              on_background=background, gap_cfg=gap_cfg, log=log)
+    log(f"fit: rendered {len(cache)} source frames in {t2 - t1:.1f} s; fitting {len(todo)} candidate(s): "
+        + ", ".join(f"{m}/{sc}" for m, sc, _ in todo))
+    sel = select(tgt, cfg, cache, model=model, scope=scope, seed=seed, budget=budget, harmonize=harmonize, only=only,
+                 gap_cfg=gap_cfg, bootstrap=bootstrap, weights=weights, log=log)
+    t3 = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
-    data = scene_to_dict(res.scene)
-    doc = fit_json(res, tgt, gap_cfg, target_spec=target, scene=str(scene_path), frames=len(cache), seed=seed, budget=budget)
+    res = sel.result
+    scene = cfg if res is None else res.scene
+    doc = fit_json(sel, gap_cfg, target_spec=target, scene=str(scene_path), frames=len(cache), seed=seed,
+                   budget=budget)
     write_json(out / "fit.json", doc)
-    write_fit_report(out, res, tgt, gap_cfg, doc)
-    timings = {"measure_target_s": t1 - t0, "render_source_s": t2 - t1, **{f"{k}_s": v for k, v in res.seconds.items()},
+    write_fit_report(out, doc)
+    timings = {"measure_target_s": t1 - t0, "render_source_s": t2 - t1, "search_s": t3 - t2,
+               **{f"{c.model}_{c.scope}_search_s": c.seconds["search"] for c in sel.candidates},
                "total_s": time.perf_counter() - t0, "target_frames": tgt.frames, "source_frames": len(cache),
-               "evaluations": res.evaluations}
+               "evaluations": sum(c.evaluations for c in sel.candidates)}
     write_json(out / "timings.json", timings)
     # last: a scene.yaml marks a finished fit (a study step skips the fit when it is there)
     atomic_write_text(out / "scene.yaml", f"# fitted by nocsforge fit to {target} from {scene_path} (seed {seed})\n"
-                      + yaml.safe_dump(data, sort_keys=False))
-    log(f"fit: {res.evaluations} evaluations, total {timings['total_s']:.1f} s; wrote {out}/scene.yaml, fit.json, "
-        "report.html")
+                      + yaml.safe_dump(scene_to_dict(scene), sort_keys=False))
+    for line in doc["summary"]:
+        log(f"fit: {line}")
+    log(f"fit: {timings['evaluations']} evaluations, total {timings['total_s']:.1f} s; wrote {out}/scene.yaml, "
+        "fit.json, report.html")
     return doc
 
 
@@ -151,29 +170,36 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("target", help="the target's RGB-D frames: a dataset PATH[:LAYOUT[:SPLIT]] or an RGB-D folder")
     p.add_argument("--scene", required=True, help="the scene YAML to tune")
     p.add_argument("--out", required=True, type=Path, help="output folder FIT_DIR")
-    p.add_argument("--model", choices=MODELS, default="structured_light", help="depth-sensor model to fit")
+    p.add_argument("--model", choices=(AUTO, *MODELS), default=AUTO,
+                   help="depth-sensor model to fit (auto: every one, the best kept)")
+    p.add_argument("--scope", choices=(AUTO, *SCOPES), default=None,
+                   help="where the sensor applies: frame (whole frame, built-in backgrounds), objects, or auto "
+                        "(both tried; the default)")
     p.add_argument("--frames", type=int, default=24, help="scene frames rendered once and re-composed per candidate")
     p.add_argument("--max-frames", type=int, default=200, help="target frames measured at most")
-    p.add_argument("--budget", type=int, default=60, help="candidate evaluations at most")
+    p.add_argument("--budget", type=int, default=60, help="evaluations at most per candidate (model x scope)")
+    p.add_argument("--bootstrap", type=int, default=100, help="resamples over frames for the weights and intervals")
+    p.add_argument("--image-weight", type=float, default=1.0,
+                   help="weight of the image statistics' mean in the objective (the depth statistics' is 1)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--params", nargs="+", default=None, help="fit only these parameters (others stay the scene's)")
     p.add_argument("--no-harmonize", action="store_true", help="leave the harmonize block as it is")
     p.add_argument("--objects-only", action="store_true",
-                   help="apply the sensor to the objects only (default: the whole frame with built-in backgrounds)")
+                   help="the same as --scope objects")
     p.add_argument("--cache-dir", default=None)
     p.add_argument("--progress", action="store_true")
 
 
 def run(args: argparse.Namespace) -> int:
-    for name in ("frames", "max_frames", "budget"):
+    for name in ("frames", "max_frames", "budget", "bootstrap"):
         if getattr(args, name) < 1:
             print(f"error: --{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}", file=sys.stderr)
             return 2
     try:
         fit_command(args.target, args.scene, args.out, model=args.model, frames=args.frames,
                     max_frames=args.max_frames, seed=args.seed, budget=args.budget, harmonize=not args.no_harmonize,
-                    only=args.params, background=False if args.objects_only else None, cache_dir=args.cache_dir,
-                    progress=args.progress)
+                    only=args.params, scope="objects" if args.objects_only else args.scope, cache_dir=args.cache_dir,
+                    progress=args.progress, bootstrap=args.bootstrap, weights={"image": args.image_weight})
     except (ConfigError, ValueError, FileNotFoundError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

@@ -34,6 +34,9 @@ STATISTICS: dict[str, tuple[str, float]] = {
     "flying_pixel_rate": ("fraction", 0.002),
     **{f"image_{k}": ("grey levels" if k not in ("saturation", "sharpness") else "", 0.05) for k in IMAGE_KEYS},
 }
+# the two groups the objective weighs explicitly (studies.fit.uncertainty.objective)
+GROUPS: dict[str, tuple[str, ...]] = {"depth": tuple(k for k in STATISTICS if not k.startswith("image_")),
+                                      "image": tuple(k for k in STATISTICS if k.startswith("image_"))}
 
 
 @dataclass
@@ -51,13 +54,45 @@ class FitStats:
                                                   "edge_pixels": 0, "flying": 0})
     images: dict = field(default_factory=lambda: {k: [] for k in IMAGE_KEYS})
     frames: int = 0
+    listed: int = 0  # frames the target holds (``frames`` of them measured); 0 = not recorded
+    # per frame, so that frames can be resampled (:func:`take_frames`): the counts (F, 6) in
+    # COUNT_KEYS order and, after finish, each window array's per-frame lengths (F,)
+    frame_counts: list = field(default_factory=list)
+    sizes: dict = field(default_factory=dict)
 
     def finish(self) -> "FitStats":
-        for k in ("plane_d", "plane_r", "plane_a", "quant_d", "quant_s", "hole_d", "hole_r"):
+        for k in WINDOW_KEYS:
             v = getattr(self, k)
-            setattr(self, k, np.concatenate(v) if isinstance(v, list) and v else np.asarray(v, np.float64))
+            if isinstance(v, list):
+                self.sizes[k] = np.array([len(a) for a in v], np.int64)
+                setattr(self, k, np.concatenate(v).astype(np.float64) if v else np.zeros(0))
         self.images = {k: np.asarray(v, np.float64) for k, v in self.images.items()}
+        self.frame_counts = np.asarray(self.frame_counts, np.int64).reshape(-1, len(COUNT_KEYS))
         return self
+
+
+WINDOW_KEYS = ("plane_d", "plane_r", "plane_a", "quant_d", "quant_s", "hole_d", "hole_r")
+COUNT_KEYS = ("pixels", "holes", "band_pixels", "band_holes", "edge_pixels", "flying")
+
+
+def take_frames(s: FitStats, idx: np.ndarray) -> FitStats:
+    """The statistics of frames ``idx`` of a finished ``s`` (positions, repeats allowed: a
+    bootstrap resample over frames)."""
+    idx = np.asarray(idx, np.int64)
+    out = FitStats(frames=len(idx))
+    for k in WINDOW_KEYS:
+        sizes = s.sizes[k]
+        ends = np.cumsum(sizes)
+        starts = ends - sizes
+        sel = np.concatenate([np.arange(starts[i], ends[i]) for i in idx]) if len(idx) else np.zeros(0, np.int64)
+        setattr(out, k, getattr(s, k)[sel])
+        out.sizes[k] = sizes[idx]
+    fc = s.frame_counts[idx]
+    out.frame_counts = fc
+    out.counts = {k: int(v) for k, v in zip(COUNT_KEYS, fc.sum(0))}
+    # image statistics exist per frame that had colour; a target without colour has none
+    out.images = {k: (v[idx] if len(v) == s.frames else v) for k, v in s.images.items()}
+    return out
 
 
 def measure_frame(depth_m: np.ndarray, rgb: np.ndarray | None, K: np.ndarray, cfg: GapConfig, out: FitStats) -> None:
@@ -77,6 +112,7 @@ def measure_frame(depth_m: np.ndarray, rgb: np.ndarray | None, K: np.ndarray, cf
     out.hole_r.append(dm.hole_rate)
     c["edge_pixels"] += dm.edge_pixels
     c["flying"] += dm.flying
+    out.frame_counts.append([dm.pixels, dm.holes, dm.band_pixels, dm.band_holes, dm.edge_pixels, dm.flying])
     if rgb is not None:
         for k, v in image_statistics(rgb).items():
             out.images[k].append(v)
@@ -107,19 +143,35 @@ def _curve_distance(a: np.ndarray, b: np.ndarray) -> float | None:
     return float(np.abs(a[both] - b[both]).mean()) if both.any() else None
 
 
-def distances(a: FitStats, b: FitStats, cfg: GapConfig) -> dict[str, float | None]:
-    """Per statistic of :data:`STATISTICS`: curves by the mean absolute difference over the bins
-    both sets fill, rates by their absolute difference, image statistics by Wasserstein-1.
-    None where either set has no data for it."""
-    ca, cb = curves(a, cfg), curves(b, cfg)
-    sa, sb = scalars(a), scalars(b)
+@dataclass
+class Summary:
+    """What the distances compare of a set of frames: its curves, rates and per-frame image statistics."""
+
+    curves: dict
+    scalars: dict
+    images: dict
+
+
+def summary(s: FitStats, cfg: GapConfig) -> Summary:
+    return Summary(curves(s, cfg), scalars(s), s.images)
+
+
+def summary_distances(a: Summary, b: Summary) -> dict[str, float | None]:
+    """:func:`distances` of two :class:`Summary`."""
     out: dict[str, float | None] = {}
     for k in STATISTICS:
-        if k in ca:
-            out[k] = _curve_distance(ca[k], cb[k])
-        elif k in sa:
-            out[k] = None if sa[k] is None or sb[k] is None else abs(sa[k] - sb[k])
+        if k in a.curves:
+            out[k] = _curve_distance(a.curves[k], b.curves[k])
+        elif k in a.scalars:
+            out[k] = None if a.scalars[k] is None or b.scalars[k] is None else abs(a.scalars[k] - b.scalars[k])
         else:
             x, y = a.images[k[6:]], b.images[k[6:]]
             out[k] = float(stats.wasserstein_distance(x, y)) if len(x) and len(y) else None
     return out
+
+
+def distances(a: FitStats, b: FitStats, cfg: GapConfig) -> dict[str, float | None]:
+    """Per statistic of :data:`STATISTICS`: curves by the mean absolute difference over the bins
+    both sets fill, rates by their absolute difference, image statistics by Wasserstein-1.
+    None where either set has no data for it."""
+    return summary_distances(summary(a, cfg), summary(b, cfg))

@@ -5,8 +5,9 @@ Frames of the scene are made once, with clean depth, by the generator's own fram
 with its ``output.depth_sensor`` and ``harmonize`` blocks (:func:`datagen.compose.compose`,
 the generator's own composition, so a candidate's frames are byte for byte those ``nocsforge
 generate`` writes with its scene and seed) and is scored by the distances of
-:mod:`studies.fit.measures` to the target, each divided by its value before the fit
-(floored), summed.
+:mod:`studies.fit.measures` to the target, weighed by how well the target pins each down
+(:mod:`studies.fit.uncertainty`). A candidate whose best point worsens a statistic beyond its
+interval gives way to the best point within its objective's interval that worsens none.
 
 Optimiser: SciPy's ``differential_evolution`` (Storn & Price, J. Global Optim. 1997) on the
 unit cube of :mod:`studies.fit.space`, seeded, with a Latin-hypercube initial population (the
@@ -33,11 +34,12 @@ from datagen.config import SceneConfig, scene_from_dict, scene_to_dict
 from datagen.generate import plan_frames
 from datagen.worker import make_frame
 from nocsforge_core.skips import Skipped
-from studies.fit.measures import STATISTICS, FitStats, distances, measure_frame
+from studies.fit.measures import FitStats, measure_frame, summary, summary_distances
 from studies.fit.space import Param, fitted_scene, scene_values, space, values_from_unit
+from studies.fit.uncertainty import (DEFAULT_WEIGHTS, Boot, Uncertain, Weighing, assess, make_boot, present, spreads,
+                                     worsened)
 from studies.gap.measure import GapConfig
 
-MISSING_PENALTY = 3.0  # a statistic a candidate leaves without data counts as 3x its distance before
 
 
 @dataclass
@@ -106,12 +108,39 @@ def measure_frames(cache: list[CachedFrame], cfg: SceneConfig, gap_cfg: GapConfi
     return s.finish()
 
 
-def objective(d: dict, scale: dict) -> float:
-    return float(sum(MISSING_PENALTY if d[k] is None else d[k] / scale[k] for k in STATISTICS))
+@dataclass
+class Baseline:
+    """What every candidate is compared with: the target, the scene as given, the bootstrap
+    resamples and the objective's weighing (:mod:`studies.fit.uncertainty`)."""
+
+    target: FitStats
+    target_summary: object  # studies.fit.measures.Summary
+    stats_before: FitStats
+    boot: Boot
+    weighing: Weighing
+    before: Uncertain
+
+
+def baseline(target: FitStats, cfg: SceneConfig, cache: list[CachedFrame], gap_cfg: GapConfig, *, seed: int = 0,
+             bootstrap: int = 100, weights: dict | None = None) -> Baseline:
+    """Measure the scene as given and draw the bootstrap resamples (``bootstrap`` of them)."""
+    weights = {**DEFAULT_WEIGHTS, **(weights or {})}
+    bad = sorted(set(weights) - set(DEFAULT_WEIGHTS))
+    if bad or any(not (v >= 0) for v in weights.values()) or not any(weights.values()):
+        raise ValueError(f"fit weights: expected non-negative numbers for {sorted(DEFAULT_WEIGHTS)}, not all 0; "
+                         f"got {weights}")
+    stats_before = measure_frames(cache, cfg, gap_cfg)
+    boot = make_boot(target, len(cache), gap_cfg, bootstrap, seed)
+    ts = summary(target, gap_cfg)
+    before_d = summary_distances(summary(stats_before, gap_cfg), ts)
+    w = Weighing(present(ts), spreads(boot, ts, stats_before, gap_cfg), weights, before_d)
+    return Baseline(target, ts, stats_before, boot, w, assess(stats_before, before_d, boot, w, gap_cfg))
 
 
 @dataclass
 class FitResult:
+    """One candidate (a sensor model and where it applies) after its search."""
+
     model: str
     params: tuple[Param, ...]
     start: dict
@@ -125,14 +154,20 @@ class FitResult:
     evaluations: int = 0
     seconds: dict = field(default_factory=dict)
     improved: bool = True  # False: no candidate beat the scene as given, which is kept
+    scope: str = "frame"  # "frame": the sensor on the whole frame; "objects": on the objects only
+    uncertain: Uncertain | None = None  # the fitted distances with intervals, the objective
+    worsened: list = field(default_factory=list)  # statistics made worse beyond their interval
+    best_objective: float | None = None  # the search's best, when a close one that worsens nothing was kept
 
 
 def fit(target: FitStats, cfg: SceneConfig, cache: list[CachedFrame], *, model: str = "structured_light",
         seed: int = 0, budget: int = 60, harmonize: bool = True, only: list[str] | None = None,
-        on_background: bool | None = None, gap_cfg: GapConfig | None = None, log=None) -> FitResult:
+        on_background: bool | None = None, gap_cfg: GapConfig | None = None, log=None,
+        base: Baseline | None = None) -> FitResult:
     """Search ``model``'s (and harmonize's) parameters so that ``cache`` composed with them
     matches ``target``. ``on_background``: run the sensor on the background depth too (default:
-    when the backgrounds are built-in). ``budget``: at most this many candidate evaluations."""
+    when the backgrounds are built-in). ``budget``: at most this many candidate evaluations.
+    ``base``: :func:`baseline` when the caller fits several candidates against one."""
     gap_cfg = gap_cfg or GapConfig()
     if on_background is None:
         on_background = cfg.backgrounds.source == "builtin"
@@ -140,20 +175,23 @@ def fit(target: FitStats, cfg: SceneConfig, cache: list[CachedFrame], *, model: 
     if not params:
         raise ValueError("fit: no parameter to search")
     t0 = time.perf_counter()
-    stats_before = measure_frames(cache, cfg, gap_cfg)
-    before = distances(stats_before, target, gap_cfg)
-    scale = {k: max(before[k] if before[k] is not None else 0.0, STATISTICS[k][1]) for k in STATISTICS}
+    base = base or baseline(target, cfg, cache, gap_cfg, seed=seed)
+    w = base.weighing
+    ts = base.target_summary
     start = scene_values(cfg, model)
     trace: list[dict] = []
+    trace_d: list[dict] = []
 
     def f(u: np.ndarray) -> float:
         values = values_from_unit(params, u)
         cand = fitted_scene(cfg, model, values, on_background=on_background)
-        d = distances(measure_frames(cache, cand, gap_cfg), target, gap_cfg)
-        obj = objective(d, scale)
+        d = summary_distances(summary(measure_frames(cache, cand, gap_cfg), gap_cfg), ts)
+        obj = w.objective(d)
         trace.append({"evaluation": len(trace), "params": values, "objective": obj})
+        trace_d.append(d)
         if log is not None and len(trace) % 10 == 0:
-            log(f"fit: {len(trace)} evaluations, best objective {min(t['objective'] for t in trace):.3f}")
+            log(f"fit: {model}/{on_background and 'frame' or 'objects'}: {len(trace)} evaluations, "
+                f"best objective {min(t['objective'] for t in trace):.3f}")
         return obj
 
     dim = len(params)
@@ -172,15 +210,26 @@ def fit(target: FitStats, cfg: SceneConfig, cache: list[CachedFrame], *, model: 
         minimize(f, best_u, method="Nelder-Mead", bounds=[(0.0, 1.0)] * dim,
                  options={"maxfev": rest, "xatol": 1e-4, "fatol": 1e-6})
     t2 = time.perf_counter()
-    best = min(trace, key=lambda t: t["objective"])
-    improved = best["objective"] < objective(before, scale)
-    if improved:
-        fitted = {**start, **best["params"]}
-        scene = fitted_scene(cfg, model, best["params"], on_background=on_background)
-        stats_after = measure_frames(cache, scene, gap_cfg)
-    else:  # no candidate beat the scene as given (too small a budget): keep it
-        fitted, scene, stats_after = dict(start), cfg, stats_before
-    after = distances(stats_after, target, gap_cfg)
-    return FitResult(model, params, start, fitted, scene, before, after, stats_before, stats_after, trace,
-                     len(trace), {"measure_before": t1 - t0, "search": t2 - t1,
-                                  "measure_after": time.perf_counter() - t2}, improved)
+    order = sorted(range(len(trace)), key=lambda i: (trace[i]["objective"], i))
+    best = order[0]
+    scope = "frame" if on_background else "objects"
+    scene = fitted_scene(cfg, model, trace[best]["params"], on_background=on_background)
+    stats_after = measure_frames(cache, scene, gap_cfg)
+    unc = assess(stats_after, trace_d[best], base.boot, w, gap_cfg)
+    bad = worsened(trace_d[best], base.before, w.keys)
+    best_obj = None
+    if bad:  # prefer a close candidate (within the best's objective interval) that worsens nothing
+        tol = (unc.objective_interval[1] - unc.objective_interval[0]) / 2 if unc.objective_interval else 0.0
+        clean = [i for i in order if trace[i]["objective"] <= trace[best]["objective"] + tol
+                 and not worsened(trace_d[i], base.before, w.keys)]
+        if clean:
+            best_obj, best = trace[best]["objective"], clean[0]
+            scene = fitted_scene(cfg, model, trace[best]["params"], on_background=on_background)
+            stats_after = measure_frames(cache, scene, gap_cfg)
+            unc, bad = assess(stats_after, trace_d[best], base.boot, w, gap_cfg), []
+    fitted = {**start, **trace[best]["params"]}
+    improved = trace[best]["objective"] < base.before.objective
+    return FitResult(model, params, start, fitted, scene, base.before.distances, trace_d[best], base.stats_before,
+                     stats_after, trace, len(trace), {"measure_before": t1 - t0, "search": t2 - t1,
+                                                      "measure_after": time.perf_counter() - t2}, improved,
+                     scope, unc, bad, best_obj)

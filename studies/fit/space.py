@@ -66,7 +66,11 @@ HARMONIZE = (
     Param("color_jitter", "harmonize", "color_jitter", 0.0, 0.3),
     Param("blur_sigma_max_px", "harmonize", "blur_sigma_px", 0.0, 2.5),
 )
-MODELS = tuple(SPACES)
+MODELS = tuple(SPACES)  # augment.depth.CAMERA_MODELS, each with its space (tested)
+# where the sensor applies: the whole frame (output.depth_sensor_on_background, built-in
+# backgrounds) or the objects only (and a 2 px band; the background keeps its own depth)
+SCOPES = ("frame", "objects")
+AUTO = "auto"  # every model of MODELS, the best kept (studies.fit.select)
 
 
 def space(model: str, harmonize: bool = True, only: list[str] | None = None) -> tuple[Param, ...]:
