@@ -12,10 +12,11 @@ from studies.gap.depth import measure_depth
 from studies.gap.images import IMAGE_KEYS, image_statistics
 from studies.gap.instances import INSTANCE_KEYS, box_visible_fraction, elevation_deg, inplane_deg
 from nocsforge_readers.instances import extract_instances, make_sample
-from nocsforge_readers import DatasetIndex, FrameRecord, detect_layout, open_dataset
+from nocsforge_readers import LAYOUTS, DatasetIndex, FrameRecord, detect_layout, open_dataset
 
-LAYOUT_NAMES = ("auto", "nocsforge", "camera25", "real275")
-SPEC_SYNTAX = "PATH, PATH:LAYOUT or PATH:LAYOUT:SPLIT (LAYOUT one of auto, nocsforge, camera25, real275)"
+# every layout the readers register (a new reader needs no change here, nor in gap or fit)
+LAYOUT_NAMES = ("auto", *sorted(LAYOUTS))
+SPEC_SYNTAX = f"PATH, PATH:LAYOUT or PATH:LAYOUT:SPLIT (LAYOUT one of {', '.join(LAYOUT_NAMES)})"
 
 
 @dataclass

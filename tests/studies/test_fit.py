@@ -21,7 +21,10 @@ FRAMES = 2  # source frames rendered (the fit's and the composition tests')
 # (projector shadow width), step and noise come back within ~8 % with 2 frames (the step was
 # ~20 % off with 3: depth stored in whole millimetres resolves the few-mm depth levels of a
 # small image coarsely, and the step enters the quantisation only as step / baseline).
-TOL = {"baseline_m": 0.2, "disparity_step_px": 0.3, "noise_scale": 0.2}
+# noise_scale 0.3 since the objective weighs statistics by their bootstrap spread over target
+# frames (#31): with this target's 2 frames the noise curve's spread is wide, so it weighs less
+# (1.85 for 2.5, where the older before-normalised objective gave ~2.7).
+TOL = {"baseline_m": 0.2, "disparity_step_px": 0.3, "noise_scale": 0.3}
 
 
 def small_scene(**output) -> dict:
@@ -195,8 +198,9 @@ def test_fit_recovers_known_sensor_parameters(cache, tmp_path):
     runs = []
     for k in range(2):
         out = tmp_path / f"fit{k}"
-        fit_command(str(tmp_path / "target"), str(tmp_path / "source.yaml"), out, frames=FRAMES, seed=0, budget=72,
-                    harmonize=False, only=list(TRUE), log=lambda s: None)
+        fit_command(str(tmp_path / "target"), str(tmp_path / "source.yaml"), out, model="structured_light",
+                    scope="frame", frames=FRAMES, seed=0, budget=72, harmonize=False, only=list(TRUE),
+                    log=lambda s: None, bootstrap=20)
         runs.append(out)
     doc = json.loads((runs[0] / "fit.json").read_text())
     assert doc["improved"]
