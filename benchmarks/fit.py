@@ -1,12 +1,16 @@
-"""Benchmark of ``nocsforge fit``: wall and CPU time of each stage, and the distances before/after.
+"""Benchmark of ``nocsforge fit`` on hidden sensors: does ``--model auto`` find the camera?
 
-Usage: ``.venv/bin/python benchmarks/fit.py [--target-frames 200] [--frames 24] [--budget 60]
-[--width 640 --height 480]``
+Usage: ``.venv/bin/python benchmarks/fit.py [--hidden tof structured_light] [--target-frames 40]
+[--frames 8] [--budget 40] [--width 320 --height 240] [--seed 0] [--out DIR]``
 
-Makes a target with scenes/study_target.yaml (structured-light depth, other lighting and
-harmonisation) at the given size, then fits scenes/default.yaml (at the same size) to it and
-prints the machine, the seconds per stage (target generation is not part of the fit) and the
-per-statistic distances before and after. CPU time is the fairer figure on shared cores.
+For each hidden model, makes a target with scenes/study_target.yaml (REAL275-style lighting,
+held-out shapes, stronger harmonisation) whose depth sensor is that model on the whole frame
+with parameters drawn at random (seeded, :func:`nocsforge_core.seeds.make_rng`) and not given
+to the fit, then fits scenes/default.yaml (same size) to it with the defaults (``--model auto
+--scope auto``). Prints the machine, the seconds per stage (target generation is not part of
+the fit), the candidate table (model, scope, objective with its 95 % interval, the statistics
+it worsens, the fitted parameters), the hidden parameters next to the fitted ones, and every
+distance before and after with its interval. CPU time is the fairer figure on shared cores.
 """
 from __future__ import annotations
 
@@ -21,7 +25,15 @@ import yaml
 from datagen.config import load_scene, scene_from_dict, scene_to_dict
 from datagen.generate import generate
 from generate import machine  # benchmarks/generate.py, beside this script
+from nocsforge_core.seeds import make_rng
 from studies.fit.command import fit_command
+from studies.fit.space import fitted_scene
+
+# the hidden parameters' ranges (inside each model's searched space)
+HIDDEN = {"structured_light": {"baseline_m": (0.05, 0.15), "disparity_step_px": (1 / 16, 1 / 4),
+                               "noise_scale": (0.5, 3.0), "shift_sigma_px": (0.2, 1.0)},
+          "tof": {"shift_sigma_px": (0.1, 0.8), "noise_base_m": (0.001, 0.004), "noise_per_m": (0.002, 0.008),
+                  "flying_p": (0.2, 0.9), "flying_threshold_m": (0.01, 0.05)}}
 
 
 def sized(path: str, w: int, h: int) -> dict:
@@ -31,32 +43,74 @@ def sized(path: str, w: int, h: int) -> dict:
     return d
 
 
+def _iv(iv) -> str:
+    return "" if iv is None else f" [{iv[0]:.3g}, {iv[1]:.3g}]"
+
+
+def _v(v) -> str:
+    return "n/a" if v is None else f"{v:.4g}"
+
+
+def print_candidates(doc: dict) -> None:
+    print(f"  {'model':17s} {'scope':8s} {'objective [95 %]':28s} worsened / fitted parameters")
+    for c in doc["candidates"]:
+        kept = " <- kept" if (c["model"], c["scope"]) == (doc["model"], doc["scope"]) else ""
+        print(f"  {c['model']:17s} {c['scope']:8s} {c['objective']:.4g}{_iv(c['objective_interval']):20s} "
+              f"{', '.join(c['worsened']) or '-'}{kept}")
+        print("      " + ", ".join(f"{k} {v:.4g}" for k, v in c["params_fitted"].items()))
+    o = doc["objective"]
+    print(f"  {'scene as given':26s} {o['before']:.4g}{_iv(o['before_interval'])}")
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--target-frames", type=int, default=200)
-    p.add_argument("--frames", type=int, default=24)
-    p.add_argument("--budget", type=int, default=60)
-    p.add_argument("--width", type=int, default=640)
-    p.add_argument("--height", type=int, default=480)
-    p.add_argument("--out", type=Path, default=None, help="keep the target and the fit here")
+    p.add_argument("--hidden", nargs="+", choices=list(HIDDEN), default=["tof", "structured_light"])
+    p.add_argument("--target-frames", type=int, default=40)
+    p.add_argument("--frames", type=int, default=8)
+    p.add_argument("--budget", type=int, default=40)
+    p.add_argument("--width", type=int, default=320)
+    p.add_argument("--height", type=int, default=240)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", type=Path, default=None, help="keep the targets and the fits here")
     a = p.parse_args()
     print(machine())
     root = a.out or Path(tempfile.mkdtemp(prefix="nocsforge-fit-bench-"))
     root.mkdir(parents=True, exist_ok=True)
-    t0, c0 = time.perf_counter(), time.process_time()
-    generate(scene_from_dict(sized("scenes/study_target.yaml", a.width, a.height)), root / "target",
-             frames=a.target_frames, val_frames=a.target_frames, seed=1, progress=False, log=lambda s: None)
-    print(f"target generation: {time.perf_counter() - t0:.1f} s wall, {time.process_time() - c0:.1f} s CPU "
-          f"({a.target_frames} frames, {a.width}x{a.height})")
     (root / "source.yaml").write_text(yaml.safe_dump(sized("scenes/default.yaml", a.width, a.height)))
-    t0, c0 = time.perf_counter(), time.process_time()
-    doc = fit_command(f"{root / 'target'}:nocsforge:val", str(root / "source.yaml"), root / "fit", frames=a.frames,
-                      max_frames=a.target_frames, budget=a.budget)
-    print(f"fit: {time.perf_counter() - t0:.1f} s wall, {time.process_time() - c0:.1f} s CPU; stages (s): "
-          + json.dumps(json.loads((root / 'fit' / 'timings.json').read_text())))
-    for k, d in doc["distances"].items():
-        print(f"  {k:24s} before {d['before']!s:>12.8} after {d['after']!s:>12.8} {d['unit']}")
-    print("fitted:", json.dumps(doc["params_fitted"]))
+    for model in a.hidden:
+        rng = make_rng(a.seed, "fit-benchmark-hidden", model)
+        truth = {k: float(rng.uniform(*r)) for k, r in HIDDEN[model].items()}
+        target_scene = fitted_scene(scene_from_dict(sized("scenes/study_target.yaml", a.width, a.height)), model,
+                                    truth, on_background=True)
+        # keep the target's own harmonisation (fitted_scene sets the searched harmonize values)
+        data = scene_to_dict(target_scene)
+        data["harmonize"] = sized("scenes/study_target.yaml", a.width, a.height)["harmonize"]
+        t0, c0 = time.perf_counter(), time.process_time()
+        generate(scene_from_dict(data), root / f"target_{model}", frames=a.target_frames, val_frames=a.target_frames,
+                 seed=1, progress=False, log=lambda s: None)
+        print(f"\n=== hidden {model}: target generation {time.perf_counter() - t0:.1f} s wall, "
+              f"{time.process_time() - c0:.1f} s CPU ({a.target_frames} frames, {a.width}x{a.height}, whole frame)")
+        t0, c0 = time.perf_counter(), time.process_time()
+        doc = fit_command(f"{root / f'target_{model}'}:nocsforge:val", str(root / "source.yaml"),
+                          root / f"fit_{model}", frames=a.frames, max_frames=a.target_frames, budget=a.budget,
+                          seed=a.seed, log=lambda s: None)
+        timings = json.loads((root / f"fit_{model}" / "timings.json").read_text())
+        print(f"fit: {time.perf_counter() - t0:.1f} s wall, {time.process_time() - c0:.1f} s CPU; stages (s): "
+              + ", ".join(f"{k} {v:.1f}" for k, v in timings.items() if k.endswith("_s")))
+        for line in doc["summary"]:
+            print("  " + line)
+        print_candidates(doc)
+        found = doc["model"] == model
+        print(f"  picked the hidden model: {'yes' if found else 'NO'}")
+        if found:
+            print("  hidden vs fitted: " + ", ".join(f"{k} {v:.4g}/{doc['params_fitted'][k]:.4g}"
+                                                     for k, v in truth.items()))
+        else:
+            print("  hidden: " + ", ".join(f"{k} {v:.4g}" for k, v in truth.items()))
+        for k, d in doc["distances"].items():
+            mark = "  WORSE" if d["worsened"] else ""
+            print(f"    {k:24s} before {_v(d['before']):>9s}{_iv(d['before_interval']):22s} "
+                  f"after {_v(d['after']):>9s}{_iv(d['after_interval']):22s} {d['unit']}{mark}")
 
 
 if __name__ == "__main__":

@@ -7,11 +7,16 @@ backgrounds reader takes (:mod:`datagen.assets.background_folders`: REAL275-like
 ``*_depth`` pairs, ``rgb/`` + ``depth/``; intrinsics file in or above the frames' folder).
 At most ``--max-frames`` target frames are measured, drawn by ``np.random.default_rng(seed)``.
 
-Writes ``FIT_DIR/scene.yaml`` (SCENE with the fitted ``output.depth_sensor`` and
-``harmonize`` blocks; ``nocsforge generate --scene FIT_DIR/scene.yaml`` takes it),
-``FIT_DIR/fit.json`` (parameters before and after, per-statistic distances before and after,
-the search trace; same inputs and seed give the same bytes), ``FIT_DIR/report.html`` (and
-``report.md``, figures) and ``FIT_DIR/timings.json`` (wall seconds, kept apart from fit.json).
+``--model auto`` (the default) fits every camera model of :mod:`augment.depth` and ``--scope
+auto`` both places a scene applies it (whole frame, objects only), and keeps the best
+(:mod:`studies.fit.select`).
+
+Writes ``FIT_DIR/scene.yaml`` (SCENE with the kept ``output.depth_sensor`` and ``harmonize``
+blocks; ``nocsforge generate --scene FIT_DIR/scene.yaml`` takes it), ``FIT_DIR/fit.json`` (the
+summary lines, the candidate table, weights and spreads, parameters before and after,
+per-statistic distances before and after with their intervals and worsened marks, the search
+trace; same inputs and seed give the same bytes), ``FIT_DIR/report.html`` (and ``report.md``,
+figures) and ``FIT_DIR/timings.json`` (wall seconds, kept apart from fit.json).
 """
 from __future__ import annotations
 
@@ -124,6 +129,7 @@ def fit_command(target: str, scene_path: str, out: Path, *, model: str = "auto",
     from studies.fit.report import fit_json, write_fit_report
     from studies.fit.search import render_frames
     from studies.fit.select import plan, select
+    from studies.fit.uncertainty import check_weights
 
     cfg = load_scene(scene_path) if base is None else base
     if scope is None:
@@ -131,6 +137,7 @@ def fit_command(target: str, scene_path: str, out: Path, *, model: str = "auto",
     if bootstrap < 2:
         raise ValueError(f"--bootstrap must be >= 2, got {bootstrap}")
     todo = plan(model, scope, cfg, harmonize, only)  # a bad model, scope or parameter fails before any work
+    check_weights(weights)
     refuse_foreign_outputs(out, list(FIT_OUTPUTS), "fit.json", {"format": "nocsforge-fit"}, "nocsforge fit")
     gap_cfg = GapConfig(max_frames=max_frames, seed=seed)
     t0 = time.perf_counter()

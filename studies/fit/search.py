@@ -36,8 +36,8 @@ from datagen.worker import make_frame
 from nocsforge_core.skips import Skipped
 from studies.fit.measures import FitStats, measure_frame, summary, summary_distances
 from studies.fit.space import Param, fitted_scene, scene_values, space, values_from_unit
-from studies.fit.uncertainty import (DEFAULT_WEIGHTS, Boot, Uncertain, Weighing, assess, make_boot, present, spreads,
-                                     worsened)
+from studies.fit.uncertainty import (Boot, Uncertain, Weighing, assess, check_weights, make_boot, present,
+                                     spreads, worsened)
 from studies.gap.measure import GapConfig
 
 
@@ -124,11 +124,7 @@ class Baseline:
 def baseline(target: FitStats, cfg: SceneConfig, cache: list[CachedFrame], gap_cfg: GapConfig, *, seed: int = 0,
              bootstrap: int = 100, weights: dict | None = None) -> Baseline:
     """Measure the scene as given and draw the bootstrap resamples (``bootstrap`` of them)."""
-    weights = {**DEFAULT_WEIGHTS, **(weights or {})}
-    bad = sorted(set(weights) - set(DEFAULT_WEIGHTS))
-    if bad or any(not (v >= 0) for v in weights.values()) or not any(weights.values()):
-        raise ValueError(f"fit weights: expected non-negative numbers for {sorted(DEFAULT_WEIGHTS)}, not all 0; "
-                         f"got {weights}")
+    weights = check_weights(weights)
     stats_before = measure_frames(cache, cfg, gap_cfg)
     boot = make_boot(target, len(cache), gap_cfg, bootstrap, seed)
     ts = summary(target, gap_cfg)

@@ -38,6 +38,20 @@ MISSING_PENALTY = 3.0  # a statistic a candidate leaves without data: 3x its ter
 POOR_SPREADS = 6.0
 
 
+def check_weights(weights: dict | None) -> dict:
+    """:data:`DEFAULT_WEIGHTS` updated with ``weights``; ValueError naming the bad key or value."""
+    out = {**DEFAULT_WEIGHTS, **(weights or {})}
+    bad = sorted(set(out) - set(DEFAULT_WEIGHTS))
+    if bad:
+        raise ValueError(f"fit weights: unknown group(s) {bad}; expected {sorted(DEFAULT_WEIGHTS)}")
+    for k, v in out.items():
+        if not (isinstance(v, (int, float)) and 0 <= v < float("inf")):
+            raise ValueError(f"fit weights: {k} must be a finite number >= 0, got {v!r}")
+    if not any(out.values()):
+        raise ValueError("fit weights: the depth and image weights are both 0 (nothing to fit)")
+    return out
+
+
 @dataclass
 class Boot:
     """Bootstrap resamples: frame positions (B, F) of the target and of the source frames, and

@@ -141,7 +141,7 @@ def test_a_sensor_no_model_has_gets_the_closest_and_a_poor_fit(cache):
     steps = [{"name": "depth", "model": "tof", "p": 1.0, "params": {"noise_base_m": 0.002}},
              {"name": "depth", "model": "quantize", "p": 1.0, "params": {"unit_m": 0.008}}]
     target = target_stats(cache, scene_from_dict(small_scene(depth_sensor=steps, depth_sensor_on_background=True)))
-    sel = _select(cache, target, model="auto", scope="frame", only=SEARCHED, budget=20)
+    sel = _select(cache, target, model="auto", scope="frame", only=SEARCHED, budget=12)
     assert sel.result is not None and sel.result.improved  # the closest was kept
     assert "quantisation_step" in sel.poor and sel.poor["quantisation_step"] > 6
     from studies.fit.report import fit_json
@@ -201,9 +201,12 @@ def test_fit_command_default_is_auto_with_the_candidate_table(cache, tmp_path):
     target = _target_folder(cache, fitted_scene(cfg, "tof", {"noise_base_m": 0.003}, on_background=True),
                             tmp_path / "target")
     (tmp_path / "scene.yaml").write_text(yaml.safe_dump(small_scene()))
+    args = ["--scene", str(tmp_path / "scene.yaml"), "--frames", str(FRAMES), "--budget", "6", "--bootstrap", "10",
+            "--no-harmonize"]
+    for out in (tmp_path / "fit", tmp_path / "again"):
+        assert main([target, "--out", str(out), *args]) == 0
     out = tmp_path / "fit"
-    assert main([target, "--scene", str(tmp_path / "scene.yaml"), "--out", str(out), "--frames", str(FRAMES),
-                 "--budget", "6", "--bootstrap", "10", "--no-harmonize"]) == 0
+    assert (out / "fit.json").read_bytes() == (tmp_path / "again" / "fit.json").read_bytes()  # seeded bootstrap
     doc = json.loads((out / "fit.json").read_text())
     assert [(c["model"], c["scope"]) for c in doc["candidates"]] == [(m, s) for m in MODELS for s in SCOPES]
     for c in doc["candidates"]:
@@ -218,6 +221,15 @@ def test_fit_command_default_is_auto_with_the_candidate_table(cache, tmp_path):
     assert doc["summary"][0] in first and "frames measured" in first
     assert "## Candidates" in md and md.count("| structured_light |") == len(SCOPES)
     assert load_scene(out / "scene.yaml") is not None
+
+
+def test_a_bad_weight_is_a_one_line_error_before_any_work(tmp_path, capsys):
+    from studies.fit.command import main
+
+    out = tmp_path / "fit"
+    assert main([str(tmp_path), "--scene", "scenes/default.yaml", "--out", str(out), "--image-weight", "-1"]) == 2
+    assert capsys.readouterr().err.splitlines()[-1] == "error: fit weights: image must be a finite number >= 0, got -1.0"
+    assert not out.exists()
 
 
 @pytest.mark.parametrize("layout", ["camera25", "real275"])
