@@ -212,12 +212,12 @@ def fit(target: FitStats, cfg: SceneConfig, cache: list[CachedFrame], *, model: 
     scene = fitted_scene(cfg, model, trace[best]["params"], on_background=on_background)
     stats_after = measure_frames(cache, scene, gap_cfg)
     unc = assess(stats_after, trace_d[best], base.boot, w, gap_cfg)
-    bad = worsened(trace_d[best], base.before, w.keys)
+    bad = worsened(trace_d[best], base.before, w.keys, w.scale, unc.resampled)
     best_obj = None
     if bad:  # prefer a close candidate (within the best's objective interval) that worsens nothing
         tol = (unc.objective_interval[1] - unc.objective_interval[0]) / 2 if unc.objective_interval else 0.0
         clean = [i for i in order if trace[i]["objective"] <= trace[best]["objective"] + tol
-                 and not worsened(trace_d[i], base.before, w.keys)]
+                 and not worsened(trace_d[i], base.before, w.keys, w.scale)]
         if clean:
             best_obj, best = trace[best]["objective"], clean[0]
             scene = fitted_scene(cfg, model, trace[best]["params"], on_background=on_background)

@@ -17,8 +17,9 @@ compared on paired draws.
   weighs little, and neither group outvotes the other by having more statistics.
 - **interval** of a distance: the central :data:`CONFIDENCE` percentile interval of the
   candidate's distance over the resamples, shifted by the bootstrap's bias (:func:`interval`).
-- a statistic is **worsened** when its distance after the fit exceeds the scene's before by
-  more than half the width of the before interval.
+- a statistic is **worsened** when its distance after the fit exceeds the scene's by more
+  than its spread and the paired bootstrap interval of that increase lies above 0
+  (:func:`worsened`): a change frame sampling explains is not a worsening.
 """
 from __future__ import annotations
 
@@ -155,27 +156,38 @@ class Uncertain:
     intervals: dict
     objective: float
     objective_interval: list
+    resampled: list | None = None  # the distances over the resamples (paired across candidates)
 
 
 def assess(stats: FitStats, d: dict, boot: Boot, w: Weighing, cfg: GapConfig) -> Uncertain:
     rd = resampled_distances(stats, boot, cfg)
     obj = w.objective(d)
     return Uncertain(d, {k: interval((r[k] for r in rd), d[k]) for k in STATISTICS}, obj,
-                     interval((w.objective(r) for r in rd), obj))
+                     interval((w.objective(r) for r in rd), obj), rd)
 
 
-def worsened(after: dict, before: Uncertain, keys: tuple[str, ...]) -> list[str]:
-    """The statistics (of ``keys``) whose distance ``after`` exceeds the scene's by more than half
-    the width of the scene's interval (or that lost their data)."""
+def worsened(after: dict, before: Uncertain, keys: tuple[str, ...], scale: dict,
+             resampled: list | None = None) -> list[str]:
+    """The statistics (of ``keys``) that distances ``after`` make worse than the scene as given
+    beyond their uncertainty: the increase exceeds the statistic's spread (``scale``, the
+    distance frame sampling alone gives) and, given ``resampled`` (the candidate's distances over
+    the resamples, paired with the scene's), the :data:`CONFIDENCE` interval of the paired
+    increase lies above 0. A statistic the candidate leaves without data counts as worse.
+    Without ``resampled`` only the first test runs (a screen: what passes it worsens nothing)."""
     out = []
+    lo_pct = 100 * (1 - CONFIDENCE) / 2
     for k in keys:
         b, a = before.distances[k], after[k]
         if b is None:
             continue
-        iv = before.intervals[k]
-        half = 0.0 if iv is None else (iv[1] - iv[0]) / 2
-        if a is None or a - b > half:
-            out.append(k)
+        if a is not None and a - b <= scale[k]:
+            continue
+        if a is not None and resampled is not None and before.resampled:
+            inc = [ra[k] - rb[k] for ra, rb in zip(resampled, before.resampled)
+                   if ra[k] is not None and rb[k] is not None]
+            if inc and np.percentile(inc, lo_pct) <= 0:
+                continue
+        out.append(k)
     return out
 
 

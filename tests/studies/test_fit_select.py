@@ -165,19 +165,29 @@ def test_an_object_only_target_is_fitted_on_the_objects_and_said_so(cache):
     assert set(doc["target"]["scope_objectives"]) == set(SCOPES)
 
 
-def test_a_worsened_statistic_is_marked_and_a_close_clean_candidate_preferred():
+def test_a_worsened_statistic_is_beyond_its_spread_and_its_paired_interval():
     from studies.fit.uncertainty import Uncertain, worsened
 
     keys = ("hole_rate", "quantisation_step", "flying_pixel_rate")
+    scale = {"hole_rate": 0.005, "quantisation_step": 0.6, "flying_pixel_rate": 0.01}
     before = Uncertain({"hole_rate": 0.010, "quantisation_step": 3.6, "flying_pixel_rate": None},
-                       {"hole_rate": [0.008, 0.012], "quantisation_step": [3.0, 4.2], "flying_pixel_rate": None},
-                       1.0, [0.8, 1.2])
-    # hole rate 0.010 -> 0.036 is beyond its half-width 0.002; 3.6 -> 4.1 mm is inside 0.6 mm
-    assert worsened({"hole_rate": 0.036, "quantisation_step": 4.1, "flying_pixel_rate": 0.5}, before, keys) == \
-        ["hole_rate"]
-    assert worsened({"hole_rate": 0.0115, "quantisation_step": 1.0, "flying_pixel_rate": None}, before, keys) == []
-    assert worsened({"hole_rate": 0.01, "quantisation_step": None, "flying_pixel_rate": None}, before, keys) == \
-        ["quantisation_step"]  # a statistic the fit loses counts as worse
+                       {"hole_rate": [0.0, 0.03], "quantisation_step": [3.0, 4.2], "flying_pixel_rate": None},
+                       1.0, [0.8, 1.2],
+                       [{"hole_rate": 0.010 + e, "quantisation_step": 3.6 + e, "flying_pixel_rate": None}
+                        for e in np.linspace(-0.01, 0.01, 21)])
+    # the case: hole rate 0.010 -> 0.036, beyond its spread 0.005; 3.6 -> 4.1 mm is inside 0.6 mm
+    after = {"hole_rate": 0.036, "quantisation_step": 4.1, "flying_pixel_rate": 0.5}
+    assert worsened(after, before, keys, scale) == ["hole_rate"]
+    paired = [{"hole_rate": r["hole_rate"] + 0.026, "quantisation_step": r["quantisation_step"] + 0.5,
+               "flying_pixel_rate": 0.5} for r in before.resampled]
+    assert worsened(after, before, keys, scale, paired) == ["hole_rate"]
+    # the same increase, but the resamples say it is noise (paired increases straddle 0): not worse
+    noisy = [{**p, "hole_rate": 0.010 + 0.05 * (-1) ** i} for i, p in enumerate(paired)]
+    assert worsened(after, before, keys, scale, noisy) == []
+    assert worsened({"hole_rate": 0.0149, "quantisation_step": 1.0, "flying_pixel_rate": None}, before, keys,
+                    scale) == []
+    assert worsened({"hole_rate": 0.01, "quantisation_step": None, "flying_pixel_rate": None}, before, keys,
+                    scale) == ["quantisation_step"]  # a statistic the fit loses counts as worse
 
 
 def _target_folder(cache, scene, root):
