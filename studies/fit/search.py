@@ -36,8 +36,8 @@ from datagen.worker import make_frame
 from nocsforge_core.skips import Skipped
 from studies.fit.measures import FitStats, measure_frame, summary, summary_distances
 from studies.fit.space import Param, fitted_scene, scene_values, space, values_from_unit
-from studies.fit.uncertainty import (Boot, Uncertain, Weighing, assess, check_weights, make_boot, present,
-                                     spreads, worsened)
+from studies.fit.uncertainty import (Boot, Uncertain, Weighing, assess, check_weights, close, make_boot,
+                                     present, spreads, worsened)
 from studies.gap.measure import GapConfig
 
 
@@ -159,11 +159,13 @@ class FitResult:
 def fit(target: FitStats, cfg: SceneConfig, cache: list[CachedFrame], *, model: str = "structured_light",
         seed: int = 0, budget: int = 60, harmonize: bool = True, only: list[str] | None = None,
         on_background: bool | None = None, gap_cfg: GapConfig | None = None, log=None,
-        base: Baseline | None = None) -> FitResult:
+        base: Baseline | None = None, fixed: dict | None = None) -> FitResult:
     """Search ``model``'s (and harmonize's) parameters so that ``cache`` composed with them
     matches ``target``. ``on_background``: run the sensor on the background depth too (default:
     when the backgrounds are built-in). ``budget``: at most this many candidate evaluations.
-    ``base``: :func:`baseline` when the caller fits several candidates against one."""
+    ``base``: :func:`baseline` when the caller fits several candidates against one; ``fixed``:
+    values held for parameters not searched (e.g. the depth ones while harmonize is searched)."""
+    fixed = dict(fixed or {})
     gap_cfg = gap_cfg or GapConfig()
     if on_background is None:
         on_background = cfg.backgrounds.source == "builtin"
@@ -180,7 +182,7 @@ def fit(target: FitStats, cfg: SceneConfig, cache: list[CachedFrame], *, model: 
 
     def f(u: np.ndarray) -> float:
         values = values_from_unit(params, u)
-        cand = fitted_scene(cfg, model, values, on_background=on_background)
+        cand = fitted_scene(cfg, model, {**fixed, **values}, on_background=on_background)
         d = summary_distances(summary(measure_frames(cache, cand, gap_cfg), gap_cfg), ts)
         obj = w.objective(d)
         trace.append({"evaluation": len(trace), "params": values, "objective": obj})
@@ -196,7 +198,7 @@ def fit(target: FitStats, cfg: SceneConfig, cache: list[CachedFrame], *, model: 
     pop = int(max(5, min(4 * dim, global_budget // 3)))
     maxiter = max(global_budget // pop - 1, 0)
     init = qmc.LatinHypercube(d=dim, seed=np.random.default_rng(seed)).random(pop)
-    init[0] = [p.to_unit(start[p.name]) for p in params]
+    init[0] = [p.to_unit(fixed.get(p.name, start[p.name])) for p in params]
     t1 = time.perf_counter()
     differential_evolution(f, [(0.0, 1.0)] * dim, maxiter=maxiter, popsize=pop, init=init, seed=seed,
                            polish=False, tol=0.0, atol=0.0, updating="immediate", workers=1)
@@ -209,21 +211,20 @@ def fit(target: FitStats, cfg: SceneConfig, cache: list[CachedFrame], *, model: 
     order = sorted(range(len(trace)), key=lambda i: (trace[i]["objective"], i))
     best = order[0]
     scope = "frame" if on_background else "objects"
-    scene = fitted_scene(cfg, model, trace[best]["params"], on_background=on_background)
+    scene = fitted_scene(cfg, model, {**fixed, **trace[best]["params"]}, on_background=on_background)
     stats_after = measure_frames(cache, scene, gap_cfg)
     unc = assess(stats_after, trace_d[best], base.boot, w, gap_cfg)
     bad = worsened(trace_d[best], base.before, w.keys, w.scale, unc.resampled)
     best_obj = None
-    if bad:  # prefer a close candidate (within the best's objective interval) that worsens nothing
-        tol = (unc.objective_interval[1] - unc.objective_interval[0]) / 2 if unc.objective_interval else 0.0
-        clean = [i for i in order if trace[i]["objective"] <= trace[best]["objective"] + tol
-                 and not worsened(trace_d[i], base.before, w.keys, w.scale)]
-        if clean:
-            best_obj, best = trace[best]["objective"], clean[0]
-            scene = fitted_scene(cfg, model, trace[best]["params"], on_background=on_background)
-            stats_after = measure_frames(cache, scene, gap_cfg)
-            unc, bad = assess(stats_after, trace_d[best], base.boot, w, gap_cfg), []
-    fitted = {**start, **trace[best]["params"]}
+    # prefer the best point that worsens nothing when it is not significantly worse (paired resamples)
+    clean = [i for i in order[1:] if not worsened(trace_d[i], base.before, w.keys, w.scale)] if bad else []
+    if clean:
+        alt_scene = fitted_scene(cfg, model, {**fixed, **trace[clean[0]]["params"]}, on_background=on_background)
+        alt_stats = measure_frames(cache, alt_scene, gap_cfg)
+        alt = assess(alt_stats, trace_d[clean[0]], base.boot, w, gap_cfg)
+        if not worsened(alt.distances, base.before, w.keys, w.scale, alt.resampled) and close(alt, unc, w):
+            best_obj, best, scene, stats_after, unc, bad = trace[best]["objective"], clean[0], alt_scene, alt_stats, alt, []
+    fitted = {**start, **fixed, **trace[best]["params"]}
     improved = trace[best]["objective"] < base.before.objective
     return FitResult(model, params, start, fitted, scene, base.before.distances, trace_d[best], base.stats_before,
                      stats_after, trace, len(trace), {"measure_before": t1 - t0, "search": t2 - t1,

@@ -1,12 +1,15 @@
 """Choosing the target's sensor: every camera model of :mod:`augment.depth` (``--model auto``)
 times every place the scene can apply it (``--scope auto``: the whole frame, or the objects
 only), each searched by :func:`studies.fit.search.fit` against one :class:`~studies.fit.search.Baseline`,
-so that their objectives compare.
+so that their objectives compare. The candidates search the sensor's parameters only; the
+``harmonize`` block (which changes colour, never depth) is searched once, for the kept
+candidate, with its sensor held (a second ``--budget``).
 
 The kept candidate has the lowest objective, except that a candidate which worsens a statistic
-beyond its interval (:func:`studies.fit.uncertainty.worsened`) gives way to one that worsens
-nothing when that one's objective lies within the best's objective interval; when no candidate
-beats the scene as given, the scene is kept.
+beyond its uncertainty (:func:`studies.fit.uncertainty.worsened`) gives way to one that worsens
+nothing when that one is not significantly worse on the paired resamples
+(:func:`studies.fit.uncertainty.close`); when no candidate beats the scene as given, the scene
+is kept.
 """
 from __future__ import annotations
 
@@ -15,8 +18,8 @@ from dataclasses import dataclass
 from datagen.config import SceneConfig
 from studies.fit.measures import FitStats
 from studies.fit.search import Baseline, CachedFrame, FitResult, baseline, fit
-from studies.fit.space import AUTO, MODELS, SCOPES, space
-from studies.fit.uncertainty import poor_statistics
+from studies.fit.space import AUTO, HARMONIZE, MODELS, SCOPES, scene_values, space
+from studies.fit.uncertainty import close, poor_statistics
 from studies.gap.measure import GapConfig
 
 
@@ -70,22 +73,36 @@ def select(target: FitStats, cfg: SceneConfig, cache: list[CachedFrame], *, mode
     gap_cfg = gap_cfg or GapConfig()
     todo = plan(model, scope, cfg, harmonize, only)
     base = baseline(target, cfg, cache, gap_cfg, seed=seed, bootstrap=bootstrap, weights=weights)
-    results = [fit(target, cfg, cache, model=m, seed=seed, budget=budget, harmonize=harmonize, only=names,
-                   on_background=sc == "frame", gap_cfg=gap_cfg, log=log, base=base) for m, sc, names in todo]
+    hz_names = [p.name for p in HARMONIZE if not only or p.name in only] if harmonize else []
+    results = []
+    for m, sc, names in todo:  # stage 1: the sensor (harmonize changes no depth: searched once, below)
+        depth_names = [p.name for p in space(m, False, names)]
+        if depth_names:
+            results.append(fit(target, cfg, cache, model=m, seed=seed, budget=budget, harmonize=False,
+                               only=depth_names, on_background=sc == "frame", gap_cfg=gap_cfg, log=log, base=base))
+        else:  # only harmonize parameters asked for: the model at the scene's values
+            results.append(fit(target, cfg, cache, model=m, seed=seed, budget=1, harmonize=True, only=hz_names[:1],
+                               on_background=sc == "frame", gap_cfg=gap_cfg, log=log, base=base,
+                               fixed=scene_values(cfg, m)))
     order = sorted(range(len(results)), key=lambda i: (results[i].uncertain.objective, i))
     chosen = order[0]
     best = results[chosen]
     reason = "lowest objective"
     if best.worsened:
-        iv = best.uncertain.objective_interval
-        tol = (iv[1] - iv[0]) / 2 if iv else 0.0
-        clean = [i for i in order if not results[i].worsened and results[i].improved
-                 and results[i].uncertain.objective <= best.uncertain.objective + tol]
+        clean = [i for i in order[1:] if not results[i].worsened and results[i].improved
+                 and close(results[i].uncertain, best.uncertain, base.weighing)]
         if clean:
             chosen = clean[0]
-            reason = (f"worsens no statistic, objective within the interval of the lowest "
-                      f"({results[order[0]].model}, {results[order[0]].scope}, which worsens "
-                      f"{', '.join(best.worsened)})")
+            reason = (f"worsens no statistic, objective not significantly above the lowest "
+                      f"({best.model}, {best.scope}, which worsens {', '.join(best.worsened)})")
+    if hz_names:  # stage 2: harmonize, for the kept sensor
+        c = results[chosen]
+        h = fit(target, cfg, cache, model=c.model, seed=seed, budget=budget, harmonize=True, only=hz_names,
+                on_background=c.scope == "frame", gap_cfg=gap_cfg, log=log, base=base, fixed=c.fitted)
+        if h.uncertain.objective < c.uncertain.objective:
+            h.params, h.trace = c.params + h.params, c.trace + h.trace
+            h.evaluations, h.seconds = len(h.trace), {k: c.seconds[k] + h.seconds[k] for k in c.seconds}
+            results[chosen] = h
     if not results[chosen].improved:
         chosen, reason = None, "no candidate matched the target better than the scene as given"
     after = base.before.distances if chosen is None else results[chosen].after

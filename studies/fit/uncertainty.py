@@ -191,6 +191,16 @@ def worsened(after: dict, before: Uncertain, keys: tuple[str, ...], scale: dict,
     return out
 
 
+def close(c: Uncertain, a: Uncertain, w: Weighing) -> bool:
+    """Whether candidate ``c`` is not significantly worse than ``a``: over the paired resamples
+    the :data:`CONFIDENCE` interval of ``objective(c) - objective(a)`` reaches 0 or below (the
+    common part of the sampling noise cancels, unlike in either objective's own interval)."""
+    if not c.resampled or not a.resampled:
+        return c.objective <= a.objective
+    diff = [w.objective(rc) - w.objective(ra) for rc, ra in zip(c.resampled, a.resampled)]
+    return bool(np.percentile(diff, 100 * (1 - CONFIDENCE) / 2) <= 0)
+
+
 def poor_statistics(d: dict, w: Weighing) -> dict[str, float]:
     """Depth statistics still more than :data:`POOR_SPREADS` spreads from the target: {name: spreads}."""
     t = w.terms(d)
