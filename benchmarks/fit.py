@@ -1,7 +1,7 @@
 """Benchmark of ``nocsforge fit`` on hidden sensors: does ``--model auto`` find the camera?
 
 Usage: ``.venv/bin/python benchmarks/fit.py [--hidden tof structured_light] [--target-frames 40]
-[--frames 8] [--budget 40] [--width 320 --height 240] [--seed 0] [--out DIR]``
+[--frames 8] [--budget 60] [--width 320 --height 240] [--seed 0] [--out DIR]``
 
 For each hidden model, makes a target with scenes/study_target.yaml (REAL275-style lighting,
 held-out shapes, stronger harmonisation) whose depth sensor is that model on the whole frame
@@ -67,7 +67,7 @@ def main() -> None:
     p.add_argument("--hidden", nargs="+", choices=list(HIDDEN), default=["tof", "structured_light"])
     p.add_argument("--target-frames", type=int, default=40)
     p.add_argument("--frames", type=int, default=8)
-    p.add_argument("--budget", type=int, default=40)
+    p.add_argument("--budget", type=int, default=60)
     p.add_argument("--width", type=int, default=320)
     p.add_argument("--height", type=int, default=240)
     p.add_argument("--seed", type=int, default=0)

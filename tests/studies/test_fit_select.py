@@ -190,6 +190,25 @@ def test_a_worsened_statistic_is_beyond_its_spread_and_its_paired_interval():
                     scale) == ["quantisation_step"]  # a statistic the fit loses counts as worse
 
 
+def test_close_compares_objectives_on_the_paired_resamples():
+    """Two candidates whose objectives swing together over the resamples: a 0.1 gap is
+    significant although each objective's own interval is far wider; a gap that changes sign
+    over the resamples is not."""
+    from studies.fit.uncertainty import Uncertain, Weighing, close
+
+    w = Weighing(("hole_rate",), {"hole_rate": 1.0}, {"depth": 1.0, "image": 1.0}, {"hole_rate": 1.0})
+    swing = np.linspace(1.0, 3.0, 21)
+
+    def cand(values):
+        rs = [{"hole_rate": float(v)} for v in values]
+        return Uncertain({"hole_rate": float(np.median(values))}, {}, float(np.median(values)), [1.0, 3.0], rs)
+
+    best = cand(swing)
+    assert not close(cand(swing + 0.1), best, w)
+    assert close(cand(swing + 0.1 * np.where(np.arange(21) % 2, 1, -1)), best, w)
+    assert close(cand(swing - 0.05), best, w)
+
+
 def _target_folder(cache, scene, root):
     from studies.fit.search import compose_one
 
