@@ -214,7 +214,7 @@ def fit(target: FitStats, cfg: SceneConfig, cache: list[CachedFrame], *, model: 
     scene = fitted_scene(cfg, model, {**fixed, **trace[best]["params"]}, on_background=on_background)
     stats_after = measure_frames(cache, scene, gap_cfg)
     unc = assess(stats_after, trace_d[best], base.boot, w, gap_cfg)
-    bad = worsened(trace_d[best], base.before, w.keys, w.scale, unc.resampled)
+    bad = worsened(trace_d[best], base.before, w.keys, w.scale, unc.intervals)
     best_obj = None
     # prefer the best point that worsens nothing when it is not significantly worse (paired resamples)
     clean = [i for i in order[1:] if not worsened(trace_d[i], base.before, w.keys, w.scale)] if bad else []
@@ -222,7 +222,7 @@ def fit(target: FitStats, cfg: SceneConfig, cache: list[CachedFrame], *, model: 
         alt_scene = fitted_scene(cfg, model, {**fixed, **trace[clean[0]]["params"]}, on_background=on_background)
         alt_stats = measure_frames(cache, alt_scene, gap_cfg)
         alt = assess(alt_stats, trace_d[clean[0]], base.boot, w, gap_cfg)
-        if not worsened(alt.distances, base.before, w.keys, w.scale, alt.resampled) and close(alt, unc, w):
+        if not worsened(alt.distances, base.before, w.keys, w.scale, alt.intervals) and close(alt, unc, w):
             best_obj, best, scene, stats_after, unc, bad = trace[best]["objective"], clean[0], alt_scene, alt_stats, alt, []
     fitted = {**start, **fixed, **trace[best]["params"]}
     improved = trace[best]["objective"] < base.before.objective

@@ -18,8 +18,8 @@ compared on paired draws.
 - **interval** of a distance: the central :data:`CONFIDENCE` percentile interval of the
   candidate's distance over the resamples, shifted by the bootstrap's bias (:func:`interval`).
 - a statistic is **worsened** when its distance after the fit exceeds the scene's by more
-  than its spread and the paired bootstrap interval of that increase lies above 0
-  (:func:`worsened`): a change frame sampling explains is not a worsening.
+  than its spread and the interval of the fitted distance lies wholly above the scene's
+  distance (:func:`worsened`): a change frame sampling explains is not a worsening.
 """
 from __future__ import annotations
 
@@ -167,26 +167,22 @@ def assess(stats: FitStats, d: dict, boot: Boot, w: Weighing, cfg: GapConfig) ->
 
 
 def worsened(after: dict, before: Uncertain, keys: tuple[str, ...], scale: dict,
-             resampled: list | None = None) -> list[str]:
+             intervals: dict | None = None) -> list[str]:
     """The statistics (of ``keys``) that distances ``after`` make worse than the scene as given
     beyond their uncertainty: the increase exceeds the statistic's spread (``scale``, the
-    distance frame sampling alone gives) and, given ``resampled`` (the candidate's distances over
-    the resamples, paired with the scene's), the :data:`CONFIDENCE` interval of the paired
-    increase lies above 0. A statistic the candidate leaves without data counts as worse.
-    Without ``resampled`` only the first test runs (a screen: what passes it worsens nothing)."""
+    distance frame sampling alone gives) and, given the candidate's ``intervals``, the whole
+    interval of its distance lies above the scene's distance. A statistic the candidate leaves
+    without data counts as worse. Without ``intervals`` only the first test runs (a screen: what
+    passes it worsens nothing)."""
     out = []
-    lo_pct = 100 * (1 - CONFIDENCE) / 2
     for k in keys:
         b, a = before.distances[k], after[k]
         if b is None:
             continue
         if a is not None and a - b <= scale[k]:
             continue
-        if a is not None and resampled is not None and before.resampled:
-            inc = [ra[k] - rb[k] for ra, rb in zip(resampled, before.resampled)
-                   if ra[k] is not None and rb[k] is not None]
-            if inc and np.percentile(inc, lo_pct) <= 0:
-                continue
+        if a is not None and intervals is not None and intervals.get(k) is not None and intervals[k][0] <= b:
+            continue
         out.append(k)
     return out
 
