@@ -191,8 +191,7 @@ def write_fit_report(out: Path, doc: dict) -> None:
     rep.heading("Objective")
     rep.text(f"Each distance divided by its spread (the distance frame sampling alone gives: bootstrap over the "
              f"target's and the scene's frames), averaged within the depth and within the image statistics; "
-             f"weights depth {o['weights']['depth']:g}, image {o['weights']['image']:g} (`--image-weight`); plus, "
-             f"per statistic, the spreads by which its distance exceeds the scene's beyond the first.")
+             f"weights depth {o['weights']['depth']:g}, image {o['weights']['image']:g} (`--image-weight`).")
     rep.table(["statistic", "unit", "spread", "before", "after", "worsened"],
               [[k, d["unit"] or "-", _fmt(d["spread"]), f"{_fmt(d['before'])}{_iv(d['before_interval'])}",
                 f"{_fmt(d['after'])}{_iv(d['after_interval'])}", "yes" if d["worsened"] else "-"]

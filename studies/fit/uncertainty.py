@@ -14,10 +14,7 @@ compared on paired draws.
 - **objective**: each distance divided by its spread (how many sampling spreads away the
   candidate is), averaged within the depth statistics and within the image statistics, and the
   two group means summed with explicit weights (:data:`DEFAULT_WEIGHTS`): a noisy statistic
-  weighs little, and neither group outvotes the other by having more statistics. Added to it,
-  a hinge penalty (:meth:`Weighing.worsening`): every spread by which a statistic's distance
-  exceeds the scene's own beyond the first, so that the search itself steers away from making
-  any statistic worse than the scene as given.
+  weighs little, and neither group outvotes the other by having more statistics.
 - **interval** of a distance: the central :data:`CONFIDENCE` percentile interval of the
   candidate's distance over the resamples, shifted by the bootstrap's bias (:func:`interval`).
 - a statistic is **worsened** when its distance after the fit exceeds the scene's by more
@@ -36,7 +33,6 @@ from studies.gap.measure import GapConfig
 
 CONFIDENCE = 0.95
 DEFAULT_WEIGHTS = {"depth": 1.0, "image": 1.0}
-WORSENING_WEIGHT = 1.0  # of the hinge penalty on statistics made worse than the scene as given (Weighing)
 MISSING_PENALTY = 3.0  # a statistic a candidate leaves without data: 3x its term before (at least 3)
 # A fitted statistic more than this many spreads from the target: the chosen model does not
 # explain the target (or the scene's frames differ from the target's in that statistic).
@@ -130,14 +126,8 @@ class Weighing:
         return {g: float(np.mean([t[k] for k in ks if k in t])) if any(k in t for k in ks) else 0.0
                 for g, ks in GROUPS.items()}
 
-    def worsening(self, d: dict) -> float:
-        """The hinge penalty: per statistic, the spreads by which ``d`` exceeds the scene's own
-        distance beyond the first spread (0 for a statistic within one spread of it or better)."""
-        return float(sum(max(0.0, (d[k] - self.before[k]) / self.scale[k] - 1.0) for k in self.keys
-                         if d[k] is not None and self.before[k] is not None))
-
     def objective(self, d: dict) -> float:
-        return float(sum(self.weights[g] * v for g, v in self.groups(d).items()) + WORSENING_WEIGHT * self.worsening(d))
+        return float(sum(self.weights[g] * v for g, v in self.groups(d).items()))
 
 
 def resampled_distances(stats: FitStats, boot: Boot, cfg: GapConfig) -> list[dict]:
