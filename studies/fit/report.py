@@ -37,7 +37,7 @@ def _iv(iv) -> str:
 SCOPE_WORDS = {"frame": "the whole frame", "objects": "the objects only"}
 
 
-def _candidate(c, keys) -> dict:
+def _candidate(c) -> dict:
     u = c.uncertain
     return {"model": c.model, "scope": c.scope, "params_fitted": c.fitted, "objective": u.objective,
             "objective_interval": u.objective_interval, "best_objective_worsening": c.best_objective,
@@ -89,7 +89,7 @@ def fit_json(sel, gap_cfg: GapConfig, **meta) -> dict:
                       "confidence": CONFIDENCE, "bootstrap": len(base.boot.target_idx),
                       "before": base.before.objective, "before_interval": base.before.objective_interval,
                       "after": after.objective, "after_interval": after.objective_interval},
-        "candidates": [_candidate(c, w.keys) for c in sel.candidates],
+        "candidates": [_candidate(c) for c in sel.candidates],
         "optimiser": "scipy.optimize.differential_evolution",
         "searched": [] if res is None else [{"name": p.name, "low": p.lo, "high": p.hi, "log": p.log,
                                              "integer": p.integer} for p in res.params],
