@@ -214,8 +214,9 @@ def uninterrupted(tmp_path_factory):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("signum, workers", [(signal.SIGHUP, 1), (signal.SIGHUP, 2), (signal.SIGTERM, 1)],
-                         ids=["HUP-1", "HUP-2", "TERM-1"])
+# Both signals and both worker counts, two runs: the handler is one for TERM and HUP (each is
+# checked in-process by test_sigterm_ends_the_run_as_ctrl_c_does_and_exits_143), the pool differs.
+@pytest.mark.parametrize("signum, workers", [(signal.SIGHUP, 2), (signal.SIGTERM, 1)], ids=["HUP-2", "TERM-1"])
 def test_a_stopped_run_resumes_to_the_same_bytes(tmp_path, uninterrupted, signum, workers):
     """Stopped after its first frame: exit 128 + signal, the summary, a partial manifest, no
     traceback, no worker left; the same command then finishes the dataset byte-identical to
