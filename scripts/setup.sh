@@ -10,13 +10,21 @@ PY=${PYTHON:-python3}
 SUDO=""
 if [ "$(id -u)" != 0 ] && command -v sudo >/dev/null; then SUDO=sudo; fi
 need_pkgs=""
-for p in libegl1 libegl-mesa0 libgl1-mesa-dri libgl1 libxrender1 libosmesa6 chromium; do
+for p in libegl1 libegl-mesa0 libgl1-mesa-dri libgl1 libxrender1 libosmesa6; do
   dpkg -s "$p" >/dev/null 2>&1 || need_pkgs="$need_pkgs $p"
 done
 if [ -n "$need_pkgs" ]; then
   echo "[setup] installing Debian packages:$need_pkgs"
   $SUDO apt-get update -qq
   DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq $need_pkgs >/dev/null
+fi
+# Chromium only renders the HTML reports in a check (its test skips without it): a failed
+# install is a warning, never a failed setup.
+if ! dpkg -s chromium >/dev/null 2>&1; then
+  echo "[setup] installing Debian package: chromium"
+  { [ -n "$need_pkgs" ] || $SUDO apt-get update -qq; } &&
+    DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq chromium >/dev/null ||
+    echo "[setup] warning: chromium not installed; the headless report check will skip"
 fi
 if [ ! -x .venv/bin/python ]; then
   echo "[setup] creating .venv"
