@@ -268,7 +268,7 @@ def inside_dataset(root: str | os.PathLike, *parts: str, source: str | os.PathLi
     path = root.joinpath(*parts)
     real, real_root = path.resolve(), root.resolve()
     if real != real_root and real_root not in real.parents:
-        raise ValueError(f"{source}: {what} {shown!r}: {path} is a symlink to {real}, outside {root}; "
+        raise ValueError(f"{source}: {what} {shown!r}: {path} is a symlink to {real}, outside the dataset {root}; "
                          f"refusing to read it")
     return path
 

@@ -30,6 +30,7 @@ from pydantic import field_validator
 
 from nocsforge_core.categories import BY_NAME, CATEGORY_NAMES, DISTRACTOR_NAME
 from nocsforge_core.config import StrictModel, load_model
+from nocsforge_core.files import inside_dataset
 from nocsforge_core.resources import builtin_path
 
 MAP_NAME = "nocsforge_bop.yaml"
@@ -234,12 +235,10 @@ def read_targets(path: Path) -> set[tuple[int, int]]:
 
 
 def inside(root: Path, path: Path) -> Path:
-    """``path`` resolved, refused unless it stays inside ``root`` (a dataset never sends a
-    reader outside itself, e.g. through a symlinked scene folder)."""
-    r, p = root.resolve(), path.resolve()
-    if not p.is_relative_to(r):
-        raise ValueError(f"{path}: resolves to {p}, outside the dataset {r}")
-    return p
+    """``path`` (listed under the BOP dataset ``root``), refused unless it resolves inside
+    ``root`` (a symlinked scene folder must not send a reader elsewhere): the one containment
+    check of every reader, :func:`nocsforge_core.files.inside_dataset`."""
+    return inside_dataset(root, *Path(path).relative_to(root).parts, source=root, what="entry")
 
 
 def looks_like_bop(root: Path, split: str) -> bool:
