@@ -83,17 +83,11 @@ def _box_obj(d: Path, name: str = "model", texture: str | None = None) -> Path:
 
 
 def _thin_obj(path: Path, n: int) -> None:
-    import numpy as np
-    import trimesh
+    sys.path.insert(0, str(REPO / "tests"))
+    from nocsforge_testing.mesh_shapes import thin_cylinder
 
-    a = np.linspace(0, 2 * np.pi, n, endpoint=False)
-    top = np.stack([np.cos(a) * 0.03, np.full(n, 0.1), np.sin(a) * 0.03], 1)
-    bot = np.stack([np.cos(a) * 0.03, np.full(n, -0.1), np.sin(a) * 0.03], 1)
-    i = np.arange(n)
-    j = (i + 1) % n
-    f = np.concatenate([np.stack([i, n + i, j], 1), np.stack([j, n + i, n + j], 1)])
     path.parent.mkdir(parents=True, exist_ok=True)
-    trimesh.Trimesh(np.concatenate([top, bot]), f, process=False).export(path)
+    thin_cylinder(n).export(path)
 
 
 def _meshes(kind: str):

@@ -19,17 +19,7 @@ import trimesh
 from datagen.assets.mesh_clean import prepare_mesh
 from datagen.assets.mesh_simplify import cluster, simplify
 from nocsforge_core.skips import Skipped
-
-
-def thin_cylinder(n: int) -> trimesh.Trimesh:
-    """An open cylinder (radius 3 cm, height 20 cm) of one ring of ``2 n`` long thin triangles."""
-    a = np.linspace(0, 2 * np.pi, n, endpoint=False)
-    top = np.stack([np.cos(a) * 0.03, np.full(n, 0.1), np.sin(a) * 0.03], 1)
-    bot = np.stack([np.cos(a) * 0.03, np.full(n, -0.1), np.sin(a) * 0.03], 1)
-    i = np.arange(n)
-    j = (i + 1) % n
-    faces = np.concatenate([np.stack([i, n + i, j], 1), np.stack([j, n + i, n + j], 1)])
-    return trimesh.Trimesh(np.concatenate([top, bot]), faces, process=False)
+from nocsforge_testing.mesh_shapes import thin_cylinder
 
 
 def test_quadric_decimation_stalls_on_thin_triangles():

@@ -81,3 +81,15 @@ def in_convention(mesh: trimesh.Trimesh, up: str, yaw: float, scale: float) -> t
     m.apply_transform(T)
     m.apply_scale(scale)
     return m
+
+
+def thin_cylinder(n: int) -> trimesh.Trimesh:
+    """An open cylinder (radius 3 cm, height 20 cm) of one ring of ``2 n`` long thin triangles:
+    the mesh quadric decimation stalls on (slivers), for the face-budget tests and stress runs."""
+    a = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    top = np.stack([np.cos(a) * 0.03, np.full(n, 0.1), np.sin(a) * 0.03], 1)
+    bot = np.stack([np.cos(a) * 0.03, np.full(n, -0.1), np.sin(a) * 0.03], 1)
+    i = np.arange(n)
+    j = (i + 1) % n
+    faces = np.concatenate([np.stack([i, n + i, j], 1), np.stack([j, n + i, n + j], 1)])
+    return trimesh.Trimesh(np.concatenate([top, bot]), faces, process=False)

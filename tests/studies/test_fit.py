@@ -13,8 +13,8 @@ from datagen.config import ConfigError, load_scene, scene_from_dict, scene_to_di
 from studies.fit.measures import STATISTICS, FitStats, distances, measure_frame
 from studies.fit.space import SPACES, fitted_scene, scene_values, space
 from studies.gap.measure import GapConfig
+from nocsforge_testing.fit_targets import small_scene, write_rgbd_target
 
-W, H = 160, 120
 TRUE = {"baseline_m": 0.12, "disparity_step_px": 0.0625, "noise_scale": 2.5}
 FRAMES = 2  # source frames rendered (the fit's and the composition tests')
 # Tolerances, relative, for FRAMES frames of 160 x 120 px and 72 evaluations: baseline
@@ -25,13 +25,6 @@ FRAMES = 2  # source frames rendered (the fit's and the composition tests')
 # frames (#31): with this target's 2 frames the noise curve's spread is wide, so it weighs less
 # (1.85 for 2.5, where the older before-normalised objective gave ~2.7).
 TOL = {"baseline_m": 0.2, "disparity_step_px": 0.3, "noise_scale": 0.3}
-
-
-def small_scene(**output) -> dict:
-    d = scene_to_dict(load_scene())
-    d["camera"] = {"width": W, "height": H, "intrinsics": {"fx": 144.0, "fy": 144.0, "cx": 80.0, "cy": 60.0}}
-    d["output"].update(output)
-    return d
 
 
 def plane_depth(h=96, w=128, z0=1.0, slope=0.2):
@@ -172,20 +165,6 @@ def test_background_option_changes_only_the_background_depth(cache):
         assert np.array_equal(f2.rgb, f1.rgb) and np.array_equal(f2.nocs, f1.nocs) and np.array_equal(f2.mask, f1.mask)
 
 
-def _write_target(cache, cfg, root):
-    from studies.fit.search import compose_one
-
-    root.mkdir()
-    K = None
-    for i, item in enumerate(cache):
-        f = compose_one(item, cfg)
-        cv2.imwrite(str(root / f"{i:04d}_color.png"), f.rgb[:, :, ::-1])
-        cv2.imwrite(str(root / f"{i:04d}_depth.png"), f.depth_mm)
-        K = f.K
-    (root / "intrinsics.yaml").write_text(yaml.safe_dump({"fx": float(K[0, 0]), "fy": float(K[1, 1]),
-                                                          "cx": float(K[0, 2]), "cy": float(K[1, 2])}))
-
-
 @pytest.mark.slow
 def test_fit_recovers_known_sensor_parameters(cache, tmp_path):
     from studies.fit.command import fit_command
@@ -194,7 +173,7 @@ def test_fit_recovers_known_sensor_parameters(cache, tmp_path):
     (tmp_path / "source.yaml").write_text(yaml.safe_dump(src))
     truth = scene_from_dict(small_scene(depth_sensor=[{"name": "depth", "model": "structured_light", "p": 1.0,
                                                        "params": TRUE}], depth_sensor_on_background=True))
-    _write_target(cache, truth, tmp_path / "target")
+    write_rgbd_target(cache, truth, tmp_path / "target")
     runs = []
     for k in range(2):
         out = tmp_path / f"fit{k}"

@@ -10,17 +10,16 @@ from __future__ import annotations
 import dataclasses
 import json
 
-import cv2
 import numpy as np
 import pytest
 import yaml
 
-from datagen.config import load_scene, scene_from_dict, scene_to_dict
+from datagen.config import load_scene, scene_from_dict
 from studies.fit.measures import STATISTICS, FitStats, measure_frame, take_frames
 from studies.fit.space import MODELS, SCOPES, SPACES, fitted_scene
 from studies.gap.measure import GapConfig
+from nocsforge_testing.fit_targets import H, W, small_scene, write_rgbd_target
 
-W, H = 160, 120
 FRAMES = 2
 NOISE_SEEDS = (101, 102, 103)
 GAP = GapConfig()
@@ -35,13 +34,6 @@ HIDDEN = {"structured_light": {"baseline_m": (0.05, 0.15), "disparity_step_px": 
                                "noise_scale": (0.5, 3.0)},
           "tof": {"shift_sigma_px": (0.1, 0.8), "noise_base_m": (0.001, 0.004), "noise_per_m": (0.002, 0.008)}}
 SEARCHED = sorted({k for r in HIDDEN.values() for k in r})
-
-
-def small_scene(**output) -> dict:
-    d = scene_to_dict(load_scene())
-    d["camera"] = {"width": W, "height": H, "intrinsics": {"fx": 144.0, "fy": 144.0, "cx": 80.0, "cy": 60.0}}
-    d["output"].update(output)
-    return d
 
 
 @pytest.fixture(scope="module")
@@ -206,25 +198,11 @@ def test_close_compares_objectives_on_the_paired_resamples():
     assert close(cand(swing - 0.05), best, w)
 
 
-def _target_folder(cache, scene, root):
-    from studies.fit.search import compose_one
-
-    root.mkdir()
-    for i, item in enumerate(cache):
-        f = compose_one(item, scene)
-        cv2.imwrite(str(root / f"{i:04d}_color.png"), f.rgb[:, :, ::-1])
-        cv2.imwrite(str(root / f"{i:04d}_depth.png"), f.depth_mm)
-    K = f.K
-    (root / "intrinsics.yaml").write_text(yaml.safe_dump({"fx": float(K[0, 0]), "fy": float(K[1, 1]),
-                                                          "cx": float(K[0, 2]), "cy": float(K[1, 2])}))
-    return str(root)
-
-
 def test_fit_command_default_is_auto_with_the_candidate_table(cache, tmp_path):
     from studies.fit.command import main
 
     cfg = scene_from_dict(small_scene())
-    target = _target_folder(cache, fitted_scene(cfg, "tof", {"noise_base_m": 0.003}, on_background=True),
+    target = write_rgbd_target(cache, fitted_scene(cfg, "tof", {"noise_base_m": 0.003}, on_background=True),
                             tmp_path / "target")
     (tmp_path / "scene.yaml").write_text(yaml.safe_dump(small_scene()))
     args = ["--scene", str(tmp_path / "scene.yaml"), "--frames", str(FRAMES), "--budget", "6", "--bootstrap", "10",
