@@ -62,8 +62,8 @@ class RunSummary:
     already_done: int = 0
     skipped: Counter = field(default_factory=Counter)
     skip_examples: dict = field(default_factory=dict)
-    # reason -> [{"frame": split/%05d/%04d, "detail": ...}] (at most MAX_LISTED_SKIPS each): the manifest's
-    # list of which frames were skipped and why, for nocsforge view
+    # reason -> [{"frame": split/%05d/%04d, "detail": ...}] (at most 2 x MAX_LISTED_SKIPS kept each; the
+    # manifest lists the first MAX_LISTED_SKIPS by id): which frames were skipped and why, for nocsforge view
     skipped_frames: dict = field(default_factory=dict)
     timings_ms: dict = field(default_factory=dict)
     frames_timed: int = 0
@@ -91,9 +91,16 @@ class RunSummary:
             self.skipped[result.reason] += 1
             self.skip_examples.setdefault(result.reason, result.detail)
             listed = self.skipped_frames.setdefault(result.reason, [])
-            if len(listed) < MAX_LISTED_SKIPS:
-                folder, j = divmod(int(result.index), FRAMES_PER_FOLDER)
-                listed.append({"frame": f"{result.split}/{folder:05d}/{j:04d}", "detail": str(result.detail)[:300]})
+            folder, j = divmod(int(result.index), FRAMES_PER_FOLDER)
+            listed.append({"frame": f"{result.split}/{folder:05d}/{j:04d}", "detail": str(result.detail)[:300]})
+            if len(listed) > 2 * MAX_LISTED_SKIPS:  # bounded, and the same frames whatever order they end in
+                del _by_frame(listed)[MAX_LISTED_SKIPS:]
+
+    def listed_skips(self) -> dict:
+        """Per reason, the first ``MAX_LISTED_SKIPS`` skipped frames by frame id: workers (and a
+        resume, which makes the skipped frames again) finish frames in varying order, the
+        manifest's bytes must not follow it."""
+        return {r: _by_frame(v)[:MAX_LISTED_SKIPS] for r, v in sorted(self.skipped_frames.items())}
 
     def text(self) -> str:
         rate = self.written / self.wall_s if self.wall_s > 0 else 0.0
@@ -107,6 +114,11 @@ class RunSummary:
             per = {k: v / self.frames_timed for k, v in self.timings_ms.items()}
             lines.append("  mean ms per frame: " + ", ".join(f"{k} {v:.1f}" for k, v in per.items()))
         return "\n".join(lines)
+
+
+def _by_frame(listed: list[dict]) -> list[dict]:
+    listed.sort(key=lambda e: e["frame"])  # split/folder/index, zero-padded: id order
+    return listed
 
 
 def versions() -> dict:
@@ -149,7 +161,7 @@ def write_manifest(job: GenerateJob, plan: RunPlan, summary: RunSummary | None, 
         "splits": counts,
         "skipped": dict(sorted(summary.skipped.items())) if summary else {},
         # only when a frame was skipped: a run without skips writes the manifest it always did
-        **({"skipped_frames": dict(sorted(summary.skipped_frames.items()))} if summary and summary.skipped_frames
+        **({"skipped_frames": summary.listed_skips()} if summary and summary.skipped_frames
            else {}),
         "scene": scene_to_dict(cfg),
         "categories": {"file": CATEGORIES_FILE, "name": cfg.category_set.name, "digest": cfg.category_set.digest,
@@ -390,7 +402,7 @@ def _asset_skip_files(assets) -> dict:
         files = getattr(report, "files", None)
         if files:
             out[kind] = [{"path": str(path), "reason": reason, "detail": str(detail)[:300]}
-                         for path, reason, detail in list(files)[:MAX_LISTED_SKIPS]]
+                         for path, reason, detail in sorted(files, key=lambda f: str(f[0]))[:MAX_LISTED_SKIPS]]
     return out
 
 
