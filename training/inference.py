@@ -67,11 +67,15 @@ class LoadedCheckpoint:
         return int(self.config.get("data", {}).get("crop_size", 192))
 
 
-def load_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> LoadedCheckpoint:
+def load_checkpoint(path: str | Path, device: str | torch.device = "cpu",
+                    params_override: dict | None = None) -> LoadedCheckpoint:
     """The model, training config and prior of a training checkpoint, from one read of the file
     (:func:`read_checkpoint`); a one-line ValueError naming the file when it is no nocsforge
     checkpoint, names an unknown model (or another one than its config), or holds weights that
-    do not fit the model its ``model_params`` build."""
+    do not fit the model its ``model_params`` build. ``params_override``: model parameters
+    replaced before the model is built (``nocsforge predict --model-param``), e.g. a test-time
+    setting such as GSNet's ``refine_iters``; one that changes the weights' shapes is refused
+    by the weight check, naming the first weight."""
     path = Path(path)
     state = read_checkpoint(path)
     for key in ("model", "model_name", "model_params", "config"):
@@ -88,6 +92,8 @@ def load_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> Loa
     if params is not None and not isinstance(params, dict):
         raise ValueError(f"{path}: model_params is a {type(params).__name__}; expected a mapping of the "
                          f"{name!r} model's parameters")
+    if params_override:
+        params = {**(params or {}), **params_override}
     cats = state.get("categories")  # absent: a checkpoint of the six NOCS categories
     try:
         categories = None if cats is None else category_set_from_dict(cats, f"{path} [categories]")

@@ -38,6 +38,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+import yaml
 from tqdm import tqdm
 
 from nocsforge_core.categories import NOCS
@@ -270,6 +271,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scale-gain", type=float, default=1.0,
                         help="--model scale-blind: factor on the category's mean diagonal (> 0)")
     parser.add_argument("--cache-dir", default=None, help="extraction cache (as data.cache_dir in training)")
+    parser.add_argument("--model-param", action="append", default=[], metavar="NAME=VALUE",
+                        help="--checkpoint: replace one of the model's parameters at test time (repeatable; "
+                             "`nocsforge models` lists them), e.g. refine_iters=0 for GSNet's paper fit")
     parser.add_argument("--pose-source", default="direct", choices=["direct", "nocs"])
     parser.add_argument("--n-points", type=int, default=None, help="points per instance (default: the checkpoint's)")
     parser.add_argument("--min-pixels", type=int, default=PRED_MIN_PIXELS)
@@ -277,6 +281,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"])
     parser.add_argument("--no-progress", action="store_true")
+
+
+def parse_model_params(items: list[str]) -> dict:
+    """``--model-param NAME=VALUE`` items -> {name: value}, each value read as a YAML scalar
+    (safe loader: a number, a bool or a string); ValueError naming the bad item."""
+    out = {}
+    for item in items:
+        name, eq, text = item.partition("=")
+        if not eq or not name.strip():
+            raise ValueError(f"--model-param {item!r}: expected NAME=VALUE, e.g. refine_iters=0")
+        try:
+            value = yaml.safe_load(text)
+        except yaml.YAMLError:
+            value = None
+        if not isinstance(value, (int, float, str, bool)):
+            raise ValueError(f"--model-param {item!r}: the value must be a number, true/false or a word")
+        out[name.strip()] = value
+    return out
 
 
 def run(args: argparse.Namespace) -> int:
@@ -296,11 +318,14 @@ def run(args: argparse.Namespace) -> int:
             source = {"model": "scale-blind", "scale_gain": args.scale_gain, "fit_split": args.fit_split}
             inputs = model_inputs(predictor)
         else:
-            loaded = load_checkpoint(args.checkpoint)
+            override = parse_model_params(args.model_param)
+            loaded = load_checkpoint(args.checkpoint, params_override=override)
             predictor = loaded.model
             inputs = model_inputs(predictor, loaded.crop_size, loaded.prior)
             n_points = args.n_points or loaded.n_points
             source = {"checkpoint": str(args.checkpoint), "model": loaded.config["model"]}
+            if override:
+                source["model_params_override"] = override
         paths = predict_split(predictor, args.data, args.out, layout=args.layout, split=args.split,
                               n_points=n_points, seed=args.seed, device=args.device, min_pixels=args.min_pixels,
                               pose_source=args.pose_source, max_frames=args.max_frames,

@@ -292,3 +292,27 @@ def test_cli_bad_checkpoints_are_one_line_errors(tmp_path, dataset, capsys, case
     assert main(["--data", str(dataset), "--checkpoint", str(ckpt), "--out", str(tmp_path / "o"), "--no-progress"]) == 2
     err = capsys.readouterr().err
     assert err.startswith(f"nocsforge predict: {ckpt}: ") and says in err and err.count("\n") == 1, err
+
+
+def test_model_param_overrides_a_test_time_setting_and_refuses_what_changes_the_weights(tmp_path, dataset, capsys):
+    from training.inference import load_checkpoint
+    from training.predict import parse_model_params
+
+    ckpt = tmp_path / "tiny.pt"
+    torch.save(_tiny_checkpoint_state(), ckpt)
+    assert parse_model_params(["refine_iters=0", "extent_quantile=1.0", "box_ray=false"]) == \
+        {"refine_iters": 0, "extent_quantile": 1.0, "box_ray": False}
+    # a loss weight does not change the weights: the override reaches the built model
+    assert load_checkpoint(ckpt, params_override={"w_rot": 2.5}).model.config.w_rot == 2.5
+    assert load_checkpoint(ckpt).model.config.w_rot == 1.0
+    out = tmp_path / "pred"
+    assert main(["--data", str(dataset), "--checkpoint", str(ckpt), "--out", str(out), "--no-progress",
+                 "--model-param", "w_rot=2.5"]) == 0
+    assert json.loads((out / "predict.json").read_text())["model_params_override"] == {"w_rot": 2.5}
+    capsys.readouterr()
+    for item, says in (("width=16", "has shape"), ("widht=16", "model_params do not fit the 'baseline' model"),
+                       ("refine_iters", "expected NAME=VALUE"), ("w_rot=[1, 2]", "must be a number")):
+        assert main(["--data", str(dataset), "--checkpoint", str(ckpt), "--out", str(tmp_path / "o"),
+                     "--no-progress", "--model-param", item]) == 2
+        err = capsys.readouterr().err
+        assert says in err and err.count("\n") == 1, (item, err)
