@@ -204,8 +204,10 @@ def _generator_digest() -> str:
     return code_digest(procedural_backgrounds, augment.depth)
 
 
-# Only these JSON-able facts of ``info`` travel through the disk cache (the clean depth and
-# the surface ids, ground truth for tests, stay out of it).
+# These JSON-able facts of ``info`` travel through the disk cache, and the clean depth as an
+# array beside the sensor depth: the compositor runs ``output.depth_sensor_on_background`` on
+# it (without it, a cached background's sensor depth got a second sensor). The surface ids,
+# ground truth for tests only, stay out.
 _CACHED_INFO = ("light", "plane", "camera")
 
 
@@ -237,16 +239,17 @@ class BuiltinBackgrounds:
         if self.cache is not None:
             key = self.content_key(bg_id)
             hit = self.cache.load_npz(key)
-            if hit is not None:
-                info = json.loads(bytes(hit["info"]).decode())
+            if hit is not None and "depth_clean" in hit:  # an entry without it (older code): made again
+                info = {**json.loads(bytes(hit["info"]).decode()), "depth_clean": hit["depth_clean"]}
                 return Background(bg_id, hit["rgb"], hit["depth"], hit["K"], f"builtin:{bg_id}", info)
         bg = procedural_backgrounds.builtin_background(split, index, width=self.width, height=self.height, K=self.K)
         if self.cache is None:
             return bg
         info = {k: v for k, v in bg.info.items() if k in _CACHED_INFO}
         self.cache.save_npz(key, {"rgb": bg.rgb, "depth": bg.depth, "K": np.asarray(bg.K),
+                                  "depth_clean": bg.info["depth_clean"],
                                   "info": np.frombuffer(json.dumps(to_jsonable(info)).encode(), np.uint8)})
-        return Background(bg.bg_id, bg.rgb, bg.depth, bg.K, bg.source, info)
+        return Background(bg.bg_id, bg.rgb, bg.depth, bg.K, bg.source, {**info, "depth_clean": bg.info["depth_clean"]})
 
     def validate(self) -> None:
         return None

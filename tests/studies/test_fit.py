@@ -279,3 +279,24 @@ def test_a_fit_folder_of_nocsforge_may_be_written_again(tmp_path):
     (out / "fit.json").write_text(json.dumps({"format": "something else"}))
     with pytest.raises(ValueError, match="fit.json: already there and not written by nocsforge fit"):
         refuse_foreign_outputs(out, ["fit.json", "scene.yaml"], "fit.json", {"format": "nocsforge-fit"}, "nocsforge fit")
+
+
+def test_fit_frames_are_the_frames_generate_writes_with_the_sensor_on_the_background(tmp_path):
+    """The fit composes its candidates from frames made without a disk cache; generate reads
+    built-in backgrounds through one. With ``depth_sensor_on_background`` both must run the
+    sensor on the background's clean depth (a cache once dropped it, so generate ran the
+    sensor on the background's own sensor depth: thick table-edge and dark-texture holes)."""
+    from datagen.generate import generate
+    from studies.fit.search import compose_one, render_frames
+
+    d = small_scene(depth_sensor=[{"name": "depth", "model": "tof", "p": 1.0}], depth_sensor_on_background=True)
+    cfg = scene_from_dict(d)
+    made = [compose_one(it, cfg) for it in render_frames(cfg, 2, seed=3)]
+    for run in ("miss", "hit"):  # the first run fills the cache, the second reads it
+        out = tmp_path / run
+        generate(cfg, out, frames=2, val_frames=0, seed=3, progress=False, preview=False,
+                 cache_dir=tmp_path / "cache", log=lambda s: None)
+        written = sorted(out.glob("train/*/*_depth.png"))
+        assert len(written) == len(made) == 2
+        for f, p in zip(made, written):
+            np.testing.assert_array_equal(cv2.imread(str(p), cv2.IMREAD_UNCHANGED), f.depth_mm, err_msg=f"{run} {p}")
