@@ -115,8 +115,7 @@ def summary_lines(sel, doc: dict) -> list[str]:
     res = sel.result
     lines = []
     if res is None:
-        lines.append("No candidate matched the target better than the scene as given; the scene is kept unchanged "
-                     "(raise --budget or --frames).")
+        lines.append(f"The scene is kept unchanged: {sel.reason} (raise --budget or --frames).")
     else:
         lines.append(f"Kept: {res.model} on {SCOPE_WORDS[res.scope]} ({sel.reason}); objective "
                      f"{doc['objective']['before']:.4g} -> {res.uncertain.objective:.4g}"

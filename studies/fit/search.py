@@ -6,8 +6,10 @@ with its ``output.depth_sensor`` and ``harmonize`` blocks (:func:`datagen.compos
 the generator's own composition, so a candidate's frames are byte for byte those ``nocsforge
 generate`` writes with its scene and seed) and is scored by the distances of
 :mod:`studies.fit.measures` to the target, weighed by how well the target pins each down
-(:mod:`studies.fit.uncertainty`). A candidate whose best point worsens a statistic beyond its
-interval gives way to the best point within its objective's interval that worsens none.
+(:mod:`studies.fit.uncertainty`). The search minimises that objective plus a barrier on every
+statistic it moves away from the target beyond its spread
+(:meth:`~studies.fit.uncertainty.Weighing.search_objective`); a candidate whose best point still
+worsens a statistic beyond its interval gives way to its best point that worsens none.
 
 Optimiser: SciPy's ``differential_evolution`` (Storn & Price, J. Global Optim. 1997) on the
 unit cube of :mod:`studies.fit.space`, seeded, with a Latin-hypercube initial population (the
@@ -36,9 +38,11 @@ from datagen.worker import make_frame
 from nocsforge_core.skips import Skipped
 from studies.fit.measures import FitStats, measure_frame, summary, summary_distances
 from studies.fit.space import Param, fitted_scene, scene_values, space, values_from_unit
-from studies.fit.uncertainty import (Boot, Uncertain, Weighing, assess, check_weights, close, make_boot,
-                                     present, spreads, worsened)
+from studies.fit.uncertainty import (Boot, Uncertain, Weighing, assess, check_weights, make_boot, present, spreads,
+                                     worsened)
 from studies.gap.measure import GapConfig
+
+CLEAN_TRIES = 5  # points that pass the screen measured with intervals, when the best one worsens
 
 
 
@@ -153,7 +157,7 @@ class FitResult:
     scope: str = "frame"  # "frame": the sensor on the whole frame; "objects": on the objects only
     uncertain: Uncertain | None = None  # the fitted distances with intervals, the objective
     worsened: list = field(default_factory=list)  # statistics made worse beyond their interval
-    best_objective: float | None = None  # the search's best, when a close one that worsens nothing was kept
+    best_objective: float | None = None  # the search's best, when a point that worsens nothing was kept instead
 
 
 def fit(target: FitStats, cfg: SceneConfig, cache: list[CachedFrame], *, model: str = "structured_light",
@@ -185,15 +189,15 @@ def fit(target: FitStats, cfg: SceneConfig, cache: list[CachedFrame], *, model: 
         values = values_from_unit(params, u)
         cand = fitted_scene(cfg, model, {**fixed, **values}, on_background=on_background)
         d = summary_distances(summary(measure_frames(cache, cand, gap_cfg), gap_cfg), ts)
-        obj = w.objective(d)
-        trace.append({"evaluation": len(trace), "params": values, "objective": obj})
+        obj, searched = w.objective(d), w.search_objective(d)
+        trace.append({"evaluation": len(trace), "params": values, "objective": obj, "searched": searched})
         trace_d.append(d)
         if on_evaluation is not None:  # the command's progress bar
             on_evaluation(len(trace), min(t["objective"] for t in trace))
         if log is not None and len(trace) % 10 == 0:
             log(f"fit: {model}/{on_background and 'frame' or 'objects'}: {len(trace)} evaluations, "
                 f"best objective {min(t['objective'] for t in trace):.3f}")
-        return obj
+        return searched
 
     dim = len(params)
     # the last third refines the best point locally, when it affords Nelder-Mead's first simplex
@@ -207,11 +211,11 @@ def fit(target: FitStats, cfg: SceneConfig, cache: list[CachedFrame], *, model: 
                            polish=False, tol=0.0, atol=0.0, updating="immediate", workers=1)
     rest = budget - len(trace)
     if rest > dim + 1:
-        best_u = [p.to_unit(v) for p, v in zip(params, min(trace, key=lambda t: t["objective"])["params"].values())]
+        best_u = [p.to_unit(v) for p, v in zip(params, min(trace, key=lambda t: t["searched"])["params"].values())]
         minimize(f, best_u, method="Nelder-Mead", bounds=[(0.0, 1.0)] * dim,
                  options={"maxfev": rest, "xatol": 1e-4, "fatol": 1e-6})
     t2 = time.perf_counter()
-    order = sorted(range(len(trace)), key=lambda i: (trace[i]["objective"], i))
+    order = sorted(range(len(trace)), key=lambda i: (trace[i]["searched"], i))
     best = order[0]
     scope = "frame" if on_background else "objects"
     scene = fitted_scene(cfg, model, {**fixed, **trace[best]["params"]}, on_background=on_background)
@@ -219,14 +223,16 @@ def fit(target: FitStats, cfg: SceneConfig, cache: list[CachedFrame], *, model: 
     unc = assess(stats_after, trace_d[best], base.boot, w, gap_cfg)
     bad = worsened(trace_d[best], base.before, w.keys, w.scale, unc.intervals)
     best_obj = None
-    # prefer the best point that worsens nothing when it is not significantly worse (paired resamples)
-    clean = [i for i in order[1:] if not worsened(trace_d[i], base.before, w.keys, w.scale)] if bad else []
-    if clean:
-        alt_scene = fitted_scene(cfg, model, {**fixed, **trace[clean[0]]["params"]}, on_background=on_background)
-        alt_stats = measure_frames(cache, alt_scene, gap_cfg)
-        alt = assess(alt_stats, trace_d[clean[0]], base.boot, w, gap_cfg)
-        if not worsened(alt.distances, base.before, w.keys, w.scale, alt.intervals) and close(alt, unc, w):
-            best_obj, best, scene, stats_after, unc, bad = trace[best]["objective"], clean[0], alt_scene, alt_stats, alt, []
+    if bad:  # the best point that worsens nothing (screen, then intervals), if one improves on the scene
+        clean = [i for i in order[1:] if not worsened(trace_d[i], base.before, w.keys, w.scale)
+                 and trace[i]["objective"] < base.before.objective]
+        for i in clean[:CLEAN_TRIES]:
+            alt_scene = fitted_scene(cfg, model, {**fixed, **trace[i]["params"]}, on_background=on_background)
+            alt_stats = measure_frames(cache, alt_scene, gap_cfg)
+            alt = assess(alt_stats, trace_d[i], base.boot, w, gap_cfg)
+            if not worsened(alt.distances, base.before, w.keys, w.scale, alt.intervals):
+                best_obj, best, scene, stats_after, unc, bad = trace[best]["objective"], i, alt_scene, alt_stats, alt, []
+                break
     fitted = {**start, **fixed, **trace[best]["params"]}
     improved = trace[best]["objective"] < base.before.objective
     return FitResult(model, params, start, fitted, scene, base.before.distances, trace_d[best], base.stats_before,

@@ -5,11 +5,11 @@ so that their objectives compare. The candidates search the sensor's parameters 
 ``harmonize`` block (which changes colour, never depth) is searched once, for the kept
 candidate, with its sensor held (a second ``--budget``).
 
-The kept candidate has the lowest objective, except that a candidate which worsens a statistic
-beyond its uncertainty (:func:`studies.fit.uncertainty.worsened`) gives way to one that worsens
-nothing when that one is not significantly worse on the paired resamples
-(:func:`studies.fit.uncertainty.close`); when no candidate beats the scene as given, the scene
-is kept.
+The kept candidate has the lowest objective of those that beat the scene as given and worsen
+no statistic beyond its uncertainty (:func:`studies.fit.uncertainty.worsened`): a fit is never
+worse than the scene as given on any statistic by more than its uncertainty (#31). A candidate
+passed over for that is named in the reason (and the report's first lines); when no candidate
+qualifies, the scene is kept.
 """
 from __future__ import annotations
 
@@ -19,7 +19,7 @@ from datagen.config import SceneConfig
 from studies.fit.measures import FitStats
 from studies.fit.search import Baseline, CachedFrame, FitResult, baseline, fit
 from studies.fit.space import AUTO, HARMONIZE, MODELS, SCOPES, scene_values, space
-from studies.fit.uncertainty import close, poor_statistics
+from studies.fit.uncertainty import poor_statistics
 from studies.gap.measure import GapConfig
 
 
@@ -86,25 +86,29 @@ def select(target: FitStats, cfg: SceneConfig, cache: list[CachedFrame], *, mode
                                on_background=sc == "frame", gap_cfg=gap_cfg, log=log, base=base, on_evaluation=on_evaluation,
                                fixed=scene_values(cfg, m)))
     order = sorted(range(len(results)), key=lambda i: (results[i].uncertain.objective, i))
-    chosen = order[0]
-    best = results[chosen]
-    reason = "lowest objective"
-    if best.worsened:
-        clean = [i for i in order[1:] if not results[i].worsened and results[i].improved
-                 and close(results[i].uncertain, best.uncertain, base.weighing)]
-        if clean:
-            chosen = clean[0]
-            reason = (f"worsens no statistic, objective not significantly above the lowest "
-                      f"({best.model}, {best.scope}, which worsens {', '.join(best.worsened)})")
+    eligible = [i for i in order if results[i].improved and not results[i].worsened]
+    chosen = eligible[0] if eligible else order[0]
     if hz_names:  # stage 2: harmonize, for the kept sensor
         c = results[chosen]
         h = fit(target, cfg, cache, model=c.model, seed=seed, budget=budget, harmonize=True, only=hz_names,
                 on_background=c.scope == "frame", gap_cfg=gap_cfg, log=log, base=base, on_evaluation=on_evaluation, fixed=c.fitted)
-        if h.uncertain.objective < c.uncertain.objective:
+        if h.uncertain.objective < c.uncertain.objective and not h.worsened:
             h.params, h.trace = c.params + h.params, c.trace + h.trace
             h.evaluations, h.seconds = len(h.trace), {k: c.seconds[k] + h.seconds[k] for k in c.seconds}
             results[chosen] = h
-    if not results[chosen].improved:
-        chosen, reason = None, "no candidate matched the target better than the scene as given"
+    if not results[chosen].improved or results[chosen].worsened:
+        chosen = None
+    # candidates that beat the scene (and the kept one) but were passed over for a worsened statistic
+    bar = base.before.objective if chosen is None else results[chosen].uncertain.objective
+    passed = [results[i] for i in order if results[i].improved and results[i].worsened
+              and results[i].uncertain.objective < bar]
+    over = "; ".join(f"{r.model}, {r.scope} (objective {r.uncertain.objective:.3g}) worsens {', '.join(r.worsened)}"
+                     for r in passed)
+    if chosen is None:
+        reason = (f"every candidate that matched the target better worsens a statistic beyond its uncertainty ({over})"
+                  if passed else "no candidate matched the target better than the scene as given")
+    else:
+        reason = f"lowest objective of the candidates that worsen no statistic (passed over: {over})" if passed \
+            else "lowest objective"
     after = base.before.distances if chosen is None else results[chosen].after
     return Selection(base, results, chosen, reason, poor_statistics(after, base.weighing))

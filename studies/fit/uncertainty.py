@@ -17,6 +17,11 @@ compared on paired draws.
   weighs little, and neither group outvotes the other by having more statistics.
 - **interval** of a distance: the central :data:`CONFIDENCE` percentile interval of the
   candidate's distance over the resamples, shifted by the bootstrap's bias (:func:`interval`).
+- the **search** minimises the objective plus :data:`WORSENING_WEIGHT` per spread beyond the
+  first that a statistic moves away from the target compared with the scene as given
+  (:meth:`Weighing.excess`): a barrier, several times a statistic's own weight in its group
+  mean, so that the optimiser trades no statistic for the others (#31: a fit must make none
+  worse than the scene as given by more than its uncertainty).
 - a statistic is **worsened** when its distance after the fit exceeds the scene's by more
   than its spread and the interval of the fitted distance lies wholly above the scene's
   distance (:func:`worsened`): a change frame sampling explains is not a worsening.
@@ -37,6 +42,9 @@ MISSING_PENALTY = 3.0  # a statistic a candidate leaves without data: 3x its ter
 # A fitted statistic more than this many spreads from the target: the chosen model does not
 # explain the target (or the scene's frames differ from the target's in that statistic).
 POOR_SPREADS = 6.0
+# The search's barrier: objective units per spread beyond the first that a statistic worsens
+# (a statistic's own term weighs 1 / 7 of the depth group, 1 / 8 of the image group).
+WORSENING_WEIGHT = 1.0
 
 
 def check_weights(weights: dict | None) -> dict:
@@ -129,6 +137,22 @@ class Weighing:
     def objective(self, d: dict) -> float:
         return float(sum(self.weights[g] * v for g, v in self.groups(d).items()))
 
+    def excess(self, d: dict) -> float:
+        """Spreads beyond the first by which ``d`` is farther from the target than the scene as
+        given, summed over the statistics in play (one it leaves without data: the missing
+        penalty); 0 for distances that worsen nothing by :func:`worsened`'s screen."""
+        out = 0.0
+        for k in self.keys:
+            b = self.before[k]
+            if b is None:
+                continue
+            out += MISSING_PENALTY if d[k] is None else max(0.0, (d[k] - b) / self.scale[k] - 1.0)
+        return float(out)
+
+    def search_objective(self, d: dict) -> float:
+        """What the search minimises: the objective plus the worsening barrier (module docstring)."""
+        return self.objective(d) + WORSENING_WEIGHT * self.excess(d)
+
 
 def resampled_distances(stats: FitStats, boot: Boot, cfg: GapConfig) -> list[dict]:
     """A candidate's distances to the target over the resamples (paired: the same draws for all)."""
@@ -185,16 +209,6 @@ def worsened(after: dict, before: Uncertain, keys: tuple[str, ...], scale: dict,
             continue
         out.append(k)
     return out
-
-
-def close(c: Uncertain, a: Uncertain, w: Weighing) -> bool:
-    """Whether candidate ``c`` is not significantly worse than ``a``: over the paired resamples
-    the :data:`CONFIDENCE` interval of ``objective(c) - objective(a)`` reaches 0 or below (the
-    common part of the sampling noise cancels, unlike in either objective's own interval)."""
-    if not c.resampled or not a.resampled:
-        return c.objective <= a.objective
-    diff = [w.objective(rc) - w.objective(ra) for rc, ra in zip(c.resampled, a.resampled)]
-    return bool(np.percentile(diff, 100 * (1 - CONFIDENCE) / 2) <= 0)
 
 
 def poor_statistics(d: dict, w: Weighing) -> dict[str, float]:

@@ -179,23 +179,57 @@ def test_a_worsened_statistic_is_beyond_its_spread_and_its_interval():
                     scale) == ["quantisation_step"]  # a statistic the fit loses counts as worse
 
 
-def test_close_compares_objectives_on_the_paired_resamples():
-    """Two candidates whose objectives swing together over the resamples: a 0.1 gap is
-    significant although each objective's own interval is far wider; a gap that changes sign
-    over the resamples is not."""
-    from studies.fit.uncertainty import Uncertain, Weighing, close
+def test_the_search_barrier_counts_spreads_beyond_the_first_that_a_statistic_worsens():
+    from studies.fit.uncertainty import MISSING_PENALTY, WORSENING_WEIGHT, Weighing
+
+    keys = ("hole_rate", "quantisation_step", "flying_pixel_rate")
+    w = Weighing(keys, {"hole_rate": 0.005, "quantisation_step": 0.5, "flying_pixel_rate": 0.01},
+                 {"depth": 1.0, "image": 1.0}, {"hole_rate": 0.010, "quantisation_step": 3.0, "flying_pixel_rate": None})
+    # hole rate 0.010 -> 0.030: 4 spreads worse, 3 beyond the first; the step 3.0 -> 3.4 mm is
+    # within one spread; the flying rate has no distance before (left out)
+    d = {"hole_rate": 0.030, "quantisation_step": 3.4, "flying_pixel_rate": 0.9}
+    assert w.excess(d) == pytest.approx(3.0)
+    assert w.search_objective(d) == pytest.approx(w.objective(d) + 3.0 * WORSENING_WEIGHT)
+    assert w.excess({"hole_rate": 0.001, "quantisation_step": 0.1, "flying_pixel_rate": 0.0}) == 0.0
+    assert w.excess({"hole_rate": 0.010, "quantisation_step": None, "flying_pixel_rate": 0.0}) == MISSING_PENALTY
+
+
+def _fake_select(monkeypatch, candidates):
+    """select() over prepared candidates (model, objective, worsened, improved), no search."""
+    import types
+
+    import studies.fit.select as sel_mod
+    from studies.fit.uncertainty import Weighing
 
     w = Weighing(("hole_rate",), {"hole_rate": 1.0}, {"depth": 1.0, "image": 1.0}, {"hole_rate": 1.0})
-    swing = np.linspace(1.0, 3.0, 21)
+    base = types.SimpleNamespace(before=types.SimpleNamespace(objective=10.0, distances={"hole_rate": 1.0}),
+                                 weighing=w)
+    monkeypatch.setattr(sel_mod, "baseline", lambda *a, **k: base)
+    made = iter(candidates)
 
-    def cand(values):
-        rs = [{"hole_rate": float(v)} for v in values]
-        return Uncertain({"hole_rate": float(np.median(values))}, {}, float(np.median(values)), [1.0, 3.0], rs)
+    def fake_fit(*a, model, on_background, **k):
+        m, obj, bad, better = next(made)
+        assert m == model
+        return types.SimpleNamespace(model=m, scope="frame" if on_background else "objects", improved=better,
+                                     worsened=list(bad), uncertain=types.SimpleNamespace(objective=obj),
+                                     after={"hole_rate": 0.5})
 
-    best = cand(swing)
-    assert not close(cand(swing + 0.1), best, w)
-    assert close(cand(swing + 0.1 * np.where(np.arange(21) % 2, 1, -1)), best, w)
-    assert close(cand(swing - 0.05), best, w)
+    monkeypatch.setattr(sel_mod, "fit", fake_fit)
+    return sel_mod.select(None, scene_from_dict(small_scene()), [], scope="frame", harmonize=False)
+
+
+def test_the_kept_candidate_never_worsens_a_statistic(monkeypatch):
+    """#31: a candidate that improves the total but worsens a statistic beyond its uncertainty is
+    passed over, however much lower its objective, and the reason names it."""
+    sel = _fake_select(monkeypatch, [("structured_light", 2.0, ["hole_rate"], True), ("tof", 4.0, [], True)])
+    assert sel.result.model == "tof"
+    assert "passed over: structured_light, frame (objective 2) worsens hole_rate" in sel.reason
+    sel = _fake_select(monkeypatch, [("structured_light", 2.0, ["hole_rate"], True), ("tof", 12.0, [], False)])
+    assert sel.result is None and sel.reason.startswith("every candidate that matched the target better worsens")
+    sel = _fake_select(monkeypatch, [("structured_light", 11.0, [], False), ("tof", 12.0, [], False)])
+    assert sel.result is None and sel.reason == "no candidate matched the target better than the scene as given"
+    sel = _fake_select(monkeypatch, [("structured_light", 3.0, [], True), ("tof", 4.0, [], True)])
+    assert sel.result.model == "structured_light" and sel.reason == "lowest objective"
 
 
 def test_fit_command_default_is_auto_with_the_candidate_table(cache, tmp_path):
