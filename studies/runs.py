@@ -4,6 +4,7 @@ skipped when its stamp says it is done."""
 from __future__ import annotations
 
 import json
+import os
 import pickle
 import shutil
 import socket
@@ -14,6 +15,7 @@ from multiprocessing import get_context
 from pathlib import Path
 from typing import Sequence
 
+from datagen.executors import exit_with_parent
 from nocsforge_core.files import sha256_file
 from training.config import TrainConfig, first_difference
 from training.evaluate import evaluate, frame_from_dict
@@ -108,6 +110,13 @@ def check_executor(executor: str, address: str | None, timeout_s: float = 5.0) -
                          f"{_RAY_HINT}") from None
 
 
+def training_pool(jobs: int) -> ProcessPoolExecutor:
+    """``jobs`` spawned training processes that end when this process dies (a killed study
+    must not leave trainings running and writing into its runs)."""
+    return ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn"), initializer=exit_with_parent,
+                               initargs=(os.getpid(),))
+
+
 def _train_job(cfg: TrainConfig) -> dict:
     # The validated config travels pickled (a pydantic model pickles its values, with no
     # second validation in the worker).
@@ -172,7 +181,7 @@ def train_runs(runs: Sequence[RunSpec], jobs: int = 1, log: Log = log_stderr, ex
             log(f"[study] training {r.variant} seed {r.seed} -> {r.run_dir}")
             finished(k, r, train(r.train_config))
     else:
-        with ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn")) as pool:
+        with training_pool(jobs) as pool:
             futures = [(r, pool.submit(_train_job, r.train_config)) for r in todo]
             for k, (r, fut) in enumerate(futures):
                 finished(k, r, fut.result())

@@ -42,6 +42,7 @@ from __future__ import annotations
 
 import json
 import math
+import multiprocessing
 import shutil
 import sys
 import time
@@ -239,7 +240,8 @@ def _build_data(cfg: TrainConfig, ctx: Dist) -> _Data:
     val_loader = None
     if val_set is not None and ctx.main:
         val_loader = DataLoader(val_set, batch_size=bs, shuffle=False, collate_fn=collate,
-                                num_workers=cfg.data.num_workers, pin_memory=ctx.device.type == "cuda")
+                                num_workers=cfg.data.num_workers, pin_memory=ctx.device.type == "cuda",
+                                multiprocessing_context=loader_context(cfg.data.num_workers))
     per_epoch, epochs, total = cfg.schedule.length(per_rank // bs)
     # A schedule in steps may make an epoch longer than one draw per instance: draw that many. A
     # shorter one still draws one per instance and uses the first ones, so a recipe restated in
@@ -277,6 +279,17 @@ def _build_run(cfg: TrainConfig, ctx: Dist, data: _Data, state: dict | None) -> 
     return run
 
 
+def loader_context(num_workers: int):
+    """The start method of the DataLoader's workers: fork where the platform has it. A study
+    trains in spawned processes (studies.runs), whose default start method is spawn; there
+    every epoch's loader started workers that import torch and the package again and unpickle
+    the dataset: ~10 s per epoch under load, two thirds of a short run. Forked workers start in
+    milliseconds; the samples are the same (their seeds come from the sampler and the epoch)."""
+    if num_workers <= 0 or "fork" not in multiprocessing.get_all_start_methods():
+        return None
+    return multiprocessing.get_context("fork")
+
+
 def _train_epoch(cfg: TrainConfig, ctx: Dist, run: _Run, data: _Data, logs: Logs, max_steps: int | None,
                  state: dict | None) -> bool:
     """The rest of epoch ``run.epoch`` (all of it unless resuming inside it); True when
@@ -294,7 +307,8 @@ def _train_epoch(cfg: TrainConfig, ctx: Dist, run: _Run, data: _Data, logs: Logs
     else:  # resuming inside an epoch: continue the generator where it stopped
         run.aug_gen.set_state(state["augment_generator"])
     loader = DataLoader(data.train_set, batch_size=bs, sampler=order, collate_fn=collate, drop_last=True,
-                        num_workers=cfg.data.num_workers, pin_memory=device.type == "cuda")
+                        num_workers=cfg.data.num_workers, pin_memory=device.type == "cuda",
+                        multiprocessing_context=loader_context(cfg.data.num_workers))
     bar = tqdm(total=epoch_len, initial=run.step_in_epoch,
                desc=f"epoch {run.epoch + 1}/{data.epochs}",
                disable=not (ctx.main and cfg.log.progress), leave=False, dynamic_ncols=True)

@@ -59,3 +59,45 @@ def test_a_local_executor_or_a_local_ray_needs_no_cluster():
     check_executor("local", "127.0.0.1:1")
     check_executor("ray", None)
     check_executor("ray", "local")
+
+
+ORPHANED_POOL = r"""
+import os, sys, time
+sys.path.insert(0, {repo!r})
+
+def work(ready):
+    open(ready, "w").write(str(os.getpid()))
+    time.sleep(60)
+    open(ready + ".late", "w").write("still training after the study died")
+
+if __name__ == "__main__":
+    from studies.runs import training_pool
+    pool = training_pool(1)
+    pool.submit(work, sys.argv[1])
+    while not os.path.exists(sys.argv[1]):
+        time.sleep(0.02)
+    os._exit(0)  # the study dies without ending its pool (as a SIGKILL would)
+"""
+
+
+def test_a_killed_study_leaves_no_training_running(tmp_path):
+    """The study's training processes (studies.runs.training_pool) end with the study: a study
+    killed once left its two trainings running, orphaned, until they finished."""
+    import os
+    import subprocess
+    import sys
+
+    script = tmp_path / "pool.py"
+    script.write_text(ORPHANED_POOL.format(repo=str(REPO)))
+    ready = tmp_path / "ready"
+    subprocess.run([sys.executable, str(script), str(ready)], check=True, timeout=120)
+    pid = int(ready.read_text())
+    for _ in range(200):
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            break
+        time.sleep(0.05)
+    else:
+        raise AssertionError(f"training process {pid} outlived the study")
+    assert not (tmp_path / "ready.late").exists()
