@@ -26,8 +26,11 @@ from datagen.config import load_scene, scene_from_dict, scene_to_dict
 from datagen.generate import generate
 from generate import machine  # benchmarks/generate.py, beside this script
 from nocsforge_core.seeds import make_rng
-from studies.fit.command import fit_command
+from studies.fit.command import fit_command, measure_target
+from studies.fit.measures import summary, summary_distances
+from studies.fit.search import baseline, measure_frames, render_frames
 from studies.fit.space import fitted_scene
+from studies.gap.measure import GapConfig
 
 # the hidden parameters' ranges (inside each model's searched space)
 HIDDEN = {"structured_light": {"baseline_m": (0.05, 0.15), "disparity_step_px": (1 / 16, 1 / 4),
@@ -100,6 +103,17 @@ def main() -> None:
         for line in doc["summary"]:
             print("  " + line)
         print_candidates(doc)
+        # the same objective at the hidden parameters, on the same scene frames and resamples:
+        # below the fitted one, the search is the limit; above it, the statistics are
+        g = GapConfig(max_frames=a.target_frames, seed=a.seed)
+        tgt = measure_target(f"{root / f'target_{model}'}:nocsforge:val", a.target_frames, a.seed, g, False)
+        src = scene_from_dict(sized("scenes/default.yaml", a.width, a.height))
+        cache = render_frames(src, a.frames, a.seed)
+        base = baseline(tgt, src, cache, g, seed=a.seed)
+        at_truth = summary_distances(summary(measure_frames(cache, fitted_scene(src, model, truth, on_background=True), g),
+                                             g), base.target_summary)
+        print(f"  objective at the hidden parameters (same scene frames, no harmonize change): "
+              f"{base.weighing.objective(at_truth):.4g}; fitted {doc['objective']['after']:.4g}")
         found = doc["model"] == model
         print(f"  picked the hidden model: {'yes' if found else 'NO'}")
         if found:

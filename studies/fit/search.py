@@ -16,7 +16,8 @@ unit cube of :mod:`studies.fit.space`, seeded, with a Latin-hypercube initial po
 scene's own values as its first member) and ``maxiter`` set so that population x (maxiter + 1)
 evaluations stay within two thirds of the budget; the rest refines the best point with SciPy's
 bounded Nelder-Mead (deterministic, derivative-free; DE alone lands near, not on, the optimum
-within a small budget). Why DE: the objective is piecewise
+within a small budget), and its last ``dim`` evaluations snap each parameter of the best point
+back to the scene's value, kept when that scores better. Why DE: the objective is piecewise
 constant in the quantisation step and the dot-window test and noisy in the rest, which stalls
 simplex and gradient methods; DE needs only function values, handles bounds natively, and is
 deterministic for a seed. Every candidate sees the same frames and the same sensor noise (the
@@ -205,15 +206,30 @@ def fit(target: FitStats, cfg: SceneConfig, cache: list[CachedFrame], *, model: 
     pop = int(max(5, min(4 * dim, global_budget // 3)))
     maxiter = max(global_budget // pop - 1, 0)
     init = qmc.LatinHypercube(d=dim, seed=np.random.default_rng(seed)).random(pop)
-    init[0] = [p.to_unit(fixed.get(p.name, start[p.name])) for p in params]
+    init[0] = [p.to_unit(fixed.get(p.name, start[p.name])) for p in params]  # the scene's own values
     t1 = time.perf_counter()
     differential_evolution(f, [(0.0, 1.0)] * dim, maxiter=maxiter, popsize=pop, init=init, seed=seed,
                            polish=False, tol=0.0, atol=0.0, updating="immediate", workers=1)
-    rest = budget - len(trace)
+    start_u = [p.to_unit(fixed.get(p.name, start[p.name])) for p in params]
+
+    def best_unit() -> list[float]:
+        return [p.to_unit(v) for p, v in zip(params, min(trace, key=lambda t: t["searched"])["params"].values())]
+
+    snap = dim if budget - len(trace) > 2 * dim + 1 else 0  # evaluations kept for the snap back, below
+    rest = budget - len(trace) - snap
     if rest > dim + 1:
-        best_u = [p.to_unit(v) for p, v in zip(params, min(trace, key=lambda t: t["searched"])["params"].values())]
-        minimize(f, best_u, method="Nelder-Mead", bounds=[(0.0, 1.0)] * dim,
+        minimize(f, best_unit(), method="Nelder-Mead", bounds=[(0.0, 1.0)] * dim,
                  options={"maxfev": rest, "xatol": 1e-4, "fatol": 1e-6})
+    # Snap back: each parameter of the best point in turn returns to the scene's value, kept
+    # when that lowers the searched objective. An effect the target does not have (edge dropout
+    # on a sensor without it) is rarely met exactly by the search, whose random start draws it
+    # on; left on, it worsens a statistic the rest of the point matches (#31 benchmark: a
+    # structured-light target fitted to its step / baseline within 1 %, but with 10 % edge dropout).
+    for i in range(snap):
+        u = best_unit()
+        if abs(u[i] - start_u[i]) > 1e-9:
+            u[i] = start_u[i]
+            f(np.asarray(u))
     t2 = time.perf_counter()
     order = sorted(range(len(trace)), key=lambda i: (trace[i]["searched"], i))
     best = order[0]
