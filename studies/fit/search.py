@@ -43,8 +43,6 @@ from studies.fit.uncertainty import (Boot, Uncertain, Weighing, assess, check_we
                                      worsened)
 from studies.gap.measure import GapConfig
 
-CLEAN_TRIES = 5  # points that pass the screen measured with intervals, when the best one worsens
-
 
 
 @dataclass
@@ -239,16 +237,15 @@ def fit(target: FitStats, cfg: SceneConfig, cache: list[CachedFrame], *, model: 
     unc = assess(stats_after, trace_d[best], base.boot, w, gap_cfg)
     bad = worsened(trace_d[best], base.before, w.keys, w.scale, unc.intervals)
     best_obj = None
-    if bad:  # the best point that worsens nothing (screen, then intervals), if one improves on the scene
+    if bad:  # its best point that passes the screen (so worsens nothing) and beats the scene
         clean = [i for i in order[1:] if not worsened(trace_d[i], base.before, w.keys, w.scale)
                  and trace[i]["objective"] < base.before.objective]
-        for i in clean[:CLEAN_TRIES]:
+        if clean:
+            i = clean[0]
             alt_scene = fitted_scene(cfg, model, {**fixed, **trace[i]["params"]}, on_background=on_background)
             alt_stats = measure_frames(cache, alt_scene, gap_cfg)
             alt = assess(alt_stats, trace_d[i], base.boot, w, gap_cfg)
-            if not worsened(alt.distances, base.before, w.keys, w.scale, alt.intervals):
-                best_obj, best, scene, stats_after, unc, bad = trace[best]["objective"], i, alt_scene, alt_stats, alt, []
-                break
+            best_obj, best, scene, stats_after, unc, bad = trace[best]["objective"], i, alt_scene, alt_stats, alt, []
     fitted = {**start, **fixed, **trace[best]["params"]}
     improved = trace[best]["objective"] < base.before.objective
     return FitResult(model, params, start, fitted, scene, base.before.distances, trace_d[best], base.stats_before,
