@@ -12,8 +12,9 @@
 # (baseline, Query6DoF; SGPA, LA-Net, GSNet and FAP-Net stayed at or near 0 there), 300 steps of
 # 16 each: 2 models x 4 variants x 3 seeds = 24 trainings. Run on the 2-core VM with other jobs
 # beside it: every (model, variant) cleared the trivial predictor on source_val; the baseline's
-# runs took 33-170 s, Query6DoF's 524-710 s two at a time (README, "The default, as run"). All six estimators with their recipes' own steps:
-# configs/studies/estimators_full.yaml (not run; about 12 x 3.5 h of single trainings here, a cluster job).
+# runs took 33-170 s, Query6DoF's 524-710 s two at a time (README, "The default, as run").
+# All six estimators with their recipes' own steps: configs/studies/estimators_full.yaml (not
+# run; about 12 x 3.5 h of single trainings here, a cluster job).
 # Results: out/estimators_default/report.html (models x variants tables: each variant's effect
 # per model, and the share of each model's own gap closed), models/<model>/report.html.
 name: estimators_default
