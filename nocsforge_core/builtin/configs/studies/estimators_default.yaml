@@ -10,10 +10,11 @@
 # model that does not clear it is reported as "did not learn in this budget", with its numbers.
 # This default holds the two models that responded to the variants in the earlier 55-step run
 # (baseline, Query6DoF; SGPA, LA-Net, GSNet and FAP-Net stayed at or near 0 there), 300 steps of
-# 16 each: 2 models x 4 variants x 3 seeds = 24 trainings, sized from the step times measured on
-# the 2-core VM (baseline ~0.15 s, Query6DoF ~1.9 s a step under load: about an hour with
-# `jobs: 2`); not yet run at this size. All six estimators with their recipes' own steps:
-# configs/studies/estimators_full.yaml (cost not yet measured; a cluster job).
+# 16 each: 2 models x 4 variants x 3 seeds = 24 trainings. Run on the 2-core VM with other jobs
+# beside it: every (model, variant) cleared the trivial predictor on source_val; the baseline's
+# runs took 33-170 s, Query6DoF's 524-710 s two at a time (README, "The default, as run").
+# All six estimators with their recipes' own steps: configs/studies/estimators_full.yaml (not
+# run; about 12 x 3.5 h of single trainings here, a cluster job).
 # Results: out/estimators_default/report.html (models x variants tables: each variant's effect
 # per model, and the share of each model's own gap closed), models/<model>/report.html.
 name: estimators_default

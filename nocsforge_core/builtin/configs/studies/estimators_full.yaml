@@ -1,8 +1,8 @@
 # The full estimators study: all six estimators x none / +linear shape / +non-linear shape /
 # +depth sensor x 3 seeds (72 trainings), 360 source frames, each model with its cpu recipe's own
 # steps (configs/models/<name>.yaml: 636-2,120 steps of 16, which clear the trivial predictor on
-# the quick dataset's val split, README). Its cost is not yet measured: roughly the cpu recipes'
-# README walls (11-35 min each on a loaded 2-core VM) x 12 runs per model, so run it on a cluster:
+# the quick dataset, README). Not run: from the cpu recipes' measured walls (22-51 min each on a
+# loaded 2-core VM, about 3.5 h for the six) x 12 runs per model, a cluster job:
 #   nocsforge audit --config configs/studies/estimators_full.yaml --executor ray --address auto
 # The small default that runs on 2 cores: configs/studies/estimators_default.yaml.
 name: estimators_full
