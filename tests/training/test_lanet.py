@@ -122,13 +122,14 @@ def test_graph_ops():
 
 @pytest.mark.slow
 def test_overfits_16_instances():
-    """16 instances of 64 points, one batch, 400 Adam steps of the tiny config, lr 1e-2 on a
+    """16 instances of 64 points, one batch, 300 Adam steps of the tiny config, lr 1e-2 on a
     cosine decay to 0: rotation < 2.5 deg and translation < 0.6 cm mean in eval mode (measured
-    1.4 deg / 0.41 cm; 150 steps reached only 8.4 deg / 1.2 cm, 300 steps 1.9 deg / 0.46 cm)."""
+    1.9 deg / 0.46 cm; 150 steps reached only 8.4 deg / 1.2 cm, 400 steps 1.4 deg / 0.41 cm,
+    25 % more suite time for a margin the test does not need)."""
     cls = [1, 2, 3, 4, 5, 6, 4, 5, 6, 4, 5, 6, 1, 3, 5, 6]
     batch = make_batch(cls, n=64, seed=6)
     model = tiny(seed=0, n_points=64)
-    steps = 400
+    steps = 300
     opt = torch.optim.Adam(model.parameters(), lr=1e-2)
     decay = torch.optim.lr_scheduler.CosineAnnealingLR(opt, steps)
     for _ in range(steps):
