@@ -203,12 +203,12 @@ def fit(target: FitStats, cfg: SceneConfig, cache: list[CachedFrame], *, model: 
     global_budget = budget - budget // 3 if budget // 3 > dim + 1 else budget
     pop = int(max(5, min(4 * dim, global_budget // 3)))
     maxiter = max(global_budget // pop - 1, 0)
+    start_u = [p.to_unit(fixed.get(p.name, start[p.name])) for p in params]  # the scene's own values
     init = qmc.LatinHypercube(d=dim, seed=np.random.default_rng(seed)).random(pop)
-    init[0] = [p.to_unit(fixed.get(p.name, start[p.name])) for p in params]  # the scene's own values
+    init[0] = start_u
     t1 = time.perf_counter()
     differential_evolution(f, [(0.0, 1.0)] * dim, maxiter=maxiter, popsize=pop, init=init, seed=seed,
                            polish=False, tol=0.0, atol=0.0, updating="immediate", workers=1)
-    start_u = [p.to_unit(fixed.get(p.name, start[p.name])) for p in params]
 
     def best_unit() -> list[float]:
         return [p.to_unit(v) for p, v in zip(params, min(trace, key=lambda t: t["searched"])["params"].values())]

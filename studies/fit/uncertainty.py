@@ -180,14 +180,13 @@ class Uncertain:
     intervals: dict
     objective: float
     objective_interval: list
-    resampled: list | None = None  # the distances over the resamples (paired across candidates)
 
 
 def assess(stats: FitStats, d: dict, boot: Boot, w: Weighing, cfg: GapConfig) -> Uncertain:
     rd = resampled_distances(stats, boot, cfg)
     obj = w.objective(d)
     return Uncertain(d, {k: interval((r[k] for r in rd), d[k]) for k in STATISTICS}, obj,
-                     interval((w.objective(r) for r in rd), obj), rd)
+                     interval((w.objective(r) for r in rd), obj))
 
 
 def worsened(after: dict, before: Uncertain, keys: tuple[str, ...], scale: dict,
